@@ -1,0 +1,14 @@
+find_package(Python 3.9 REQUIRED COMPONENTS Interpreter Development.Module)
+find_package(pybind11 2.10 CONFIG REQUIRED)
+
+pybind11_add_module(pb4u_cpp
+  module.cpp
+  arrays.cpp
+  mesh.cpp
+  topology.cpp
+)
+target_link_libraries(pb4u_cpp PRIVATE pb4u::pb4u pb4u_warnings)
+set_target_properties(pb4u_cpp PROPERTIES LIBRARY_OUTPUT_DIRECTORY "${CMAKE_BINARY_DIR}/python")
+if(SKBUILD)
+  install(TARGETS pb4u_cpp LIBRARY DESTINATION .)
+endif()

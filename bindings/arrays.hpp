@@ -1,0 +1,30 @@
+#pragma once
+// numpy <-> Eigen conversion with argument checks that raise ValueError naming the argument.
+#include <string>
+
+#include <pybind11/numpy.h>
+#include <pybind11/pybind11.h>
+
+#include "pb4u/types.hpp"
+
+namespace pb4u::py_bind {
+
+namespace py = pybind11;
+
+/// float32 C-contiguous (N×cols) array: returned without a copy when the input already is one.
+using FloatArray = py::array_t<Scalar, py::array::c_style | py::array::forcecast>;
+using IndexArray = py::array_t<Index, py::array::c_style | py::array::forcecast>;
+
+/// Checks that `obj` is a real-valued (N×cols) array and returns it as float32.
+FloatArray float_matrix(const py::handle& obj, const char* name, py::ssize_t cols);
+/// Checks that `obj` is an integer (N×cols) array and returns it as int32.
+IndexArray index_matrix(const py::handle& obj, const char* name, py::ssize_t cols);
+
+/// Read-only Eigen views of checked arrays.
+Eigen::Map<const MatX3> as_points(const FloatArray& a);
+Eigen::Map<const MatX3i> as_triangles(const IndexArray& a);
+
+void bind_mesh(py::module_& m);
+void bind_topology(py::module_& m);
+
+}  // namespace pb4u::py_bind

@@ -1,0 +1,24 @@
+// pb4u_cpp: Python bindings of libpb4u.
+#include <pybind11/pybind11.h>
+
+#include "arrays.hpp"
+#include "pb4u/error.hpp"
+#include "pb4u/threads.hpp"
+#include "pb4u/version.hpp"
+
+namespace py = pybind11;
+
+PYBIND11_MODULE(pb4u_cpp, m) {
+    m.doc() = "pb4u's C++ engine: meshes, topology and (later) the simulator, with numpy arrays.";
+    m.attr("__version__") = pb4u::version();
+    // pb4u::Error becomes pb4u_cpp.Error, a RuntimeError carrying the library's sentence.
+    py::register_exception<pb4u::Error>(m, "Error", PyExc_RuntimeError);
+
+    m.def("set_num_threads", &pb4u::set_num_threads, py::arg("n"),
+          "Sets the number of threads of every parallel region of libpb4u.");
+    m.def("num_threads", &pb4u::num_threads, "Returns the number of threads libpb4u uses.");
+    m.def("has_openmp", &pb4u::has_openmp, "Returns True when libpb4u was built with OpenMP.");
+
+    pb4u::py_bind::bind_mesh(m);
+    pb4u::py_bind::bind_topology(m);
+}

@@ -1,0 +1,44 @@
+configure_file("${PROJECT_SOURCE_DIR}/include/pb4u/version.hpp.in"
+               "${PROJECT_BINARY_DIR}/include/pb4u/version.hpp" @ONLY)
+
+if(PB4U_SHARED)
+  add_library(pb4u SHARED)
+else()
+  add_library(pb4u STATIC)
+endif()
+add_library(pb4u::pb4u ALIAS pb4u)
+
+target_sources(pb4u PRIVATE
+  core/threads.cpp
+  io/atomic_file.cpp
+  mesh/load.cpp
+  mesh/validate.cpp
+  mesh/weld.cpp
+  mesh/obj_writer.cpp
+  topology/topology.cpp
+  topology/rest_geometry.cpp
+)
+target_include_directories(pb4u PUBLIC
+  $<BUILD_INTERFACE:${PROJECT_SOURCE_DIR}/include>
+  $<BUILD_INTERFACE:${PROJECT_BINARY_DIR}/include>
+  $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
+target_compile_features(pb4u PUBLIC cxx_std_17)
+target_link_libraries(pb4u
+  PUBLIC Eigen3::Eigen
+  PRIVATE assimp::assimp tinyobjloader::tinyobjloader nanoflann::nanoflann
+          $<BUILD_INTERFACE:pb4u_warnings> pb4u_arch)
+if(PB4U_USE_OPENMP)
+  target_link_libraries(pb4u PRIVATE OpenMP::OpenMP_CXX)
+  target_compile_definitions(pb4u PRIVATE PB4U_WITH_OPENMP=1)
+endif()
+set_target_properties(pb4u PROPERTIES VERSION ${PROJECT_VERSION} SOVERSION ${PROJECT_VERSION_MAJOR}
+                      OUTPUT_NAME pb4u)
+
+if(PB4U_BUILD_TOOLS)
+  add_executable(pb4u_sim cli/pb4u_sim.cpp)
+  target_link_libraries(pb4u_sim PRIVATE pb4u::pb4u CLI11::CLI11 pb4u_warnings)
+  set_target_properties(pb4u_sim PROPERTIES INSTALL_RPATH "$ORIGIN/../${CMAKE_INSTALL_LIBDIR}")
+  if(NOT SKBUILD)
+    install(TARGETS pb4u_sim RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+  endif()
+endif()
