@@ -19,6 +19,13 @@ if(NOT SKBUILD)
     COMPATIBILITY SameMinorVersion)
   install(FILES "${PROJECT_BINARY_DIR}/pb4uConfig.cmake" "${PROJECT_BINARY_DIR}/pb4uConfigVersion.cmake"
           DESTINATION ${PB4U_CMAKE_DIR})
-  install(DIRECTORY assets/ DESTINATION ${CMAKE_INSTALL_DATADIR}/pb4u
-          FILES_MATCHING PATTERN "*.obj" PATTERN "*.h5" PATTERN "*.pc2" PATTERN "*.toml" PATTERN "*.json")
 endif()
+
+# Sample meshes, scenes and default weights: share/pb4u of an install, pb4u/data inside a wheel.
+if(SKBUILD)
+  set(PB4U_ASSET_DESTINATION "pb4u/data")
+else()
+  set(PB4U_ASSET_DESTINATION "${CMAKE_INSTALL_DATADIR}/pb4u")
+endif()
+install(DIRECTORY assets/ DESTINATION ${PB4U_ASSET_DESTINATION}
+        FILES_MATCHING PATTERN "*.obj" PATTERN "*.h5" PATTERN "*.pc2" PATTERN "*.toml" PATTERN "*.json")

@@ -1,6 +1,8 @@
 #include <algorithm>
 #include <cctype>
 #include <cmath>
+#include <cstdlib>
+#include <fstream>
 #include <system_error>
 #include <vector>
 
@@ -31,6 +33,27 @@ std::string lower_extension(const fs::path& path) {
     return ext;
 }
 
+/// tinyobjloader reads a coordinate it cannot parse ("nan", "inf", "1.0e") as 0: scan the vertex
+/// lines ourselves so that such a file is refused rather than silently changed.
+void check_obj_coordinates(const fs::path& path) {
+    std::ifstream in(path);
+    std::string line;
+    for (size_t number = 1; std::getline(in, line); ++number) {
+        if (line.size() < 2 || line[0] != 'v' || !std::isspace(static_cast<unsigned char>(line[1]))) continue;
+        const char* p = line.c_str() + 1;
+        for (int axis = 0; axis < 3; ++axis) {
+            char* end = nullptr;
+            const double value = std::strtod(p, &end);
+            const bool parsed = end != p && (*end == '\0' || std::isspace(static_cast<unsigned char>(*end)));
+            if (!parsed || !std::isfinite(value)) {
+                fail("The mesh in '", path.string(), "' has a non-finite or unreadable coordinate on line ", number,
+                     ": '", line, "'.");
+            }
+            p = end;
+        }
+    }
+}
+
 /// OBJ goes through tinyobjloader: it keeps the file's vertex order and isolated vertices,
 /// which point caches and pin lists refer to.
 RawMesh read_obj(const fs::path& path) {
@@ -44,6 +67,7 @@ RawMesh read_obj(const fs::path& path) {
         while (!why.empty() && std::isspace(static_cast<unsigned char>(why.back()))) why.pop_back();
         fail("Cannot read the OBJ file '", path.string(), "': ", why.empty() ? "it is malformed" : why, ".");
     }
+    check_obj_coordinates(path);
     RawMesh raw;
     raw.xyz.assign(reader.GetAttrib().vertices.begin(), reader.GetAttrib().vertices.end());
     for (const tinyobj::shape_t& shape : reader.GetShapes()) {

@@ -1,0 +1,54 @@
+#pragma once
+// Small meshes built in code, and helpers shared by the C++ tests.
+#include <filesystem>
+#include <fstream>
+#include <string>
+
+#include "pb4u/types.hpp"
+
+namespace pb4u::test {
+
+/// (n+1)² vertices on a `size`-metre square in the xz-plane (y = 0), 2n² triangles facing +y.
+inline void grid(int n, double size, MatX3& v, MatX3i& f) {
+    v.resize((n + 1) * (n + 1), 3);
+    f.resize(2 * n * n, 3);
+    for (int i = 0; i <= n; ++i)
+        for (int j = 0; j <= n; ++j)
+            v.row(i * (n + 1) + j) << static_cast<Scalar>(size * j / n), 0.f, static_cast<Scalar>(size * i / n);
+    int t = 0;
+    for (int i = 0; i < n; ++i)
+        for (int j = 0; j < n; ++j) {
+            const Index a = i * (n + 1) + j, b = a + 1, c = a + n + 1, d = c + 1;
+            f.row(t++) << a, c, b;  // counter-clockwise seen from +y
+            f.row(t++) << b, c, d;
+        }
+}
+
+/// A regular tetrahedron, outward-facing.
+inline void tetrahedron(MatX3& v, MatX3i& f) {
+    v.resize(4, 3);
+    v << 1, 1, 1, 1, -1, -1, -1, 1, -1, -1, -1, 1;
+    f.resize(4, 3);
+    f << 0, 1, 2, 0, 3, 1, 0, 2, 3, 1, 3, 2;
+}
+
+/// A fresh empty folder under the system's temporary directory.
+inline std::filesystem::path temp_dir(const std::string& name) {
+    const auto dir = std::filesystem::temp_directory_path() / ("pb4u_test_" + name);
+    std::filesystem::remove_all(dir);
+    std::filesystem::create_directories(dir);
+    return dir;
+}
+
+inline std::filesystem::path write_text(const std::filesystem::path& path, const std::string& text) {
+    std::ofstream(path) << text;
+    return path;
+}
+
+/// The third-party meshes folder, or an empty path when it is absent.
+inline std::filesystem::path shared_data() {
+    const std::filesystem::path dir(PB4U_SHARED_DATA_DIR);
+    return std::filesystem::is_directory(dir) ? dir : std::filesystem::path();
+}
+
+}  // namespace pb4u::test

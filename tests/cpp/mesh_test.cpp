@@ -1,0 +1,158 @@
+#include <catch2/catch.hpp>
+
+#include "fixtures.hpp"
+#include "pb4u/error.hpp"
+#include "pb4u/mesh.hpp"
+#include "pb4u/topology.hpp"
+
+using namespace pb4u;
+using Catch::Matchers::Contains;
+
+namespace {
+std::filesystem::path fixture(const std::string& name) {
+    return std::filesystem::path(__FILE__).parent_path().parent_path() / "data" / name;
+}
+}  // namespace
+
+TEST_CASE("OBJ round trip keeps every vertex and triangle", "[mesh][io][obj]") {
+    MatX3 v;
+    MatX3i f;
+    test::grid(7, 0.3, v, f);
+    const auto path = test::temp_dir("obj_round_trip") / "grid.obj";
+    save_obj(path, v, f);
+    const Mesh m = load_mesh(path);
+    REQUIRE(m.num_vertices() == v.rows());
+    REQUIRE(m.num_faces() == f.rows());
+    CHECK(m.vertices == v);
+    CHECK(m.faces == f);
+    CHECK(m.report.welded_vertices == 0);
+    CHECK(m.source == path.string());
+}
+
+TEST_CASE("welding merges duplicates in first-occurrence order", "[mesh][weld]") {
+    const Mesh welded = load_mesh(fixture("two_pieces.obj"));
+    CHECK(welded.num_vertices() == 8);
+    CHECK(welded.num_faces() == 4);
+    CHECK(welded.report.welded_vertices == 1);
+    CHECK(welded.report.isolated_vertices == 0);
+    CHECK(welded.source_to_vertex[8] == 5);  // file vertex 9 became vertex 6 (1-based)
+
+    LoadOptions raw;
+    raw.weld = false;
+    const Mesh kept = load_mesh(fixture("two_pieces.obj"), raw);
+    CHECK(kept.num_vertices() == 9);
+    CHECK(kept.report.isolated_vertices == 1);
+}
+
+TEST_CASE("welding respects its tolerance", "[mesh][weld]") {
+    MatX3 v(4, 3);
+    v << 0, 0, 0, 1, 0, 0, 1e-7f, 0, 0, 0.5f, 0, 0;
+    Index count = 0;
+    VecXi map = weld_map(v, 1e-6, count);
+    CHECK(count == 3);
+    CHECK(map[2] == map[0]);
+    map = weld_map(v, 0.0, count);
+    CHECK(count == 4);
+    map = weld_map(v, 0.6, count);  // greedy: 0, 1e-7 and 0.5 join vertex 0; 1.0 is too far from it
+    CHECK(count == 2);
+}
+
+TEST_CASE("unit scale and up axis are applied", "[mesh][io][units]") {
+    const auto dir = test::temp_dir("units");
+    const auto path = test::write_text(dir / "tri.obj", "v 0 0 0\nv 100 0 0\nv 0 0 100\nf 1 2 3\n");
+    LoadOptions opt;
+    opt.scale = 0.01;
+    opt.up = UpAxis::Z;
+    const Mesh m = load_mesh(path, opt);
+    CHECK(m.vertices(1, 0) == Approx(1.0));
+    CHECK(m.vertices(2, 1) == Approx(1.0));  // file z became y
+    CHECK(m.vertices(2, 2) == Approx(0.0));
+}
+
+TEST_CASE("degenerate triangles and isolated vertices are counted, not fatal", "[mesh][degenerate]") {
+    const auto dir = test::temp_dir("degenerate");
+    // Triangle 2 has zero area (collinear), triangle 3 repeats a corner, vertex 6 is used by nothing.
+    const auto path = test::write_text(dir / "bad.obj",
+                                       "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 2 0 0\nv 3 0 0\nv 5 5 5\n"
+                                       "f 1 2 3\nf 2 4 5\nf 1 1 2\n");
+    const Mesh m = load_mesh(path);
+    CHECK(m.num_faces() == 2);
+    CHECK(m.report.collapsed_faces == 1);
+    CHECK(m.report.degenerate_faces == 1);
+    CHECK(m.report.isolated_vertices == 1);
+    const Topology t = build_topology(m.num_vertices(), m.faces);
+    const RestGeometry g = rest_geometry(m.vertices, t, 0.2);
+    CHECK(g.degenerate_faces == 1);
+    CHECK(g.vertex_normals.allFinite());
+    CHECK(g.vertex_masses.allFinite());
+    CHECK(g.vertex_masses[5] == 0.0f);
+}
+
+TEST_CASE("bad mesh files get a sentence", "[mesh][io][errors]") {
+    const auto dir = test::temp_dir("errors");
+    CHECK_THROWS_WITH(load_mesh(dir / "missing.obj"), Contains("does not exist"));
+    CHECK_THROWS_WITH(load_mesh(dir), Contains("not a mesh file"));
+    CHECK_THROWS_WITH(load_mesh(test::write_text(dir / "mesh.xyz", "1 2 3\n")), Contains("is not supported"));
+    CHECK_THROWS_WITH(load_mesh(test::write_text(dir / "empty.obj", "")), Contains("no vertices"));
+    CHECK_THROWS_WITH(load_mesh(test::write_text(dir / "points.obj", "v 0 0 0\nv 1 0 0\n")),
+                      Contains("no triangles"));
+    CHECK_THROWS_WITH(load_mesh(test::write_text(dir / "range.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n")),
+                      Contains("vertex index"));
+    CHECK_THROWS_WITH(load_mesh(test::write_text(dir / "nan.obj", "v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n")),
+                      Contains("non-finite"));
+    CHECK_THROWS_WITH(load_mesh(test::write_text(dir / "junk.ply", "this is not a ply file\n")),
+                      Contains("Cannot read"));
+    CHECK_THROWS_AS(load_mesh(test::write_text(dir / "junk.glb", "glTF\x02")), Error);
+}
+
+TEST_CASE("make_mesh validates arrays", "[mesh][errors]") {
+    MatX3 v(3, 3);
+    v << 0, 0, 0, 1, 0, 0, 0, 1, 0;
+    MatX3i f(1, 3);
+    f << 0, 1, 3;
+    CHECK_THROWS_WITH(make_mesh(v, f), Contains("vertex index 3"));
+    CHECK_THROWS_WITH(make_mesh(MatX3(0, 3), MatX3i(0, 3)), Contains("empty"));
+    f << 0, 1, 2;
+    v(1, 1) = std::numeric_limits<Scalar>::infinity();
+    CHECK_THROWS_WITH(make_mesh(v, f), Contains("non-finite"));
+}
+
+TEST_CASE("the MakeHuman meshes load with their listed counts", "[mesh][io][data]") {
+    const auto dir = test::shared_data();
+    if (dir.empty()) {
+        WARN("skipped: ../shared/data is absent");
+        return;
+    }
+    const std::vector<std::tuple<std::string, int, int>> expected{
+        {"female_body_generic", 13868, 27732}, {"male_body_generic", 13652, 27300},
+        {"female_tshirt", 1311, 2524},         {"female_leggings", 886, 1712},
+        {"female_shorts", 1320, 2524},         {"female_skirt", 395, 728},
+        {"female_croptop", 911, 1724},         {"female_jacket_longsleeve", 1810, 3464},
+        {"male_tshirt", 810, 1528},            {"male_longsleeve_shirt", 1250, 2408},
+        {"male_jacket_open_front", 1659, 3200}, {"male_pants", 886, 1712}};
+    for (const auto& [name, nv, nf] : expected) {
+        INFO(name);
+        const Mesh m = load_mesh(dir / "makehuman" / (name + ".obj"));
+        CHECK(m.num_vertices() == nv);
+        CHECK(m.num_faces() == nf);
+    }
+    const Topology body = build_topology(13868, load_mesh(dir / "makehuman" / "female_body_generic.obj").faces);
+    CHECK(body.boundary_loops.empty());
+    CHECK(body.non_manifold_edges.empty());
+    const Mesh shirt = load_mesh(dir / "makehuman" / "female_tshirt.obj");
+    CHECK(build_topology(shirt.num_vertices(), shirt.faces).boundary_loops.size() == 4);
+}
+
+TEST_CASE("CesiumMan loads y-up and closed after welding", "[mesh][io][gltf][data]") {
+    const auto dir = test::shared_data();
+    if (dir.empty()) {
+        WARN("skipped: ../shared/data is absent");
+        return;
+    }
+    const Mesh m = load_mesh(dir / "cesiumman" / "CesiumMan.glb");
+    CHECK(m.num_vertices() == 2338);
+    CHECK(m.num_faces() == 4672);
+    const Eigen::RowVector3f size = m.vertices.colwise().maxCoeff() - m.vertices.colwise().minCoeff();
+    CHECK(size[1] == Approx(1.5).margin(0.05));  // height along y
+    CHECK(build_topology(m.num_vertices(), m.faces).boundary_loops.empty());
+}

@@ -1,0 +1,31 @@
+"""Shared fixtures: where the build, the sample assets and the third-party meshes are."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+BUILD = Path(os.environ.get("PB4U_BUILD_DIR", ROOT / "build"))
+SHARED_DATA = ROOT.parent / "shared" / "data"
+
+
+@pytest.fixture(scope="session")
+def root() -> Path:
+    return ROOT
+
+
+@pytest.fixture(scope="session")
+def sim_binary() -> Path:
+    path = BUILD / "bin" / "pb4u_sim"
+    if not path.exists():
+        pytest.fail(f"{path} is missing: build the project first (tools/setup.sh).")
+    return path
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    if not SHARED_DATA.is_dir():
+        pytest.skip(f"third-party meshes not found at {SHARED_DATA}")
+    return SHARED_DATA
