@@ -9,6 +9,8 @@ endif()
 add_library(pb4u::pb4u ALIAS pb4u)
 
 target_sources(pb4u PRIVATE
+  contact/body_query.cpp
+  contact/closest_point.cpp
   core/threads.cpp
   io/atomic_file.cpp
   mesh/load.cpp
@@ -25,7 +27,7 @@ target_include_directories(pb4u PUBLIC
 target_compile_features(pb4u PUBLIC cxx_std_17)
 target_link_libraries(pb4u
   PUBLIC Eigen3::Eigen
-  PRIVATE assimp::assimp tinyobjloader::tinyobjloader nanoflann::nanoflann
+  PRIVATE assimp::assimp tinyobjloader::tinyobjloader nanoflann::nanoflann embree
           $<BUILD_INTERFACE:pb4u_warnings> pb4u_arch)
 if(PB4U_USE_OPENMP)
   target_link_libraries(pb4u PRIVATE OpenMP::OpenMP_CXX)

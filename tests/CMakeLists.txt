@@ -3,6 +3,7 @@ include(Catch)
 add_executable(pb4u_tests
   cpp/main.cpp
   cpp/atomic_file_test.cpp
+  cpp/body_query_test.cpp
   cpp/mesh_test.cpp
   cpp/mesh_formats_test.cpp
   cpp/threads_test.cpp

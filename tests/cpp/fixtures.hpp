@@ -1,8 +1,10 @@
 #pragma once
 // Small meshes built in code, and helpers shared by the C++ tests.
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <string>
+#include <vector>
 
 #include "pb4u/types.hpp"
 
@@ -30,6 +32,32 @@ inline void tetrahedron(MatX3& v, MatX3i& f) {
     v << 1, 1, 1, 1, -1, -1, -1, 1, -1, -1, -1, 1;
     f.resize(4, 3);
     f << 0, 1, 2, 0, 3, 1, 0, 2, 3, 1, 3, 2;
+}
+
+/// A closed UV sphere of radius r centred at the origin, outward-facing: `rings` latitude bands,
+/// `segments` longitude bands.
+inline void sphere(double r, int rings, int segments, MatX3& v, MatX3i& f) {
+    v.resize(2 + (rings - 1) * segments, 3);
+    v.row(0) << 0.f, static_cast<Scalar>(r), 0.f;
+    v.row(1) << 0.f, static_cast<Scalar>(-r), 0.f;
+    const double pi = 3.14159265358979323846;
+    for (int i = 1; i < rings; ++i)
+        for (int j = 0; j < segments; ++j) {
+            const double theta = pi * i / rings, phi = 2 * pi * j / segments;
+            v.row(2 + (i - 1) * segments + j) << static_cast<Scalar>(r * std::sin(theta) * std::cos(phi)),
+                static_cast<Scalar>(r * std::cos(theta)), static_cast<Scalar>(r * std::sin(theta) * std::sin(phi));
+        }
+    const auto at = [&](int i, int j) { return static_cast<Index>(2 + (i - 1) * segments + (j % segments)); };
+    std::vector<Index> tris;
+    for (int j = 0; j < segments; ++j) {
+        tris.insert(tris.end(), {0, at(1, j + 1), at(1, j)});
+        tris.insert(tris.end(), {1, at(rings - 1, j), at(rings - 1, j + 1)});
+        for (int i = 1; i < rings - 1; ++i) {
+            tris.insert(tris.end(), {at(i, j), at(i, j + 1), at(i + 1, j)});
+            tris.insert(tris.end(), {at(i, j + 1), at(i + 1, j + 1), at(i + 1, j)});
+        }
+    }
+    f = Eigen::Map<const MatX3i>(tris.data(), static_cast<Eigen::Index>(tris.size() / 3), 3);
 }
 
 /// A fresh empty folder under the system's temporary directory.

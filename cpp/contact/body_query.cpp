@@ -1,0 +1,241 @@
+#include "pb4u/body_query.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+
+#include <embree3/rtcore.h>
+
+#include "pb4u/error.hpp"
+#include "pb4u/mesh.hpp"
+#include "pb4u/threads.hpp"
+#include "pb4u/topology.hpp"
+
+namespace pb4u {
+
+struct BodyQuery::Impl {
+    RTCDevice device = nullptr;
+    RTCScene scene = nullptr;
+    RTCGeometry geometry = nullptr;
+    float* embree_vertices = nullptr;     ///< Embree's own (padded) copy of the vertex buffer
+    MatX3 vertices;                       ///< (V×3)
+    MatX3i faces;                         ///< (F×3)
+    MatX3i face_edges;                    ///< (F×3) edge id of sides 01, 12, 20
+    MatX3 face_normals, edge_normals, vertex_normals;  ///< unit pseudo-normals, (F|E|V)×3
+
+    ~Impl() {
+        if (scene) rtcReleaseScene(scene);
+        if (device) rtcReleaseDevice(device);
+    }
+
+    Vec3d corner(Index face, int c) const { return vertices.row(faces(face, c)).transpose().cast<double>(); }
+
+    void compute_pseudo_normals() {
+        face_normals.setZero(faces.rows(), 3);
+        edge_normals.setZero(face_edges.maxCoeff() + 1, 3);
+        vertex_normals.setZero(vertices.rows(), 3);
+        for (Index f = 0; f < static_cast<Index>(faces.rows()); ++f) {
+            const Vec3d p[3] = {corner(f, 0), corner(f, 1), corner(f, 2)};
+            const Vec3d cross = (p[1] - p[0]).cross(p[2] - p[0]);
+            const double len = cross.norm();
+            if (!(len > 0.0)) continue;  // a degenerate face votes for nothing
+            const Vec3d n = cross / len;
+            face_normals.row(f) = n.transpose().cast<Scalar>();
+            for (int c = 0; c < 3; ++c) {
+                edge_normals.row(face_edges(f, c)) += n.transpose().cast<Scalar>();
+                const Vec3d u = p[(c + 1) % 3] - p[c], w = p[(c + 2) % 3] - p[c];
+                const double angle = std::atan2(u.cross(w).norm(), u.dot(w));
+                vertex_normals.row(faces(f, c)) += static_cast<Scalar>(angle) * n.transpose().cast<Scalar>();
+            }
+        }
+        for (MatX3* m : {&edge_normals, &vertex_normals}) {
+            for (Eigen::Index i = 0; i < m->rows(); ++i) {
+                const Scalar len = m->row(i).norm();
+                if (len > 0) m->row(i) /= len;
+            }
+        }
+    }
+
+    Vec3 pseudo_normal(Index face, TriangleRegion region) const {
+        switch (region) {
+            case TriangleRegion::Face: return face_normals.row(face).transpose();
+            case TriangleRegion::Edge01: return edge_normals.row(face_edges(face, 0)).transpose();
+            case TriangleRegion::Edge12: return edge_normals.row(face_edges(face, 1)).transpose();
+            case TriangleRegion::Edge20: return edge_normals.row(face_edges(face, 2)).transpose();
+            case TriangleRegion::Vertex0: return vertex_normals.row(faces(face, 0)).transpose();
+            case TriangleRegion::Vertex1: return vertex_normals.row(faces(face, 1)).transpose();
+            case TriangleRegion::Vertex2: return vertex_normals.row(faces(face, 2)).transpose();
+        }
+        return Vec3::Zero();
+    }
+
+    void upload_vertices() {
+        std::memcpy(embree_vertices, vertices.data(), sizeof(float) * static_cast<size_t>(vertices.size()));
+        rtcUpdateGeometryBuffer(geometry, RTC_BUFFER_TYPE_VERTEX, 0);
+        rtcCommitGeometry(geometry);
+        rtcCommitScene(scene);
+    }
+};
+
+namespace {
+
+/// State of one point query, handed to Embree's callback.
+struct QueryState {
+    const BodyQuery::Impl* body;
+    Vec3d p;
+    Index face = -1;
+    Vec3d bary = Vec3d::Zero();
+    TriangleRegion region = TriangleRegion::Face;
+};
+
+bool visit_triangle(RTCPointQueryFunctionArguments* args) {
+    auto* q = static_cast<QueryState*>(args->userPtr);
+    const Index f = static_cast<Index>(args->primID);
+    Vec3d bary;
+    const Vec3d a = q->body->corner(f, 0), b = q->body->corner(f, 1), c = q->body->corner(f, 2);
+    const TriangleRegion region = closest_point_on_triangle(q->p, a, b, c, bary);
+    const double d = (q->p - (bary[0] * a + bary[1] * b + bary[2] * c)).norm();
+    if (d < static_cast<double>(args->query->radius)) {
+        args->query->radius = static_cast<float>(d);
+        q->face = f;
+        q->bary = bary;
+        q->region = region;
+        return true;
+    }
+    return false;
+}
+
+MatX3i face_edge_ids(const Topology& topo) {
+    MatX3i ids(topo.num_faces(), 3);
+    const auto find_edge = [&](Index a, Index b) {
+        const Index lo = std::min(a, b), hi = std::max(a, b);
+        // the senders of lo's CSR row are sorted, and each slot knows its undirected edge
+        const Index* first = topo.senders.data() + topo.receiver_offsets[lo];
+        const Index* last = topo.senders.data() + topo.receiver_offsets[lo + 1];
+        const Index* it = std::lower_bound(first, last, hi);
+        return topo.directed_edge[static_cast<Index>(it - topo.senders.data())];
+    };
+    for (Index f = 0; f < topo.num_faces(); ++f) {
+        for (int c = 0; c < 3; ++c) ids(f, c) = find_edge(topo.faces(f, c), topo.faces(f, (c + 1) % 3));
+    }
+    return ids;
+}
+
+}  // namespace
+
+BodyQuery::BodyQuery(ConstRef<MatX3> vertices, ConstRef<MatX3i> faces) : impl_(std::make_unique<Impl>()) {
+    validate_mesh(vertices, faces, "body");
+    Impl& s = *impl_;
+    s.vertices = vertices;
+    s.faces = faces;
+    s.face_edges = face_edge_ids(build_topology(static_cast<Index>(vertices.rows()), faces));
+    s.device = rtcNewDevice("threads=1");
+    PB4U_CHECK(s.device != nullptr, "Embree could not start (rtcNewDevice failed).");
+    s.scene = rtcNewScene(s.device);
+    rtcSetSceneFlags(s.scene, RTC_SCENE_FLAG_DYNAMIC);
+    rtcSetSceneBuildQuality(s.scene, RTC_BUILD_QUALITY_LOW);
+    s.geometry = rtcNewGeometry(s.device, RTC_GEOMETRY_TYPE_TRIANGLE);
+    rtcSetGeometryBuildQuality(s.geometry, RTC_BUILD_QUALITY_REFIT);
+    s.embree_vertices = static_cast<float*>(rtcSetNewGeometryBuffer(
+        s.geometry, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT3, 3 * sizeof(float), static_cast<size_t>(vertices.rows())));
+    auto* index = static_cast<unsigned*>(rtcSetNewGeometryBuffer(
+        s.geometry, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3, 3 * sizeof(unsigned), static_cast<size_t>(faces.rows())));
+    PB4U_CHECK(s.embree_vertices != nullptr && index != nullptr, "Embree could not allocate the body's buffers.");
+    for (Eigen::Index i = 0; i < faces.size(); ++i) index[i] = static_cast<unsigned>(s.faces.data()[i]);
+    rtcAttachGeometry(s.scene, s.geometry);
+    rtcReleaseGeometry(s.geometry);  // the scene holds it
+    s.upload_vertices();
+    s.compute_pseudo_normals();
+}
+
+BodyQuery::~BodyQuery() = default;
+BodyQuery::BodyQuery(BodyQuery&&) noexcept = default;
+BodyQuery& BodyQuery::operator=(BodyQuery&&) noexcept = default;
+
+void BodyQuery::update(ConstRef<MatX3> vertices) {
+    PB4U_CHECK(vertices.rows() == impl_->vertices.rows(), "The body moved to ", vertices.rows(),
+               " vertices, but it has ", impl_->vertices.rows(), ".");
+    PB4U_CHECK(vertices.allFinite(), "The moving body has a non-finite vertex position.");
+    impl_->vertices = vertices;
+    impl_->upload_vertices();
+    impl_->compute_pseudo_normals();
+}
+
+SurfacePoint BodyQuery::closest(const Vec3& p, Scalar radius) const {
+    QueryState state;
+    state.body = impl_.get();
+    state.p = p.cast<double>();
+    RTCPointQuery query;
+    query.x = p.x();
+    query.y = p.y();
+    query.z = p.z();
+    query.time = 0.f;
+    query.radius = radius;
+    RTCPointQueryContext context;
+    rtcInitPointQueryContext(&context);
+    rtcPointQuery(impl_->scene, &query, &context, visit_triangle, &state);
+    SurfacePoint out;
+    if (state.face < 0) return out;
+    const Vec3d a = impl_->corner(state.face, 0), b = impl_->corner(state.face, 1), c = impl_->corner(state.face, 2);
+    const Vec3d point = state.bary[0] * a + state.bary[1] * b + state.bary[2] * c;
+    out.face = state.face;
+    out.point = point.cast<Scalar>();
+    out.barycentric = state.bary.cast<Scalar>();
+    out.normal = impl_->pseudo_normal(state.face, state.region);
+    const double d = (state.p - point).norm();
+    out.distance = static_cast<Scalar>((state.p - point).dot(out.normal.cast<double>()) < 0.0 ? -d : d);
+    return out;
+}
+
+void BodyQuery::closest(ConstRef<MatX3> points, Scalar radius, std::vector<SurfacePoint>& out) const {
+    out.resize(static_cast<size_t>(points.rows()));
+    const Eigen::Index n = points.rows();
+#pragma omp parallel for schedule(dynamic, 256) num_threads(num_threads())
+    for (Eigen::Index i = 0; i < n; ++i) out[static_cast<size_t>(i)] = closest(points.row(i).transpose(), radius);
+}
+
+Vec3 BodyQuery::interpolate(ConstRef<MatX3> per_vertex, const SurfacePoint& at) const {
+    PB4U_CHECK(per_vertex.rows() == impl_->vertices.rows(), "Per-vertex body values have ", per_vertex.rows(),
+               " rows; the body has ", impl_->vertices.rows(), " vertices.");
+    if (!at.found()) return Vec3::Zero();
+    Vec3 v = Vec3::Zero();
+    for (int c = 0; c < 3; ++c) v += at.barycentric[c] * per_vertex.row(impl_->faces(at.face, c)).transpose();
+    return v;
+}
+
+const MatX3& BodyQuery::vertices() const { return impl_->vertices; }
+const MatX3i& BodyQuery::faces() const { return impl_->faces; }
+Index BodyQuery::num_vertices() const { return static_cast<Index>(impl_->vertices.rows()); }
+Index BodyQuery::num_faces() const { return static_cast<Index>(impl_->faces.rows()); }
+
+PenetrationReport find_penetrations(const BodyQuery& body, ConstRef<MatX3> points) {
+    std::vector<SurfacePoint> nearest;
+    body.closest(points, std::numeric_limits<Scalar>::infinity(), nearest);
+    PenetrationReport report;
+    for (size_t i = 0; i < nearest.size(); ++i) {
+        if (nearest[i].found() && nearest[i].distance < 0) {
+            report.vertices.push_back(static_cast<Index>(i));
+            report.max_depth = std::max(report.max_depth, -nearest[i].distance);
+        }
+    }
+    report.count = static_cast<Index>(report.vertices.size());
+    return report;
+}
+
+PenetrationReport push_out(const BodyQuery& body, Eigen::Ref<MatX3> points, Scalar margin) {
+    PB4U_CHECK(margin >= 0 && std::isfinite(margin), "The push-out margin must be a non-negative length.");
+    std::vector<SurfacePoint> nearest;
+    body.closest(points, std::numeric_limits<Scalar>::infinity(), nearest);
+    PenetrationReport report;
+    for (size_t i = 0; i < nearest.size(); ++i) {
+        const SurfacePoint& s = nearest[i];
+        if (!s.found() || s.distance >= 0) continue;
+        report.vertices.push_back(static_cast<Index>(i));
+        report.max_depth = std::max(report.max_depth, -s.distance);
+        points.row(static_cast<Eigen::Index>(i)) = (s.point + margin * s.normal).transpose();
+    }
+    report.count = static_cast<Index>(report.vertices.size());
+    return report;
+}
+
+}  // namespace pb4u

@@ -1,0 +1,76 @@
+#pragma once
+/// Exact nearest points on a body surface (Embree BVH point queries plus an exact point–triangle
+/// step), signed distances by angle-weighted pseudo-normals, penetration reports and push-out.
+#include <limits>
+#include <memory>
+#include <vector>
+
+#include "pb4u/types.hpp"
+
+namespace pb4u {
+
+/// Which feature of a triangle is closest to a query point.
+enum class TriangleRegion : std::uint8_t { Face, Edge01, Edge12, Edge20, Vertex0, Vertex1, Vertex2 };
+
+/// Closest point on triangle (a, b, c) to p: writes its barycentric coordinates and returns the region.
+TriangleRegion closest_point_on_triangle(const Vec3d& p, const Vec3d& a, const Vec3d& b, const Vec3d& c,
+                                         Vec3d& barycentric);
+
+/// The nearest point of the body surface to a query point.
+struct SurfacePoint {
+    Index face = -1;                      ///< body triangle, -1 when nothing lies within the radius
+    Vec3 point = Vec3::Zero();            ///< closest point, metres
+    Vec3 barycentric = Vec3::Zero();      ///< of `point` in `face`
+    Vec3 normal = Vec3::Zero();           ///< outward unit pseudo-normal at the closest feature
+    Scalar distance = std::numeric_limits<Scalar>::infinity();  ///< signed: negative inside the body
+
+    bool found() const { return face >= 0; }
+};
+
+/// A BVH over a (possibly moving) body. Queries are thread-safe; update() is not.
+class BodyQuery {
+public:
+    /// Builds the BVH over (V×3) vertices and (F×3) faces.
+    BodyQuery(ConstRef<MatX3> vertices, ConstRef<MatX3i> faces);
+    ~BodyQuery();
+    BodyQuery(BodyQuery&&) noexcept;
+    BodyQuery& operator=(BodyQuery&&) noexcept;
+
+    /// Moves the body to new (V×3) positions (same topology) and refits the BVH.
+    void update(ConstRef<MatX3> vertices);
+
+    /// The nearest surface point to p within `radius` metres (unsigned distance).
+    SurfacePoint closest(const Vec3& p, Scalar radius = std::numeric_limits<Scalar>::infinity()) const;
+
+    /// Nearest surface points of (N×3) points, in parallel; `out` is resized to N.
+    void closest(ConstRef<MatX3> points, Scalar radius, std::vector<SurfacePoint>& out) const;
+
+    /// Interpolates per-vertex (V×3) values (e.g. body velocities) at a surface point.
+    Vec3 interpolate(ConstRef<MatX3> per_vertex, const SurfacePoint& at) const;
+
+    const MatX3& vertices() const;
+    const MatX3i& faces() const;
+    Index num_vertices() const;
+    Index num_faces() const;
+
+    struct Impl;  ///< opaque: holds the Embree scene
+
+private:
+    std::unique_ptr<Impl> impl_;
+};
+
+/// Garment vertices inside the body.
+struct PenetrationReport {
+    Index count = 0;                      ///< vertices with negative signed distance
+    Scalar max_depth = 0;                 ///< metres, the deepest one
+    std::vector<Index> vertices;          ///< which ones
+};
+
+/// Reports the points (N×3) that lie inside the body (signed distance below zero).
+PenetrationReport find_penetrations(const BodyQuery& body, ConstRef<MatX3> points);
+
+/// Moves every point that lies inside the body onto the body surface plus `margin` metres along
+/// the surface's outward normal at its nearest point. Returns what it found before moving.
+PenetrationReport push_out(const BodyQuery& body, Eigen::Ref<MatX3> points, Scalar margin = 2e-3f);
+
+}  // namespace pb4u

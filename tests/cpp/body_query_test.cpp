@@ -1,0 +1,111 @@
+#include <catch2/catch.hpp>
+
+#include <random>
+
+#include "fixtures.hpp"
+#include "pb4u/body_query.hpp"
+#include "pb4u/error.hpp"
+#include "pb4u/topology.hpp"
+
+using namespace pb4u;
+
+namespace {
+
+/// Distance from p to the mesh by visiting every triangle.
+double brute_force_distance(const MatX3& v, const MatX3i& f, const Vec3d& p) {
+    double best = std::numeric_limits<double>::infinity();
+    for (Eigen::Index t = 0; t < f.rows(); ++t) {
+        Vec3d bary;
+        const Vec3d a = v.row(f(t, 0)).transpose().cast<double>(), b = v.row(f(t, 1)).transpose().cast<double>(),
+                    c = v.row(f(t, 2)).transpose().cast<double>();
+        closest_point_on_triangle(p, a, b, c, bary);
+        best = std::min(best, (p - (bary[0] * a + bary[1] * b + bary[2] * c)).norm());
+    }
+    return best;
+}
+
+}  // namespace
+
+TEST_CASE("closest point on a triangle matches dense sampling", "[contact][triangle]") {
+    std::mt19937 rng(7);
+    std::uniform_real_distribution<double> u(-1.0, 1.0);
+    const Vec3d a(0, 0, 0), b(1, 0, 0), c(0.3, 0.8, 0);
+    for (int trial = 0; trial < 200; ++trial) {
+        const Vec3d p(u(rng) * 2, u(rng) * 2, u(rng));
+        Vec3d bary;
+        closest_point_on_triangle(p, a, b, c, bary);
+        CHECK(bary.sum() == Approx(1.0));
+        CHECK(bary.minCoeff() >= -1e-12);
+        const double d = (p - (bary[0] * a + bary[1] * b + bary[2] * c)).norm();
+        double sampled = std::numeric_limits<double>::infinity();
+        const int n = 200;
+        for (int i = 0; i <= n; ++i)
+            for (int j = 0; i + j <= n; ++j) {
+                const double s = double(i) / n, t = double(j) / n;
+                sampled = std::min(sampled, (p - ((1 - s - t) * a + s * b + t * c)).norm());
+            }
+        CHECK(d <= sampled + 1e-12);
+        CHECK(d >= sampled - 5e-3);
+    }
+    Vec3d bary;
+    CHECK(closest_point_on_triangle(Vec3d(0.3, 0.2, 1), a, b, c, bary) == TriangleRegion::Face);
+    CHECK(closest_point_on_triangle(Vec3d(-1, -1, 0), a, b, c, bary) == TriangleRegion::Vertex0);
+    CHECK(closest_point_on_triangle(Vec3d(0.5, -1, 0), a, b, c, bary) == TriangleRegion::Edge01);
+    // a degenerate (collinear) triangle still answers
+    closest_point_on_triangle(Vec3d(0.5, 1, 0), a, b, Vec3d(2, 0, 0), bary);
+    CHECK(bary.allFinite());
+}
+
+TEST_CASE("body queries are exact and signed", "[contact][body-query]") {
+    MatX3 v;
+    MatX3i f;
+    test::sphere(0.3, 24, 48, v, f);
+    const BodyQuery body(v, f);
+    std::mt19937 rng(11);
+    std::uniform_real_distribution<double> u(-0.6, 0.6);
+    for (int trial = 0; trial < 300; ++trial) {
+        const Vec3 p(static_cast<Scalar>(u(rng)), static_cast<Scalar>(u(rng)), static_cast<Scalar>(u(rng)));
+        const SurfacePoint s = body.closest(p);
+        REQUIRE(s.found());
+        CHECK(std::abs(s.distance) == Approx(brute_force_distance(v, f, p.cast<double>())).margin(1e-6));
+        const double analytic = p.norm() - 0.3;
+        CHECK(s.distance == Approx(analytic).margin(3e-3));  // the polygonal sphere lies within 3 mm
+        CHECK(s.normal.norm() == Approx(1.0));
+        CHECK((s.point - (s.barycentric[0] * v.row(f(s.face, 0)) + s.barycentric[1] * v.row(f(s.face, 1)) +
+                          s.barycentric[2] * v.row(f(s.face, 2))).transpose())
+                  .norm() < 1e-6);
+    }
+    CHECK_FALSE(body.closest(Vec3(1.0f, 0, 0), 0.5f).found());
+    CHECK(body.closest(Vec3(0.5f, 0, 0), 0.25f).found());
+}
+
+TEST_CASE("a moving body refits and interpolates its velocity", "[contact][body-query][update]") {
+    MatX3 v;
+    MatX3i f;
+    test::sphere(0.3, 12, 24, v, f);
+    BodyQuery body(v, f);
+    MatX3 moved = v.rowwise() + Eigen::RowVector3f(0.5f, 0, 0);
+    body.update(moved);
+    const SurfacePoint s = body.closest(Vec3(0.5f, 0, 0));
+    CHECK(s.distance < -0.29f);
+    const MatX3 velocity = MatX3::Constant(v.rows(), 3, 0.0f).rowwise() + Eigen::RowVector3f(1, 2, 3);
+    CHECK((body.interpolate(velocity, s) - Vec3(1, 2, 3)).norm() < 1e-5f);
+    CHECK_THROWS_AS(body.update(v.topRows(5)), Error);
+}
+
+TEST_CASE("penetrating points are reported and pushed out", "[contact][push-out]") {
+    MatX3 v;
+    MatX3i f;
+    test::sphere(0.3, 24, 48, v, f);
+    const BodyQuery body(v, f);
+    MatX3 points(4, 3);
+    points << 0.29f, 0, 0, 0, 0.2f, 0, 0.4f, 0, 0, 0, 0, -0.31f;
+    const PenetrationReport before = find_penetrations(body, points);
+    CHECK(before.count == 2);
+    CHECK(before.max_depth == Approx(0.1).margin(3e-3));
+    const PenetrationReport moved = push_out(body, points, 2e-3f);
+    CHECK(moved.count == 2);
+    CHECK(find_penetrations(body, points).count == 0);
+    for (const Index i : moved.vertices) CHECK(body.closest(points.row(i).transpose()).distance == Approx(2e-3).margin(1e-4));
+    CHECK(points.row(2) == Eigen::RowVector3f(0.4f, 0, 0));  // outside points stay
+}
