@@ -4,6 +4,7 @@ find_package(pybind11 2.10 CONFIG REQUIRED)
 pybind11_add_module(pb4u_cpp
   module.cpp
   arrays.cpp
+  body.cpp
   mesh.cpp
   topology.cpp
 )

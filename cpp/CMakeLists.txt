@@ -9,10 +9,16 @@ endif()
 add_library(pb4u::pb4u ALIAS pb4u)
 
 target_sources(pb4u PRIVATE
+  body/load_skinned.cpp
+  body/motion.cpp
+  body/procedural.cpp
+  body/skeleton.cpp
   contact/body_query.cpp
   contact/closest_point.cpp
   core/threads.cpp
   io/atomic_file.cpp
+  io/obj_sequence.cpp
+  io/pc2.cpp
   mesh/load.cpp
   mesh/validate.cpp
   mesh/weld.cpp

@@ -1,6 +1,6 @@
 """Generate the project's own meshes.
 
-    python -m pb4u.assets body --out body.obj [--triangles 27000]
+    python -m pb4u.assets body --out body.obj [--triangles 27000]   (.glb: with skeleton and skin)
     python -m pb4u.assets garment --type tshirt --triangles 11000 --out shirt.obj
     python -m pb4u.assets list
 """
@@ -14,6 +14,7 @@ import numpy as np
 
 import pb4u_cpp
 from pb4u.assets.garments import garment_types, make_body, make_garment
+from pb4u.assets.rig import write_rigged_glb
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -41,7 +42,12 @@ def main(argv: list[str] | None = None) -> int:
             vertices, faces, stats = make_body(args.triangles)
         else:
             vertices, faces, stats = make_garment(args.type, args.triangles)
-        pb4u_cpp.save_obj(args.out, np.ascontiguousarray(vertices, np.float32), faces)
+        if args.out.lower().endswith(".glb"):
+            if args.command != "body":
+                raise ValueError("only the body is written as a rigged .glb; write garments as .obj")
+            write_rigged_glb(args.out, vertices, faces)
+        else:
+            pb4u_cpp.save_obj(args.out, np.ascontiguousarray(vertices, np.float32), faces)
     except (ValueError, pb4u_cpp.Error) as error:
         print(f"pb4u.assets: error: {error}", file=sys.stderr)
         return 1

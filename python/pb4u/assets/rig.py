@@ -1,0 +1,113 @@
+"""Skinning weights for the mannequin and writing a rigged body as binary glTF (pygltflib), so that
+the C++ skinned-body importer reads the project's body the same way it reads CesiumMan or a user's
+FBX/GLB."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pygltflib
+
+from pb4u.assets import mannequin as mq
+
+#: which body primitive belongs to which joint's bone (see mannequin.body_parts for the order)
+def _bone_parts() -> dict[str, list]:
+    torso = mq.torso_parts()
+    bones: dict[str, list] = {"chest": [torso[0]], "spine": [torso[1]], "pelvis": [torso[2]]}
+    body = mq.body_parts()
+    bones["neck"], bones["head"] = [body[3]], [body[4]]
+    for side, k in ((1.0, "l"), (-1.0, "r")):
+        bones["chest"] += mq.shoulder_parts(side)
+        upper, fore, hand = mq.arm_parts(side)
+        thigh, shin, foot = mq.leg_parts(side)
+        bones[f"shoulder_{k}"], bones[f"elbow_{k}"], bones[f"wrist_{k}"] = [upper], [fore], [hand]
+        bones[f"hip_{k}"], bones[f"knee_{k}"], bones[f"ankle_{k}"] = [thigh], [shin], [foot]
+    return bones
+
+
+def joint_names() -> list[str]:
+    """Joint names in skeleton order (parents first)."""
+    return list(mq.JOINTS)
+
+
+def skin_weights(vertices: np.ndarray, sharpness: float = 0.012, influences: int = 4):
+    """(V×4) joint indices and weights: a softmax over the bones of the distance from each vertex to
+    the surface of the primitives that make each bone's part of the body."""
+    names = joint_names()
+    bones = _bone_parts()
+    p = np.asarray(vertices, np.float64)
+    d = np.full((len(p), len(names)), np.inf)
+    for j, name in enumerate(names):
+        if name in bones:
+            d[:, j] = np.min(np.stack([part.distance(p) for part in bones[name]]), axis=0)
+    order = np.argsort(d, axis=1)[:, :influences]
+    near = np.take_along_axis(d, order, axis=1)
+    w = np.exp(-(near - near[:, :1]) / sharpness)
+    w[~np.isfinite(near)] = 0.0
+    w /= w.sum(1, keepdims=True)
+    return order.astype(np.uint16), w.astype(np.float32)
+
+
+def _add_view(blob: bytearray, gltf: pygltflib.GLTF2, data: np.ndarray, target: int | None) -> int:
+    while len(blob) % 4:
+        blob.append(0)
+    offset = len(blob)
+    blob.extend(np.ascontiguousarray(data).tobytes())
+    gltf.bufferViews.append(pygltflib.BufferView(buffer=0, byteOffset=offset, byteLength=data.nbytes, target=target))
+    return len(gltf.bufferViews) - 1
+
+
+def _add_accessor(gltf, view, component, count, kind, lo=None, hi=None) -> int:
+    gltf.accessors.append(pygltflib.Accessor(bufferView=view, componentType=component, count=count, type=kind,
+                                             min=lo, max=hi))
+    return len(gltf.accessors) - 1
+
+
+def write_rigged_glb(path: str | Path, vertices: np.ndarray, faces: np.ndarray,
+                     joints: dict[str, tuple[str | None, tuple[float, float, float]]] | None = None,
+                     weights: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+    """Writes a skinned body: one node per joint (translation only, rest = bind pose), a skin with
+    inverse bind matrices, and the mesh with JOINTS_0/WEIGHTS_0. Written whole or not at all."""
+    joints = joints or mq.JOINTS
+    names = list(joints)
+    v = np.ascontiguousarray(vertices, np.float32)
+    f = np.ascontiguousarray(faces, np.uint32)
+    joint_index, joint_weight = weights if weights is not None else skin_weights(v)
+    world = {n: np.asarray(joints[n][1], np.float32) for n in names}
+    gltf = pygltflib.GLTF2(asset=pygltflib.Asset(generator="pb4u.assets", version="2.0"))
+    blob = bytearray()
+    for n in names:
+        parent = joints[n][0]
+        local = world[n] - (world[parent] if parent else 0.0)
+        gltf.nodes.append(pygltflib.Node(name=n, translation=[float(x) for x in local], children=[]))
+    for i, n in enumerate(names):
+        parent = joints[n][0]
+        if parent:
+            gltf.nodes[names.index(parent)].children.append(i)
+    inverse_bind = np.stack([np.eye(4, dtype=np.float32) for _ in names])
+    for i, n in enumerate(names):
+        inverse_bind[i, :3, 3] = -world[n]
+    ibm = _add_accessor(gltf, _add_view(blob, gltf, inverse_bind.transpose(0, 2, 1).reshape(-1), None),
+                        pygltflib.FLOAT, len(names), pygltflib.MAT4)
+    positions = _add_accessor(gltf, _add_view(blob, gltf, v, pygltflib.ARRAY_BUFFER), pygltflib.FLOAT, len(v),
+                              pygltflib.VEC3, v.min(0).tolist(), v.max(0).tolist())
+    joints0 = _add_accessor(gltf, _add_view(blob, gltf, joint_index.astype(np.uint16), pygltflib.ARRAY_BUFFER),
+                            pygltflib.UNSIGNED_SHORT, len(v), pygltflib.VEC4)
+    weights0 = _add_accessor(gltf, _add_view(blob, gltf, joint_weight.astype(np.float32), pygltflib.ARRAY_BUFFER),
+                             pygltflib.FLOAT, len(v), pygltflib.VEC4)
+    indices = _add_accessor(gltf, _add_view(blob, gltf, f.reshape(-1), pygltflib.ELEMENT_ARRAY_BUFFER),
+                            pygltflib.UNSIGNED_INT, f.size, pygltflib.SCALAR)
+    gltf.meshes.append(pygltflib.Mesh(name="body", primitives=[pygltflib.Primitive(
+        attributes=pygltflib.Attributes(POSITION=positions, JOINTS_0=joints0, WEIGHTS_0=weights0), indices=indices)]))
+    gltf.skins.append(pygltflib.Skin(name="mannequin", joints=list(range(len(names))), inverseBindMatrices=ibm,
+                                     skeleton=0))
+    gltf.nodes.append(pygltflib.Node(name="body", mesh=0, skin=0))
+    roots = [i for i, n in enumerate(names) if joints[n][0] is None]
+    gltf.scenes.append(pygltflib.Scene(nodes=roots + [len(gltf.nodes) - 1]))
+    gltf.scene = 0
+    gltf.buffers.append(pygltflib.Buffer(byteLength=len(blob)))
+    gltf.set_binary_blob(bytes(blob))
+    target = Path(path)
+    tmp = target.with_name(target.name + ".tmp")
+    gltf.save_binary(str(tmp))
+    tmp.replace(target)
