@@ -5,6 +5,7 @@ pybind11_add_module(pb4u_cpp
   module.cpp
   arrays.cpp
   body.cpp
+  scene.cpp
   mesh.cpp
   topology.cpp
 )

@@ -27,5 +27,6 @@ Eigen::Map<const MatX3i> as_triangles(const IndexArray& a);
 void bind_mesh(py::module_& m);
 void bind_topology(py::module_& m);
 void bind_body(py::module_& m);
+void bind_scene(py::module_& m);
 
 }  // namespace pb4u::py_bind

@@ -24,6 +24,9 @@ target_sources(pb4u PRIVATE
   mesh/weld.cpp
   mesh/obj_writer.cpp
   topology/topology.cpp
+  scene/material.cpp
+  scene/pins.cpp
+  scene/scene.cpp
   topology/rest_geometry.cpp
 )
 target_include_directories(pb4u PUBLIC
@@ -33,7 +36,7 @@ target_include_directories(pb4u PUBLIC
 target_compile_features(pb4u PUBLIC cxx_std_17)
 target_link_libraries(pb4u
   PUBLIC Eigen3::Eigen
-  PRIVATE assimp::assimp tinyobjloader::tinyobjloader nanoflann::nanoflann embree
+  PRIVATE assimp::assimp tinyobjloader::tinyobjloader nanoflann::nanoflann embree tomlplusplus::tomlplusplus
           $<BUILD_INTERFACE:pb4u_warnings> pb4u_arch)
 if(PB4U_USE_OPENMP)
   target_link_libraries(pb4u PRIVATE OpenMP::OpenMP_CXX)

@@ -21,8 +21,16 @@ def mesh_implicit(distance: Field, lo: np.ndarray, hi: np.ndarray, voxel: float)
         points = np.column_stack([np.full(len(yz), x, np.float32), yz])
         grid[i] = distance(points).reshape(len(axes[1]), len(axes[2]))
     vertices, faces, _, _ = marching_cubes(grid, 0.0, spacing=(voxel,) * 3)
-    # marching_cubes winds triangles for increasing values outward; flip so normals point outside.
-    return vertices + lo.astype(np.float64), np.ascontiguousarray(faces[:, ::-1]).astype(np.int32)
+    vertices = vertices + lo.astype(np.float64)
+    if signed_volume(vertices, faces) < 0.0:  # wind the closed surface counter-clockwise from outside
+        faces = faces[:, ::-1]
+    return vertices, np.ascontiguousarray(faces).astype(np.int32)
+
+
+def signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Volume enclosed by a closed triangle mesh; negative when its triangles face inward."""
+    p = np.asarray(vertices, np.float64)[faces]
+    return float(np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2])).sum() / 6.0)
 
 
 def remesh(vertices: np.ndarray, faces: np.ndarray, edge_length: float, iterations: int = 10):
