@@ -166,6 +166,23 @@ void bind_body(py::module_& m) {
         return procedural_motion(body.skeleton, p);
     }, py::arg("body"), py::arg("params"), "A procedural animation of a mannequin-named skeleton.");
 
+    m.def("skinning_matrices", [](const SkinnedBody& body, const Animation& animation, const std::vector<double>& times) {
+        const auto joints = static_cast<py::ssize_t>(body.skeleton.names.size());
+        py::array_t<Scalar> out({static_cast<py::ssize_t>(times.size()), joints, py::ssize_t(3), py::ssize_t(4)});
+        for (size_t k = 0; k < times.size(); ++k) {
+            const auto world = body.skeleton.world(animation.sample(body.skeleton, times[k]));
+            for (py::ssize_t j = 0; j < joints; ++j) {
+                const Eigen::Matrix<Scalar, 4, 4> mj =
+                    (world[static_cast<size_t>(j)] * body.skeleton.inverse_bind[static_cast<size_t>(j)]).matrix();
+                for (int r = 0; r < 3; ++r)
+                    for (int c = 0; c < 4; ++c) *out.mutable_data(static_cast<py::ssize_t>(k), j, r, c) = mj(r, c);
+            }
+        }
+        return out;
+    }, py::arg("body"), py::arg("animation"), py::arg("times"),
+       "(T, J, 3, 4) linear-blend skinning matrices world·inverse_bind of each joint at each time: the body at "
+       "time t is sum_k weights[:, k] * M[t, weight_joints[:, k]] @ [bind_vertices, 1].");
+
     py::class_<BodyMotion>(m, "BodyMotion", "Where the body is at any time (seconds).")
         .def_property_readonly("num_vertices", &BodyMotion::num_vertices)
         .def_property_readonly("duration", &BodyMotion::duration)

@@ -73,25 +73,30 @@ void build_receiver_csr(Topology& t) {
     }
 }
 
-/// Chains the boundary sides (edges of one triangle), each in its face's winding, into loops.
+/// Chains the boundary sides (edges of one triangle) into loops. The walk ignores the sides'
+/// directions, so inconsistently wound garments still give whole loops; each loop starts along its
+/// first side's winding.
 std::vector<std::vector<Index>> chain_boundary(const std::vector<std::array<Index, 2>>& sides) {
-    std::multimap<Index, size_t> outgoing;
-    for (size_t s = 0; s < sides.size(); ++s) outgoing.emplace(sides[s][0], s);
+    std::multimap<Index, size_t> incident;
+    for (size_t s = 0; s < sides.size(); ++s) {
+        incident.emplace(sides[s][0], s);
+        incident.emplace(sides[s][1], s);
+    }
     std::vector<char> used(sides.size(), 0);
     std::vector<std::vector<Index>> loops;
     for (size_t start = 0; start < sides.size(); ++start) {
         if (used[start]) continue;
-        std::vector<Index> loop;
-        size_t s = start;
-        while (true) {
-            used[s] = 1;
-            loop.push_back(sides[s][0]);
-            const Index next_vertex = sides[s][1];
-            if (next_vertex == sides[start][0]) break;
-            auto range = outgoing.equal_range(next_vertex);
+        std::vector<Index> loop{sides[start][0]};
+        used[start] = 1;
+        Index at = sides[start][1];
+        while (at != loop.front()) {
+            loop.push_back(at);
+            auto range = incident.equal_range(at);
             auto it = std::find_if(range.first, range.second, [&](const auto& kv) { return !used[kv.second]; });
-            if (it == range.second) break;  // open chain (inconsistent winding): keep what we have
-            s = it->second;
+            if (it == range.second) break;  // an open chain (non-manifold boundary vertex): keep what we have
+            used[it->second] = 1;
+            const auto& side = sides[it->second];
+            at = side[0] == at ? side[1] : side[0];
         }
         loops.push_back(std::move(loop));
     }

@@ -84,3 +84,14 @@ def body_distance(p: np.ndarray) -> np.ndarray:
 
 
 BODY_BOUNDS = (np.array([-0.72, -0.02, -0.2]), np.array([0.72, 1.76, 0.26]))
+
+
+def make_body(triangles: int = 27000, voxel: float = 0.005):
+    """Returns (vertices, faces, quality) of the closed mannequin body, remeshed isotropically to
+    about `triangles` triangles."""
+    from pb4u.assets.meshing import edge_length_for, mesh_implicit, quality, remesh
+
+    lo, hi = BODY_BOUNDS
+    v, f = mesh_implicit(body_distance, lo, hi, voxel)
+    v, f = remesh(v, f, edge_length_for(quality(v, f)["area"], triangles), iterations=10)
+    return v, f, quality(v, f)

@@ -111,3 +111,98 @@ def write_rigged_glb(path: str | Path, vertices: np.ndarray, faces: np.ndarray,
     tmp = target.with_name(target.name + ".tmp")
     gltf.save_binary(str(tmp))
     tmp.replace(target)
+
+
+# ---- rigging a user's body: the mannequin's skeleton fitted to it, nearest-bone weights ----------
+
+_MANNEQUIN_LO = np.array([-0.701, 0.013, -0.115])
+_MANNEQUIN_HI = np.array([0.701, 1.73, 0.167])
+_LIMB_JOINTS = ("elbow", "wrist", "knee", "ankle")
+
+
+def _bone_direction(joints: dict, name: str) -> np.ndarray:
+    parent = joints[name][0]
+    d = np.asarray(joints[name][1]) - np.asarray(joints[parent][1])
+    return d / np.linalg.norm(d)
+
+
+def fit_skeleton(vertices: np.ndarray) -> dict[str, tuple[str | None, tuple[float, float, float]]]:
+    """Fits the mannequin's skeleton to an A-pose body facing +z, y up: the joints are first placed
+    by the bounding boxes, then each limb joint (elbow, wrist, knee, ankle) and the height of each
+    torso joint's cross-section are moved to the centroid of the body's cross-section there."""
+    v = np.asarray(vertices, np.float64)
+    lo, hi = v.min(0), v.max(0)
+    scale = (hi - lo) / (_MANNEQUIN_HI - _MANNEQUIN_LO)
+    scale[2] = scale[1]  # depth follows height, not the (arm-dominated) box depth
+    centre_z = np.median(v[:, 2])
+    fitted = {}
+    for name, (parent, p) in mq.JOINTS.items():
+        g = lo + (np.asarray(p) - _MANNEQUIN_LO) * scale
+        g[2] = centre_z + (p[2] - 0.0) * scale[2]
+        fitted[name] = (parent, tuple(float(x) for x in g))
+    for name in fitted:
+        parent, g = fitted[name]
+        g = np.asarray(g)
+        if name.split("_")[0] in _LIMB_JOINTS:
+            d = _bone_direction(fitted, name)
+            near = (np.abs((v - g) @ d) < 0.012) & (np.linalg.norm(v - g, axis=1) < 0.12 * scale[1])
+        elif parent is None or name in ("spine", "chest", "neck", "head"):
+            near = (np.abs(v[:, 1] - g[1]) < 0.01) & (np.abs(v[:, 0] - g[0]) < 0.12 * scale[0])
+        else:
+            continue
+        if near.sum() >= 8:
+            c = v[near].mean(0)
+            g = c if name.split("_")[0] in _LIMB_JOINTS else np.array([g[0], g[1], c[2]])
+        fitted[name] = (parent, tuple(float(x) for x in g))
+    return fitted
+
+
+def _bone_segments(joints: dict, vertices: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Each joint's bone as a segment: to its main child, or to the body's extremity for the ends."""
+    pos = {n: np.asarray(p) for n, (_, p) in joints.items()}
+    main_child = {"pelvis": "spine", "spine": "chest", "chest": "neck", "neck": "head"}
+    for k in ("l", "r"):
+        main_child.update({f"shoulder_{k}": f"elbow_{k}", f"elbow_{k}": f"wrist_{k}",
+                           f"hip_{k}": f"knee_{k}", f"knee_{k}": f"ankle_{k}"})
+    segments = {n: (pos[n], pos[c]) for n, c in main_child.items()}
+    v = np.asarray(vertices, np.float64)
+    segments["head"] = (pos["head"], np.array([pos["head"][0], v[:, 1].max(), pos["head"][2]]))
+    for k in ("l", "r"):
+        d = pos[f"wrist_{k}"] - pos[f"elbow_{k}"]
+        d /= np.linalg.norm(d)
+        reach = ((v - pos[f"wrist_{k}"]) @ d).max()
+        segments[f"wrist_{k}"] = (pos[f"wrist_{k}"], pos[f"wrist_{k}"] + max(reach, 0.05) * d)
+        low = v[:, 1].min()
+        toe = v[(v[:, 1] < low + 0.03) & (np.sign(v[:, 0]) == (1 if k == "l" else -1))]
+        tip = toe[np.argmax(toe[:, 2])] if len(toe) else pos[f"ankle_{k}"] + np.array([0, -0.05, 0.15])
+        segments[f"ankle_{k}"] = (pos[f"ankle_{k}"], tip)
+    return segments
+
+
+def nearest_bone_weights(vertices: np.ndarray, joints: dict, sharpness: float = 0.015, influences: int = 4):
+    """(V×4) joint indices and weights from the distance of each vertex to each bone segment: a
+    softmax over the nearest bones, so joints blend smoothly."""
+    names = list(joints)
+    segments = _bone_segments(joints, vertices)
+    p = np.asarray(vertices, np.float64)
+    d = np.full((len(p), len(names)), np.inf)
+    for j, name in enumerate(names):
+        a, b = segments[name]
+        ab = b - a
+        t = np.clip(((p - a) @ ab) / max(ab @ ab, 1e-12), 0.0, 1.0)
+        d[:, j] = np.linalg.norm(p - (a + t[:, None] * ab), axis=1)
+    order = np.argsort(d, axis=1)[:, :influences]
+    near = np.take_along_axis(d, order, axis=1)
+    w = np.exp(-(near - near[:, :1]) / sharpness)
+    w /= w.sum(1, keepdims=True)
+    return order.astype(np.uint16), w.astype(np.float32)
+
+
+def rig_body(path_in, path_out) -> dict:
+    """Rigs a user's A-pose body mesh with the fitted mannequin skeleton and writes a skinned GLB."""
+    import pb4u_cpp
+
+    mesh = pb4u_cpp.load_mesh(path_in)
+    joints = fit_skeleton(mesh.vertices)
+    write_rigged_glb(path_out, mesh.vertices, mesh.faces, joints, nearest_bone_weights(mesh.vertices, joints))
+    return joints
