@@ -113,7 +113,23 @@ void bind_body(py::module_& m) {
 
     py::class_<Animation>(m, "Animation", "A keyframed animation of a skeleton.")
         .def_readonly("name", &Animation::name)
-        .def_readonly("duration", &Animation::duration);
+        .def_readonly("duration", &Animation::duration)
+        .def("track", [](const Animation& a, Index joint) {
+            if (joint < 0 || static_cast<size_t>(joint) >= a.tracks.size()) {
+                throw py::index_error("joint " + std::to_string(joint) + " is out of range");
+            }
+            const JointTrack& t = a.tracks[static_cast<size_t>(joint)];
+            MatX3 translations(static_cast<Eigen::Index>(t.translations.size()), 3);
+            for (size_t k = 0; k < t.translations.size(); ++k) translations.row(static_cast<Eigen::Index>(k)) = t.translations[k].transpose();
+            RowMat<Scalar, 4> rotations(static_cast<Eigen::Index>(t.rotations.size()), 4);  // x, y, z, w
+            for (size_t k = 0; k < t.rotations.size(); ++k) rotations.row(static_cast<Eigen::Index>(k)) = t.rotations[k].coeffs().transpose();
+            py::dict d;
+            d["translation_times"] = t.translation_times;
+            d["translations"] = translations;
+            d["rotation_times"] = t.rotation_times;
+            d["rotations"] = rotations;
+            return d;
+        }, py::arg("joint"), "Keyframes of one joint: times, translations (K, 3), rotations (K, 4) as x, y, z, w.");
 
     py::class_<SkinnedBody, std::shared_ptr<SkinnedBody>>(m, "SkinnedBody", "A body with skeleton, skin and animations.")
         .def_readonly("mesh", &SkinnedBody::mesh)

@@ -26,7 +26,7 @@ TEST_CASE("the shipped example scene loads", "[scene][toml]") {
     CHECK(s.garments[0].mesh.filename() == "shirt.obj");
     CHECK(s.garments[0].material.mu == Approx(23600));
     REQUIRE(s.body);
-    CHECK(s.body->motion == "walk");
+    CHECK(s.body->motion == "skeleton");
     CHECK(s.body->loop);
     CHECK(s.frames == 200);
     CHECK(s.gravity.y() == Approx(-9.81));

@@ -105,3 +105,14 @@ def test_sequences_round_trip(tmp_path):
     np.testing.assert_allclose(seq.positions(0.25), 0.5 * (frames[2] + frames[3]), atol=1e-6)
     with pytest.raises(ValueError, match="frames"):
         pb4u_cpp.SequenceMotion(frames[0], fps=10.0)
+
+
+def test_shipped_body_carries_a_walk():
+    body = pb4u_cpp.load_skinned_body(pb4u.asset_path("body.glb"))
+    assert [a.name for a in body.animations] == ["walk"] and body.animations[0].duration == pytest.approx(2.0)
+    walk = pb4u_cpp.SkeletalMotion(body, body.animations[0], loop=True)
+    feet = body.mesh.vertices[:, 1] < 0.08
+    stride = np.ptp(np.stack([walk.positions(t)[feet, 2] for t in np.linspace(0, 2, 21)]), axis=0).max()
+    assert stride > 0.2
+    np.testing.assert_allclose(walk.positions(0.0), body.mesh.vertices, atol=1e-4)
+    np.testing.assert_allclose(walk.positions(2.5), walk.positions(0.5), atol=1e-5)  # it loops

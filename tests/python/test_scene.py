@@ -13,7 +13,7 @@ def test_example_scene():
     scene = pb4u_cpp.load_scene(pb4u.asset_path("scene.toml"))
     assert scene.frames == 200 and scene.fps == 30
     assert scene.garments[0].mesh.name == "shirt.obj"
-    assert scene.body.motion == "walk" and scene.body.loop
+    assert scene.body.motion == "skeleton" and scene.body.loop
     assert list(scene.gravity) == pytest.approx([0, -9.81, 0])
 
 

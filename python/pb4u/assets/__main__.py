@@ -5,6 +5,7 @@
     python -m pb4u.assets resample --mesh my_shirt.obj --triangles 38000 --out my_shirt_lv4.obj
     python -m pb4u.assets levels (--type tshirt | --mesh my_shirt.obj) --out-dir levels/
     python -m pb4u.assets rig --body my_body.obj --out my_body.glb
+    python -m pb4u.assets samples --out-dir assets      (the shipped body.obj, body.glb with a walk, shirt.obj)
     python -m pb4u.assets list
 
 Each command prints one JSON line per mesh written: triangles, vertices, area, min_angle (degrees)
@@ -49,8 +50,28 @@ def _parser() -> argparse.ArgumentParser:
     rig = sub.add_parser("rig", help="fit the mannequin's skeleton to an A-pose body; write a skinned GLB")
     rig.add_argument("--body", required=True)
     rig.add_argument("--out", required=True)
+    samples = sub.add_parser("samples", help="the shipped sample files: body.obj, body.glb (2 s walk), shirt.obj")
+    samples.add_argument("--out-dir", required=True)
     sub.add_parser("list", help="list the garment types")
     return parser
+
+
+def write_samples(out_dir: Path) -> None:
+    """The demo's files: the mannequin (OBJ, and GLB with skeleton, skin and a 2 s walk) and an
+    11K-triangle T-shirt."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    vertices, faces, stats = make_body()
+    _save(str(out_dir / "body.obj"), vertices, faces, stats)
+    rigged = out_dir / "body.glb"
+    write_rigged_glb(rigged, vertices, faces)
+    body = pb4u_cpp.load_skinned_body(rigged)
+    walk = pb4u_cpp.procedural_motion(body, {"kind": "walk", "duration": 2.0, "period": 1.0, "amplitude": 1.0,
+                                             "ramp": 0.3})
+    tracks = {name: walk.track(j) for j, name in enumerate(body.joint_names)
+              if len(walk.track(j)["rotation_times"]) or len(walk.track(j)["translation_times"])}
+    write_rigged_glb(rigged, vertices, faces, animations=[("walk", tracks)])
+    print(json.dumps({"out": str(rigged), "animation": "walk", "duration": walk.duration}))
+    _save(str(out_dir / "shirt.obj"), *make_garment("tshirt", 11000))
 
 
 def _save(path: str, vertices, faces, stats: dict) -> None:
@@ -83,6 +104,8 @@ def main(argv: list[str] | None = None) -> int:
             for level, triangles in LEVELS.items():
                 mesh = resample(source.vertices, source.faces, triangles) if source else make_garment(args.type, triangles)
                 _save(str(out / f"{stem}_lv{level}.obj"), *mesh)
+        elif args.command == "samples":
+            write_samples(Path(args.out_dir))
         elif args.command == "rig":
             joints = rig_body(args.body, args.out)
             print(json.dumps({"out": args.out, "joints": {k: list(v[1]) for k, v in joints.items()}}))

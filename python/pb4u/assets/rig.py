@@ -63,11 +63,33 @@ def _add_accessor(gltf, view, component, count, kind, lo=None, hi=None) -> int:
     return len(gltf.accessors) - 1
 
 
+def _add_animation(gltf, blob: bytearray, names: list[str], name: str, tracks: dict[str, dict]) -> None:
+    """Linear translation and rotation channels of each animated joint."""
+    animation = pygltflib.Animation(name=name, samplers=[], channels=[])
+    for joint, track in tracks.items():
+        for path, times_key, values_key, kind in (("translation", "translation_times", "translations", pygltflib.VEC3),
+                                                  ("rotation", "rotation_times", "rotations", pygltflib.VEC4)):
+            times = np.asarray(track[times_key], np.float32)
+            if len(times) == 0:
+                continue
+            values = np.asarray(track[values_key], np.float32)
+            t_acc = _add_accessor(gltf, _add_view(blob, gltf, times, None), pygltflib.FLOAT, len(times),
+                                  pygltflib.SCALAR, [float(times.min())], [float(times.max())])
+            v_acc = _add_accessor(gltf, _add_view(blob, gltf, values, None), pygltflib.FLOAT, len(values), kind)
+            animation.samplers.append(pygltflib.AnimationSampler(input=t_acc, output=v_acc, interpolation="LINEAR"))
+            animation.channels.append(pygltflib.AnimationChannel(
+                sampler=len(animation.samplers) - 1,
+                target=pygltflib.AnimationChannelTarget(node=names.index(joint), path=path)))
+    gltf.animations.append(animation)
+
+
 def write_rigged_glb(path: str | Path, vertices: np.ndarray, faces: np.ndarray,
                      joints: dict[str, tuple[str | None, tuple[float, float, float]]] | None = None,
-                     weights: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+                     weights: tuple[np.ndarray, np.ndarray] | None = None,
+                     animations: list[tuple[str, dict[str, dict]]] | None = None) -> None:
     """Writes a skinned body: one node per joint (translation only, rest = bind pose), a skin with
-    inverse bind matrices, and the mesh with JOINTS_0/WEIGHTS_0. Written whole or not at all."""
+    inverse bind matrices, the mesh with JOINTS_0/WEIGHTS_0, and optional animations, each a name and
+    per-joint keyframes as returned by pb4u_cpp.Animation.track. Written whole or not at all."""
     joints = joints or mq.JOINTS
     names = list(joints)
     v = np.ascontiguousarray(vertices, np.float32)
@@ -102,6 +124,8 @@ def write_rigged_glb(path: str | Path, vertices: np.ndarray, faces: np.ndarray,
     gltf.skins.append(pygltflib.Skin(name="mannequin", joints=list(range(len(names))), inverseBindMatrices=ibm,
                                      skeleton=0))
     gltf.nodes.append(pygltflib.Node(name="body", mesh=0, skin=0))
+    for name, tracks in animations or []:
+        _add_animation(gltf, blob, names, name, tracks)
     roots = [i for i, n in enumerate(names) if joints[n][0] is None]
     gltf.scenes.append(pygltflib.Scene(nodes=roots + [len(gltf.nodes) - 1]))
     gltf.scene = 0
