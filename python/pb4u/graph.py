@@ -53,7 +53,7 @@ class GarmentGraph:
         faces = np.asarray(faces, np.int32)
         topo = pb4u_cpp.build_topology(len(rest64), faces)
         geo = pb4u_cpp.rest_geometry(rest64.astype(np.float32), topo, 1.0)
-        f = torch.as_tensor(faces, dtype=torch.long)
+        f = torch.as_tensor(np.array(faces), dtype=torch.long)
         x = torch.as_tensor(rest64)
         areas, dm_inv = _rest_shape(x, f)
         hinges = torch.as_tensor(np.array(topo.hinges), dtype=torch.long)

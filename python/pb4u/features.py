@@ -1,0 +1,101 @@
+"""Input features of the network, defined once (the C++ engine computes the same, in the same
+order). Shapes: V vertices, 2E directed mesh edges (sender → receiver), W world edges (garment
+vertex → its nearest body point)."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from pb4u.graph import GarmentGraph
+from pb4u.physics import Material
+
+#: (name, width, z-scored) in order
+NODE_FEATURES = (("velocity", 3, True),      # x_t − x_{t−1}, m per frame
+                 ("normal", 3, True),        # unit vertex normal at x_t
+                 ("acceleration", 3, True),  # gravity + wind, m/s²
+                 ("dt", 1, True),            # s
+                 ("material", 4, False),     # μ, λ, k_b, ρ mapped to [0, 1] in the trained ranges
+                 ("friction", 1, False),     # Coulomb coefficient
+                 ("pinned", 1, False))       # 1 for pinned vertices
+EDGE_FEATURES = (("direction", 3, True),     # x_sr / |x_sr|, x_sr = x_s − x_r
+                 ("rest_direction", 3, True),  # X_sr / |X_sr|
+                 ("stretch", 1, True),       # |x_sr| / |X_sr|
+                 ("dt", 1, True),
+                 ("material", 3, False))     # μ, λ, k_b mapped to [0, 1]
+WORLD_FEATURES = (("offset", 3, True),       # x_i − b_t, m
+                  ("distance", 1, True),     # |x_i − b_t|
+                  ("offset_next", 3, True),  # x_i − b_{t+1}: the body point one frame on
+                  ("distance_next", 1, True),
+                  ("dt", 1, True),
+                  ("normal", 3, True))       # the body's outward normal at b_t
+
+
+def width(spec) -> int:
+    return sum(w for _, w, _ in spec)
+
+
+def normalized_mask(spec) -> torch.Tensor:
+    return torch.cat([torch.full((w,), z, dtype=torch.bool) for _, w, z in spec])
+
+
+#: training ranges of the material (REFERENCE §3): (low, high, log scale)
+MATERIAL_RANGES = {"mu": (15909.0, 63636.0, True), "lam": (3535.0, 93334.0, False),
+                   "bending": (6.37e-8, 1.314e-3, True), "density": (0.0434, 0.7, False)}
+
+
+def material_values(material: Material) -> list[float]:
+    """μ, λ, k_b, ρ mapped to [0, 1] inside their training ranges (log-uniform ones in log space)."""
+    out = []
+    for name, (lo, hi, log) in MATERIAL_RANGES.items():
+        value = getattr(material, name)
+        out.append((math.log(value) - math.log(lo)) / (math.log(hi) - math.log(lo)) if log else (value - lo) / (hi - lo))
+    return out
+
+
+@dataclass
+class WorldEdges:
+    """Body contact of the vertices that have a body point within the contact radius."""
+    vertex: torch.Tensor        # (W) long, garment vertex of each world edge
+    point: torch.Tensor         # (W×3) nearest body point at t
+    point_next: torch.Tensor    # (W×3) the same body point at t+1
+    normal: torch.Tensor        # (W×3)
+
+    @staticmethod
+    def empty(dtype=torch.float32) -> "WorldEdges":
+        z = torch.zeros((0, 3), dtype=dtype)
+        return WorldEdges(torch.zeros(0, dtype=torch.long), z, z, z)
+
+
+def vertex_normals(x: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
+    """(V×3) area-weighted unit vertex normals (zero where undefined)."""
+    n = torch.cross(x[faces[:, 1]] - x[faces[:, 0]], x[faces[:, 2]] - x[faces[:, 0]], dim=-1)
+    acc = torch.zeros_like(x).index_add_(0, faces.reshape(-1), n.repeat_interleave(3, dim=0))
+    length = acc.norm(dim=-1, keepdim=True)
+    return torch.where(length > 0, acc / length.clamp_min(1e-30), torch.zeros_like(acc))
+
+
+def node_features(graph: GarmentGraph, x_t, x_prev, dt: float, acceleration, material: Material, friction: float,
+                  pinned: torch.Tensor) -> torch.Tensor:
+    v = x_t.shape[0]
+    const = torch.tensor([dt, *material_values(material), friction], dtype=x_t.dtype).expand(v, 6)
+    return torch.cat([x_t - x_prev, vertex_normals(x_t, graph.faces), acceleration.to(x_t.dtype).expand(v, 3),
+                      const[:, :1], const[:, 1:5], const[:, 5:6], pinned.to(x_t.dtype)[:, None]], 1)
+
+
+def edge_features(graph: GarmentGraph, x_t, dt: float, material: Material) -> torch.Tensor:
+    s, r = graph.senders, graph.receivers
+    d = x_t[s] - x_t[r]
+    rest = graph.rest[s] - graph.rest[r]
+    length, rest_length = d.norm(dim=-1, keepdim=True), rest.norm(dim=-1, keepdim=True)
+    safe_rest = rest_length.clamp_min(1e-12)
+    mat = torch.tensor([dt, *material_values(material)[:3]], dtype=x_t.dtype).expand(d.shape[0], 4)
+    return torch.cat([d / length.clamp_min(1e-12), rest / safe_rest, length / safe_rest, mat], 1)
+
+
+def world_features(x_t, world: WorldEdges, dt: float) -> torch.Tensor:
+    xi = x_t[world.vertex]
+    now, nxt = xi - world.point, xi - world.point_next
+    dt_col = torch.full((xi.shape[0], 1), dt, dtype=x_t.dtype)
+    return torch.cat([now, now.norm(dim=-1, keepdim=True), nxt, nxt.norm(dim=-1, keepdim=True), dt_col, world.normal], 1)

@@ -1,0 +1,187 @@
+"""The Pb4U-GNet model (REFERENCE §1–§2): encoders, K-step propagation before one update, N
+MeshGraphNet layers, decoder, resolution-aware update scaling, and Euler integration with pins.
+
+Propagation variants:
+  "gated"    the engine's fast path. Per-channel gates g_ij = sigmoid(W e_ij + b) come from the
+             edge latents once per frame; each step aggregates s_i = Σ_j g_ij ⊙ a_j over the mesh
+             (a sparse receiver×sender product, one gate per channel) and a^{k+1} = LN(γ a^k + s).
+  "edge_mlp" the official per-edge message m_ij = f_m([a_j, e_ij, a_i]), s_i = Σ_j m_ij.
+  "none"     no propagation block (with scaling "off": a plain MeshGraphNet).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from pb4u.features import (EDGE_FEATURES, NODE_FEATURES, WORLD_FEATURES, WorldEdges, edge_features, node_features,
+                           normalized_mask, width, world_features)
+from pb4u.graph import GarmentGraph, propagation_steps
+from pb4u.normalizer import Normalizer
+from pb4u.physics import Material
+
+ARCHITECTURE = "pb4u-gnet"
+
+
+@dataclass
+class ModelConfig:
+    latent: int = 64                 # width of every latent vector
+    hidden_layers: int = 1           # hidden layers per MLP (Linear→ReLU blocks before the last Linear)
+    mgn_layers: int = 4              # MeshGraphNet refinement layers
+    k_base: int = 15                 # propagation steps at the reference resolution
+    l_base: float = 0.019            # m, the reference mean edge length (the training level's)
+    gamma: float = 0.9               # decay of the accumulated messages
+    propagation: str = "gated"       # "gated", "edge_mlp" or "none"
+    scaling: str = "vertex"          # "vertex" (S_i = L_i / L_base), "global" (L̄ / L_base) or "off"
+    fixed_k: int = 0                 # > 0: always this K ("without propagation control")
+    k_max: int = 48                  # training draws K from 1..k_max; covers the finest level run
+    contact_radius: float = 0.03     # m, body points farther away make no world edge
+    output_scale: float = 9.81       # m/s² per unit of decoder output
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), sort_keys=True)
+
+    @staticmethod
+    def from_json(text: str) -> "ModelConfig":
+        return ModelConfig(**json.loads(text))
+
+
+#: the full model and the paper's three ablations, as changes to a configuration
+VARIANTS = {
+    "full": {},
+    "no_propagation_control": {"fixed_k": -1},   # -1: fixed at k_base
+    "no_update_scaling": {"scaling": "off"},
+    "mgn": {"propagation": "none", "scaling": "off"},
+}
+
+
+def variant_config(base: ModelConfig, variant: str) -> ModelConfig:
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown variant '{variant}'; choose one of {', '.join(VARIANTS)}")
+    changes = dict(VARIANTS[variant])
+    if changes.get("fixed_k") == -1:
+        changes["fixed_k"] = base.k_base
+    return dataclasses.replace(base, **changes)
+
+
+def mlp(inputs: int, latent: int, hidden_layers: int, outputs: int | None = None, layer_norm: bool = True) -> nn.Sequential:
+    """Linear→ReLU (× hidden_layers) → Linear, with LayerNorm on the output unless disabled."""
+    layers: list[nn.Module] = []
+    width_in = inputs
+    for _ in range(hidden_layers):
+        layers += [nn.Linear(width_in, latent), nn.ReLU()]
+        width_in = latent
+    layers.append(nn.Linear(width_in, outputs or latent))
+    if layer_norm:
+        layers.append(nn.LayerNorm(outputs or latent))
+    return nn.Sequential(*layers)
+
+
+def scatter_sum(values: torch.Tensor, index: torch.Tensor, size: int) -> torch.Tensor:
+    return values.new_zeros((size, values.shape[1])).index_add_(0, index, values)
+
+
+class MeshGraphLayer(nn.Module):
+    """e' = e + f_e([h_r, h_s, e]); w' = w + f_w([h_i, w]); h' = h + f_v([h, Σ e', Σ w'])."""
+
+    def __init__(self, c: int, hidden: int):
+        super().__init__()
+        self.edge = mlp(3 * c, c, hidden)
+        self.world = mlp(2 * c, c, hidden)
+        self.node = mlp(3 * c, c, hidden)
+
+    def forward(self, h, e, w, graph: GarmentGraph, world_vertex):
+        e = e + self.edge(torch.cat([h[graph.receivers], h[graph.senders], e], 1))
+        if w.shape[0]:
+            w = w + self.world(torch.cat([h[world_vertex], w], 1))
+        n = h.shape[0]
+        h = h + self.node(torch.cat([h, scatter_sum(e, graph.receivers, n), scatter_sum(w, world_vertex, n)], 1))
+        return h, e, w
+
+
+class Pb4uModel(nn.Module):
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        self.config = config
+        c, hidden = config.latent, config.hidden_layers
+        self.node_normalizer = Normalizer(normalized_mask(NODE_FEATURES))
+        self.edge_normalizer = Normalizer(normalized_mask(EDGE_FEATURES))
+        self.world_normalizer = Normalizer(normalized_mask(WORLD_FEATURES))
+        self.node_encoder = mlp(width(NODE_FEATURES), c, hidden)
+        self.edge_encoder = mlp(width(EDGE_FEATURES), c, hidden)
+        self.world_encoder = mlp(width(WORLD_FEATURES), c, hidden)
+        if config.propagation == "gated":
+            self.gate = nn.Linear(c, c)
+        elif config.propagation == "edge_mlp":
+            self.message = mlp(3 * c, c, hidden, layer_norm=False)
+        elif config.propagation != "none":
+            raise ValueError(f"unknown propagation '{config.propagation}'")
+        if config.propagation != "none":
+            self.propagation_norm = nn.LayerNorm(c)
+            self.update = mlp(2 * c, c, hidden)
+        if config.scaling not in ("vertex", "global", "off"):
+            raise ValueError(f"unknown update scaling '{config.scaling}'")
+        self.layers = nn.ModuleList(MeshGraphLayer(c, hidden) for _ in range(config.mgn_layers))
+        self.decoder = mlp(c, c, hidden, outputs=3, layer_norm=False)
+        # An untrained model predicts no update: training starts from free flight, not from noise.
+        nn.init.zeros_(self.decoder[-1].weight)
+        nn.init.zeros_(self.decoder[-1].bias)
+
+    def set_accumulating(self, on: bool) -> None:
+        for n in (self.node_normalizer, self.edge_normalizer, self.world_normalizer):
+            n.accumulating = on
+
+    def steps_for(self, graph: GarmentGraph) -> int:
+        """K at inference: fixed, or from the mesh's mean edge length."""
+        if self.config.propagation == "none":
+            return 0
+        if self.config.fixed_k > 0:
+            return self.config.fixed_k
+        return propagation_steps(graph.mean_edge_length, self.config.k_base, self.config.l_base)
+
+    def update_scale(self, graph: GarmentGraph) -> torch.Tensor:
+        """(V×1) resolution-aware factor of each vertex's update."""
+        if self.config.scaling == "vertex":
+            return (graph.vertex_edge_length / self.config.l_base)[:, None]
+        if self.config.scaling == "global":
+            return torch.full((graph.num_vertices, 1), graph.mean_edge_length / self.config.l_base,
+                              dtype=graph.rest.dtype)
+        return torch.ones((graph.num_vertices, 1), dtype=graph.rest.dtype)
+
+    def propagate(self, h0, e, graph: GarmentGraph, steps: int) -> torch.Tensor:
+        a = h0
+        n = h0.shape[0]
+        if self.config.propagation == "gated":
+            gates = torch.sigmoid(self.gate(e))  # once per frame: e is fixed during propagation
+            for _ in range(steps):
+                a = self.propagation_norm(self.config.gamma * a + scatter_sum(gates * a[graph.senders], graph.receivers, n))
+        else:
+            for _ in range(steps):
+                m = self.message(torch.cat([a[graph.senders], e, a[graph.receivers]], 1))
+                a = self.propagation_norm(self.config.gamma * a + scatter_sum(m, graph.receivers, n))
+        return self.update(torch.cat([h0, a], 1))
+
+    def forward(self, graph: GarmentGraph, x_t, x_prev, dt: float, acceleration, material: Material, friction: float,
+                pinned: torch.Tensor, world: WorldEdges, steps: int | None = None) -> torch.Tensor:
+        """(V×3) per-frame update a: v_{t+1} = (x_t − x_{t−1}) + a."""
+        steps = self.steps_for(graph) if steps is None else steps
+        h = self.node_encoder(self.node_normalizer(node_features(graph, x_t, x_prev, dt, acceleration, material,
+                                                                 friction, pinned)))
+        e = self.edge_encoder(self.edge_normalizer(edge_features(graph, x_t, dt, material)))
+        w = self.world_encoder(self.world_normalizer(world_features(x_t, world, dt)))
+        if self.config.propagation != "none":
+            h = self.propagate(h, e, graph, steps)
+        for layer in self.layers:
+            h, e, w = layer(h, e, w, graph, world.vertex)
+        return self.decoder(h) * (self.config.output_scale * dt * dt) * self.update_scale(graph)
+
+
+def integrate(x_t, x_prev, update, pinned: torch.Tensor | None = None, pin_targets: torch.Tensor | None = None):
+    """Forward Euler in per-frame units: v_{t+1} = v_t + a, x_{t+1} = x_t + v_{t+1}; pins take their targets."""
+    x_next = x_t + (x_t - x_prev) + update
+    if pinned is not None and pin_targets is not None and bool(pinned.any()):
+        x_next = torch.where(pinned[:, None], pin_targets, x_next)
+    return x_next

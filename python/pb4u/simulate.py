@@ -1,0 +1,121 @@
+"""Rollouts of the torch reference: per frame, body contact from pb4u_cpp, one network step,
+Euler integration with pins, and (optionally) the frame's physics terms."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+import pb4u_cpp
+from pb4u.features import WorldEdges
+from pb4u.graph import GarmentGraph
+from pb4u.model import Pb4uModel, integrate
+from pb4u.physics import EVALUATION, Contact, LossConfig, Material, energy_terms
+
+
+@dataclass
+class SceneState:
+    """A garment on a (moving) body, in torch."""
+    graph: GarmentGraph
+    body_frames: np.ndarray | None      # (T×Vb×3) body positions per frame, or None
+    body_faces: np.ndarray | None       # (Fb×3)
+    dt: float = 1.0 / 30.0
+    material: Material = field(default_factory=Material)
+    friction: float = 0.5
+    acceleration: torch.Tensor = field(default_factory=lambda: torch.tensor([0.0, -9.81, 0.0]))
+    pinned: torch.Tensor | None = None  # (V) bool; pinned vertices keep their start positions
+
+
+class BodyTrack:
+    """Two BVHs over the body, at t and t+1, refitted as frames advance."""
+
+    def __init__(self, frames: np.ndarray, faces: np.ndarray):
+        self.frames = np.ascontiguousarray(frames, np.float32)
+        self.faces = np.asarray(faces, np.int32)
+        self.now = pb4u_cpp.BodyQuery(self.frames[0], self.faces)
+        self.next = pb4u_cpp.BodyQuery(self.frames[min(1, len(self.frames) - 1)], self.faces)
+        self.frame = 0
+
+    def frame_positions(self, t: int) -> np.ndarray:
+        return self.frames[min(t, len(self.frames) - 1)]
+
+    def seek(self, t: int) -> None:
+        if t == self.frame:
+            return
+        self.frame = t
+        self.now.update(self.frame_positions(t))
+        self.next.update(self.frame_positions(t + 1))
+
+
+def world_edges(track: BodyTrack, x_t: torch.Tensor, radius: float) -> tuple[WorldEdges, Contact]:
+    """World edges of the vertices with a body point within `radius` at t, and the contact at t
+    (with the body's motion over the frame, for friction)."""
+    near = track.now.closest(np.ascontiguousarray(x_t.detach().cpu().numpy(), np.float32), radius)
+    active = near["face"] >= 0
+    face = np.where(active, near["face"], 0)
+    corners = track.faces[face]
+    nxt = np.einsum("vc,vcd->vd", near["barycentric"], track.frame_positions(track.frame + 1)[corners])
+    dtype = x_t.dtype
+    point = torch.as_tensor(near["point"], dtype=dtype)
+    point_next = torch.as_tensor(nxt, dtype=dtype)
+    normal = torch.as_tensor(near["normal"], dtype=dtype)
+    idx = torch.as_tensor(np.nonzero(active)[0], dtype=torch.long)
+    contact = Contact(point=point, normal=normal, active=torch.as_tensor(active),
+                      body_motion=(point_next - point) * torch.as_tensor(active, dtype=dtype)[:, None])
+    return WorldEdges(idx, point[idx], point_next[idx], normal[idx]), contact
+
+
+def contact_next(track: BodyTrack, x_next: torch.Tensor, radius: float) -> Contact:
+    """Exact nearest body points at t+1 of candidate positions (for the collision term)."""
+    near = track.next.closest(np.ascontiguousarray(x_next.detach().cpu().numpy(), np.float32), radius)
+    return Contact(point=torch.as_tensor(near["point"], dtype=x_next.dtype),
+                   normal=torch.as_tensor(near["normal"], dtype=x_next.dtype),
+                   active=torch.as_tensor(near["face"] >= 0))
+
+
+def push_out_start(scene: SceneState, x0: torch.Tensor) -> tuple[torch.Tensor, dict]:
+    """Moves garment vertices that start inside the body onto its surface (2 mm out)."""
+    if scene.body_frames is None:
+        return x0, {"count": 0, "max_depth": 0.0}
+    query = pb4u_cpp.BodyQuery(np.ascontiguousarray(scene.body_frames[0], np.float32), scene.body_faces)
+    moved, report = pb4u_cpp.push_out(query, np.ascontiguousarray(x0.detach().numpy(), np.float32), 2e-3)
+    return torch.as_tensor(moved, dtype=x0.dtype), report
+
+
+@torch.no_grad()
+def rollout(model: Pb4uModel, scene: SceneState, frames: int, x0: torch.Tensor | None = None,
+            losses: LossConfig | None = EVALUATION, steps: int | None = None) -> dict:
+    """Simulates `frames` frames from the rest shape (or x0) after the push-out pre-pass. Returns
+    positions (frames+1 × V × 3) and, with `losses`, each term per frame (and their total)."""
+    x = scene.graph.rest.clone() if x0 is None else x0.clone()
+    x, report = push_out_start(scene, x)
+    prev = x.clone()
+    track = BodyTrack(scene.body_frames, scene.body_faces) if scene.body_frames is not None else None
+    pinned = scene.pinned if scene.pinned is not None else torch.zeros(scene.graph.num_vertices, dtype=torch.bool)
+    targets = x.clone()
+    positions = [x.clone()]
+    energies: dict[str, list[float]] = {}
+    radius = model.config.contact_radius
+    for t in range(frames):
+        if track is not None:
+            track.seek(t)
+            world, contact_t = world_edges(track, x, radius)
+        else:
+            world, contact_t = WorldEdges.empty(x.dtype), None
+        update = model(scene.graph, x, prev, scene.dt, scene.acceleration, scene.material, scene.friction, pinned,
+                       world, steps)
+        x_next = integrate(x, prev, update, pinned, targets)
+        if losses is not None:
+            c_next = contact_next(track, x_next, radius) if track is not None else None
+            terms = energy_terms(x_next, x, x - prev, scene.graph, scene.material, scene.dt, scene.acceleration,
+                                 losses, c_next, contact_t)
+            for name, value in terms.items():
+                energies.setdefault(name, []).append(float(value))
+        prev, x = x, x_next
+        positions.append(x.clone())
+    out = {"positions": torch.stack(positions), "push_out": report}
+    if energies:
+        out["energy"] = {k: np.asarray(v) for k, v in energies.items()}
+        out["energy"]["total"] = np.sum([np.asarray(v) for v in energies.values()], axis=0)
+    return out

@@ -1,0 +1,286 @@
+"""Self-supervised training of the torch reference on a training data set (one resolution level).
+
+    python -m pb4u.train --data data/train.h5 --out runs/full [--variant full] [--steps 50000]
+    python -m pb4u.train --smoke --out /tmp/smoke        # a tiny model on a tiny mesh, seconds
+
+The recipe follows the official one (REFERENCE §4), adapted to a CPU: Adam, lr × (0.5^(step/decay)
++ 0.01), gradient-norm clip 1.0, warm-up iterations that only gather the normalisers' statistics,
+rollouts of 1 + step/rollout_period frames (at most 5) with gradients detached between frames,
+K drawn from 1..k_max at every step, half of the sequence starts settling with dt = 1/3 s on a
+still body, the collision weight ramped from 5e3 to 5e5. Instead of position noise, each sample
+keeps the state its last rollout left (the model trains on its own rollouts). Materials, friction
+and wind are drawn at random per sequence. Checkpoints (latest.pt) make a run resumable; the same
+seed and data give the same run.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import pb4u_cpp
+from pb4u.data import BuildConfig, Dataset, build
+from pb4u.features import MATERIAL_RANGES, WorldEdges
+from pb4u.graph import GarmentGraph
+from pb4u.model import ModelConfig, Pb4uModel, integrate, variant_config
+from pb4u.physics import TERMS, Contact, LossConfig, Material, energy_terms, total
+
+
+@dataclass
+class TrainConfig:
+    steps: int = 50000
+    warmup: int = 100
+    lr: float = 1e-4
+    lr_decay_steps: int = 10000
+    clip: float = 1.0
+    rollout_period: int = 5000
+    rollout_max: int = 5
+    settle_probability: float = 0.5
+    settle_dt: float = 1.0 / 3.0
+    wind_probability: float = 0.3
+    wind_max: float = 4.0             # m/s²
+    friction_max: float = 0.8
+    collision_start: float = 5e3
+    collision_end: float = 5e5
+    collision_ramp: int = 25000
+    checkpoint_every: int = 500
+    log_every: int = 50
+    seed: int = 0
+
+
+def draw_material(rng: np.random.Generator) -> Material:
+    values = {}
+    for name, (lo, hi, log) in MATERIAL_RANGES.items():
+        values[name] = float(np.exp(rng.uniform(np.log(lo), np.log(hi))) if log else rng.uniform(lo, hi))
+    return Material(**values)
+
+
+class Sequence:
+    """The persistent state of one (garment, motion) sample."""
+
+    def __init__(self, graph: GarmentGraph, frames: np.ndarray, faces: np.ndarray):
+        self.graph, self.frames, self.faces = graph, frames, faces
+        self.now = pb4u_cpp.BodyQuery(frames[0], faces)
+        self.next = pb4u_cpp.BodyQuery(frames[0], faces)
+        self.frame = -1
+
+    def reset(self, rng: np.random.Generator, config: TrainConfig) -> None:
+        self.frame = 0
+        self.x = self.graph.rest.clone()
+        query = pb4u_cpp.BodyQuery(self.frames[0], self.faces)
+        moved, _ = pb4u_cpp.push_out(query, np.ascontiguousarray(self.x.numpy(), np.float32), 2e-3)
+        self.x = torch.as_tensor(moved)
+        self.prev = self.x.clone()
+        self.settling = rng.random() < config.settle_probability
+        self.material = draw_material(rng)
+        self.friction = float(rng.uniform(0.0, config.friction_max))
+        wind = np.zeros(3)
+        if rng.random() < config.wind_probability:
+            angle = rng.uniform(0, 2 * np.pi)
+            wind = rng.uniform(0, config.wind_max) * np.array([np.cos(angle), 0.0, np.sin(angle)])
+        self.acceleration = torch.tensor([0.0, -9.81, 0.0]) + torch.as_tensor(wind, dtype=torch.float32)
+
+    def bodies(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """Body now, body next, and dt of the coming step (a settling step keeps the body still)."""
+        if self.settling:
+            return self.frames[0], self.frames[0], 1.0 / 3.0
+        last = len(self.frames) - 1
+        return self.frames[min(self.frame, last)], self.frames[min(self.frame + 1, last)], 1.0 / 30.0
+
+    def done(self) -> bool:
+        return self.frame >= len(self.frames) - 1
+
+
+def contacts(seq: Sequence, x: torch.Tensor, body_now, body_next, radius: float):
+    seq.now.update(body_now)
+    seq.next.update(body_next)
+    near = seq.now.closest(np.ascontiguousarray(x.detach().numpy(), np.float32), radius)
+    active = near["face"] >= 0
+    corners = seq.faces[np.where(active, near["face"], 0)]
+    nxt = np.einsum("vc,vcd->vd", near["barycentric"], body_next[corners])
+    point, point_next = torch.as_tensor(near["point"]), torch.as_tensor(nxt, dtype=torch.float32)
+    normal = torch.as_tensor(near["normal"])
+    idx = torch.as_tensor(np.nonzero(active)[0], dtype=torch.long)
+    act = torch.as_tensor(active)
+    contact_t = Contact(point, normal, act, (point_next - point) * act[:, None])
+    return WorldEdges(idx, point[idx], point_next[idx], normal[idx]), contact_t
+
+
+def contact_after(seq: Sequence, x_next: torch.Tensor, radius: float) -> Contact:
+    near = seq.next.closest(np.ascontiguousarray(x_next.detach().numpy(), np.float32), radius)
+    return Contact(torch.as_tensor(near["point"]), torch.as_tensor(near["normal"]), torch.as_tensor(near["face"] >= 0))
+
+
+def training_k(model: Pb4uModel, rng: np.random.Generator) -> int:
+    c = model.config
+    if c.propagation == "none":
+        return 0
+    if c.fixed_k > 0:
+        return c.fixed_k
+    return int(rng.integers(1, c.k_max + 1))
+
+
+def save_atomic(obj, path: Path) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainConfig, quiet: bool = False) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    checkpoint = out / "latest.pt"
+    torch.manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    data = Dataset(data_path)
+    graphs = {}
+    for g, _ in data.samples:
+        if g not in graphs:
+            v, f, _ = data.garment(g)
+            graphs[g] = GarmentGraph.build(v, f)
+    bodies = {}
+    sequences = []
+    for g, m in data.samples:
+        if m not in bodies:
+            body_name = data.motion(m)["body"]
+            bodies[m] = (np.ascontiguousarray(data.body_frames(m), np.float32), data.body(body_name)["faces"])
+        sequences.append(Sequence(graphs[g], *bodies[m]))
+    if model_config.l_base <= 0:
+        model_config = dataclasses.replace(model_config, l_base=float(np.mean([g.mean_edge_length for g in graphs.values()])))
+    model = Pb4uModel(model_config)
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
+    step, log = 0, []
+    if checkpoint.exists():
+        state = torch.load(checkpoint, weights_only=False)
+        model = Pb4uModel(ModelConfig.from_json(state["model_config"]))
+        model.load_state_dict(state["model"])
+        optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
+        optimizer.load_state_dict(state["optimizer"])
+        step, log = state["step"], state["log"]
+        rng = np.random.default_rng(config.seed + 7919 * step)
+        torch.manual_seed(config.seed + 7919 * step)
+    try:
+        from tqdm import tqdm
+        bar = tqdm(total=config.steps, initial=step, disable=quiet, file=sys.stderr, dynamic_ncols=True)
+    except ImportError:  # pragma: no cover
+        bar = None
+    started = time.time()
+    sums = {k: 0.0 for k in TERMS}
+    count = 0
+    while step < config.steps:
+        warm = step < config.warmup
+        model.set_accumulating(warm)
+        progress = min(1.0, step / max(1, config.collision_ramp))
+        losses = LossConfig(collision_weight=config.collision_start * (config.collision_end / config.collision_start) ** progress)
+        for g in optimizer.param_groups:
+            g["lr"] = config.lr * (0.5 ** (step / config.lr_decay_steps) + 0.01)
+        seq = sequences[int(rng.integers(len(sequences)))]
+        if seq.frame < 0 or seq.done() or warm:
+            seq.reset(rng, config)
+        length = min(config.rollout_max, 1 + step // config.rollout_period)
+        optimizer.zero_grad()
+        for _ in range(length):
+            body_now, body_next, dt = seq.bodies()
+            world, contact_t = contacts(seq, seq.x, body_now, body_next, model.config.contact_radius)
+            pinned = torch.zeros(seq.graph.num_vertices, dtype=torch.bool)
+            update = model(seq.graph, seq.x, seq.prev, dt, seq.acceleration, seq.material, seq.friction, pinned,
+                           world, training_k(model, rng))
+            x_next = integrate(seq.x, seq.prev, update)
+            terms = energy_terms(x_next, seq.x, seq.x - seq.prev, seq.graph, seq.material, dt, seq.acceleration,
+                                 dataclasses.replace(losses, friction=seq.friction),
+                                 contact_after(seq, x_next, model.config.contact_radius), contact_t)
+            loss = total(terms)
+            if not warm:
+                loss.backward()
+            for k, v in terms.items():
+                sums[k] += float(v.detach())
+            count += 1
+            if not torch.isfinite(x_next).all():
+                seq.frame = -1
+                break
+            seq.prev, seq.x = seq.x.detach(), x_next.detach()
+            if seq.settling:
+                seq.settling = False
+                seq.prev = seq.x.clone()  # the settled shape starts at rest
+            else:
+                seq.frame += 1
+            if seq.done():
+                break
+        if not warm:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), config.clip)
+            optimizer.step()
+        step += 1
+        if step == config.warmup:
+            for s in sequences:
+                s.frame = -1  # states made by the untrained model are dropped
+        if step % config.log_every == 0 or step == config.steps:
+            row = {"step": step, "seconds": round(time.time() - started, 1),
+                   **{k: v / max(count, 1) for k, v in sums.items()}}
+            row["total"] = sum(row[k] for k in TERMS)
+            log.append(row)
+            if bar is not None:
+                bar.set_postfix({k[:5]: f"{row[k]:.2e}" for k in ("total", *TERMS)})
+            sums, count = {k: 0.0 for k in TERMS}, 0
+        if bar is not None:
+            bar.update(1)
+        if step % config.checkpoint_every == 0 or step == config.steps:
+            save_atomic({"model": model.state_dict(), "model_config": model.config.to_json(),
+                         "optimizer": optimizer.state_dict(), "step": step, "log": log,
+                         "train_config": json.dumps(dataclasses.asdict(config)), "data": str(data_path)}, checkpoint)
+    if bar is not None:
+        bar.close()
+    data.close()
+    (out / "log.json").write_text(json.dumps(log, indent=1))
+    return {"steps": step, "checkpoint": str(checkpoint), "last": log[-1] if log else {}}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m pb4u.train", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", help="training data set (python -m pb4u.data build --kind train)")
+    p.add_argument("--out", required=True, help="run folder: latest.pt, log.json")
+    p.add_argument("--variant", default="full", choices=["full", "no_propagation_control", "no_update_scaling", "mgn"])
+    p.add_argument("--smoke", action="store_true", help="tiny model, tiny mesh, a few seconds (CI)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: leave a core free)")
+    for f in dataclasses.fields(TrainConfig):
+        p.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=None)
+    for f in dataclasses.fields(ModelConfig):
+        if f.name not in ("propagation", "scaling", "fixed_k", "l_base"):
+            p.add_argument("--model-" + f.name.replace("_", "-"), type=type(f.default), default=None)
+    p.add_argument("--model-l-base", type=float, default=0.0, help="reference edge length (default: the data's)")
+    p.add_argument("--quiet", action="store_true")
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    train_config = TrainConfig(**{f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig)
+                                  if getattr(args, f.name) is not None})
+    model_args = {f.name: getattr(args, "model_" + f.name) for f in dataclasses.fields(ModelConfig)
+                  if getattr(args, "model_" + f.name, None) is not None}
+    model_config = variant_config(ModelConfig(**model_args), args.variant)
+    out = Path(args.out)
+    data = Path(args.data) if args.data else None
+    if args.smoke:
+        out.mkdir(parents=True, exist_ok=True)
+        data = out / "smoke.h5"
+        if not data.exists():
+            build(BuildConfig(kind="train", train_triangles=400, motions_per_kind=1, garment_types=("tshirt",),
+                              max_frames=6), data)
+        model_config = dataclasses.replace(model_config, latent=16, hidden_layers=1, mgn_layers=1, k_max=8)
+        train_config = dataclasses.replace(train_config, steps=args.steps or 30, warmup=5, checkpoint_every=10,
+                                           log_every=5, rollout_period=10)
+    if data is None:
+        p.error("--data is required unless --smoke")
+    result = train(data, out, model_config, train_config, quiet=args.quiet)
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
