@@ -1,6 +1,7 @@
 """Running z-score normalisation whose statistics are model state (MeshGraphNets' Normalizer):
 accumulated during the warm-up of training, capped at 1e6 accumulations, std floor 1e-8. Columns
-not marked for normalisation pass through unchanged."""
+not marked for normalisation pass through unchanged. The float32 `mean` and `std` buffers are what
+the forward pass uses and what the weight file stores."""
 from __future__ import annotations
 
 import torch
@@ -10,31 +11,46 @@ from torch import nn
 class Normalizer(nn.Module):
     def __init__(self, mask: torch.Tensor, max_accumulations: float = 1e6, std_epsilon: float = 1e-8):
         super().__init__()
+        n = mask.shape[0]
         self.register_buffer("mask", mask.clone())
         self.register_buffer("count", torch.zeros((), dtype=torch.float64))
-        self.register_buffer("total", torch.zeros(mask.shape[0], dtype=torch.float64))
-        self.register_buffer("total_squares", torch.zeros(mask.shape[0], dtype=torch.float64))
+        self.register_buffer("total", torch.zeros(n, dtype=torch.float64))
+        self.register_buffer("total_squares", torch.zeros(n, dtype=torch.float64))
+        self.register_buffer("mean", torch.zeros(n))
+        self.register_buffer("std", torch.ones(n))
         self.max_accumulations = max_accumulations
         self.std_epsilon = std_epsilon
         self.accumulating = False
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.accumulating and self.count < self.max_accumulations and x.shape[0] > 0:
-            with torch.no_grad():
-                self.count += x.shape[0]
-                self.total += x.detach().double().sum(0)
-                self.total_squares += x.detach().double().pow(2).sum(0)
+            self.accumulate(x)
         return (x - self.mean.to(x.dtype)) / self.std.to(x.dtype)
 
-    @property
-    def mean(self) -> torch.Tensor:
-        m = self.total / self.count.clamp_min(1.0)
-        return torch.where(self.mask, m, torch.zeros_like(m))
+    @torch.no_grad()
+    def accumulate(self, x: torch.Tensor) -> None:
+        self.count += x.shape[0]
+        self.total += x.detach().double().sum(0)
+        self.total_squares += x.detach().double().pow(2).sum(0)
+        mean = self.total / self.count
+        std = torch.sqrt((self.total_squares / self.count - mean.pow(2)).clamp_min(0.0)).clamp_min(self.std_epsilon)
+        self.mean.copy_(torch.where(self.mask, mean, torch.zeros_like(mean)).float())
+        self.std.copy_(torch.where(self.mask, std, torch.ones_like(std)).float())
 
-    @property
-    def std(self) -> torch.Tensor:
-        n = self.count.clamp_min(1.0)
-        var = (self.total_squares / n - (self.total / n).pow(2)).clamp_min(0.0)
-        s = torch.sqrt(var).clamp_min(self.std_epsilon)
-        s = torch.where(self.count > 0, s, torch.ones_like(s))
-        return torch.where(self.mask, s, torch.ones_like(s))
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # Checkpoints written before `mean`/`std` were buffers carry only the accumulators.
+        if prefix + "mean" not in state_dict and prefix + "total" in state_dict:
+            count = state_dict[prefix + "count"].clamp_min(1.0)
+            mean = state_dict[prefix + "total"] / count
+            var = (state_dict[prefix + "total_squares"] / count - mean.pow(2)).clamp_min(0.0)
+            std = torch.sqrt(var).clamp_min(self.std_epsilon)
+            seen = state_dict[prefix + "count"] > 0
+            mask = state_dict[prefix + "mask"]
+            state_dict[prefix + "mean"] = torch.where(mask & seen, mean, torch.zeros_like(mean)).float()
+            state_dict[prefix + "std"] = torch.where(mask & seen, std, torch.ones_like(std)).float()
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    @torch.no_grad()
+    def set_statistics(self, mean: torch.Tensor, std: torch.Tensor) -> None:
+        self.mean.copy_(mean)
+        self.std.copy_(std)

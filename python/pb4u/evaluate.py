@@ -1,0 +1,183 @@
+"""The paper's table on our data: total loss (HOOD's evaluation convention: one fixed material,
+collision weight 1, ε = 1e-3) at Lv1–Lv4 for the full model and the three ablations, on the
+project's garments and separately on the MakeHuman garments, averaged over motions and frames; with
+the share of penetrating vertices and the largest edge stretch. Writes docs/RESULTS.md.
+
+    python -m pb4u.evaluate --data data/eval.h5 --model full=runs/full/latest.pt \\
+        --model no_propagation_control=runs/no_propagation_control/latest.pt ... [--quick] [--json rows.json]
+
+A model is a weight file (.h5) or a training checkpoint (.pt).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from collections import defaultdict
+from datetime import date
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import pb4u_cpp
+from pb4u.data import Dataset
+from pb4u.graph import GarmentGraph
+from pb4u.physics import EVALUATION, Material
+from pb4u.simulate import SceneState, rollout
+from pb4u.weights import load_weights, model_from_checkpoint
+
+QUICK_GARMENTS = ("tshirt", "skirt", "dress", "makehuman/female_tshirt", "makehuman/male_pants")
+
+
+def load_model(path: str):
+    return load_weights(path)[0] if path.endswith(".h5") else model_from_checkpoint(path)[0]
+
+
+def garment_set(name: str, attrs: dict) -> str:
+    if name.startswith("makehuman/"):
+        return "makehuman"
+    return "held_out" if attrs.get("held_out") else "project"
+
+
+def measure(model, data: Dataset, garment: str, motion: str, frames: int) -> dict:
+    v, f, attrs = data.garment(garment)
+    graph = GarmentGraph.build(v, f)
+    body_frames = data.body_frames(motion)
+    body = data.body(data.motion(motion)["body"])
+    if frames > len(body_frames):  # loop the motion
+        reps = int(np.ceil(frames / len(body_frames)))
+        body_frames = np.concatenate([body_frames] * (reps + 1))
+    scene = SceneState(graph=graph, body_frames=body_frames, body_faces=body["faces"], dt=1.0 / data.fps,
+                       material=Material(), friction=0.5)
+    started = time.time()
+    out = rollout(model, scene, frames, losses=EVALUATION)
+    seconds = time.time() - started
+    positions = out["positions"].numpy()
+    finite = bool(np.isfinite(positions).all())
+    rest = graph.rest.numpy()
+    edges = graph.edges.numpy()
+    rest_len = np.linalg.norm(rest[edges[:, 1]] - rest[edges[:, 0]], axis=1)
+    stretch, penetration = 0.0, []
+    query = pb4u_cpp.BodyQuery(np.ascontiguousarray(body_frames[0], np.float32), body["faces"])
+    for t in range(1, frames + 1):
+        p = positions[t]
+        if not np.isfinite(p).all():
+            break
+        length = np.linalg.norm(p[edges[:, 1]] - p[edges[:, 0]], axis=1)
+        stretch = max(stretch, float((length / np.maximum(rest_len, 1e-12)).max()))
+        query.update(np.ascontiguousarray(body_frames[t], np.float32))
+        penetration.append(pb4u_cpp.find_penetrations(query, np.ascontiguousarray(p, np.float32))["count"] / len(p))
+    total = out["energy"]["total"]
+    return {"garment": garment, "motion": motion, "level": int(attrs["level"]), "set": garment_set(garment, attrs),
+            "triangles": int(len(f)), "K": model.steps_for(graph), "finite": finite,
+            "total_loss": float(np.mean(total)) if finite else float("inf"),
+            "terms": {k: float(np.mean(v)) for k, v in out["energy"].items()},
+            "penetration": float(np.mean(penetration)) if penetration else float("nan"),
+            "max_stretch": stretch, "ms_per_frame": 1000.0 * seconds / frames}
+
+
+def select(data: Dataset, quick: bool) -> list[tuple[str, str]]:
+    pairs = data.samples
+    if not quick:
+        return pairs
+    chosen, seen = [], set()
+    for g, m in pairs:
+        base = g.rsplit("/", 1)[0]
+        if base in QUICK_GARMENTS and (g not in seen):
+            chosen.append((g, m))  # the first motion of each garment and level
+            seen.add(g)
+    return chosen
+
+
+def summarise(rows: list[dict]) -> list[dict]:
+    groups = defaultdict(list)
+    for r in rows:
+        groups[(r["level"], r["variant"], r["set"])].append(r)
+    out = []
+    for (level, variant, gset), rs in sorted(groups.items()):
+        out.append({"level": level, "variant": variant, "garments": gset,
+                    "total_loss": float(np.mean([r["total_loss"] for r in rs])),
+                    "penetration": float(np.nanmean([r["penetration"] for r in rs])),
+                    "max_stretch": float(np.max([r["max_stretch"] for r in rs])),
+                    "nonfinite": int(sum(not r["finite"] for r in rs)), "rollouts": len(rs),
+                    "triangles": int(np.mean([r["triangles"] for r in rs])),
+                    "K": int(np.round(np.mean([r["K"] for r in rs])))})
+    return out
+
+
+def write_markdown(path: Path, table: list[dict], meta: dict) -> None:
+    variants = sorted({r["variant"] for r in table}, key=lambda v: ["full", "no_propagation_control",
+                                                                     "no_update_scaling", "mgn"].index(v)
+                      if v in ("full", "no_propagation_control", "no_update_scaling", "mgn") else 9)
+    lines = ["# Results: total loss by resolution level", "",
+             f"Measured {meta['date']} on {meta['machine']} with `{meta['command']}`.", "",
+             f"Models: {meta['models']}. All trained at one coarse level only ({meta['training']}); every level "
+             "below is unseen in training. Total loss: the sum of the six terms per frame in joules, HOOD's "
+             "evaluation convention (cotton, collision weight 1, ε = 1e-3, friction 0.5), gravity measured "
+             "from each frame's start; averaged over frames and rollouts. Penetration: mean share of garment "
+             "vertices inside the body; stretch: largest edge length over rest length.", ""]
+    for gset in ("project", "held_out", "makehuman"):
+        rows = [r for r in table if r["garments"] == gset]
+        if not rows:
+            continue
+        title = {"project": "Project garments (the training types)", "held_out": "Held-out garment types (dress, cardigan)",
+                 "makehuman": "MakeHuman garments (third-party, on their own bodies)"}[gset]
+        lines += [f"## {title}", "", "| level (triangles, K) | " + " | ".join(variants) + " |",
+                  "|---|" + "---|" * len(variants)]
+        for level in sorted({r["level"] for r in rows}):
+            cells = []
+            for v in variants:
+                r = next((x for x in rows if x["level"] == level and x["variant"] == v), None)
+                cells.append("–" if r is None else f"{r['total_loss']:.3e}" + (" (NaN)" if r["nonfinite"] else ""))
+            ref = next(x for x in rows if x["level"] == level)
+            lines.append(f"| Lv{level} ({ref['triangles']}) | " + " | ".join(cells) + " |")
+        lines += ["", "| level | variant | penetration | max stretch | K | rollouts |", "|---|---|---|---|---|---|"]
+        for r in sorted(rows, key=lambda x: (x["level"], variants.index(x["variant"]))):
+            lines.append(f"| Lv{r['level']} | {r['variant']} | {100 * r['penetration']:.2f}% | {r['max_stretch']:.3f} | "
+                         f"{r['K']} | {r['rollouts']} |")
+        lines.append("")
+    lines += meta.get("notes", [])
+    path.write_text("\n".join(lines) + "\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m pb4u.evaluate", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", required=True, help="evaluation data set (python -m pb4u.data build --kind eval)")
+    p.add_argument("--model", action="append", required=True, help="VARIANT=PATH (weights .h5 or checkpoint .pt)")
+    p.add_argument("--quick", action="store_true", help="a few garments, one motion each, 20 frames")
+    p.add_argument("--frames", type=int, default=0, help="frames per rollout (default: 20 quick, the motion's length)")
+    p.add_argument("--json", help="write one row per level, variant and garment set")
+    p.add_argument("--out", default="docs/RESULTS.md")
+    p.add_argument("--threads", type=int, default=2)
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    models = dict(m.split("=", 1) for m in args.model)
+    rows = []
+    with Dataset(args.data) as data:
+        pairs = select(data, args.quick)
+        for variant, path in models.items():
+            model = load_model(path)
+            for garment, motion in pairs:
+                frames = args.frames or (20 if args.quick else int(data.motion(motion)["frames"]) - 1)
+                row = measure(model, data, garment, motion, frames)
+                row["variant"] = variant
+                rows.append(row)
+                print(json.dumps({k: row[k] for k in ("variant", "garment", "motion", "total_loss", "penetration",
+                                                      "max_stretch", "K", "finite")}), flush=True)
+    table = summarise(rows)
+    if args.json:
+        Path(args.json).write_text(json.dumps(table, indent=1))
+    meta = {"date": date.today().isoformat(), "machine": f"{platform.machine()}, {platform.processor() or 'CPU'}, "
+            f"{torch.get_num_threads()} torch threads", "command": "python -m pb4u.evaluate " + " ".join(argv or sys.argv[1:]),
+            "models": ", ".join(f"{k} ({v})" for k, v in models.items()), "training": "see docs/TRAINING.md"}
+    write_markdown(Path(args.out), table, meta)
+    print(json.dumps({"out": args.out, "rows": len(table)}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

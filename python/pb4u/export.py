@@ -1,0 +1,52 @@
+"""Export a training checkpoint as a weight file.
+
+    python -m pb4u.export --checkpoint runs/full/latest.pt --out assets/pb4u_default.h5
+    python -m pb4u.export --random --out paper.h5 --latent 128 --mgn-layers 15 --hidden-layers 2
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import torch
+
+from pb4u.model import ModelConfig, Pb4uModel
+from pb4u.weights import model_from_checkpoint, save_weights
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m pb4u.export", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument("--checkpoint", help="latest.pt of a training run")
+    source.add_argument("--random", action="store_true", help="random weights of the given size (for timing)")
+    p.add_argument("--out", required=True)
+    p.add_argument("--latent", type=int, default=64)
+    p.add_argument("--mgn-layers", type=int, default=4)
+    p.add_argument("--hidden-layers", type=int, default=1)
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+    try:
+        if args.checkpoint:
+            model, state = model_from_checkpoint(args.checkpoint)
+            log = state.get("log") or [{}]
+            training = {"checkpoint": args.checkpoint, "steps": state["step"], "data": state.get("data"),
+                        "train_config": json.loads(state.get("train_config", "{}")), "final": log[-1]}
+        else:
+            torch.manual_seed(args.seed)
+            model = Pb4uModel(ModelConfig(latent=args.latent, mgn_layers=args.mgn_layers,
+                                          hidden_layers=args.hidden_layers))
+            for parameter in model.decoder[-1].parameters():  # random but not zero, for timing
+                torch.nn.init.normal_(parameter, std=0.01)
+            training = {"random": True, "seed": args.seed}
+        save_weights(model, args.out, training)
+    except (OSError, KeyError, ValueError) as error:
+        print(f"pb4u.export: error: {error}", file=sys.stderr)
+        return 1
+    print(json.dumps({"out": args.out, "parameters": sum(q.numel() for q in model.parameters())}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

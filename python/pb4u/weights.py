@@ -1,0 +1,109 @@
+"""The weight file (HDF5), written by `python -m pb4u.export` and read by the torch reference and
+the C++ engine. docs/WEIGHTS.md describes it field by field.
+
+    /                       attrs: format = "pb4u-weights", format_version, architecture,
+                                   config (JSON of ModelConfig) and each of its fields,
+                                   training (JSON: data, steps, level, seed, final losses)
+    /normalizers/<name>/mean, /std   float32 (features,)   name: node, edge, world
+    /tensors/<parameter name>        float32, the shape of the torch parameter
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import h5py
+import numpy as np
+import torch
+
+from pb4u.model import ARCHITECTURE, ModelConfig, Pb4uModel
+
+FORMAT = "pb4u-weights"
+FORMAT_VERSION = 1
+NORMALIZERS = {"node": "node_normalizer", "edge": "edge_normalizer", "world": "world_normalizer"}
+
+
+class WeightFileError(ValueError):
+    """A weight file that pb4u cannot use; the message says why."""
+
+
+def save_weights(model: Pb4uModel, path: str | Path, training: dict | None = None) -> None:
+    """Writes the model's weights, normalisers and hyper-parameters, whole or not at all."""
+    target = Path(path)
+    tmp = target.with_name(target.name + ".tmp")
+    with h5py.File(tmp, "w") as h5:
+        h5.attrs["format"] = FORMAT
+        h5.attrs["format_version"] = FORMAT_VERSION
+        h5.attrs["architecture"] = ARCHITECTURE
+        h5.attrs["config"] = model.config.to_json()
+        for key, value in json.loads(model.config.to_json()).items():
+            h5.attrs["config." + key] = value
+        h5.attrs["training"] = json.dumps(training or {})
+        for short, attr in NORMALIZERS.items():
+            norm = getattr(model, attr)
+            g = h5.create_group(f"normalizers/{short}")
+            g["mean"] = norm.mean.numpy()
+            g["std"] = norm.std.numpy()
+            g.attrs["count"] = float(norm.count)
+        tensors = h5.create_group("tensors")
+        for name, p in model.named_parameters():
+            tensors[name] = p.detach().float().numpy()
+    os.replace(tmp, target)
+
+
+def load_weights(path: str | Path) -> tuple[Pb4uModel, dict]:
+    """Reads a weight file into a torch model. Raises WeightFileError with a sentence for a file
+    of another format, a newer version, another architecture, a missing tensor or a wrong shape."""
+    path = Path(path)
+    if not path.exists():
+        raise WeightFileError(f"The weight file '{path}' does not exist.")
+    try:
+        h5 = h5py.File(path, "r")
+    except OSError as error:
+        raise WeightFileError(f"'{path}' is not a readable HDF5 weight file ({error}).") from None
+    with h5:
+        if h5.attrs.get("format") != FORMAT:
+            raise WeightFileError(f"'{path}' is not a pb4u weight file (its format is {h5.attrs.get('format')!r}).")
+        version = int(h5.attrs["format_version"])
+        if version > FORMAT_VERSION:
+            raise WeightFileError(f"'{path}' has weight format version {version}; this pb4u reads versions up to "
+                                  f"{FORMAT_VERSION}. Update pb4u.")
+        if h5.attrs.get("architecture") != ARCHITECTURE:
+            raise WeightFileError(f"'{path}' holds a '{h5.attrs.get('architecture')}' model, not {ARCHITECTURE}.")
+        model = Pb4uModel(ModelConfig.from_json(h5.attrs["config"]))
+        state = model.state_dict()
+        for name, p in model.named_parameters():
+            key = f"tensors/{name}"
+            if key not in h5:
+                raise WeightFileError(f"'{path}' lacks the tensor '{name}' of shape {tuple(p.shape)}.")
+            value = h5[key][()]
+            if value.shape != tuple(p.shape):
+                raise WeightFileError(f"The tensor '{name}' in '{path}' has shape {value.shape}; the model needs "
+                                      f"{tuple(p.shape)}.")
+            state[name] = torch.as_tensor(np.array(value, np.float32))
+        model.load_state_dict(state)
+        for short, attr in NORMALIZERS.items():
+            norm = getattr(model, attr)
+            for key in ("mean", "std"):
+                if f"normalizers/{short}/{key}" not in h5:
+                    raise WeightFileError(f"'{path}' lacks the {short} normaliser's {key}.")
+            mean = np.array(h5[f"normalizers/{short}/mean"][()], np.float32)
+            std = np.array(h5[f"normalizers/{short}/std"][()], np.float32)
+            if mean.shape != tuple(norm.mask.shape) or std.shape != mean.shape:
+                raise WeightFileError(f"The {short} normaliser in '{path}' has {mean.shape[0]} features; the model "
+                                      f"has {norm.mask.shape[0]}.")
+            if not (np.isfinite(mean).all() and np.isfinite(std).all() and (std > 0).all()):
+                raise WeightFileError(f"The {short} normaliser in '{path}' holds non-finite or non-positive values.")
+            norm.set_statistics(torch.as_tensor(mean), torch.as_tensor(std))
+        training = json.loads(h5.attrs.get("training", "{}"))
+    model.eval()
+    return model, training
+
+
+def model_from_checkpoint(path: str | Path) -> tuple[Pb4uModel, dict]:
+    state = torch.load(path, weights_only=False)
+    model = Pb4uModel(ModelConfig.from_json(state["model_config"]))
+    model.load_state_dict(state["model"])
+    model.eval()
+    return model, state

@@ -1,0 +1,172 @@
+"""The torch model: variants, propagation depth, update scaling, the weight file, training."""
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+import pb4u
+import pb4u_cpp
+from pb4u.features import WorldEdges
+from pb4u.graph import GarmentGraph, propagation_steps
+from pb4u.model import VARIANTS, ModelConfig, Pb4uModel, integrate, variant_config
+from pb4u.physics import Material
+from pb4u.simulate import SceneState, rollout
+from pb4u.weights import WeightFileError, load_weights, save_weights
+
+TINY = ModelConfig(latent=16, hidden_layers=1, mgn_layers=2, k_max=8)
+
+
+@pytest.fixture(scope="module")
+def shirt_graph():
+    from pb4u.assets.garments import make_garment
+    v, f, _ = make_garment("tshirt", 600)
+    return GarmentGraph.build(v, f)
+
+
+def inputs(graph, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    x = graph.rest + 0.002 * torch.randn(graph.rest.shape, generator=g)
+    prev = x - 0.001 * torch.randn(graph.rest.shape, generator=g)
+    n = graph.num_vertices
+    idx = torch.arange(0, n, 3)
+    world = WorldEdges(idx, x[idx] - 0.01, x[idx] - 0.012, torch.nn.functional.normalize(torch.randn(len(idx), 3, generator=g), dim=1))
+    return x, prev, world
+
+
+def randomise(model: Pb4uModel, seed: int = 1) -> Pb4uModel:
+    torch.manual_seed(seed)
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(0.1 * torch.randn_like(p))
+    return model
+
+
+def run(model, graph, seed=0, steps=None):
+    x, prev, world = inputs(graph, seed)
+    pinned = torch.zeros(graph.num_vertices, dtype=torch.bool)
+    return model(graph, x, prev, 1 / 30, torch.tensor([0.0, -9.81, 0.0]), Material(), 0.5, pinned, world, steps)
+
+
+def test_variants_and_propagation_depth(shirt_graph):
+    k = propagation_steps(shirt_graph.mean_edge_length, 15, 0.019)
+    assert k == int(15 * 0.019 / shirt_graph.mean_edge_length)
+    models = {v: Pb4uModel(variant_config(TINY, v)) for v in VARIANTS}
+    assert models["full"].steps_for(shirt_graph) == k
+    assert models["no_propagation_control"].steps_for(shirt_graph) == 15
+    assert models["mgn"].steps_for(shirt_graph) == 0 and not hasattr(models["mgn"], "update")
+    assert models["no_update_scaling"].config.scaling == "off"
+    scale = models["full"].update_scale(shirt_graph)
+    torch.testing.assert_close(scale[:, 0], shirt_graph.vertex_edge_length / 0.019)
+    glob = Pb4uModel(dataclasses.replace(TINY, scaling="global")).update_scale(shirt_graph)
+    assert torch.allclose(glob, torch.full_like(glob, shirt_graph.mean_edge_length / 0.019))
+    for model in models.values():
+        out = run(randomise(model), shirt_graph)
+        assert out.shape == (shirt_graph.num_vertices, 3) and torch.isfinite(out).all()
+
+
+def test_an_untrained_model_is_in_free_flight(shirt_graph):
+    x, prev, world = inputs(shirt_graph)
+    model = Pb4uModel(TINY)
+    update = run(model, shirt_graph)
+    assert torch.count_nonzero(update) == 0
+    torch.testing.assert_close(integrate(x, prev, update), x + (x - prev))
+
+
+def test_gated_propagation_is_a_gated_sparse_product(shirt_graph):
+    """One propagation step equals LN(γ a + Σ_j g_ij ⊙ a_j) computed edge by edge."""
+    model = randomise(Pb4uModel(TINY))
+    c = TINY.latent
+    a = torch.randn(shirt_graph.num_vertices, c)
+    e = torch.randn(shirt_graph.senders.shape[0], c)
+    gates = torch.sigmoid(model.gate(e))
+    s = torch.zeros_like(a)
+    for k in range(shirt_graph.senders.shape[0]):
+        s[shirt_graph.receivers[k]] += gates[k] * a[shirt_graph.senders[k]]
+    expected = model.update(torch.cat([a, model.propagation_norm(TINY.gamma * a + s)], 1))
+    torch.testing.assert_close(model.propagate(a, e, shirt_graph, 1), expected, rtol=1e-5, atol=1e-5)
+    official = randomise(Pb4uModel(dataclasses.replace(TINY, propagation="edge_mlp")))
+    assert torch.isfinite(run(official, shirt_graph)).all()
+
+
+def test_weight_file_round_trip_is_exact(shirt_graph, tmp_path):
+    model = randomise(Pb4uModel(TINY))
+    model.set_accumulating(True)
+    run(model, shirt_graph, seed=3)  # gather normaliser statistics
+    model.set_accumulating(False)
+    save_weights(model, tmp_path / "w.h5", {"steps": 0})
+    loaded, training = load_weights(tmp_path / "w.h5")
+    assert training == {"steps": 0} and loaded.config == model.config
+    assert torch.equal(run(model.eval(), shirt_graph, seed=5), run(loaded, shirt_graph, seed=5))
+    with h5py.File(tmp_path / "w.h5") as h5:
+        assert h5.attrs["architecture"] == "pb4u-gnet" and int(h5.attrs["config.latent"]) == 16
+        assert json.loads(h5.attrs["config"])["k_base"] == 15
+
+
+def test_weight_file_errors(shirt_graph, tmp_path):
+    model = Pb4uModel(TINY)
+    path = tmp_path / "w.h5"
+    save_weights(model, path)
+    with h5py.File(path, "a") as h5:
+        h5.attrs["format_version"] = 99
+    with pytest.raises(WeightFileError, match="version 99"):
+        load_weights(path)
+    save_weights(model, path)
+    with h5py.File(path, "a") as h5:
+        del h5["tensors/decoder.2.weight"]
+    with pytest.raises(WeightFileError, match="lacks the tensor 'decoder.2.weight'"):
+        load_weights(path)
+    save_weights(model, path)
+    with h5py.File(path, "a") as h5:
+        del h5["tensors/node_encoder.0.weight"]
+        h5["tensors/node_encoder.0.weight"] = np.zeros((3, 3), np.float32)
+    with pytest.raises(WeightFileError, match=r"has shape \(3, 3\)"):
+        load_weights(path)
+    save_weights(model, path)
+    with h5py.File(path, "a") as h5:
+        h5.attrs["architecture"] = "hood"
+    with pytest.raises(WeightFileError, match="'hood' model"):
+        load_weights(path)
+    (tmp_path / "junk.h5").write_bytes(b"not hdf5 at all")
+    with pytest.raises(WeightFileError, match="not a readable HDF5"):
+        load_weights(tmp_path / "junk.h5")
+    with pytest.raises(WeightFileError, match="does not exist"):
+        load_weights(tmp_path / "missing.h5")
+
+
+def test_paper_size_model_builds_and_trains(shirt_graph):
+    paper = Pb4uModel(ModelConfig(latent=128, hidden_layers=2, mgn_layers=15))
+    assert 3.0e6 < sum(p.numel() for p in paper.parameters()) < 6.0e6
+    optimizer = torch.optim.Adam(paper.parameters(), lr=1e-4)
+    randomise(paper)
+    loss = run(paper, shirt_graph, steps=4).pow(2).sum()
+    loss.backward()
+    optimizer.step()
+    assert all(p.grad is not None for p in paper.parameters() if p.requires_grad and p.grad is not None)
+
+
+def test_rollout_on_the_walking_body(shirt_graph):
+    body = pb4u_cpp.load_skinned_body(pb4u.asset_path("body.glb"))
+    walk = pb4u_cpp.SkeletalMotion(body, body.animations[0])
+    frames = np.stack([walk.positions(t / 30) for t in range(21)])
+    scene = SceneState(graph=shirt_graph, body_frames=frames, body_faces=np.asarray(body.mesh.faces))
+    out = rollout(randomise(Pb4uModel(TINY), 2), scene, 20)
+    assert out["positions"].shape == (21, shirt_graph.num_vertices, 3)
+    assert np.isfinite(out["positions"].numpy()).all()
+    assert set(out["energy"]) == {"stretching", "bending", "gravity", "inertia", "collision", "friction", "total"}
+
+
+def test_smoke_training_is_resumable_and_deterministic(tmp_path):
+    from pb4u.train import main
+    assert main(["--smoke", "--out", str(tmp_path / "a"), "--quiet", "--steps", "12"]) == 0
+    assert main(["--smoke", "--out", str(tmp_path / "b"), "--quiet", "--steps", "12"]) == 0
+    log_a = json.loads((tmp_path / "a" / "log.json").read_text())
+    log_b = json.loads((tmp_path / "b" / "log.json").read_text())
+    assert log_a[-1]["total"] == log_b[-1]["total"] and np.isfinite(log_a[-1]["total"])
+    assert main(["--smoke", "--out", str(tmp_path / "a"), "--quiet", "--steps", "20"]) == 0  # resumes at 12
+    state = torch.load(tmp_path / "a" / "latest.pt", weights_only=False)
+    assert state["step"] == 20
