@@ -48,27 +48,28 @@ class BodyTrack:
         self.next.update(self.frame_positions(t + 1))
 
 
-def world_edges(track: BodyTrack, x_t: torch.Tensor, radius: float) -> tuple[WorldEdges, Contact]:
-    """World edges of the vertices with a body point within `radius` at t, and the contact at t
-    (with the body's motion over the frame, for friction)."""
-    near = track.now.closest(np.ascontiguousarray(x_t.detach().cpu().numpy(), np.float32), radius)
+def world_edges(query_now: pb4u_cpp.BodyQuery, body_faces: np.ndarray, body_next: np.ndarray, x_t: torch.Tensor,
+                radius: float) -> tuple[WorldEdges, Contact]:
+    """World edges of the vertices with a body point within `radius` at t (the BVH `query_now`),
+    and the contact at t with the body's motion over the frame (the same triangle and barycentric
+    coordinates on `body_next`), for friction."""
+    near = query_now.closest(np.ascontiguousarray(x_t.detach().cpu().numpy(), np.float32), radius)
     active = near["face"] >= 0
-    face = np.where(active, near["face"], 0)
-    corners = track.faces[face]
-    nxt = np.einsum("vc,vcd->vd", near["barycentric"], track.frame_positions(track.frame + 1)[corners])
+    corners = np.asarray(body_faces)[np.where(active, near["face"], 0)]
+    nxt = np.einsum("vc,vcd->vd", near["barycentric"], np.asarray(body_next)[corners])
     dtype = x_t.dtype
     point = torch.as_tensor(near["point"], dtype=dtype)
     point_next = torch.as_tensor(nxt, dtype=dtype)
     normal = torch.as_tensor(near["normal"], dtype=dtype)
     idx = torch.as_tensor(np.nonzero(active)[0], dtype=torch.long)
-    contact = Contact(point=point, normal=normal, active=torch.as_tensor(active),
-                      body_motion=(point_next - point) * torch.as_tensor(active, dtype=dtype)[:, None])
+    act = torch.as_tensor(active)
+    contact = Contact(point=point, normal=normal, active=act, body_motion=(point_next - point) * act[:, None].to(dtype))
     return WorldEdges(idx, point[idx], point_next[idx], normal[idx]), contact
 
 
-def contact_next(track: BodyTrack, x_next: torch.Tensor, radius: float) -> Contact:
+def contact_next(query_next: pb4u_cpp.BodyQuery, x_next: torch.Tensor, radius: float) -> Contact:
     """Exact nearest body points at t+1 of candidate positions (for the collision term)."""
-    near = track.next.closest(np.ascontiguousarray(x_next.detach().cpu().numpy(), np.float32), radius)
+    near = query_next.closest(np.ascontiguousarray(x_next.detach().cpu().numpy(), np.float32), radius)
     return Contact(point=torch.as_tensor(near["point"], dtype=x_next.dtype),
                    normal=torch.as_tensor(near["normal"], dtype=x_next.dtype),
                    active=torch.as_tensor(near["face"] >= 0))
@@ -100,14 +101,14 @@ def rollout(model: Pb4uModel, scene: SceneState, frames: int, x0: torch.Tensor |
     for t in range(frames):
         if track is not None:
             track.seek(t)
-            world, contact_t = world_edges(track, x, radius)
+            world, contact_t = world_edges(track.now, track.faces, track.frame_positions(t + 1), x, radius)
         else:
             world, contact_t = WorldEdges.empty(x.dtype), None
         update = model(scene.graph, x, prev, scene.dt, scene.acceleration, scene.material, scene.friction, pinned,
                        world, steps)
         x_next = integrate(x, prev, update, pinned, targets)
         if losses is not None:
-            c_next = contact_next(track, x_next, radius) if track is not None else None
+            c_next = contact_next(track.next, x_next, radius) if track is not None else None
             terms = energy_terms(x_next, x, x - prev, scene.graph, scene.material, scene.dt, scene.acceleration,
                                  losses, c_next, contact_t)
             for name, value in terms.items():

@@ -29,10 +29,11 @@ import torch
 
 import pb4u_cpp
 from pb4u.data import BuildConfig, Dataset, build
-from pb4u.features import MATERIAL_RANGES, WorldEdges
+from pb4u.features import MATERIAL_RANGES
 from pb4u.graph import GarmentGraph
 from pb4u.model import ModelConfig, Pb4uModel, integrate, variant_config
-from pb4u.physics import TERMS, Contact, LossConfig, Material, energy_terms, total
+from pb4u.physics import TERMS, LossConfig, Material, energy_terms, total
+from pb4u.simulate import contact_next, world_edges
 
 
 @dataclass
@@ -98,26 +99,6 @@ class Sequence:
 
     def done(self) -> bool:
         return self.frame >= len(self.frames) - 1
-
-
-def contacts(seq: Sequence, x: torch.Tensor, body_now, body_next, radius: float):
-    seq.now.update(body_now)
-    seq.next.update(body_next)
-    near = seq.now.closest(np.ascontiguousarray(x.detach().numpy(), np.float32), radius)
-    active = near["face"] >= 0
-    corners = seq.faces[np.where(active, near["face"], 0)]
-    nxt = np.einsum("vc,vcd->vd", near["barycentric"], body_next[corners])
-    point, point_next = torch.as_tensor(near["point"]), torch.as_tensor(nxt, dtype=torch.float32)
-    normal = torch.as_tensor(near["normal"])
-    idx = torch.as_tensor(np.nonzero(active)[0], dtype=torch.long)
-    act = torch.as_tensor(active)
-    contact_t = Contact(point, normal, act, (point_next - point) * act[:, None])
-    return WorldEdges(idx, point[idx], point_next[idx], normal[idx]), contact_t
-
-
-def contact_after(seq: Sequence, x_next: torch.Tensor, radius: float) -> Contact:
-    near = seq.next.closest(np.ascontiguousarray(x_next.detach().numpy(), np.float32), radius)
-    return Contact(torch.as_tensor(near["point"]), torch.as_tensor(near["normal"]), torch.as_tensor(near["face"] >= 0))
 
 
 def training_k(model: Pb4uModel, rng: np.random.Generator) -> int:
@@ -189,14 +170,16 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
         optimizer.zero_grad()
         for _ in range(length):
             body_now, body_next, dt = seq.bodies()
-            world, contact_t = contacts(seq, seq.x, body_now, body_next, model.config.contact_radius)
+            seq.now.update(body_now)
+            seq.next.update(body_next)
+            world, contact_t = world_edges(seq.now, seq.faces, body_next, seq.x, model.config.contact_radius)
             pinned = torch.zeros(seq.graph.num_vertices, dtype=torch.bool)
             update = model(seq.graph, seq.x, seq.prev, dt, seq.acceleration, seq.material, seq.friction, pinned,
                            world, training_k(model, rng))
             x_next = integrate(seq.x, seq.prev, update)
             terms = energy_terms(x_next, seq.x, seq.x - seq.prev, seq.graph, seq.material, dt, seq.acceleration,
                                  dataclasses.replace(losses, friction=seq.friction),
-                                 contact_after(seq, x_next, model.config.contact_radius), contact_t)
+                                 contact_next(seq.next, x_next, model.config.contact_radius), contact_t)
             loss = total(terms)
             if not warm:
                 loss.backward()

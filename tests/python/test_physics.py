@@ -11,6 +11,7 @@ import torch
 import pb4u_cpp
 from pb4u.contact import body_contact
 from pb4u.graph import GarmentGraph, propagation_steps
+from test_mesh import grid
 from pb4u.physics import (TERMS, Contact, LossConfig, Material, bending_energy, energy_terms, stretching_energy,
                           total)
 
@@ -19,15 +20,8 @@ MATERIAL = Material()
 
 
 def sheet(n: int, size: float = 0.4):
-    xs = np.linspace(0.0, size, n + 1)
-    x, z = np.meshgrid(xs, xs)
-    v = np.stack([x.ravel(), np.zeros(x.size), z.ravel()], 1)
-    faces = []
-    for i in range(n):
-        for j in range(n):
-            a = i * (n + 1) + j
-            faces += [[a, a + n + 1, a + 1], [a + 1, a + n + 1, a + n + 2]]
-    return v, np.asarray(faces, np.int32)
+    vertices, faces = grid(n, size)
+    return vertices.astype(np.float64), faces
 
 
 def bend(v: np.ndarray, radius: float) -> np.ndarray:
