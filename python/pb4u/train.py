@@ -32,7 +32,7 @@ from pb4u.data import BuildConfig, Dataset, build
 from pb4u.features import MATERIAL_RANGES
 from pb4u.graph import GarmentGraph
 from pb4u.model import ModelConfig, Pb4uModel, integrate, variant_config
-from pb4u.physics import TERMS, LossConfig, Material, energy_terms, total
+from pb4u.physics import TERMS, LossConfig, Material, energy_terms, signed_distance, total
 from pb4u.simulate import contact_next, world_edges
 
 
@@ -55,6 +55,8 @@ class TrainConfig:
     collision_ramp: int = 25000
     checkpoint_every: int = 500
     log_every: int = 50
+    reset_probability: float = 0.02   # a sequence restarts from rest now and then
+    reset_inside_share: float = 0.1   # ... and whenever this share of its vertices ends inside the body
     seed: int = 0
 
 
@@ -164,7 +166,7 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
         for g in optimizer.param_groups:
             g["lr"] = config.lr * (0.5 ** (step / config.lr_decay_steps) + 0.01)
         seq = sequences[int(rng.integers(len(sequences)))]
-        if seq.frame < 0 or seq.done() or warm:
+        if seq.frame < 0 or seq.done() or warm or rng.random() < config.reset_probability:
             seq.reset(rng, config)
         length = min(config.rollout_max, 1 + step // config.rollout_period)
         optimizer.zero_grad()
@@ -177,17 +179,18 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
             update = model(seq.graph, seq.x, seq.prev, dt, seq.acceleration, seq.material, seq.friction, pinned,
                            world, training_k(model, rng))
             x_next = integrate(seq.x, seq.prev, update)
+            after = contact_next(seq.next, x_next, model.config.contact_radius)
             terms = energy_terms(x_next, seq.x, seq.x - seq.prev, seq.graph, seq.material, dt, seq.acceleration,
-                                 dataclasses.replace(losses, friction=seq.friction),
-                                 contact_next(seq.next, x_next, model.config.contact_radius), contact_t)
+                                 dataclasses.replace(losses, friction=seq.friction), after, contact_t)
             loss = total(terms)
             if not warm:
                 loss.backward()
             for k, v in terms.items():
                 sums[k] += float(v.detach())
             count += 1
-            if not torch.isfinite(x_next).all():
-                seq.frame = -1
+            inside = float(((signed_distance(x_next.detach(), after) < 0) & after.active).float().mean())
+            if not torch.isfinite(x_next).all() or inside > config.reset_inside_share:
+                seq.frame = -1  # a state the model could not recover from: start this sequence again
                 break
             seq.prev, seq.x = seq.x.detach(), x_next.detach()
             if seq.settling:
