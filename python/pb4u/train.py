@@ -6,10 +6,12 @@
 The recipe follows the official one (REFERENCE §4), adapted to a CPU: Adam, lr × (0.5^(step/decay)
 + 0.01), gradient-norm clip 1.0, warm-up iterations that only gather the normalisers' statistics,
 rollouts of 1 + step/rollout_period frames (at most 5) with gradients detached between frames,
-K drawn from 1..k_max at every step, half of the sequence starts settling with dt = 1/3 s on a
-still body, the collision weight ramped from 5e3 to 5e5. Instead of position noise, each sample
-keeps the state its last rollout left (the model trains on its own rollouts). Materials, friction
-and wind are drawn at random per sequence. Checkpoints (latest.pt) make a run resumable; the same
+K drawn from 1..k_max at every step, the collision weight ramped from 5e3 to 5e5. Changes for a
+short CPU run: a tenth (not half) of the sequence starts settle with dt = 1/3 s on a still body,
+since one-step drapes were the largest source of early blow-ups; instead of position noise, each
+sample keeps the state its last rollout left (the model trains on its own rollouts) and restarts
+from rest when that state has gone bad (vertices inside the body, edges stretched 1.5×, non-finite)
+or now and then at random. Materials, friction and wind are drawn at random per sequence. Checkpoints (latest.pt) make a run resumable; the same
 seed and data give the same run.
 """
 from __future__ import annotations
@@ -40,12 +42,12 @@ from pb4u.simulate import contact_next, world_edges
 class TrainConfig:
     steps: int = 50000
     warmup: int = 100
-    lr: float = 1e-4
+    lr: float = 5e-5
     lr_decay_steps: int = 10000
     clip: float = 1.0
     rollout_period: int = 5000
     rollout_max: int = 5
-    settle_probability: float = 0.5
+    settle_probability: float = 0.1
     settle_dt: float = 1.0 / 3.0
     wind_probability: float = 0.3
     wind_max: float = 4.0             # m/s²
@@ -57,6 +59,7 @@ class TrainConfig:
     log_every: int = 50
     reset_probability: float = 0.02   # a sequence restarts from rest now and then
     reset_inside_share: float = 0.1   # ... and whenever this share of its vertices ends inside the body
+    reset_stretch: float = 1.5        # ... or an edge ends stretched beyond this ratio to its rest length
     seed: int = 0
 
 
@@ -101,6 +104,13 @@ class Sequence:
 
     def done(self) -> bool:
         return self.frame >= len(self.frames) - 1
+
+
+def edge_stretch(x: torch.Tensor, graph: GarmentGraph) -> torch.Tensor:
+    """(E) edge length over rest length."""
+    e = graph.edges
+    rest = (graph.rest[e[:, 1]] - graph.rest[e[:, 0]]).norm(dim=-1).clamp_min(1e-12)
+    return (x[e[:, 1]] - x[e[:, 0]]).norm(dim=-1) / rest
 
 
 def training_k(model: Pb4uModel, rng: np.random.Generator) -> int:
@@ -189,7 +199,8 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
                 sums[k] += float(v.detach())
             count += 1
             inside = float(((signed_distance(x_next.detach(), after) < 0) & after.active).float().mean())
-            if not torch.isfinite(x_next).all() or inside > config.reset_inside_share:
+            stretch = float(edge_stretch(x_next.detach(), seq.graph).max())
+            if not torch.isfinite(x_next).all() or inside > config.reset_inside_share or stretch > config.reset_stretch:
                 seq.frame = -1  # a state the model could not recover from: start this sequence again
                 break
             seq.prev, seq.x = seq.x.detach(), x_next.detach()
