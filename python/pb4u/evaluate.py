@@ -79,14 +79,14 @@ def measure(model, data: Dataset, garment: str, motion: str, frames: int) -> dic
             "max_stretch": stretch, "ms_per_frame": 1000.0 * seconds / frames}
 
 
-def select(data: Dataset, quick: bool) -> list[tuple[str, str]]:
-    pairs = data.samples
+def select(data: Dataset, quick: bool, garments: tuple[str, ...] = ()) -> list[tuple[str, str]]:
+    pairs = [(g, m) for g, m in data.samples if not garments or g.rsplit("/", 1)[0] in garments]
     if not quick:
         return pairs
     chosen, seen = [], set()
     for g, m in pairs:
         base = g.rsplit("/", 1)[0]
-        if base in QUICK_GARMENTS and (g not in seen):
+        if (base in QUICK_GARMENTS or garments) and (g not in seen):
             chosen.append((g, m))  # the first motion of each garment and level
             seen.add(g)
     return chosen
@@ -150,6 +150,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--model", action="append", required=True, help="VARIANT=PATH (weights .h5 or checkpoint .pt)")
     p.add_argument("--quick", action="store_true", help="a few garments, one motion each, 20 frames")
     p.add_argument("--frames", type=int, default=0, help="frames per rollout (default: 20 quick, the motion's length)")
+    p.add_argument("--garments", default="", help="comma-separated garment names to keep (e.g. tshirt,makehuman/male_pants)")
     p.add_argument("--json", help="write one row per level, variant and garment set")
     p.add_argument("--out", default="docs/RESULTS.md")
     p.add_argument("--threads", type=int, default=2)
@@ -158,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
     models = dict(m.split("=", 1) for m in args.model)
     rows = []
     with Dataset(args.data) as data:
-        pairs = select(data, args.quick)
+        pairs = select(data, args.quick, tuple(g for g in args.garments.split(",") if g))
         for variant, path in models.items():
             model = load_model(path)
             for garment, motion in pairs:

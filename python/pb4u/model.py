@@ -37,7 +37,7 @@ class ModelConfig:
     propagation: str = "gated"       # "gated", "edge_mlp" or "none"
     scaling: str = "vertex"          # "vertex" (S_i = L_i / L_base), "global" (L̄ / L_base) or "off"
     fixed_k: int = 0                 # > 0: always this K ("without propagation control")
-    k_max: int = 48                  # training draws K from 1..k_max; covers the finest level run
+    k_max: int = 96                  # training draws K from 1..k_max; covers the finest level run (89)
     contact_radius: float = 0.03     # m, body points farther away make no world edge
     output_scale: float = 9.81       # m/s² per unit of decoder output
 
