@@ -15,8 +15,16 @@ from test_mesh import grid
 from pb4u.physics import (TERMS, Contact, LossConfig, Material, bending_energy, energy_terms, stretching_energy,
                           total)
 
-torch.set_default_dtype(torch.float64)
 MATERIAL = Material()
+
+
+@pytest.fixture(autouse=True)
+def double_precision():
+    """These tests run in float64; the default goes back afterwards, for the other modules."""
+    previous = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float64)
+    yield
+    torch.set_default_dtype(previous)
 
 
 def sheet(n: int, size: float = 0.4):
@@ -117,7 +125,7 @@ def test_collision_and_friction_with_a_real_body():
     body = pb4u_cpp.load_mesh(__import__("pb4u").asset_path("body.obj"))
     query = pb4u_cpp.BodyQuery(body.vertices, body.faces)
     shirt = pb4u_cpp.load_mesh(__import__("pb4u").asset_path("shirt.obj"))
-    x = torch.as_tensor(shirt.vertices, dtype=torch.float64)
+    x = torch.as_tensor(np.array(shirt.vertices), dtype=torch.float64)
     contact = body_contact(query, x, 0.05, body.faces, body.vertices, body.vertices, dtype=torch.float64)
     inside = x - 0.02 * contact.normal * contact.active[:, None]  # everything in contact pushed 2 cm in
     config = LossConfig(collision_weight=1.0, collision_epsilon=1e-3)
