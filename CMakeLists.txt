@@ -1,5 +1,5 @@
 cmake_minimum_required(VERSION 3.20)
-project(pb4u VERSION 0.1.0 LANGUAGES CXX
+project(pb4u VERSION 0.1.0 LANGUAGES C CXX
         DESCRIPTION "Resolution-adaptive garment simulation with a propagation-before-update graph network")
 
 # ---- options ---------------------------------------------------------------

@@ -6,6 +6,7 @@ pybind11_add_module(pb4u_cpp
   arrays.cpp
   body.cpp
   scene.cpp
+  weights.cpp
   mesh.cpp
   topology.cpp
 )

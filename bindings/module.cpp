@@ -23,4 +23,5 @@ PYBIND11_MODULE(pb4u_cpp, m) {
     pb4u::py_bind::bind_topology(m);
     pb4u::py_bind::bind_body(m);
     pb4u::py_bind::bind_scene(m);
+    pb4u::py_bind::bind_weights(m);
 }

@@ -16,6 +16,7 @@ target_sources(pb4u PRIVATE
   contact/body_query.cpp
   contact/closest_point.cpp
   core/threads.cpp
+  engine/weights.cpp
   io/atomic_file.cpp
   io/obj_sequence.cpp
   io/pc2.cpp
@@ -36,7 +37,7 @@ target_include_directories(pb4u PUBLIC
 target_compile_features(pb4u PUBLIC cxx_std_17)
 target_link_libraries(pb4u
   PUBLIC Eigen3::Eigen
-  PRIVATE assimp::assimp tinyobjloader::tinyobjloader nanoflann::nanoflann embree tomlplusplus::tomlplusplus
+  PRIVATE assimp::assimp tinyobjloader::tinyobjloader nanoflann::nanoflann embree tomlplusplus::tomlplusplus HDF5::HDF5
           $<BUILD_INTERFACE:pb4u_warnings> pb4u_arch)
 if(PB4U_USE_OPENMP)
   target_link_libraries(pb4u PRIVATE OpenMP::OpenMP_CXX)

@@ -10,6 +10,7 @@ add_executable(pb4u_tests
   cpp/mesh_formats_test.cpp
   cpp/threads_test.cpp
   cpp/topology_test.cpp
+  cpp/weights_test.cpp
 )
 target_link_libraries(pb4u_tests PRIVATE pb4u::pb4u Catch2::Catch2 assimp::assimp pb4u_warnings)
 target_compile_definitions(pb4u_tests PRIVATE

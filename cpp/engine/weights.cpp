@@ -1,0 +1,237 @@
+#include "pb4u/weights.hpp"
+
+#include <cmath>
+#include <memory>
+#include <system_error>
+
+#include <hdf5.h>
+
+#include "pb4u/error.hpp"
+
+namespace pb4u {
+namespace {
+
+/// Closes an HDF5 handle when it goes out of scope.
+class Handle {
+public:
+    Handle(hid_t id, herr_t (*close)(hid_t)) : id_(id), close_(close) {}
+    ~Handle() {
+        if (id_ >= 0) close_(id_);
+    }
+    Handle(const Handle&) = delete;
+    Handle& operator=(const Handle&) = delete;
+    hid_t get() const { return id_; }
+    bool valid() const { return id_ >= 0; }
+
+private:
+    hid_t id_;
+    herr_t (*close_)(hid_t);
+};
+
+/// HDF5 prints its own error stack by default; the library must not print.
+void silence_hdf5() { H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr); }
+
+bool has_attribute(hid_t object, const char* name) { return H5Aexists(object, name) > 0; }
+
+std::string read_string_attribute(hid_t object, const char* name, const std::string& file) {
+    PB4U_CHECK(has_attribute(object, name), "The weight file '", file, "' lacks the attribute '", name, "'.");
+    Handle attr(H5Aopen(object, name, H5P_DEFAULT), H5Aclose);
+    Handle type(H5Aget_type(attr.get()), H5Tclose);
+    PB4U_CHECK(H5Tget_class(type.get()) == H5T_STRING, "The attribute '", name, "' in '", file, "' is not a string.");
+    if (H5Tis_variable_str(type.get()) > 0) {
+        Handle mem(H5Tcopy(H5T_C_S1), H5Tclose);
+        H5Tset_size(mem.get(), H5T_VARIABLE);
+        H5Tset_cset(mem.get(), H5Tget_cset(type.get()));
+        char* value = nullptr;
+        PB4U_CHECK(H5Aread(attr.get(), mem.get(), &value) >= 0 && value != nullptr, "Cannot read the attribute '", name,
+                   "' in '", file, "'.");
+        std::string out(value);
+        H5free_memory(value);
+        return out;
+    }
+    const size_t size = H5Tget_size(type.get());
+    std::string out(size, '\0');
+    PB4U_CHECK(H5Aread(attr.get(), type.get(), out.data()) >= 0, "Cannot read the attribute '", name, "' in '", file, "'.");
+    out.erase(out.find_last_not_of('\0') + 1);
+    return out;
+}
+
+template <typename T>
+T read_number_attribute(hid_t object, const char* name, const std::string& file) {
+    PB4U_CHECK(has_attribute(object, name), "The weight file '", file, "' lacks the attribute '", name, "'.");
+    Handle attr(H5Aopen(object, name, H5P_DEFAULT), H5Aclose);
+    Handle type(H5Aget_type(attr.get()), H5Tclose);
+    const H5T_class_t cls = H5Tget_class(type.get());
+    PB4U_CHECK(cls == H5T_INTEGER || cls == H5T_FLOAT, "The attribute '", name, "' in '", file, "' is not a number.");
+    double value = 0.0;
+    PB4U_CHECK(H5Aread(attr.get(), H5T_NATIVE_DOUBLE, &value) >= 0, "Cannot read the attribute '", name, "' in '",
+               file, "'.");
+    return static_cast<T>(value);
+}
+
+Tensor read_dataset(hid_t file_id, const std::string& path, const std::string& file) {
+    Tensor t;
+    PB4U_CHECK(H5Lexists(file_id, path.c_str(), H5P_DEFAULT) > 0, "missing");
+    Handle set(H5Dopen2(file_id, path.c_str(), H5P_DEFAULT), H5Dclose);
+    PB4U_CHECK(set.valid(), "Cannot open '", path, "' in '", file, "'.");
+    Handle space(H5Dget_space(set.get()), H5Sclose);
+    const int rank = H5Sget_simple_extent_ndims(space.get());
+    PB4U_CHECK(rank >= 0 && rank <= 8, "'", path, "' in '", file, "' has an unreadable shape.");
+    std::vector<hsize_t> dims(static_cast<size_t>(rank));
+    H5Sget_simple_extent_dims(space.get(), dims.data(), nullptr);
+    size_t count = 1;
+    for (const hsize_t d : dims) {
+        t.shape.push_back(static_cast<Index>(d));
+        count *= static_cast<size_t>(d);
+    }
+    t.values.resize(count);
+    if (count > 0) {
+        PB4U_CHECK(H5Dread(set.get(), H5T_NATIVE_FLOAT, H5S_ALL, H5S_ALL, H5P_DEFAULT, t.values.data()) >= 0,
+                   "Cannot read '", path, "' in '", file, "': the file may be truncated or corrupt.");
+    }
+    for (const Scalar v : t.values) {
+        PB4U_CHECK(std::isfinite(v), "'", path, "' in '", file, "' holds a non-finite value.");
+    }
+    return t;
+}
+
+std::string shape_text(const std::vector<Index>& shape) {
+    std::string s = "(";
+    for (size_t i = 0; i < shape.size(); ++i) s += (i ? ", " : "") + std::to_string(shape[i]);
+    return s + (shape.size() == 1 ? ",)" : ")");
+}
+
+void add_mlp(std::map<std::string, std::vector<Index>>& out, const std::string& name, Index inputs, Index latent,
+             int hidden, Index outputs, bool layer_norm) {
+    Index in = inputs;
+    for (int k = 0; k < hidden; ++k) {
+        out[name + "." + std::to_string(2 * k) + ".weight"] = {latent, in};
+        out[name + "." + std::to_string(2 * k) + ".bias"] = {latent};
+        in = latent;
+    }
+    out[name + "." + std::to_string(2 * hidden) + ".weight"] = {outputs, in};
+    out[name + "." + std::to_string(2 * hidden) + ".bias"] = {outputs};
+    if (layer_norm) {
+        out[name + "." + std::to_string(2 * hidden + 1) + ".weight"] = {outputs};
+        out[name + "." + std::to_string(2 * hidden + 1) + ".bias"] = {outputs};
+    }
+}
+
+NormalizerStats read_normalizer(hid_t file_id, const std::string& name, Index width, const std::string& file) {
+    NormalizerStats stats;
+    for (const char* key : {"mean", "std"}) {
+        const std::string path = "normalizers/" + name + "/" + key;
+        PB4U_CHECK(H5Lexists(file_id, "normalizers", H5P_DEFAULT) > 0 &&
+                       H5Lexists(file_id, ("normalizers/" + name).c_str(), H5P_DEFAULT) > 0 &&
+                       H5Lexists(file_id, path.c_str(), H5P_DEFAULT) > 0,
+                   "The weight file '", file, "' lacks the ", name, " normaliser's ", key, ".");
+        const Tensor t = read_dataset(file_id, path, file);
+        PB4U_CHECK(t.shape.size() == 1 && t.shape[0] == width, "The ", name, " normaliser in '", file, "' has shape ",
+                   shape_text(t.shape), "; the model has ", width, " ", name, " features.");
+        VecX v = Eigen::Map<const VecX>(t.values.data(), width);
+        if (std::string(key) == "std") {
+            PB4U_CHECK((v.array() > 0).all(), "The ", name, " normaliser in '", file, "' has a std that is not positive.");
+            stats.std = v;
+        } else {
+            stats.mean = v;
+        }
+    }
+    return stats;
+}
+
+}  // namespace
+
+Index Tensor::size() const {
+    Index n = 1;
+    for (const Index d : shape) n *= d;
+    return n;
+}
+
+const Tensor& Weights::tensor(const std::string& name) const {
+    const auto it = tensors.find(name);
+    PB4U_CHECK(it != tensors.end(), "The weights have no tensor '", name, "'.");
+    return it->second;
+}
+
+std::map<std::string, std::vector<Index>> expected_tensors(const ModelConfig& c) {
+    std::map<std::string, std::vector<Index>> out;
+    const Index C = c.latent;
+    const int H = c.hidden_layers;
+    add_mlp(out, "node_encoder", kNodeFeatures, C, H, C, true);
+    add_mlp(out, "edge_encoder", kEdgeFeatures, C, H, C, true);
+    add_mlp(out, "world_encoder", kWorldFeatures, C, H, C, true);
+    if (c.propagation == "gated") {
+        out["gate.weight"] = {C, C};
+        out["gate.bias"] = {C};
+    } else if (c.propagation == "edge_mlp") {
+        add_mlp(out, "message", 3 * C, C, H, C, false);
+    }
+    if (c.propagation != "none") {
+        out["propagation_norm.weight"] = {C};
+        out["propagation_norm.bias"] = {C};
+        add_mlp(out, "update", 2 * C, C, H, C, true);
+    }
+    for (int i = 0; i < c.mgn_layers; ++i) {
+        const std::string p = "layers." + std::to_string(i) + ".";
+        add_mlp(out, p + "edge", 3 * C, C, H, C, true);
+        add_mlp(out, p + "world", 2 * C, C, H, C, true);
+        add_mlp(out, p + "node", 3 * C, C, H, C, true);
+    }
+    add_mlp(out, "decoder", C, C, H, 3, false);
+    return out;
+}
+
+Weights load_weights(const std::filesystem::path& path) {
+    const std::string file = path.string();
+    std::error_code ec;
+    PB4U_CHECK(std::filesystem::is_regular_file(path, ec), "The weight file '", file, "' does not exist.");
+    silence_hdf5();
+    PB4U_CHECK(H5Fis_hdf5(file.c_str()) > 0, "'", file, "' is not an HDF5 weight file.");
+    Handle h5(H5Fopen(file.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT), H5Fclose);
+    PB4U_CHECK(h5.valid(), "Cannot open the weight file '", file, "': it may be truncated or corrupt.");
+    const hid_t root = h5.get();
+    PB4U_CHECK(has_attribute(root, "format") && read_string_attribute(root, "format", file) == "pb4u-weights", "'", file,
+               "' is an HDF5 file but not a pb4u weight file.");
+    Weights w;
+    w.format_version = read_number_attribute<int>(root, "format_version", file);
+    PB4U_CHECK(w.format_version <= kWeightFormatVersion, "'", file, "' has weight format version ", w.format_version,
+               "; this pb4u reads versions up to ", kWeightFormatVersion, ". Update pb4u.");
+    const std::string architecture = read_string_attribute(root, "architecture", file);
+    PB4U_CHECK(architecture == "pb4u-gnet", "'", file, "' holds a '", architecture, "' model, not pb4u-gnet.");
+    ModelConfig& c = w.config;
+    c.latent = read_number_attribute<int>(root, "config.latent", file);
+    c.hidden_layers = read_number_attribute<int>(root, "config.hidden_layers", file);
+    c.mgn_layers = read_number_attribute<int>(root, "config.mgn_layers", file);
+    c.k_base = read_number_attribute<int>(root, "config.k_base", file);
+    c.l_base = read_number_attribute<double>(root, "config.l_base", file);
+    c.gamma = read_number_attribute<double>(root, "config.gamma", file);
+    c.propagation = read_string_attribute(root, "config.propagation", file);
+    c.scaling = read_string_attribute(root, "config.scaling", file);
+    c.fixed_k = read_number_attribute<int>(root, "config.fixed_k", file);
+    c.k_max = read_number_attribute<int>(root, "config.k_max", file);
+    c.contact_radius = read_number_attribute<double>(root, "config.contact_radius", file);
+    c.output_scale = read_number_attribute<double>(root, "config.output_scale", file);
+    PB4U_CHECK(c.latent > 0 && c.hidden_layers >= 0 && c.mgn_layers >= 0 && c.k_base > 0 && c.l_base > 0,
+               "'", file, "' has an impossible configuration (latent ", c.latent, ", hidden layers ", c.hidden_layers,
+               ", MGN layers ", c.mgn_layers, ", k_base ", c.k_base, ", l_base ", c.l_base, ").");
+    PB4U_CHECK(c.propagation == "gated" || c.propagation == "edge_mlp" || c.propagation == "none", "'", file,
+               "' names an unknown propagation '", c.propagation, "'.");
+    PB4U_CHECK(c.scaling == "vertex" || c.scaling == "global" || c.scaling == "off", "'", file,
+               "' names an unknown update scaling '", c.scaling, "'.");
+    if (has_attribute(root, "training")) w.training = read_string_attribute(root, "training", file);
+    w.node = read_normalizer(root, "node", kNodeFeatures, file);
+    w.edge = read_normalizer(root, "edge", kEdgeFeatures, file);
+    w.world = read_normalizer(root, "world", kWorldFeatures, file);
+    for (const auto& [name, shape] : expected_tensors(c)) {
+        const std::string key = "tensors/" + name;
+        PB4U_CHECK(H5Lexists(root, "tensors", H5P_DEFAULT) > 0 && H5Lexists(root, key.c_str(), H5P_DEFAULT) > 0,
+                   "'", file, "' lacks the tensor '", name, "' of shape ", shape_text(shape), ".");
+        Tensor t = read_dataset(root, key, file);
+        PB4U_CHECK(t.shape == shape, "The tensor '", name, "' in '", file, "' has shape ", shape_text(t.shape),
+                   "; the model needs ", shape_text(shape), ".");
+        w.tensors.emplace(name, std::move(t));
+    }
+    return w;
+}
+
+}  // namespace pb4u

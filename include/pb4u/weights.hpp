@@ -1,0 +1,69 @@
+#pragma once
+/// The network's weight file (HDF5, docs/WEIGHTS.md): hyper-parameters, normaliser statistics and
+/// every tensor, checked against the architecture when read.
+#include <filesystem>
+#include <map>
+#include <string>
+#include <vector>
+
+#include "pb4u/types.hpp"
+
+namespace pb4u {
+
+/// Newest weight format this library reads.
+inline constexpr int kWeightFormatVersion = 1;
+
+/// The model's hyper-parameters (ModelConfig of the torch reference).
+struct ModelConfig {
+    int latent = 64;
+    int hidden_layers = 1;
+    int mgn_layers = 4;
+    int k_base = 15;
+    double l_base = 0.019;          ///< m
+    double gamma = 0.9;
+    std::string propagation = "gated";  ///< "gated", "edge_mlp" or "none"
+    std::string scaling = "vertex";     ///< "vertex", "global" or "off"
+    int fixed_k = 0;                ///< > 0: always this K
+    int k_max = 96;                 ///< largest K seen in training
+    double contact_radius = 0.03;   ///< m
+    double output_scale = 9.81;     ///< m/s² per unit of decoder output
+};
+
+/// A float32 tensor as stored: its shape and row-major values.
+struct Tensor {
+    std::vector<Index> shape;
+    std::vector<Scalar> values;
+    Index size() const;
+};
+
+/// Mean and std of each input feature (columns that are not normalised have 0 and 1).
+struct NormalizerStats {
+    VecX mean;
+    VecX std;
+};
+
+struct Weights {
+    ModelConfig config;
+    int format_version = 0;
+    std::string training;                       ///< JSON: how the weights were made
+    NormalizerStats node, edge, world;
+    std::map<std::string, Tensor> tensors;      ///< by torch parameter name
+
+    /// The named tensor; throws pb4u::Error when absent.
+    const Tensor& tensor(const std::string& name) const;
+};
+
+/// Feature widths, in the order of the torch reference's features.py.
+inline constexpr Index kNodeFeatures = 16;
+inline constexpr Index kEdgeFeatures = 11;
+inline constexpr Index kWorldFeatures = 12;
+
+/// Every parameter the architecture of `config` needs, with its shape, named as in torch.
+std::map<std::string, std::vector<Index>> expected_tensors(const ModelConfig& config);
+
+/// Reads and validates a weight file. Throws pb4u::Error with a sentence for a missing file, a
+/// file that is not HDF5, another format or architecture, a newer version, a missing or
+/// misshapen tensor or normaliser.
+Weights load_weights(const std::filesystem::path& path);
+
+}  // namespace pb4u

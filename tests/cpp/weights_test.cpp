@@ -1,0 +1,30 @@
+#include <catch2/catch.hpp>
+
+#include "fixtures.hpp"
+#include "pb4u/error.hpp"
+#include "pb4u/weights.hpp"
+
+using namespace pb4u;
+using Catch::Matchers::Contains;
+
+TEST_CASE("the shipped tiny weight file loads and matches its architecture", "[weights]") {
+    const auto path = std::filesystem::path(__FILE__).parent_path().parent_path() / "data" / "tiny_weights.h5";
+    const Weights w = load_weights(path);
+    CHECK(w.config.latent == 8);
+    CHECK(w.config.mgn_layers == 1);
+    CHECK(w.config.propagation == "gated");
+    const auto expected = expected_tensors(w.config);
+    CHECK(w.tensors.size() == expected.size());
+    Index parameters = 0;
+    for (const auto& [name, t] : w.tensors) parameters += t.size();
+    CHECK(parameters == 1811);  // as the exporter printed
+    CHECK(w.tensor("decoder.2.weight").shape == std::vector<Index>{3, 8});
+    CHECK(w.node.mean.size() == kNodeFeatures);
+    CHECK_THROWS_WITH(w.tensor("nope"), Contains("no tensor 'nope'"));
+}
+
+TEST_CASE("bad weight files get a sentence", "[weights][errors]") {
+    const auto dir = test::temp_dir("weights");
+    CHECK_THROWS_WITH(load_weights(dir / "missing.h5"), Contains("does not exist"));
+    CHECK_THROWS_WITH(load_weights(test::write_text(dir / "text.h5", "not hdf5")), Contains("not an HDF5"));
+}

@@ -1,0 +1,61 @@
+"""The C++ weight-file reader agrees with the torch exporter and refuses what the torch reader refuses."""
+from __future__ import annotations
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+import pb4u_cpp
+from pb4u.model import ModelConfig, Pb4uModel
+from pb4u.weights import save_weights
+
+
+@pytest.mark.parametrize("config", [ModelConfig(latent=8, hidden_layers=1, mgn_layers=2),
+                                    ModelConfig(latent=8, hidden_layers=2, mgn_layers=1, propagation="edge_mlp"),
+                                    ModelConfig(latent=8, hidden_layers=1, mgn_layers=1, propagation="none",
+                                                scaling="off")])
+def test_cpp_reads_what_torch_wrote(tmp_path, config):
+    torch.manual_seed(0)
+    model = Pb4uModel(config)
+    save_weights(model, tmp_path / "w.h5", {"note": "test"})
+    w = pb4u_cpp.load_weights(tmp_path / "w.h5")
+    assert w.format_version == 1 and w.config.latent == 8 and w.config.propagation == config.propagation
+    assert sorted(w.tensor_names) == sorted(name for name, _ in model.named_parameters())
+    for name, p in model.named_parameters():
+        np.testing.assert_array_equal(w.tensor(name), p.detach().numpy())
+    mean, std = w.normalizer("node")
+    np.testing.assert_array_equal(mean, model.node_normalizer.mean.numpy())
+    assert '"note": "test"' in w.training
+
+
+def test_cpp_refuses_bad_weight_files(tmp_path):
+    path = tmp_path / "w.h5"
+    save_weights(Pb4uModel(ModelConfig(latent=8, mgn_layers=1)), path)
+    with h5py.File(path, "a") as h5:
+        h5.attrs["format_version"] = 2
+    with pytest.raises(pb4u_cpp.Error, match="version 2; this pb4u reads versions up to 1"):
+        pb4u_cpp.load_weights(path)
+    save_weights(Pb4uModel(ModelConfig(latent=8, mgn_layers=1)), path)
+    with h5py.File(path, "a") as h5:
+        del h5["tensors/layers.0.node.0.bias"]
+    with pytest.raises(pb4u_cpp.Error, match=r"lacks the tensor 'layers.0.node.0.bias' of shape \(8,\)"):
+        pb4u_cpp.load_weights(path)
+    save_weights(Pb4uModel(ModelConfig(latent=8, mgn_layers=1)), path)
+    with h5py.File(path, "a") as h5:
+        h5.attrs["config.mgn_layers"] = 2  # the file now promises a second layer it does not hold
+    with pytest.raises(pb4u_cpp.Error, match="lacks the tensor 'layers.1"):
+        pb4u_cpp.load_weights(path)
+    data = path.read_bytes()
+    (tmp_path / "cut.h5").write_bytes(data[: len(data) // 2])
+    with pytest.raises(pb4u_cpp.Error):
+        pb4u_cpp.load_weights(tmp_path / "cut.h5")
+    (tmp_path / "text.h5").write_text("hello")
+    with pytest.raises(pb4u_cpp.Error, match="not an HDF5 weight file"):
+        pb4u_cpp.load_weights(tmp_path / "text.h5")
+    with h5py.File(tmp_path / "other.h5", "w") as h5:
+        h5["x"] = np.zeros(3)
+    with pytest.raises(pb4u_cpp.Error, match="not a pb4u weight file"):
+        pb4u_cpp.load_weights(tmp_path / "other.h5")
+    with pytest.raises(pb4u_cpp.Error, match="does not exist"):
+        pb4u_cpp.load_weights(tmp_path / "missing.h5")
