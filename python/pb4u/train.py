@@ -73,10 +73,12 @@ def draw_material(rng: np.random.Generator) -> Material:
 class Sequence:
     """The persistent state of one (garment, motion) sample."""
 
-    def __init__(self, graph: GarmentGraph, frames: np.ndarray, faces: np.ndarray):
+    def __init__(self, graph: GarmentGraph, frames: np.ndarray, faces: np.ndarray,
+                 queries: tuple[pb4u_cpp.BodyQuery, pb4u_cpp.BodyQuery]):
+        """`queries`: BVHs for the body now and next, shared by the sequences of one motion (each
+        step moves them to its own frames before use)."""
         self.graph, self.frames, self.faces = graph, frames, faces
-        self.now = pb4u_cpp.BodyQuery(frames[0], faces)
-        self.next = pb4u_cpp.BodyQuery(frames[0], faces)
+        self.now, self.next = queries
         self.frame = -1
 
     def reset(self, rng: np.random.Generator, config: TrainConfig) -> None:
@@ -144,7 +146,8 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
     for g, m in data.samples:
         if m not in bodies:
             body_name = data.motion(m)["body"]
-            bodies[m] = (np.ascontiguousarray(data.body_frames(m), np.float32), data.body(body_name)["faces"])
+            frames, faces = np.ascontiguousarray(data.body_frames(m), np.float32), data.body(body_name)["faces"]
+            bodies[m] = (frames, faces, (pb4u_cpp.BodyQuery(frames[0], faces), pb4u_cpp.BodyQuery(frames[0], faces)))
         sequences.append(Sequence(graphs[g], *bodies[m]))
     if model_config.l_base <= 0:
         model_config = dataclasses.replace(model_config, l_base=float(np.mean([g.mean_edge_length for g in graphs.values()])))
