@@ -48,8 +48,8 @@ class BodyTrack:
         self.next.update(self.frame_positions(t + 1))
 
 
-def world_edges(query_now: pb4u_cpp.BodyQuery, body_faces: np.ndarray, body_next: np.ndarray, x_t: torch.Tensor,
-                radius: float) -> tuple[WorldEdges, Contact]:
+def world_edges(query_now: pb4u_cpp.BodyQuery, body_faces: np.ndarray, body_now: np.ndarray, body_next: np.ndarray,
+                x_t: torch.Tensor, radius: float) -> tuple[WorldEdges, Contact]:
     """World edges of the vertices with a body point within `radius` at t (the BVH `query_now`),
     and the contact at t with the body's motion over the frame (the same triangle and barycentric
     coordinates on `body_next`), for friction."""
@@ -57,13 +57,16 @@ def world_edges(query_now: pb4u_cpp.BodyQuery, body_faces: np.ndarray, body_next
     active = near["face"] >= 0
     corners = np.asarray(body_faces)[np.where(active, near["face"], 0)]
     nxt = np.einsum("vc,vcd->vd", near["barycentric"], np.asarray(body_next)[corners])
+    # the motion of the nearest point, from the same corners: exactly zero on a still body
+    moved = nxt - np.einsum("vc,vcd->vd", near["barycentric"], np.asarray(body_now)[corners])
     dtype = x_t.dtype
     point = torch.as_tensor(near["point"], dtype=dtype)
     point_next = torch.as_tensor(nxt, dtype=dtype)
     normal = torch.as_tensor(near["normal"], dtype=dtype)
     idx = torch.as_tensor(np.nonzero(active)[0], dtype=torch.long)
     act = torch.as_tensor(active)
-    contact = Contact(point=point, normal=normal, active=act, body_motion=(point_next - point) * act[:, None].to(dtype))
+    motion = torch.as_tensor(moved, dtype=dtype) * act[:, None].to(dtype)
+    contact = Contact(point=point, normal=normal, active=act, body_motion=motion)
     return WorldEdges(idx, point[idx], point_next[idx], normal[idx]), contact
 
 
@@ -101,7 +104,8 @@ def rollout(model: Pb4uModel, scene: SceneState, frames: int, x0: torch.Tensor |
     for t in range(frames):
         if track is not None:
             track.seek(t)
-            world, contact_t = world_edges(track.now, track.faces, track.frame_positions(t + 1), x, radius)
+            world, contact_t = world_edges(track.now, track.faces, track.frame_positions(t),
+                                           track.frame_positions(t + 1), x, radius)
         else:
             world, contact_t = WorldEdges.empty(x.dtype), None
         update = model(scene.graph, x, prev, scene.dt, scene.acceleration, scene.material, scene.friction, pinned,

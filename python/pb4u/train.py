@@ -187,7 +187,7 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
             body_now, body_next, dt = seq.bodies()
             seq.now.update(body_now)
             seq.next.update(body_next)
-            world, contact_t = world_edges(seq.now, seq.faces, body_next, seq.x, model.config.contact_radius)
+            world, contact_t = world_edges(seq.now, seq.faces, body_now, body_next, seq.x, model.config.contact_radius)
             pinned = torch.zeros(seq.graph.num_vertices, dtype=torch.bool)
             update = model(seq.graph, seq.x, seq.prev, dt, seq.acceleration, seq.material, seq.friction, pinned,
                            world, training_k(model, rng))

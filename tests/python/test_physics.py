@@ -9,8 +9,8 @@ import pytest
 import torch
 
 import pb4u_cpp
-from pb4u.contact import body_contact
 from pb4u.graph import GarmentGraph, propagation_steps
+from pb4u.simulate import world_edges
 from test_mesh import grid
 from pb4u.physics import (TERMS, Contact, LossConfig, Material, bending_energy, energy_terms, stretching_energy,
                           total)
@@ -126,7 +126,7 @@ def test_collision_and_friction_with_a_real_body():
     query = pb4u_cpp.BodyQuery(body.vertices, body.faces)
     shirt = pb4u_cpp.load_mesh(__import__("pb4u").asset_path("shirt.obj"))
     x = torch.as_tensor(np.array(shirt.vertices), dtype=torch.float64)
-    contact = body_contact(query, x, 0.05, body.faces, body.vertices, body.vertices, dtype=torch.float64)
+    _, contact = world_edges(query, np.asarray(body.faces), np.asarray(body.vertices), np.asarray(body.vertices), x, 0.05)
     inside = x - 0.02 * contact.normal * contact.active[:, None]  # everything in contact pushed 2 cm in
     config = LossConfig(collision_weight=1.0, collision_epsilon=1e-3)
     g = GarmentGraph.build(shirt.vertices, shirt.faces, dtype=torch.float64)
