@@ -7,6 +7,7 @@ pybind11_add_module(pb4u_cpp
   body.cpp
   scene.cpp
   weights.cpp
+  engine.cpp
   mesh.cpp
   topology.cpp
 )

@@ -29,5 +29,6 @@ void bind_topology(py::module_& m);
 void bind_body(py::module_& m);
 void bind_scene(py::module_& m);
 void bind_weights(py::module_& m);
+void bind_engine(py::module_& m);
 
 }  // namespace pb4u::py_bind

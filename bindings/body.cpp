@@ -96,6 +96,29 @@ void bind_body(py::module_& m) {
         }, py::arg("points"), py::arg("radius") = std::numeric_limits<Scalar>::infinity(),
            "Nearest surface points within radius: dict of face (-1: none), point, barycentric, normal, distance "
            "(signed, negative inside).")
+        .def("interpolate", [](const BodyQuery& q, const py::object& per_vertex, const py::object& face,
+                                const py::object& barycentric) {
+            const FloatArray values = float_matrix(per_vertex, "per_vertex", 3);
+            const FloatArray bary = float_matrix(barycentric, "barycentric", 3);
+            const auto faces = py::array_t<Index, py::array::c_style | py::array::forcecast>::ensure(face);
+            if (!faces || faces.ndim() != 1 || faces.shape(0) != bary.shape(0)) {
+                throw py::value_error("face must be an integer array of shape (" + std::to_string(bary.shape(0)) + ",).");
+            }
+            py::array_t<Scalar> out({bary.shape(0), py::ssize_t(3)});
+            const auto v = as_points(values);
+            Scalar* o = out.mutable_data();
+            for (py::ssize_t i = 0; i < bary.shape(0); ++i) {
+                SurfacePoint at;
+                at.face = faces.data()[i];
+                PB4U_CHECK(at.face < q.num_faces(), "face ", at.face, " is not a face of the body.");
+                at.barycentric = Vec3(bary.data()[3 * i], bary.data()[3 * i + 1], bary.data()[3 * i + 2]);
+                const Vec3 p = q.interpolate(v, at);
+                for (int c = 0; c < 3; ++c) o[3 * i + c] = p[c];
+            }
+            return out;
+        }, py::arg("per_vertex"), py::arg("face"), py::arg("barycentric"),
+           "Per-vertex body values (Vb×3) at surface points given by face (-1: none, zero) and barycentric "
+           "coordinates: the engine's own interpolation.")
         .def_property_readonly("num_vertices", &BodyQuery::num_vertices)
         .def_property_readonly("num_faces", &BodyQuery::num_faces);
 

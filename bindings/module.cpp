@@ -9,7 +9,7 @@
 namespace py = pybind11;
 
 PYBIND11_MODULE(pb4u_cpp, m) {
-    m.doc() = "pb4u's C++ engine: meshes, topology and (later) the simulator, with numpy arrays.";
+    m.doc() = "pb4u's C++ engine: meshes, topology, bodies, weights and the simulator, with numpy arrays.";
     m.attr("__version__") = pb4u::version();
     // pb4u::Error becomes pb4u_cpp.Error, a RuntimeError carrying the library's sentence.
     py::register_exception<pb4u::Error>(m, "Error", PyExc_RuntimeError);
@@ -24,4 +24,5 @@ PYBIND11_MODULE(pb4u_cpp, m) {
     pb4u::py_bind::bind_body(m);
     pb4u::py_bind::bind_scene(m);
     pb4u::py_bind::bind_weights(m);
+    pb4u::py_bind::bind_engine(m);
 }

@@ -16,6 +16,8 @@ target_sources(pb4u PRIVATE
   contact/body_query.cpp
   contact/closest_point.cpp
   core/threads.cpp
+  engine/network.cpp
+  engine/simulator.cpp
   engine/weights.cpp
   io/atomic_file.cpp
   io/obj_sequence.cpp
@@ -36,9 +38,11 @@ target_include_directories(pb4u PUBLIC
   $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
 target_compile_features(pb4u PUBLIC cxx_std_17)
 target_link_libraries(pb4u
-  PUBLIC Eigen3::Eigen
+  PUBLIC Eigen3::Eigen pb4u_arch
   PRIVATE assimp::assimp tinyobjloader::tinyobjloader nanoflann::nanoflann embree tomlplusplus::tomlplusplus HDF5::HDF5
-          $<BUILD_INTERFACE:pb4u_warnings> pb4u_arch)
+          $<BUILD_INTERFACE:pb4u_warnings>)
+# Every GEMM runs inside the engine's own parallel regions; Eigen must not start threads of its own.
+target_compile_definitions(pb4u PRIVATE EIGEN_DONT_PARALLELIZE)
 if(PB4U_USE_OPENMP)
   target_link_libraries(pb4u PRIVATE OpenMP::OpenMP_CXX)
   target_compile_definitions(pb4u PRIVATE PB4U_WITH_OPENMP=1)

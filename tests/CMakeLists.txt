@@ -4,6 +4,7 @@ add_executable(pb4u_tests
   cpp/main.cpp
   cpp/atomic_file_test.cpp
   cpp/body_query_test.cpp
+  cpp/engine_test.cpp
   cpp/mesh_test.cpp
   cpp/scene_test.cpp
   cpp/skeleton_test.cpp
@@ -14,15 +15,26 @@ add_executable(pb4u_tests
 )
 target_link_libraries(pb4u_tests PRIVATE pb4u::pb4u Catch2::Catch2 assimp::assimp pb4u_warnings)
 target_compile_definitions(pb4u_tests PRIVATE
-  PB4U_SHARED_DATA_DIR="${PROJECT_SOURCE_DIR}/../shared/data")
+  PB4U_SHARED_DATA_DIR="${PROJECT_SOURCE_DIR}/../shared/data"
+  PB4U_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 catch_discover_tests(pb4u_tests EXTRA_ARGS --nthreads 2)
 
-# A separate C++ project that finds the installed package and links pb4u::pb4u.
+# A step allocates nothing after the first: this executable counts every malloc while one runs.
+add_executable(pb4u_alloc_test cpp/alloc_test.cpp)
+target_link_libraries(pb4u_alloc_test PRIVATE pb4u::pb4u)
+target_compile_definitions(pb4u_alloc_test PRIVATE PB4U_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+  PB4U_SHARED_DATA_DIR="${PROJECT_SOURCE_DIR}/../shared/data")
+add_test(NAME engine.no_allocation_per_step COMMAND pb4u_alloc_test)
+
+# The example application: a separate C++ project that finds the installed package (pb4u::pb4u),
+# simulates 10 frames and writes an OBJ.
 add_test(NAME consumer.find_package
   COMMAND ${CMAKE_COMMAND}
     -DPB4U_BUILD_DIR=${PROJECT_BINARY_DIR}
     -DCONSUMER_SOURCE_DIR=${CMAKE_CURRENT_SOURCE_DIR}/consumer
     -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/consumer
-    -DMESH=${PROJECT_SOURCE_DIR}/tests/data/two_pieces.obj
+    -DGARMENT=${PROJECT_SOURCE_DIR}/assets/shirt.obj
+    -DBODY=${PROJECT_SOURCE_DIR}/assets/body.obj
+    -DWEIGHTS=${PROJECT_SOURCE_DIR}/assets/pb4u_default.h5
     -P ${CMAKE_CURRENT_SOURCE_DIR}/consumer/run_consumer.cmake)
 set_tests_properties(consumer.find_package PROPERTIES LABELS "install" TIMEOUT 600)

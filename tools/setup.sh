@@ -52,7 +52,7 @@ install_python_packages() {
 build_project() {
   if [ ! -f build/CMakeCache.txt ]; then
     say "configuring build/"
-    cmake -S . -B build -G Ninja -DCMAKE_BUILD_TYPE=Release \
+    cmake -S . -B build -G Ninja -DCMAKE_BUILD_TYPE=Release -DPB4U_NATIVE=ON \
       -DPython_EXECUTABLE="$PB4U_ROOT/.venv/bin/python" >/dev/null
   fi
   say "building"

@@ -1,5 +1,7 @@
 #include "pb4u/skeleton.hpp"
 
+#include "../core/parallel.hpp"
+
 #include <algorithm>
 
 #include "pb4u/error.hpp"
@@ -36,8 +38,7 @@ void skin(ConstRef<MatX3> bind_vertices, const SkinWeights& weights, const Skele
     std::vector<Eigen::Matrix<Scalar, 3, 4>> m(world.size());
     for (size_t j = 0; j < world.size(); ++j) m[j] = (world[j] * skeleton.inverse_bind[j]).matrix().topRows<3>();
     const Eigen::Index n = bind_vertices.rows();
-#pragma omp parallel for schedule(static) num_threads(num_threads())
-    for (Eigen::Index i = 0; i < n; ++i) {
+    detail::parallel_for(n, [&](Eigen::Index i, int) {
         const Eigen::Matrix<Scalar, 4, 1> p(bind_vertices(i, 0), bind_vertices(i, 1), bind_vertices(i, 2), 1.f);
         Vec3 acc = Vec3::Zero();
         for (int k = 0; k < 4; ++k) {
@@ -45,7 +46,7 @@ void skin(ConstRef<MatX3> bind_vertices, const SkinWeights& weights, const Skele
             if (w != 0.f) acc += w * (m[static_cast<size_t>(weights.joints(i, k))] * p);
         }
         out.row(i) = acc.transpose();
-    }
+    });
 }
 
 namespace {

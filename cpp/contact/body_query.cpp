@@ -1,5 +1,7 @@
 #include "pb4u/body_query.hpp"
 
+#include "../core/parallel.hpp"
+
 #include <algorithm>
 #include <cmath>
 #include <cstring>
@@ -190,8 +192,9 @@ SurfacePoint BodyQuery::closest(const Vec3& p, Scalar radius) const {
 void BodyQuery::closest(ConstRef<MatX3> points, Scalar radius, std::vector<SurfacePoint>& out) const {
     out.resize(static_cast<size_t>(points.rows()));
     const Eigen::Index n = points.rows();
-#pragma omp parallel for schedule(dynamic, 256) num_threads(num_threads())
-    for (Eigen::Index i = 0; i < n; ++i) out[static_cast<size_t>(i)] = closest(points.row(i).transpose(), radius);
+    detail::parallel_for_dynamic(n, 256, [&](Eigen::Index i, int) {
+        out[static_cast<size_t>(i)] = closest(points.row(i).transpose(), radius);
+    });
 }
 
 Vec3 BodyQuery::interpolate(ConstRef<MatX3> per_vertex, const SurfacePoint& at) const {

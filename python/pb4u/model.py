@@ -151,32 +151,50 @@ class Pb4uModel(nn.Module):
                               dtype=graph.rest.dtype)
         return torch.ones((graph.num_vertices, 1), dtype=graph.rest.dtype)
 
-    def propagate(self, h0, e, graph: GarmentGraph, steps: int) -> torch.Tensor:
+    def propagate(self, h0, e, graph: GarmentGraph, steps: int, trace: dict | None = None) -> torch.Tensor:
         a = h0
         n = h0.shape[0]
         if self.config.propagation == "gated":
             gates = torch.sigmoid(self.gate(e))  # once per frame: e is fixed during propagation
+            if trace is not None:
+                trace["gates"] = gates
             for _ in range(steps):
                 a = self.propagation_norm(self.config.gamma * a + scatter_sum(gates * a[graph.senders], graph.receivers, n))
         else:
             for _ in range(steps):
                 m = self.message(torch.cat([a[graph.senders], e, a[graph.receivers]], 1))
                 a = self.propagation_norm(self.config.gamma * a + scatter_sum(m, graph.receivers, n))
+        if trace is not None:
+            trace["propagated"] = a
         return self.update(torch.cat([h0, a], 1))
 
     def forward(self, graph: GarmentGraph, x_t, x_prev, dt: float, acceleration, material: Material, friction: float,
-                pinned: torch.Tensor, world: WorldEdges, steps: int | None = None) -> torch.Tensor:
-        """(V×3) per-frame update a: v_{t+1} = (x_t − x_{t−1}) + a."""
+                pinned: torch.Tensor, world: WorldEdges, steps: int | None = None, trace: dict | None = None) -> torch.Tensor:
+        """(V×3) per-frame update a: v_{t+1} = (x_t − x_{t−1}) + a. With `trace`, each stage's result
+        is recorded into it under the names the C++ engine's trace uses."""
         steps = self.steps_for(graph) if steps is None else steps
-        h = self.node_encoder(self.node_normalizer(node_features(graph, x_t, x_prev, dt, acceleration, material,
-                                                                 friction, pinned)))
-        e = self.edge_encoder(self.edge_normalizer(edge_features(graph, x_t, dt, material)))
-        w = self.world_encoder(self.world_normalizer(world_features(x_t, world, dt)))
+        nf = node_features(graph, x_t, x_prev, dt, acceleration, material, friction, pinned)
+        ef = edge_features(graph, x_t, dt, material)
+        wf = world_features(x_t, world, dt)
+        h = self.node_encoder(self.node_normalizer(nf))
+        e = self.edge_encoder(self.edge_normalizer(ef))
+        w = self.world_encoder(self.world_normalizer(wf))
+        if trace is not None:
+            trace.update(node_features=nf, edge_features=ef, world_features=wf, world_vertex=world.vertex[:, None],
+                         node_latent=h, edge_latent=e, world_latent=w)
         if self.config.propagation != "none":
-            h = self.propagate(h, e, graph, steps)
-        for layer in self.layers:
+            h = self.propagate(h, e, graph, steps, trace)
+            if trace is not None:
+                trace["updated"] = h
+        for i, layer in enumerate(self.layers):
             h, e, w = layer(h, e, w, graph, world.vertex)
-        return self.decoder(h) * (self.config.output_scale * dt * dt) * self.update_scale(graph)
+            if trace is not None:
+                trace.update({f"mgn.{i}.node": h, f"mgn.{i}.edge": e, f"mgn.{i}.world": w})
+        decoded = self.decoder(h)
+        update = decoded * (self.config.output_scale * dt * dt) * self.update_scale(graph)
+        if trace is not None:
+            trace.update(decoded=decoded, update=update)
+        return update
 
 
 def integrate(x_t, x_prev, update, pinned: torch.Tensor | None = None, pin_targets: torch.Tensor | None = None):

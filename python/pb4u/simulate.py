@@ -55,10 +55,10 @@ def world_edges(query_now: pb4u_cpp.BodyQuery, body_faces: np.ndarray, body_now:
     coordinates on `body_next`), for friction."""
     near = query_now.closest(np.ascontiguousarray(x_t.detach().cpu().numpy(), np.float32), radius)
     active = near["face"] >= 0
-    corners = np.asarray(body_faces)[np.where(active, near["face"], 0)]
-    nxt = np.einsum("vc,vcd->vd", near["barycentric"], np.asarray(body_next)[corners])
+    # the engine's own interpolation, so that torch and C++ features agree bit for bit
+    nxt = query_now.interpolate(body_next, near["face"], near["barycentric"])
     # the motion of the nearest point, from the same corners: exactly zero on a still body
-    moved = nxt - np.einsum("vc,vcd->vd", near["barycentric"], np.asarray(body_now)[corners])
+    moved = nxt - query_now.interpolate(body_now, near["face"], near["barycentric"])
     dtype = x_t.dtype
     point = torch.as_tensor(near["point"], dtype=dtype)
     point_next = torch.as_tensor(nxt, dtype=dtype)

@@ -1,6 +1,6 @@
-# Installs the pb4u build tree into a scratch prefix, builds tests/consumer against it with
-# find_package(pb4u), runs the program and checks what it prints.
-foreach(var PB4U_BUILD_DIR CONSUMER_SOURCE_DIR WORK_DIR MESH)
+# Installs the pb4u build tree into a scratch prefix, builds the example application in
+# tests/consumer against it with find_package(pb4u), runs it for 10 frames and checks its OBJ.
+foreach(var PB4U_BUILD_DIR CONSUMER_SOURCE_DIR WORK_DIR GARMENT BODY WEIGHTS)
   if(NOT DEFINED ${var})
     message(FATAL_ERROR "run_consumer.cmake needs -D${var}=...")
   endif()
@@ -20,8 +20,19 @@ run(${CMAKE_COMMAND} --install "${PB4U_BUILD_DIR}" --prefix "${prefix}")
 run(${CMAKE_COMMAND} -S "${CONSUMER_SOURCE_DIR}" -B "${WORK_DIR}/build" -DCMAKE_PREFIX_PATH=${prefix}
     -DCMAKE_BUILD_TYPE=Release)
 run(${CMAKE_COMMAND} --build "${WORK_DIR}/build")
-run("${WORK_DIR}/build/pb4u_consumer" "${MESH}")
-if(NOT last_output MATCHES "vertices 8 faces 4 edges 10")
-  message(FATAL_ERROR "unexpected output from the consumer: ${last_output}")
+set(obj "${WORK_DIR}/last_frame.obj")
+run("${WORK_DIR}/build/pb4u_example" "${GARMENT}" "${BODY}" "${WEIGHTS}" "${obj}" 10)
+if(NOT last_output MATCHES "frames 10 ")
+  message(FATAL_ERROR "unexpected output from the example: ${last_output}")
 endif()
-message(STATUS "consumer printed: ${last_output}")
+file(STRINGS "${obj}" vertex_lines REGEX "^v ")
+file(STRINGS "${GARMENT}" garment_vertex_lines REGEX "^v ")
+list(LENGTH vertex_lines n)
+list(LENGTH garment_vertex_lines n_garment)
+if(NOT n EQUAL n_garment OR n EQUAL 0)
+  message(FATAL_ERROR "the example wrote ${n} vertices; the garment has ${n_garment}")
+endif()
+if(last_output MATCHES "nan|inf")
+  message(FATAL_ERROR "the example's output is not finite: ${last_output}")
+endif()
+message(STATUS "example printed: ${last_output}")
