@@ -96,25 +96,23 @@ Index Network::parameter_count() const {
 namespace kernels {
 
 void dense(const Dense& layer, Eigen::Ref<const MatR> in, Eigen::Ref<MatR> out) {
-    out.noalias() = in * layer.weight_t;
-    out.rowwise() += layer.bias;
+    // bias first, then one accumulating GEMM (no zero-fill pass, no separate bias pass)
+    out.rowwise() = layer.bias;
+    out.noalias() += in * layer.weight_t;
 }
 
 void layer_norm(Eigen::Ref<MatR> rows, const RowVec& weight, const RowVec& bias) {
-    const Index n = static_cast<Index>(rows.cols());
-    for (Index i = 0; i < rows.rows(); ++i) {
-        Scalar* r = rows.row(i).data();
-        Scalar mean = 0;
-        for (Index k = 0; k < n; ++k) mean += r[k];
-        mean /= static_cast<Scalar>(n);
-        Scalar var = 0;
-        for (Index k = 0; k < n; ++k) {
-            const Scalar d = r[k] - mean;
-            var += d * d;
-        }
-        var /= static_cast<Scalar>(n);
-        const Scalar inv = Scalar(1) / std::sqrt(var + kLayerNormEpsilon);
-        for (Index k = 0; k < n; ++k) r[k] = (r[k] - mean) * inv * weight[k] + bias[k];
+    // per row: mean and biased variance accumulated in double (closest to the exact statistics,
+    // which torch's cascaded float sums approximate too), then (x − mean) · (w / sqrt(var + eps)) + b
+    const Eigen::Index n = rows.cols();
+    const auto w = weight.array();
+    const auto b = bias.array();
+    for (Eigen::Index i = 0; i < rows.rows(); ++i) {
+        auto r = rows.row(i).array();
+        const double mean = r.template cast<double>().sum() / static_cast<double>(n);
+        const double var = (r.template cast<double>() - mean).square().sum() / static_cast<double>(n);
+        const Scalar inv = static_cast<Scalar>(1.0 / std::sqrt(var + static_cast<double>(kLayerNormEpsilon)));
+        r = (r - static_cast<Scalar>(mean)) * inv * w + b;
     }
 }
 
@@ -128,13 +126,13 @@ void mlp_tail(const Mlp& mlp, Eigen::Ref<MatR> z, Eigen::Ref<MatR> scratch, Eige
         Eigen::Ref<MatR>* dst = &scratch;
         for (size_t l = 1; l < last; ++l) {
             src->array() = src->array().max(Scalar(0));
-            dst->noalias() = *src * mlp.layers[l].weight_t;
-            dst->rowwise() += mlp.layers[l].bias;
+            dst->rowwise() = mlp.layers[l].bias;
+            dst->noalias() += *src * mlp.layers[l].weight_t;
             std::swap(src, dst);
         }
         src->array() = src->array().max(Scalar(0));
-        out.noalias() = *src * mlp.layers[last].weight_t;
-        out.rowwise() += mlp.layers[last].bias;
+        out.rowwise() = mlp.layers[last].bias;
+        out.noalias() += *src * mlp.layers[last].weight_t;
     }
     if (mlp.layer_norm) layer_norm(out, mlp.norm_weight, mlp.norm_bias);
 }

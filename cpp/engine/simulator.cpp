@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstdlib>
 
 #include "pb4u/error.hpp"
 #include "pb4u/mesh.hpp"
@@ -264,6 +265,31 @@ struct Simulator::Impl {
         kernels::layer_norm(a_next.middleRows(v0, v1 - v0), net.propagation_norm_weight, net.propagation_norm_bias);
     }
 
+    /// One gated propagation step for receivers [v0, v1): a'_i = LN(γ a_i + Σ_j g_ij ⊙ a_j), the sum
+    /// over the receiver's edges in edge order from zero, as torch's index_add. CW is the latent
+    /// width when known at compile time (Eigen then keeps the sums in SIMD registers), or Dynamic.
+    template <int CW>
+    void gated_rows(Index v0, Index v1, Scalar gamma) {
+        using Row = Eigen::Array<Scalar, 1, CW>;
+        using ConstMap = Eigen::Map<const Row>;
+        const Index width = C;
+        const ConstMap w(net.propagation_norm_weight.data(), width), b(net.propagation_norm_bias.data(), width);
+        const double inv_n = 1.0 / static_cast<double>(width);
+        Row acc(width);
+        for (Index i = v0; i < v1; ++i) {
+            acc.setZero();
+            for (Index j = topo.receiver_offsets[i]; j < topo.receiver_offsets[i + 1]; ++j) {
+                acc += ConstMap(gates.row(j).data(), width) * ConstMap(a.row(topo.senders[j]).data(), width);
+            }
+            acc = gamma * ConstMap(a.row(i).data(), width) + acc;
+            // LayerNorm with the statistics accumulated in double, as kernels::layer_norm
+            const double mean = acc.template cast<double>().sum() * inv_n;
+            const double var = (acc.template cast<double>() - mean).square().sum() * inv_n;
+            const Scalar inv = static_cast<Scalar>(1.0 / std::sqrt(var + static_cast<double>(kLayerNormEpsilon)));
+            Eigen::Map<Row>(a_next.row(i).data(), width) = (acc - static_cast<Scalar>(mean)) * inv * w + b;
+        }
+    }
+
     void propagate() {
         if (!net.propagates()) {
             h = h0;
@@ -281,19 +307,16 @@ struct Simulator::Impl {
             });
             if (tracing) record("gates", gates);
             for (int step = 0; step < k; ++step) {
-                parallel_for(chunks, [&](Index c, int tid) {
-                    Scratch& s = scratch[static_cast<size_t>(tid)];
+                const Scalar gamma = static_cast<Scalar>(net.config.gamma);
+                parallel_for(chunks, [&](Index c, int) {
                     const Index v0 = edge_chunks[static_cast<size_t>(c)], v1 = edge_chunks[static_cast<size_t>(c) + 1];
-                    for (Index i = v0; i < v1; ++i) {
-                        Scalar* acc = s.y.row(i - v0).data();
-                        std::fill(acc, acc + C, Scalar(0));
-                        for (Index j = topo.receiver_offsets[i]; j < topo.receiver_offsets[i + 1]; ++j) {
-                            const Scalar* gj = gates.row(j).data();
-                            const Scalar* as = a.row(topo.senders[j]).data();
-                            for (Index q = 0; q < C; ++q) acc[q] += gj[q] * as[q];
-                        }
+                    switch (C) {
+                        case 16: gated_rows<16>(v0, v1, gamma); break;
+                        case 32: gated_rows<32>(v0, v1, gamma); break;
+                        case 64: if (std::getenv("PB4U_GENERIC")) gated_rows<Eigen::Dynamic>(v0, v1, gamma); else gated_rows<64>(v0, v1, gamma); break;
+                        case 128: gated_rows<128>(v0, v1, gamma); break;
+                        default: gated_rows<Eigen::Dynamic>(v0, v1, gamma); break;
                     }
-                    finish_propagation_rows(v0, v1, s.y, 0);
                 });
                 a.swap(a_next);
             }
@@ -303,8 +326,8 @@ struct Simulator::Impl {
             parallel_for(row_blocks(E2), [&](Index b, int) {
                 const Index r0 = b * kBlockRows, n = std::min(kBlockRows, E2 - r0);
                 auto out = msg_fixed.middleRows(r0, n);
-                out.noalias() = e.middleRows(r0, n) * m.first_parts[1];
-                out.rowwise() += m.layers[0].bias;
+                out.rowwise() = m.layers[0].bias;
+                out.noalias() += e.middleRows(r0, n) * m.first_parts[1];
             });
             for (int step = 0; step < k; ++step) {
                 project_pair(m.first_parts[0], m.first_parts[2], a);  // (a_s part | a_r part)
@@ -340,9 +363,9 @@ struct Simulator::Impl {
             Scratch& s = scratch[static_cast<size_t>(tid)];
             const Index r0 = b * kBlockRows, n = std::min(kBlockRows, V - r0);
             auto z = s.z.topLeftCorner(n, u.hidden());
-            z.noalias() = h0.middleRows(r0, n) * u.first_parts[0];
+            z.rowwise() = u.layers[0].bias;
+            z.noalias() += h0.middleRows(r0, n) * u.first_parts[0];
             z.noalias() += a.middleRows(r0, n) * u.first_parts[1];
-            z.rowwise() += u.layers[0].bias;
             kernels::mlp_tail(u, z, s.t.topLeftCorner(n, u.hidden()), h.middleRows(r0, n));
         });
         if (tracing) record("updated", h);
@@ -359,11 +382,11 @@ struct Simulator::Impl {
             const Mlp& m = layer.edge;
             auto ec = e.middleRows(j0, n);
             auto z = s.z.topLeftCorner(n, m.hidden());
-            z.noalias() = ec * m.first_parts[2];
             for (Index j = 0; j < n; ++j) {
-                z.row(j) += m.layers[0].bias + proj.block(topo.receivers[j0 + j], 0, 1, C) +
-                            proj.block(topo.senders[j0 + j], C, 1, C);
+                z.row(j) = m.layers[0].bias + proj.block(topo.receivers[j0 + j], 0, 1, C) +
+                           proj.block(topo.senders[j0 + j], C, 1, C);
             }
+            z.noalias() += ec * m.first_parts[2];
             auto y = s.y.topLeftCorner(n, C);
             kernels::mlp_tail(m, z, s.t.topLeftCorner(n, m.hidden()), y);
             ec += y;
@@ -387,9 +410,9 @@ struct Simulator::Impl {
                 for (Index q = 0; q < n; ++q) g.row(q) = h.row(world_vertex[r0 + q]);
                 auto z = s.z.topLeftCorner(n, m.hidden());
                 auto wc = w.middleRows(r0, n);
-                z.noalias() = g * m.first_parts[0];
+                z.rowwise() = m.layers[0].bias;
+                z.noalias() += g * m.first_parts[0];
                 z.noalias() += wc * m.first_parts[1];
-                z.rowwise() += m.layers[0].bias;
                 auto y = s.y.topLeftCorner(n, C);
                 kernels::mlp_tail(m, z, s.t.topLeftCorner(n, m.hidden()), y);
                 wc += y;
@@ -402,15 +425,15 @@ struct Simulator::Impl {
             const Index r0 = b * kBlockRows, n = std::min(kBlockRows, V - r0);
             auto hc = h.middleRows(r0, n);
             auto z = s.z.topLeftCorner(n, nm.hidden());
-            z.noalias() = hc * nm.first_parts[0];
-            z.noalias() += agg_e.middleRows(r0, n) * nm.first_parts[1];
+            z.rowwise() = nm.layers[0].bias;
             if (W > 0) {
                 for (Index q = 0; q < n; ++q) {
                     const Index widx = world_of_vertex[r0 + q];
                     if (widx >= 0) z.row(q) += wproj.row(widx);
                 }
             }
-            z.rowwise() += nm.layers[0].bias;
+            z.noalias() += hc * nm.first_parts[0];
+            z.noalias() += agg_e.middleRows(r0, n) * nm.first_parts[1];
             auto y = s.y.topLeftCorner(n, C);
             kernels::mlp_tail(nm, z, s.t.topLeftCorner(n, nm.hidden()), y);
             hc += y;
@@ -666,7 +689,8 @@ Rollout simulate(Simulator& sim, ConstRef<MatX3> start, int frames, const FrameP
     for (int t = 0; t < frames; ++t) {
         BodyFrame body;
         if (query) {
-            if (t > 0) query->update(frame(t));
+            // a still body (one frame) keeps the index built once
+            if (t > 0 && t < static_cast<int>(body_frames.size())) query->update(frame(t));
             const MatX3& next_frame = frame(t + 1);
             body = BodyFrame(query.get(), next_frame.data(), static_cast<Index>(next_frame.rows()));
         }

@@ -15,7 +15,7 @@ inline constexpr int kWeightFormatVersion = 1;
 
 /// The model's hyper-parameters (ModelConfig of the torch reference).
 struct ModelConfig {
-    int latent = 64;
+    int latent = 32;
     int hidden_layers = 1;
     int mgn_layers = 4;
     int k_base = 15;

@@ -28,7 +28,7 @@ ARCHITECTURE = "pb4u-gnet"
 
 @dataclass
 class ModelConfig:
-    latent: int = 64                 # width of every latent vector
+    latent: int = 32                 # width of every latent vector (the shipped default: docs/BENCHMARKS.md)
     hidden_layers: int = 1           # hidden layers per MLP (Linear→ReLU blocks before the last Linear)
     mgn_layers: int = 4              # MeshGraphNet refinement layers
     k_base: int = 15                 # propagation steps at the reference resolution

@@ -11,7 +11,9 @@ short CPU run: a tenth (not half) of the sequence starts settle with dt = 1/3 s 
 since one-step drapes were the largest source of early blow-ups; instead of position noise, each
 sample keeps the state its last rollout left (the model trains on its own rollouts) and restarts
 from rest when that state has gone bad (vertices inside the body, edges stretched 1.5×, non-finite)
-or now and then at random. Materials, friction and wind are drawn at random per sequence. Checkpoints (latest.pt) make a run resumable; the same
+or now and then at random. Materials, friction and wind are drawn at random per sequence; a share of
+the sequences hang from pins at the top of the garment on a still body, so that the pinned input
+is trained. Checkpoints (latest.pt) make a run resumable; the same
 seed and data give the same run.
 """
 from __future__ import annotations
@@ -58,6 +60,8 @@ class TrainConfig:
     checkpoint_every: int = 500
     log_every: int = 50
     reset_probability: float = 0.02   # a sequence restarts from rest now and then
+    pin_probability: float = 0.15     # a sequence hangs from pins (the top of the garment) on a still body
+    pin_share_max: float = 0.08       # ... pinning up to this share of its vertices
     reset_inside_share: float = 0.1   # ... and whenever this share of its vertices ends inside the body
     reset_stretch: float = 1.5        # ... or an edge ends stretched beyond this ratio to its rest length
     seed: int = 0
@@ -89,6 +93,16 @@ class Sequence:
         self.x = torch.as_tensor(moved)
         self.prev = self.x.clone()
         self.settling = rng.random() < config.settle_probability
+        # now and then the garment hangs from its top on a still body: the pinned input is trained
+        n = self.graph.num_vertices
+        self.pinned = torch.zeros(n, dtype=torch.bool)
+        self.still = False
+        if rng.random() < config.pin_probability:
+            share = float(rng.uniform(0.01, config.pin_share_max))
+            y = self.x[:, 1]
+            self.pinned = y >= torch.quantile(y, 1.0 - share)
+            self.still = True
+        self.targets = self.x.clone()
         self.material = draw_material(rng)
         self.friction = float(rng.uniform(0.0, config.friction_max))
         wind = np.zeros(3)
@@ -101,6 +115,8 @@ class Sequence:
         """Body now, body next, and dt of the coming step (a settling step keeps the body still)."""
         if self.settling:
             return self.frames[0], self.frames[0], 1.0 / 3.0
+        if self.still:
+            return self.frames[0], self.frames[0], 1.0 / 30.0
         last = len(self.frames) - 1
         return self.frames[min(self.frame, last)], self.frames[min(self.frame + 1, last)], 1.0 / 30.0
 
@@ -188,10 +204,9 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
             seq.now.update(body_now)
             seq.next.update(body_next)
             world, contact_t = world_edges(seq.now, seq.faces, body_now, body_next, seq.x, model.config.contact_radius)
-            pinned = torch.zeros(seq.graph.num_vertices, dtype=torch.bool)
-            update = model(seq.graph, seq.x, seq.prev, dt, seq.acceleration, seq.material, seq.friction, pinned,
+            update = model(seq.graph, seq.x, seq.prev, dt, seq.acceleration, seq.material, seq.friction, seq.pinned,
                            world, training_k(model, rng))
-            x_next = integrate(seq.x, seq.prev, update)
+            x_next = integrate(seq.x, seq.prev, update, seq.pinned, seq.targets)
             after = contact_next(seq.next, x_next, model.config.contact_radius)
             terms = energy_terms(x_next, seq.x, seq.x - seq.prev, seq.graph, seq.material, dt, seq.acceleration,
                                  dataclasses.replace(losses, friction=seq.friction), after, contact_t)

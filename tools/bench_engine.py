@@ -1,0 +1,296 @@
+#!/usr/bin/env python3
+"""The C++ engine against the torch reference: same weights, same scene, same machine, same run.
+
+    .venv/bin/python tools/bench_engine.py --levels 1,2,3,4 --frames 20 --json docs/benchmarks.json
+
+For each level (the t-shirt at Lv1–Lv4 on the still sample body) and each model (`default`: the
+shipped weights; `paper`: random weights of the paper's size, latent 128, 2 hidden layers, 15 MGN
+layers) it times `--frames` frames after `--warmup` frames in the C++ engine and in torch (eager,
+float32, no_grad, body contact through pb4u_cpp as in the reference rollout), both with
+`--threads` threads, each in its own process so that peak memory is the engine's own. It also
+measures the machine's SGEMM throughput (torch.matmul, 2048², same threads) and reports the
+dense layers' FLOP rate against it. Writes docs/BENCHMARKS.md and, with --json, one row per
+level and model.
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+STAGES = ("contact", "features", "encoders", "propagation", "mgn", "decoder", "integrate")
+TARGET_MS = {("default", 1): 30.0, ("default", 4): 150.0}
+PAPER_SIZE = {"latent": 128, "hidden_layers": 2, "mgn_layers": 15}
+
+
+def peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def load_scene(path: str):
+    data = np.load(path)
+    return (np.ascontiguousarray(data["rest"], np.float32), np.ascontiguousarray(data["faces"], np.int32),
+            np.ascontiguousarray(data["body"], np.float32), np.ascontiguousarray(data["body_faces"], np.int32))
+
+
+def worker_cpp(args) -> dict:
+    import pb4u_cpp
+    pb4u_cpp.set_num_threads(args.threads)
+    rest, faces, body, body_faces = load_scene(args.scene)
+    sim = pb4u_cpp.Simulator(args.weights, rest, faces)
+    query = pb4u_cpp.BodyQuery(body, body_faces)   # a still body: one index, built once
+    x, prev = rest.copy(), rest.copy()
+    nxt = np.empty_like(rest)
+    totals, stages, world = [], {s: [] for s in STAGES}, []
+    for t in range(args.warmup + args.frames):
+        t0 = time.perf_counter()
+        sim.step(x, prev, body=query, body_next=body, out=nxt)
+        elapsed = (time.perf_counter() - t0) * 1e3
+        prev, x, nxt = x, nxt, prev
+        if t >= args.warmup:
+            totals.append(elapsed)
+            for s, ms in sim.timings.items():
+                if s in stages:
+                    stages[s].append(ms)
+            world.append(sim.world_edges)
+    mlp_stages = ("encoders", "mgn", "decoder")
+    mlp_ms = float(sum(np.median(stages[s]) for s in mlp_stages))
+    flops = float(np.median([sim.dense_flops(w) for w in world]))
+    return {"cpp_ms": float(np.median(totals)), "stage_ms": {s: float(np.median(v)) for s, v in stages.items() if v},
+            "K": sim.k, "vertices": int(len(rest)), "triangles": int(len(faces)), "world_edges": int(np.median(world)),
+            "dense_flops": flops, "mlp_ms": mlp_ms, "gflops": flops / (mlp_ms * 1e6),
+            "parameters": sim.parameter_count, "peak_rss_mb": peak_rss_mb(), "finite": bool(np.isfinite(x).all())}
+
+
+def worker_torch(args) -> dict:
+    import torch
+    import pb4u_cpp
+    from pb4u.graph import GarmentGraph
+    from pb4u.physics import Material
+    from pb4u.simulate import world_edges
+    from pb4u.weights import load_weights
+    torch.set_num_threads(args.threads)
+    pb4u_cpp.set_num_threads(args.threads)
+    rest, faces, body, body_faces = load_scene(args.scene)
+    model, _ = load_weights(args.weights)
+    model.eval()
+    graph = GarmentGraph.build(rest, faces)
+    query = pb4u_cpp.BodyQuery(body, body_faces)
+    x = torch.as_tensor(rest.copy())
+    prev = x.clone()
+    acc = torch.tensor([0.0, -9.81, 0.0])
+    pinned = torch.zeros(len(rest), dtype=torch.bool)
+    totals = []
+    with torch.no_grad():
+        for t in range(args.warmup + args.frames):
+            t0 = time.perf_counter()
+            world, _ = world_edges(query, body_faces, body, body, x, model.config.contact_radius)
+            update = model(graph, x, prev, 1 / 30, acc, Material(), 0.5, pinned, world)
+            x, prev = x + (x - prev) + update, x
+            elapsed = (time.perf_counter() - t0) * 1e3
+            if t >= args.warmup:
+                totals.append(elapsed)
+    return {"torch_ms": float(np.median(totals)), "K": model.steps_for(graph), "peak_rss_mb": peak_rss_mb()}
+
+
+def worker_sgemm(args) -> dict:
+    import torch
+    torch.set_num_threads(args.threads)
+    n = 2048
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    for _ in range(3):
+        a @ b
+    times = []
+    for _ in range(10):
+        t0 = time.perf_counter()
+        a @ b
+        times.append(time.perf_counter() - t0)
+    return {"sgemm_gflops": 2 * n**3 / np.median(times) / 1e9}
+
+
+def run_worker(kind: str, args, **extra) -> dict:
+    cmd = [sys.executable, __file__, "--worker", kind, "--threads", str(args.threads), "--frames", str(args.frames),
+           "--warmup", str(args.warmup)]
+    for key, value in extra.items():
+        cmd += ["--" + key, str(value)]
+    # numpy's own BLAS threads would spin next to the engines' threads
+    env = dict(os.environ, OMP_NUM_THREADS=str(args.threads), PB4U_NUM_THREADS=str(args.threads),
+               OPENBLAS_NUM_THREADS="1")
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
+    if out.returncode != 0:
+        raise SystemExit(f"bench_engine: the {kind} worker failed:\n{out.stderr}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def paper_weights(path: Path, l_base: float) -> None:
+    """Random weights of the paper's size (timing only), with a non-zero decoder."""
+    import torch
+    from pb4u.model import ModelConfig, Pb4uModel
+    from pb4u.weights import save_weights
+    torch.manual_seed(0)
+    model = Pb4uModel(ModelConfig(l_base=l_base, **PAPER_SIZE))
+    with torch.no_grad():
+        model.decoder[-1].weight.normal_(0.0, 0.01)
+    save_weights(model, path, {"note": "random weights of the paper's size, for timing"})
+
+
+def make_scenes(levels, folder: Path) -> dict[int, str]:
+    import pb4u_cpp
+    from pb4u._paths import asset_path
+    from pb4u.assets.garments import LEVELS, make_garment
+    body = pb4u_cpp.load_mesh(str(asset_path("body.obj")))
+    out = {}
+    for level in levels:
+        v, f, _ = make_garment("tshirt", LEVELS[level])
+        path = folder / f"lv{level}.npz"
+        np.savez(path, rest=v, faces=f, body=body.vertices, body_faces=body.faces)
+        out[level] = str(path)
+    return out
+
+
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{cpu}, {os.cpu_count()} cores, {platform.system()} {platform.release()}"
+
+
+def write_markdown(rows, sgemm, args, path: Path, command: str) -> None:
+    lines = [
+        "# Engine benchmark: libpb4u against the torch reference", "",
+        f"Measured {datetime.date.today().isoformat()} on {machine()}, with `{command}`.", "",
+        f"Both engines with {args.threads} threads, the same weights and the same scene (the t-shirt at each level "
+        "on the still sample body, 30 fps, gravity, cotton), each in its own process; median of "
+        f"{args.frames} frames after {args.warmup} warm-up frames. `default` is the shipped weight file; `paper` is "
+        "random weights of the paper's size (latent 128, 2 hidden layers, 15 MGN layers). torch is eager float32 "
+        "under no_grad, with its body contact from pb4u_cpp as in the reference rollout.", "",
+        f"SGEMM peak on this machine in this run (torch.matmul 2048², {args.threads} threads): "
+        f"**{sgemm:.0f} GFLOP/s**.", "",
+        "| level | model | triangles | K | C++ ms | torch ms | speed-up | MLP GFLOP/s | of SGEMM | peak RSS C++ MB | "
+        "peak RSS torch MB |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(f"| Lv{r['level']} | {r['model']} | {r['triangles']} | {r['K']} | {r['cpp_ms']:.1f} | "
+                     f"{r['torch_ms']:.1f} | {r['ratio']:.1f}× | {r['gflops']:.0f} | {100 * r['gflops'] / sgemm:.0f}% | "
+                     f"{r['peak_rss_mb']:.0f} | {r['torch_peak_rss_mb']:.0f} |")
+    lines += ["", "Per stage (C++, median ms per frame):", "",
+              "| level | model | " + " | ".join(STAGES) + " |", "|---|---|" + "---|" * len(STAGES)]
+    for r in rows:
+        lines.append(f"| Lv{r['level']} | {r['model']} | " +
+                     " | ".join(f"{r['stage_ms'][s]:.2f}" if s in r["stage_ms"] else "—" for s in STAGES) + " |")
+    lines += ["", "Cost per vertex and propagation step (C++ ms per frame / (V·K), ns), to check that the cost grows "
+              "no faster than vertices × K:", "", "| model | " + " | ".join(f"Lv{r['level']}" for r in rows
+                                                                               if r["model"] == rows[0]["model"]) + " |",
+              "|---|" + "---|" * len([r for r in rows if r["model"] == rows[0]["model"]])]
+    for model in dict.fromkeys(r["model"] for r in rows):
+        lines.append(f"| {model} | " + " | ".join(f"{1e6 * r['cpp_ms'] / (r['vertices'] * max(r['K'], 1)):.0f}"
+                                                   for r in rows if r["model"] == model) + " |")
+    lines += ["", "## Targets", ""]
+    for check in targets(rows, sgemm):
+        lines.append(f"- {check}")
+    path.write_text("\n".join(lines) + "\n")
+
+
+def targets(rows, sgemm) -> list[str]:
+    out = []
+    for r in rows:
+        ok = r["ratio"] >= 3.0
+        out.append(f"{'met' if ok else 'MISSED'}: at least 3× faster than torch at Lv{r['level']} ({r['model']}): "
+                   f"{r['ratio']:.1f}×")
+    for (model, level), limit in TARGET_MS.items():
+        for r in rows:
+            if r["model"] == model and r["level"] == level:
+                ok = r["cpp_ms"] <= limit
+                out.append(f"{'met' if ok else 'MISSED'}: shipped default at most {limit:.0f} ms per frame at Lv{level}: "
+                           f"{r['cpp_ms']:.1f} ms")
+    for r in rows:
+        share = r["gflops"] / sgemm
+        out.append(f"{'met' if share >= 0.5 else 'MISSED'}: MLP phases at 50% of SGEMM or more at Lv{r['level']} "
+                   f"({r['model']}): {100 * share:.0f}%")
+    for model in dict.fromkeys(r["model"] for r in rows):
+        per = [r["cpp_ms"] / (r["vertices"] * max(r["K"], 1)) for r in rows if r["model"] == model]
+        if len(per) > 1:
+            ok = per[-1] <= per[0] * 1.1
+            out.append(f"{'met' if ok else 'MISSED'}: cost growing no faster than vertices × K ({model}): "
+                       f"{1e6 * per[0]:.0f} ns at the coarsest level, {1e6 * per[-1]:.0f} ns at the finest")
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--levels", default="1,2,3,4", help="comma-separated resolution levels (1-4)")
+    p.add_argument("--models", default="default,paper", help="default, paper or both")
+    p.add_argument("--frames", type=int, default=20, help="timed frames per run")
+    p.add_argument("--warmup", type=int, default=3, help="untimed frames first")
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--json", help="write one row per level and model")
+    p.add_argument("--out", default=str(ROOT / "docs" / "BENCHMARKS.md"))
+    p.add_argument("--worker", choices=["cpp", "torch", "sgemm"], help=argparse.SUPPRESS)
+    p.add_argument("--scene", help=argparse.SUPPRESS)
+    p.add_argument("--weights", help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.worker:
+        result = {"cpp": worker_cpp, "torch": worker_torch, "sgemm": worker_sgemm}[args.worker](args)
+        print(json.dumps(result))
+        return 0
+
+    from pb4u._paths import asset_path
+    import pb4u_cpp
+    levels = [int(x) for x in args.levels.split(",") if x]
+    models = [m for m in args.models.split(",") if m]
+    command = "tools/bench_engine.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        print(f"bench_engine: making the t-shirt at levels {levels} ...", file=sys.stderr)
+        scenes = make_scenes(levels, tmp)
+        weights = {"default": str(asset_path("pb4u_default.h5"))}
+        if "paper" in models:
+            l_base = pb4u_cpp.load_weights(weights["default"]).config.l_base
+            paper_weights(tmp / "paper.h5", l_base)
+            weights["paper"] = str(tmp / "paper.h5")
+        sgemm = run_worker("sgemm", args)["sgemm_gflops"]
+        print(f"SGEMM peak: {sgemm:.0f} GFLOP/s", file=sys.stderr)
+        rows = []
+        for level in levels:
+            for model in models:
+                c = run_worker("cpp", args, scene=scenes[level], weights=weights[model])
+                t = run_worker("torch", args, scene=scenes[level], weights=weights[model])
+                row = {"level": level, "model": model, "triangles": c["triangles"], "vertices": c["vertices"],
+                       "K": c["K"], "cpp_ms": c["cpp_ms"], "torch_ms": t["torch_ms"],
+                       "ratio": t["torch_ms"] / c["cpp_ms"], "gflops": c["gflops"], "sgemm_gflops": sgemm,
+                       "peak_rss_mb": c["peak_rss_mb"], "torch_peak_rss_mb": t["peak_rss_mb"],
+                       "stage_ms": c["stage_ms"], "world_edges": c["world_edges"], "parameters": c["parameters"],
+                       "finite": c["finite"]}
+                assert t["K"] == c["K"], "torch and C++ disagree on K"
+                rows.append(row)
+                print(f"Lv{level} {model:7s} tris {row['triangles']:6d} K {row['K']:3d}  C++ {row['cpp_ms']:8.1f} ms  "
+                      f"torch {row['torch_ms']:8.1f} ms  {row['ratio']:5.1f}×  MLP {row['gflops']:5.0f} GFLOP/s "
+                      f"({100 * row['gflops'] / sgemm:.0f}% of SGEMM)  RSS {row['peak_rss_mb']:.0f} MB")
+    write_markdown(rows, sgemm, args, Path(args.out), command)
+    for line in targets(rows, sgemm):
+        print(line)
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1) + "\n")
+    print(f"wrote {args.out}" + (f" and {args.json}" if args.json else ""))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
