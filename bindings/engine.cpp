@@ -7,6 +7,7 @@
 #include <sstream>
 
 #include "arrays.hpp"
+#include "pb4u/energy.hpp"
 #include "pb4u/simulator.hpp"
 
 namespace pb4u::py_bind {
@@ -68,9 +69,65 @@ py::dict timings_dict(const StageTimes& t) {
     return d;
 }
 
+VertexContacts contacts_of(const py::dict& d, Index n) {
+    VertexContacts c;
+    const FloatArray point = float_matrix(d["point"], "contact point", 3);
+    const FloatArray normal = float_matrix(d["normal"], "contact normal", 3);
+    const auto active = py::array_t<bool, py::array::c_style | py::array::forcecast>::ensure(d["active"]);
+    if (point.shape(0) != n || normal.shape(0) != n || !active || active.ndim() != 1 || active.shape(0) != n) {
+        throw py::value_error("contacts need point (V, 3), normal (V, 3) and active (V,) for all " + std::to_string(n) +
+                              " vertices.");
+    }
+    c.point = as_points(point);
+    c.normal = as_points(normal);
+    c.active.assign(active.data(), active.data() + n);
+    if (d.contains("body_motion") && !d["body_motion"].is_none()) {
+        const FloatArray motion = float_matrix(d["body_motion"], "contact body_motion", 3);
+        c.body_motion = as_points(motion);
+    } else {
+        c.body_motion = MatX3::Zero(n, 3);
+    }
+    return c;
+}
+
 }  // namespace
 
 void bind_engine(py::module_& m) {
+    py::class_<Energy>(m, "Energy", "The six terms of the incremental potential of a garment: Energy(rest, faces).")
+        .def(py::init([](const py::object& rest, const py::object& faces) {
+                 const FloatArray r = float_matrix(rest, "rest", 3);
+                 const IndexArray f = index_matrix(faces, "faces", 3);
+                 return Energy(as_points(r), as_triangles(f));
+             }),
+             py::arg("rest"), py::arg("faces"))
+        .def("terms",
+             [](const Energy& e, const py::object& x, const py::object& x_t, const py::object& v_t,
+                const Material& material, double dt, const std::array<double, 3>& acceleration, double collision_weight,
+                double collision_epsilon, double friction, const py::object& contact_next, const py::object& contact_t) {
+                 const FloatArray xa = float_matrix(x, "x", 3), xt = float_matrix(x_t, "x_t", 3),
+                                  vt = float_matrix(v_t, "v_t", 3);
+                 EnergyConfig config;
+                 config.collision_weight = collision_weight;
+                 config.collision_epsilon = collision_epsilon;
+                 config.friction = friction;
+                 VertexContacts next, now;
+                 const bool has_next = !contact_next.is_none(), has_now = !contact_t.is_none();
+                 if (has_next) next = contacts_of(contact_next.cast<py::dict>(), e.num_vertices());
+                 if (has_now) now = contacts_of(contact_t.cast<py::dict>(), e.num_vertices());
+                 const EnergyTerms t = e.terms(as_points(xa), as_points(xt), as_points(vt), material, dt,
+                                               Vec3d(acceleration[0], acceleration[1], acceleration[2]), config,
+                                               has_next ? &next : nullptr, has_now ? &now : nullptr);
+                 py::dict out;
+                 for (size_t i = 0; i < kEnergyTerms.size(); ++i) out[kEnergyTerms[i]] = t.value[i];
+                 return out;
+             },
+             py::arg("x"), py::arg("x_t"), py::arg("v_t"), py::kw_only(), py::arg("material") = Material(),
+             py::arg("dt") = 1.0 / 30.0, py::arg("acceleration") = std::array<double, 3>{0.0, -9.81, 0.0},
+             py::arg("collision_weight") = 5e3, py::arg("collision_epsilon") = 2e-3, py::arg("friction") = 0.5,
+             py::arg("contact_next") = py::none(), py::arg("contact_t") = py::none(),
+             "Each term (joules) at candidate positions x of a step from x_t with per-frame velocity v_t.\n"
+             "contact_next / contact_t: dicts of point, normal, active (and body_motion) per vertex.");
+
     py::class_<Simulator>(m, "Simulator",
                           "The inference engine on one garment: Simulator(weights, rest, faces, k=0, scaling='').\n"
                           "weights is a pb4u_cpp.Weights or a path; k > 0 forces K; scaling overrides the weights'.")

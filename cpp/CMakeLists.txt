@@ -16,6 +16,7 @@ target_sources(pb4u PRIVATE
   contact/body_query.cpp
   contact/closest_point.cpp
   core/threads.cpp
+  physics/energy.cpp
   engine/network.cpp
   engine/simulator.cpp
   engine/weights.cpp

@@ -1,0 +1,82 @@
+#pragma once
+/// The incremental potential of one implicit-Euler step (REFERENCE §3), term by term, in double
+/// precision: StVK membrane stretching, bending relative to the rest angle, gravity plus external
+/// acceleration, inertia, body collision and friction. The same terms as python/pb4u/physics.py.
+#include <array>
+#include <string>
+#include <vector>
+
+#include "pb4u/material.hpp"
+#include "pb4u/topology.hpp"
+#include "pb4u/types.hpp"
+
+namespace pb4u {
+
+/// Membrane thickness of the StVK energy (SNUG/HOOD), metres.
+inline constexpr double kThickness = 4.7e-4;
+/// Gravity's magnitude in the friction term, m/s².
+inline constexpr double kGravity = 9.81;
+
+/// Names of the six terms, in order: stretching, bending, gravity, inertia, collision, friction.
+inline constexpr std::array<const char*, 6> kEnergyTerms = {"stretching", "bending", "gravity",
+                                                            "inertia",    "collision", "friction"};
+
+/// Which terms exist and their constants (physics.LossConfig).
+struct EnergyConfig {
+    double collision_weight = 5e3;
+    double collision_epsilon = 2e-3;   ///< m
+    double friction = 0.5;             ///< Coulomb coefficient; 0: no friction term
+    double friction_radius = 5e-3;     ///< m: vertices closer than this to the body at t are in contact
+    double slip_smoothing = 1e-6;      ///< m
+
+    /// HOOD's evaluation convention: collision weight 1, ε = 1 mm.
+    static EnergyConfig evaluation() {
+        EnergyConfig c;
+        c.collision_weight = 1.0;
+        c.collision_epsilon = 1e-3;
+        return c;
+    }
+};
+
+/// Body contact of every garment vertex (from BodyQuery, no derivatives through it).
+struct VertexContacts {
+    MatX3 point;                     ///< (V×3) nearest body point
+    MatX3 normal;                    ///< (V×3) outward unit normal there
+    std::vector<std::uint8_t> active;  ///< (V) a body point lies within the contact radius
+    MatX3 body_motion;               ///< (V×3) the body point's displacement over the frame (friction)
+};
+
+struct EnergyTerms {
+    std::array<double, 6> value{};   ///< joules, in kEnergyTerms order
+    double total() const;
+    double operator[](const std::string& name) const;
+};
+
+/// The rest-state constants of the energy of one garment.
+class Energy {
+public:
+    Energy(ConstRef<MatX3> rest, ConstRef<MatX3i> faces);
+
+    /// Each term at candidate positions x (V×3) of a step from x_t with velocity v_t (per frame).
+    /// `acceleration`: gravity plus wind (m/s²). `next`: contact at t+1 (collision), `now`: at t
+    /// with the body's motion (friction); either may be null (no body: no such term).
+    EnergyTerms terms(ConstRef<MatX3> x, ConstRef<MatX3> x_t, ConstRef<MatX3> v_t, const Material& material,
+                      double dt, const Vec3d& acceleration, const EnergyConfig& config,
+                      const VertexContacts* next, const VertexContacts* now) const;
+
+    Index num_vertices() const { return static_cast<Index>(vertex_area_.size()); }
+    const VecXd& vertex_area() const { return vertex_area_; }
+
+private:
+    MatX3i faces_;
+    MatX4i hinges_;
+    VecXd face_area_;                               ///< (F) rest areas (0 for degenerate faces)
+    std::vector<Eigen::Matrix2d> dm_inverse_;       ///< (F) inverse rest shape matrices
+    VecXd hinge_rest_angle_, hinge_weight_;         ///< (H)
+    VecXd vertex_area_;                             ///< (V) a third of the incident rest areas
+};
+
+/// Signed dihedral angle θ = atan2((n0×n1)·ê, n0·n1) of the hinge (v0, v1, v2, v3); 0 when a face is degenerate.
+double dihedral_angle(const Vec3d& x0, const Vec3d& x1, const Vec3d& x2, const Vec3d& x3);
+
+}  // namespace pb4u
