@@ -18,6 +18,7 @@ target_sources(pb4u PRIVATE
   core/threads.cpp
   physics/energy.cpp
   engine/network.cpp
+  sim/runner.cpp
   engine/simulator.cpp
   engine/weights.cpp
   io/atomic_file.cpp
@@ -54,6 +55,8 @@ set_target_properties(pb4u PROPERTIES VERSION ${PROJECT_VERSION} SOVERSION ${PRO
 if(PB4U_BUILD_TOOLS)
   add_executable(pb4u_sim cli/pb4u_sim.cpp)
   target_link_libraries(pb4u_sim PRIVATE pb4u::pb4u CLI11::CLI11 pb4u_warnings)
+  # the source tree's assets, where a build-tree pb4u_sim finds the shipped weights
+  target_compile_definitions(pb4u_sim PRIVATE PB4U_SOURCE_ASSETS="${PROJECT_SOURCE_DIR}/assets")
   set_target_properties(pb4u_sim PROPERTIES INSTALL_RPATH "$ORIGIN/../${CMAKE_INSTALL_LIBDIR}")
   if(NOT SKBUILD)
     install(TARGETS pb4u_sim RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})

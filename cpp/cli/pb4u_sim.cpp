@@ -1,72 +1,257 @@
-// pb4u_sim: the command-line front door of pb4u. For now it loads a garment (and a body),
-// builds their topology and prints what it found.
+// pb4u_sim: the command-line simulator.
+//
+//     pb4u_sim --garment shirt.obj --body body.obj --frames 200 --out out/shirt.pc2
+//
+// Flags override a scene file (--scene). Errors are one line on stderr and exit code 1.
+#include <unistd.h>
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <csignal>
 #include <cstdio>
 #include <exception>
+#include <filesystem>
+#include <fstream>
+#include <optional>
+#include <sstream>
 #include <string>
+#include <vector>
 
 #include <CLI/CLI.hpp>
 
+#include "pb4u/atomic_file.hpp"
 #include "pb4u/error.hpp"
+#include "pb4u/material.hpp"
 #include "pb4u/mesh.hpp"
+#include "pb4u/runner.hpp"
+#include "pb4u/scene.hpp"
 #include "pb4u/threads.hpp"
-#include "pb4u/topology.hpp"
 #include "pb4u/version.hpp"
+
+namespace fs = std::filesystem;
 
 namespace {
 
+std::atomic<bool> g_stop{false};
+extern "C" void on_interrupt(int) { g_stop = true; }
+
 struct Options {
-    std::string garment;
-    std::string body;
-    double scale = 1.0;
+    std::string garment, body, scene, weights, body_motion, material, out, stats_json, scaling;
+    std::vector<std::string> pins;
+    std::optional<int> frames, k;
+    std::optional<double> fps, friction, scale;
+    std::string gravity, wind;
     std::string up = "y";
     int threads = 0;
     bool quiet = false;
 };
 
-void print_mesh(const char* role, const pb4u::Mesh& mesh) {
-    const pb4u::Topology topo = pb4u::build_topology(mesh.num_vertices(), mesh.faces);
-    const pb4u::RestGeometry rest = pb4u::rest_geometry(mesh.vertices, topo, 1.0);
-    const Eigen::RowVector3f lo = mesh.vertices.colwise().minCoeff();
-    const Eigen::RowVector3f size = mesh.vertices.colwise().maxCoeff() - lo;
-    std::printf("%s: %s\n", role, mesh.source.c_str());
-    std::printf("  vertices %d, triangles %d, edges %d, boundary loops %zu\n", mesh.num_vertices(),
-                mesh.num_faces(), topo.num_edges(), topo.boundary_loops.size());
-    std::printf("  size %.3f x %.3f x %.3f m, area %.4f m^2, mean edge %.2f mm\n", size[0], size[1], size[2],
-                rest.total_area, 1000.0 * rest.mean_edge_length);
-    std::printf("  welded %d, collapsed triangles dropped %d, degenerate triangles %d, isolated vertices %d,"
-                " non-manifold edges %zu, inconsistently wound edges %d\n",
-                mesh.report.welded_vertices, mesh.report.collapsed_faces, rest.degenerate_faces,
-                topo.isolated_vertices, topo.non_manifold_edges.size(), topo.inconsistent_winding_edges);
+pb4u::Vec3 parse_vec3(const std::string& text, const char* flag) {
+    std::stringstream in(text);
+    std::vector<double> v;
+    std::string part;
+    while (std::getline(in, part, ',')) {
+        try {
+            size_t used = 0;
+            v.push_back(std::stod(part, &used));
+            PB4U_CHECK(used == part.size(), "");
+        } catch (...) {
+            pb4u::fail(flag, " needs three numbers X,Y,Z such as 0,-9.81,0; got '", text, "'.");
+        }
+    }
+    PB4U_CHECK(v.size() == 3, flag, " needs three numbers X,Y,Z such as 0,-9.81,0; got '", text, "'.");
+    return pb4u::Vec3(static_cast<pb4u::Scalar>(v[0]), static_cast<pb4u::Scalar>(v[1]), static_cast<pb4u::Scalar>(v[2]));
 }
 
-int run(const Options& opt) {
-    if (opt.threads > 0) pb4u::set_num_threads(opt.threads);
-    pb4u::LoadOptions load;
-    load.scale = opt.scale;
-    load.up = opt.up == "z" ? pb4u::UpAxis::Z : pb4u::UpAxis::Y;
-    const pb4u::Mesh garment = pb4u::load_mesh(opt.garment, load);
-    const pb4u::Mesh body = opt.body.empty() ? pb4u::Mesh{} : pb4u::load_mesh(opt.body, load);
-    if (!opt.quiet) {
-        print_mesh("garment", garment);
-        if (!opt.body.empty()) print_mesh("body", body);
-        std::printf("threads %d\n", pb4u::num_threads());
+/// --pin: highest | lowest | loop=N | box=x0,y0,z0,x1,y1,z1 | indices=i,j,..., then @body to follow the body.
+pb4u::PinSpec parse_pin(std::string text) {
+    pb4u::PinSpec pin;
+    const auto at = text.rfind("@body");
+    if (at != std::string::npos && at + 5 == text.size()) {
+        pin.follow = pb4u::PinFollow::Body;
+        text = text.substr(0, at);
     }
-    return 0;
+    const auto eq = text.find('=');
+    const std::string kind = text.substr(0, eq), value = eq == std::string::npos ? "" : text.substr(eq + 1);
+    std::vector<double> numbers;
+    std::stringstream in(value);
+    std::string part;
+    while (std::getline(in, part, ',')) {
+        try {
+            numbers.push_back(std::stod(part));
+        } catch (...) {
+            pb4u::fail("--pin '", text, "' has a value that is not a number: '", part, "'.");
+        }
+    }
+    if (kind == "highest" || kind == "lowest") {
+        pin.loop = kind;
+    } else if (kind == "loop" && numbers.size() == 1) {
+        pin.loop = value;
+    } else if (kind == "box" && numbers.size() == 6) {
+        pin.box = std::make_pair(pb4u::Vec3(float(numbers[0]), float(numbers[1]), float(numbers[2])),
+                                 pb4u::Vec3(float(numbers[3]), float(numbers[4]), float(numbers[5])));
+    } else if (kind == "indices" && !numbers.empty()) {
+        for (const double n : numbers) pin.indices.push_back(static_cast<pb4u::Index>(n));
+    } else {
+        pb4u::fail("--pin '", text, "' is not a pin: use highest, lowest, loop=N, box=x0,y0,z0,x1,y1,z1 or ",
+                   "indices=i,j,..., optionally followed by @body.");
+    }
+    return pin;
+}
+
+/// The shipped weights: next to the binary, in the install's data folder, or in the source tree.
+fs::path default_weights(const char* argv0) {
+    std::error_code ec;
+    fs::path exe = fs::read_symlink("/proc/self/exe", ec);
+    if (ec) exe = fs::absolute(argv0);
+    const fs::path dir = exe.parent_path();
+    for (const fs::path& p : {dir / "pb4u_default.h5", dir / ".." / "share" / "pb4u" / "pb4u_default.h5",
+                              fs::path(PB4U_SOURCE_ASSETS) / "pb4u_default.h5"}) {
+        if (fs::is_regular_file(p, ec)) return p;
+    }
+    pb4u::fail("The shipped weights pb4u_default.h5 were not found next to pb4u_sim or in its data folder; ",
+               "give --weights FILE.");
+}
+
+bool is_tty() { return isatty(fileno(stderr)) != 0; }
+
+int run(const Options& o, const char* argv0) {
+    if (o.threads > 0) pb4u::set_num_threads(o.threads);
+    pb4u::SceneSpecification scene;
+    if (!o.scene.empty()) {
+        scene = pb4u::load_scene(o.scene);
+    } else {
+        PB4U_CHECK(!o.garment.empty(), "Give a garment (--garment FILE) or a scene file (--scene FILE).");
+    }
+    pb4u::LoadOptions load;
+    if (o.scale) load.scale = *o.scale;
+    load.up = o.up == "z" ? pb4u::UpAxis::Z : pb4u::UpAxis::Y;
+    if (!o.garment.empty()) {
+        pb4u::GarmentSpecification g;
+        if (!scene.garments.empty()) g = scene.garments.front();
+        g.mesh = o.garment;
+        g.load = load;
+        scene.garments = {g};
+    }
+    if (!o.body.empty()) {
+        pb4u::BodySpecification b = scene.body.value_or(pb4u::BodySpecification{});
+        b.mesh = o.body;
+        b.load = load;
+        scene.body = b;
+    }
+    if (!o.body_motion.empty()) {
+        PB4U_CHECK(scene.body.has_value(), "--body-motion needs a body (--body FILE).");
+        static const std::vector<std::string> named = {"static", "skeleton", "walk", "arm_raise", "torso_twist",
+                                                       "squat", "jump", "spin"};
+        if (std::find(named.begin(), named.end(), o.body_motion) != named.end()) {
+            scene.body->motion = o.body_motion;
+        } else {
+            scene.body->motion = "file";
+            scene.body->motion_file = o.body_motion;
+        }
+    }
+    if (!o.material.empty()) scene.garments.front().material = pb4u::parse_material(o.material);
+    for (const std::string& p : o.pins) scene.garments.front().pins.push_back(parse_pin(p));
+    if (!o.gravity.empty()) scene.gravity = parse_vec3(o.gravity, "--gravity");
+    if (!o.wind.empty()) scene.wind = parse_vec3(o.wind, "--wind");
+    if (o.friction) scene.friction = *o.friction;
+    if (o.frames) scene.frames = *o.frames;
+    else if (o.scene.empty()) scene.frames = 100;
+    if (o.fps) scene.fps = *o.fps;
+    if (!o.weights.empty()) scene.weights = o.weights;
+    if (!o.out.empty()) scene.output = o.out;
+    if (!o.stats_json.empty()) scene.stats_json = o.stats_json;
+    if (!scene.output.empty()) pb4u::check_output_path(scene.output);
+
+    pb4u::RunSettings settings = pb4u::settings_from_scene(scene, default_weights(argv0));
+    if (o.k) settings.options.k = *o.k;
+    settings.options.scaling = o.scaling;
+    const std::string weights_name = (scene.weights.empty() ? default_weights(argv0) : scene.weights).filename().string();
+
+    std::signal(SIGINT, on_interrupt);
+    std::signal(SIGTERM, on_interrupt);
+    const bool bar = !o.quiet && is_tty();
+    const auto started = std::chrono::steady_clock::now();
+    auto progress = [&](const pb4u::FrameReport& f) {
+        if (bar) {
+            const double elapsed =
+                std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
+            const double fps = f.frame / std::max(elapsed, 1e-9);
+            const int width = 30, filled = width * f.frame / f.frames;
+            std::fprintf(stderr, "\r[%s%s] frame %d/%d  %.1f frames/s  ETA %.0f s  ", std::string(filled, '#').c_str(),
+                         std::string(width - filled, '.').c_str(), f.frame, f.frames, fps, (f.frames - f.frame) / fps);
+            std::fflush(stderr);
+        }
+        return !g_stop.load();
+    };
+    const pb4u::RunResult result = pb4u::run_simulation(settings, progress);
+    if (bar) std::fprintf(stderr, "\n");
+    if (!scene.output.empty()) pb4u::write_result(result, scene.output, settings, weights_name);
+    const std::string stats = pb4u::stats_json(result);
+    if (!scene.stats_json.empty()) {
+        pb4u::AtomicFile file(scene.stats_json);
+        file.stream() << stats;
+        file.commit();
+    }
+    if (!o.quiet) {
+        std::vector<double> ms = result.frame_ms;
+        std::sort(ms.begin(), ms.end());
+        const double median = ms.empty() ? 0.0 : ms[ms.size() / 2];
+        double total = 0;
+        for (const auto& [term, v] : result.energy) {
+            for (const double x : v) total += x;
+        }
+        const double pen = result.penetration.empty() ? 0 : *std::max_element(result.penetration.begin(), result.penetration.end());
+        const double str = result.stretch.empty() ? 0 : *std::max_element(result.stretch.begin(), result.stretch.end());
+        std::fprintf(stderr, "pb4u_sim: %d frames%s, %d vertices, K %d, %.1f ms/frame (median), energy %.4g J/frame, "
+                     "penetration max %.2f%%, stretch max %.3f\n",
+                     result.frames_done(), result.interrupted ? " (interrupted)" : "", result.vertices, result.k,
+                     median, total / std::max(result.frames_done(), 1), 100.0 * pen, str);
+        if (!scene.output.empty()) std::fprintf(stderr, "pb4u_sim: wrote %s\n", scene.output.string().c_str());
+        if (!scene.stats_json.empty()) std::fprintf(stderr, "pb4u_sim: wrote %s\n", scene.stats_json.string().c_str());
+    }
+    return result.interrupted ? 130 : 0;
 }
 
 }  // namespace
 
 int main(int argc, char** argv) {
-    CLI::App app{"pb4u_sim " PB4U_VERSION_STRING " - resolution-adaptive garment simulation"};
-    Options opt;
-    app.add_option("--garment,-g", opt.garment, "garment mesh (OBJ, PLY, STL, glTF/GLB, FBX, COLLADA)")->required();
-    app.add_option("--body,-b", opt.body, "body mesh");
-    app.add_option("--scale", opt.scale, "unit scale applied to both meshes (0.01 for centimetres)")
+    CLI::App app{"pb4u_sim " PB4U_VERSION_STRING " - resolution-adaptive garment simulation on the CPU"};
+    Options o;
+    app.add_option("--garment,-g", o.garment, "garment mesh (OBJ, PLY, STL, glTF/GLB, FBX, COLLADA)");
+    app.add_option("--body,-b", o.body, "body mesh (optional; without it the garment is in free space)");
+    app.add_option("--frames,-n", o.frames, "frames to simulate (default 100, or the scene file's)")
         ->check(CLI::PositiveNumber);
-    app.add_option("--up", opt.up, "up axis of the input files")->check(CLI::IsMember({"y", "z"}));
-    app.add_option("--threads", opt.threads, "threads (default: PB4U_NUM_THREADS or all processors)")
+    app.add_option("--fps", o.fps, "frames per second (default 30)")->check(CLI::PositiveNumber);
+    app.add_option("--weights,-w", o.weights, "weight file (default: the shipped pb4u_default.h5)");
+    app.add_option("--scene,-s", o.scene, "scene file (TOML, see assets/scene.toml); flags override it");
+    app.add_option("--body-motion", o.body_motion,
+                   "static, skeleton (the body file's animation), walk, arm_raise, torso_twist, squat, jump, spin, "
+                   "or a file: a PC2 cache or an OBJ sequence (folder or body_####.obj)");
+    app.add_option("--material,-m", o.material,
+                   "cotton, silk, denim, leather, or values: mu=...,lambda=...,bending=...,density=... (after a preset)");
+    app.add_option("--pin", o.pins,
+                   "pinned vertices: highest, lowest, loop=N, box=x0,y0,z0,x1,y1,z1 or indices=i,j,...; "
+                   "append @body to follow the body (repeatable)");
+    app.add_option("--gravity", o.gravity, "gravity X,Y,Z in m/s² (default 0,-9.81,0)");
+    app.add_option("--wind", o.wind, "wind as an acceleration X,Y,Z in m/s² (default none)");
+    app.add_option("--friction", o.friction, "garment-body friction coefficient (default 0.5; 0 turns it off)")
+        ->check(CLI::NonNegativeNumber);
+    app.add_option("--threads", o.threads, "threads (default: PB4U_NUM_THREADS or all processors)")
         ->check(CLI::PositiveNumber);
-    app.add_flag("--quiet,-q", opt.quiet, "print nothing but errors");
+    app.add_option("--k", o.k, "force the number of propagation steps K (default: from the mesh's edge length)")
+        ->check(CLI::PositiveNumber);
+    app.add_option("--scaling", o.scaling, "update scaling: vertex, global or off (default: the weights')")
+        ->check(CLI::IsMember({"vertex", "global", "off"}));
+    app.add_option("--out,-o", o.out,
+                   "output: a folder or name_####.obj (OBJ sequence), .pc2 (point cache, first frame as .obj "
+                   "beside it) or .h5 (everything)");
+    app.add_option("--stats-json", o.stats_json, "write a summary of the run as JSON");
+    app.add_option("--scale", o.scale, "unit scale of the input meshes (0.01 for centimetres)")
+        ->check(CLI::PositiveNumber);
+    app.add_option("--up", o.up, "up axis of the input files")->check(CLI::IsMember({"y", "z"}));
+    app.add_flag("--quiet,-q", o.quiet, "print nothing but errors");
     app.set_version_flag("--version", PB4U_VERSION_STRING);
     try {
         app.parse(argc, argv);
@@ -74,7 +259,7 @@ int main(int argc, char** argv) {
         return app.exit(e);
     }
     try {
-        return run(opt);
+        return run(o, argv[0]);
     } catch (const std::exception& e) {
         std::fprintf(stderr, "pb4u_sim: error: %s\n", e.what());
         return 1;

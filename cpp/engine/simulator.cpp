@@ -146,7 +146,10 @@ struct Simulator::Impl {
 
     void compute_contact(ConstRef<MatX3> x, const BodyFrame& body) {
         W = 0;
-        if (body.now == nullptr) return;
+        if (body.now == nullptr) {
+            contacts.clear();
+            return;
+        }
         body.now->closest(x, static_cast<Scalar>(net.config.contact_radius), contacts);
         const auto bnext = body.next_positions();
         for (Index i = 0; i < V; ++i) {
@@ -273,7 +276,7 @@ struct Simulator::Impl {
         using Row = Eigen::Array<Scalar, 1, CW>;
         using ConstMap = Eigen::Map<const Row>;
         const Index width = C;
-        const ConstMap w(net.propagation_norm_weight.data(), width), b(net.propagation_norm_bias.data(), width);
+        const ConstMap ln_w(net.propagation_norm_weight.data(), width), ln_b(net.propagation_norm_bias.data(), width);
         const double inv_n = 1.0 / static_cast<double>(width);
         Row acc(width);
         for (Index i = v0; i < v1; ++i) {
@@ -286,7 +289,7 @@ struct Simulator::Impl {
             const double mean = acc.template cast<double>().sum() * inv_n;
             const double var = (acc.template cast<double>() - mean).square().sum() * inv_n;
             const Scalar inv = static_cast<Scalar>(1.0 / std::sqrt(var + static_cast<double>(kLayerNormEpsilon)));
-            Eigen::Map<Row>(a_next.row(i).data(), width) = (acc - static_cast<Scalar>(mean)) * inv * w + b;
+            Eigen::Map<Row>(a_next.row(i).data(), width) = (acc - static_cast<Scalar>(mean)) * inv * ln_w + ln_b;
         }
     }
 
@@ -611,6 +614,7 @@ void Simulator::step(ConstRef<MatX3> x_t, ConstRef<MatX3> x_prev, const FramePar
         s.times.ms[static_cast<int>(Stage::Contact)] = ms_since(t0);
     } else {
         s.W = 0;
+        s.contacts.clear();
     }
     t0 = Clock::now();
     s.compute_features(x_t, x_prev, params);
@@ -650,6 +654,7 @@ const StageTimes& Simulator::last_timings() const { return impl_->times; }
 int Simulator::steps() const { return impl_->k; }
 const std::string& Simulator::scaling() const { return impl_->scaling; }
 Index Simulator::last_world_edges() const { return impl_->W; }
+const std::vector<SurfacePoint>& Simulator::last_contacts() const { return impl_->contacts; }
 const Network& Simulator::network() const { return impl_->net; }
 const Topology& Simulator::topology() const { return impl_->topo; }
 const RestGeometry& Simulator::rest_geometry() const { return impl_->geo; }

@@ -92,6 +92,9 @@ public:
     const std::string& scaling() const;
     /// World edges (vertices in contact) of the last step.
     Index last_world_edges() const;
+    /// The nearest body point of every vertex within the contact radius at the last step's start
+    /// (empty without a body).
+    const std::vector<SurfacePoint>& last_contacts() const;
     const Network& network() const;
     const Topology& topology() const;
     const RestGeometry& rest_geometry() const;

@@ -1,0 +1,85 @@
+#pragma once
+/// A whole simulation of one garment on an optional (moving) body: the engine per frame, pins,
+/// the energy of every frame, penetration and stretch, per-stage timings, and the outputs
+/// (OBJ sequence, PC2, HDF5). Only the effects the scene calls for run: no body means no spatial
+/// index and no contact; a still body has one index; no pins means no pin pass; zero wind adds
+/// nothing; friction 0 removes the friction term.
+#include <functional>
+#include <map>
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "pb4u/energy.hpp"
+#include "pb4u/mesh.hpp"
+#include "pb4u/motion.hpp"
+#include "pb4u/pins.hpp"
+#include "pb4u/scene.hpp"
+#include "pb4u/simulator.hpp"
+#include "pb4u/weights.hpp"
+
+namespace pb4u {
+
+struct RunSettings {
+    Mesh garment;
+    Material material;
+    std::vector<PinSpec> pins;
+    std::optional<Mesh> body;                   ///< none: a garment in free space
+    std::shared_ptr<const BodyMotion> motion;   ///< null: the body stands still
+    Weights weights;
+    SimulatorOptions options;
+    Vec3 gravity = Vec3(0.f, -9.81f, 0.f);      ///< m/s²
+    Vec3 wind = Vec3::Zero();                   ///< m/s², an acceleration
+    double friction = 0.5;
+    int frames = 100;
+    double fps = 30.0;
+};
+
+/// What one frame measured, handed to the progress callback.
+struct FrameReport {
+    int frame = 0;                 ///< 1-based: frames done
+    int frames = 0;
+    double ms = 0.0;               ///< wall time of this frame
+    double penetration = 0.0;      ///< share of garment vertices inside the body
+    double stretch = 0.0;          ///< largest edge length over rest length
+};
+
+struct RunResult {
+    std::vector<MatX3> garment;                          ///< positions per frame, the start first
+    std::vector<MatX3> body;                             ///< the body per frame (with a body)
+    MatX3i garment_faces, body_faces;
+    std::map<std::string, std::vector<double>> energy;   ///< per present term, one value per frame
+    std::map<std::string, std::vector<double>> timing;   ///< per stage that ran, ms per frame
+    std::vector<double> frame_ms;
+    std::vector<double> penetration;                     ///< per frame
+    std::vector<double> stretch;                         ///< per frame
+    std::vector<std::string> effects;                    ///< of gravity, wind, collision, friction, pins
+    int k = 0;
+    Index vertices = 0, triangles = 0;
+    bool interrupted = false;                            ///< stopped early by the callback
+    int frames_done() const { return static_cast<int>(garment.size()) - 1; }
+};
+
+/// Builds the settings of a scene file (weights: the file's, or `default_weights` when it names none).
+RunSettings settings_from_scene(const SceneSpecification& scene, const std::filesystem::path& default_weights);
+
+/// Runs the simulation. `progress` is called after every frame; returning false stops after it.
+/// Throws pb4u::Error when the garment and body are in different units (by size) or when the
+/// simulation diverges (non-finite positions), saying at which frame.
+RunResult run_simulation(const RunSettings& settings,
+                         const std::function<bool(const FrameReport&)>& progress = nullptr);
+
+/// Writes the garment frames by the extension of `path`: a folder or a '#' pattern gives an OBJ
+/// sequence, ".pc2" a point cache (plus the first frame as OBJ beside it), ".h5" one HDF5 file with
+/// positions, faces, the body, energies, timings and attributes. Each file is written whole or not at all.
+void write_result(const RunResult& result, const std::filesystem::path& path, const RunSettings& settings,
+                  const std::string& weights_name);
+
+/// Throws pb4u::Error unless `path` names an output pb4u can write (checked before a run).
+void check_output_path(const std::filesystem::path& path);
+
+/// The summary of a run as JSON text (the --stats-json keys).
+std::string stats_json(const RunResult& result, const std::string& solver = "gnn");
+
+}  // namespace pb4u
