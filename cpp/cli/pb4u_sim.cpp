@@ -45,6 +45,7 @@ struct Options {
     std::string up = "y";
     int threads = 0;
     bool quiet = false;
+    bool loop_motion = false;
 };
 
 pb4u::Vec3 parse_vec3(const std::string& text, const char* flag) {
@@ -151,6 +152,10 @@ int run(const Options& o, const char* argv0) {
             scene.body->motion_file = o.body_motion;
         }
     }
+    if (o.loop_motion) {
+        PB4U_CHECK(scene.body.has_value(), "--loop-motion needs a body (--body FILE).");
+        scene.body->loop = true;
+    }
     if (!o.material.empty()) scene.garments.front().material = pb4u::parse_material(o.material);
     for (const std::string& p : o.pins) scene.garments.front().pins.push_back(parse_pin(p));
     if (!o.gravity.empty()) scene.gravity = parse_vec3(o.gravity, "--gravity");
@@ -229,6 +234,7 @@ int main(int argc, char** argv) {
     app.add_option("--body-motion", o.body_motion,
                    "static, skeleton (the body file's animation), walk, arm_raise, torso_twist, squat, jump, spin, "
                    "or a file: a PC2 cache or an OBJ sequence (folder or body_####.obj)");
+    app.add_flag("--loop-motion", o.loop_motion, "repeat the body motion when the simulation outlasts it");
     app.add_option("--material,-m", o.material,
                    "cotton, silk, denim, leather, or values: mu=...,lambda=...,bending=...,density=... (after a preset)");
     app.add_option("--pin", o.pins,
@@ -255,8 +261,15 @@ int main(int argc, char** argv) {
     app.set_version_flag("--version", PB4U_VERSION_STRING);
     try {
         app.parse(argc, argv);
-    } catch (const CLI::ParseError& e) {
+    } catch (const CLI::CallForHelp& e) {
         return app.exit(e);
+    } catch (const CLI::CallForAllHelp& e) {
+        return app.exit(e);
+    } catch (const CLI::CallForVersion& e) {
+        return app.exit(e);
+    } catch (const CLI::ParseError& e) {
+        std::fprintf(stderr, "pb4u_sim: error: %s (see --help)\n", e.what());
+        return 2;
     }
     try {
         return run(o, argv[0]);

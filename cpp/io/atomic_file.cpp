@@ -37,10 +37,13 @@ AtomicFile::~AtomicFile() {
 }
 
 void AtomicFile::commit() {
-    out_.flush();
-    const bool ok = out_.good();
-    out_.close();
-    PB4U_CHECK(ok && !out_.fail(), "Writing '", target_.string(), "' failed (disk full?).");
+    // a writer that needed the file name (HDF5) closed the stream and wrote the file itself
+    if (out_.is_open()) {
+        out_.flush();
+        const bool ok = out_.good();
+        out_.close();
+        PB4U_CHECK(ok && !out_.fail(), "Writing '", target_.string(), "' failed (disk full?).");
+    }
     std::error_code ec;
     fs::rename(tmp_, target_, ec);
     PB4U_CHECK(!ec, "Cannot replace '", target_.string(), "': ", ec.message(), ".");

@@ -171,13 +171,14 @@ void h5_attribute(hid_t object, const char* name, double value) {
 }
 
 void h5_attribute(hid_t object, const char* name, const std::string& value) {
+    // variable-length UTF-8: h5py reads it as str
     H5Handle type(H5Tcopy(H5T_C_S1), H5Tclose);
-    H5Tset_size(type.get(), std::max<size_t>(value.size(), 1));
+    H5Tset_size(type.get(), H5T_VARIABLE);
     H5Tset_cset(type.get(), H5T_CSET_UTF8);
     H5Handle space(H5Screate(H5S_SCALAR), H5Sclose);
     H5Handle attr(H5Acreate2(object, name, type.get(), space.get(), H5P_DEFAULT, H5P_DEFAULT), H5Aclose);
-    std::string padded = value.empty() ? std::string(1, '\0') : value;
-    H5Awrite(attr.get(), type.get(), padded.data());
+    const char* text = value.c_str();
+    H5Awrite(attr.get(), type.get(), &text);
 }
 
 void write_h5(const RunResult& r, const fs::path& path, const RunSettings& s, const std::string& weights_name) {
