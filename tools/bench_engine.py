@@ -35,6 +35,14 @@ PAPER_SIZE = {"latent": 128, "hidden_layers": 2, "mgn_layers": 15}
 
 
 def peak_rss_mb() -> float:
+    """This process's own peak resident memory (VmHWM: unlike ru_maxrss it does not carry the
+    parent's peak across fork and exec)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return float(line.split()[1]) / 1024.0
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 

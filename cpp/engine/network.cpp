@@ -94,25 +94,114 @@ Index Network::parameter_count() const {
 }
 
 namespace kernels {
+namespace {
+
+/// out(n×M) += in(n×K) · w(K×M) with K and M known at compile time: four rows at a time, their
+/// M-wide sums in SIMD registers, each row of w loaded once per four rows.
+template <int K, int M>
+void narrow_gemm(const Scalar* in, Eigen::Index ld_in, const Scalar* w, Scalar* out, Eigen::Index ld_out,
+                 Eigen::Index n) {
+    using Row = Eigen::Array<Scalar, 1, M>;
+    using Map = Eigen::Map<Row>;
+    using ConstMap = Eigen::Map<const Row>;
+    Eigen::Index r = 0;
+    for (; r + 4 <= n; r += 4) {
+        const Scalar* x0 = in + r * ld_in;
+        const Scalar* x1 = x0 + ld_in;
+        const Scalar* x2 = x1 + ld_in;
+        const Scalar* x3 = x2 + ld_in;
+        Row a0 = ConstMap(out + r * ld_out), a1 = ConstMap(out + (r + 1) * ld_out),
+            a2 = ConstMap(out + (r + 2) * ld_out), a3 = ConstMap(out + (r + 3) * ld_out);
+        for (int k = 0; k < K; ++k) {
+            const ConstMap wk(w + k * M);
+            a0 += x0[k] * wk;
+            a1 += x1[k] * wk;
+            a2 += x2[k] * wk;
+            a3 += x3[k] * wk;
+        }
+        Map(out + r * ld_out) = a0;
+        Map(out + (r + 1) * ld_out) = a1;
+        Map(out + (r + 2) * ld_out) = a2;
+        Map(out + (r + 3) * ld_out) = a3;
+    }
+    for (; r < n; ++r) {
+        const Scalar* x = in + r * ld_in;
+        Row a = ConstMap(out + r * ld_out);
+        for (int k = 0; k < K; ++k) a += x[k] * ConstMap(w + k * M);
+        Map(out + r * ld_out) = a;
+    }
+}
+
+template <int K>
+bool narrow_m(Eigen::Ref<const MatR> in, const MatR& w, Eigen::Ref<MatR> out) {
+    const Scalar* pi = in.data();
+    Scalar* po = out.data();
+    switch (w.cols()) {
+        case 16: narrow_gemm<K, 16>(pi, in.outerStride(), w.data(), po, out.outerStride(), in.rows()); return true;
+        case 32: narrow_gemm<K, 32>(pi, in.outerStride(), w.data(), po, out.outerStride(), in.rows()); return true;
+        case 64: narrow_gemm<K, 64>(pi, in.outerStride(), w.data(), po, out.outerStride(), in.rows()); return true;
+        default: return false;
+    }
+}
+
+bool narrow(Eigen::Ref<const MatR> in, const MatR& w, Eigen::Ref<MatR> out) {
+    switch (w.rows()) {
+        case 16: return narrow_m<16>(in, w, out);
+        case 32: return narrow_m<32>(in, w, out);
+        case 64: return narrow_m<64>(in, w, out);
+        default: return false;
+    }
+}
+
+}  // namespace
+
+void gemm_acc(Eigen::Ref<const MatR> in, const MatR& w, Eigen::Ref<MatR> out) {
+    if (!narrow(in, w, out)) out.noalias() += in * w;
+}
+
+void gemm_set(Eigen::Ref<const MatR> in, const MatR& w, Eigen::Ref<MatR> out) {
+    out.setZero();
+    gemm_acc(in, w, out);
+}
 
 void dense(const Dense& layer, Eigen::Ref<const MatR> in, Eigen::Ref<MatR> out) {
     // bias first, then one accumulating GEMM (no zero-fill pass, no separate bias pass)
     out.rowwise() = layer.bias;
-    out.noalias() += in * layer.weight_t;
+    gemm_acc(in, layer.weight_t, out);
 }
 
-void layer_norm(Eigen::Ref<MatR> rows, const RowVec& weight, const RowVec& bias) {
-    // per row: mean and biased variance accumulated in double (closest to the exact statistics,
-    // which torch's cascaded float sums approximate too), then (x − mean) · (w / sqrt(var + eps)) + b
+namespace {
+
+/// LayerNorm of each row, the width fixed at compile time when W > 0: mean and biased variance
+/// accumulated in double (closest to the exact statistics, which torch's cascaded float sums
+/// approximate too), then (x − mean) · (w / sqrt(var + eps)) + b in float.
+template <int W>
+void layer_norm_rows(Eigen::Ref<MatR> rows, const RowVec& weight, const RowVec& bias) {
+    using Row = Eigen::Array<Scalar, 1, (W > 0 ? W : Eigen::Dynamic)>;
+    using Map = Eigen::Map<Row>;
+    using ConstMap = Eigen::Map<const Row>;
     const Eigen::Index n = rows.cols();
-    const auto w = weight.array();
-    const auto b = bias.array();
+    const ConstMap w(weight.data(), n), b(bias.data(), n);
+    const double inv_n = 1.0 / static_cast<double>(n);
     for (Eigen::Index i = 0; i < rows.rows(); ++i) {
-        auto r = rows.row(i).array();
-        const double mean = r.template cast<double>().sum() / static_cast<double>(n);
-        const double var = (r.template cast<double>() - mean).square().sum() / static_cast<double>(n);
+        Map r(rows.row(i).data(), n);
+        const auto rd = r.template cast<double>();
+        const double mean = rd.sum() * inv_n;
+        const double var = (rd - mean).square().sum() * inv_n;
         const Scalar inv = static_cast<Scalar>(1.0 / std::sqrt(var + static_cast<double>(kLayerNormEpsilon)));
         r = (r - static_cast<Scalar>(mean)) * inv * w + b;
+    }
+}
+
+}  // namespace
+
+void layer_norm(Eigen::Ref<MatR> rows, const RowVec& weight, const RowVec& bias) {
+    switch (rows.cols()) {
+        case 16: layer_norm_rows<16>(rows, weight, bias); break;
+        case 32: layer_norm_rows<32>(rows, weight, bias); break;
+        case 64: layer_norm_rows<64>(rows, weight, bias); break;
+        case 128: layer_norm_rows<128>(rows, weight, bias); break;
+        default: layer_norm_rows<0>(rows, weight, bias); break;
     }
 }
 
@@ -127,12 +216,12 @@ void mlp_tail(const Mlp& mlp, Eigen::Ref<MatR> z, Eigen::Ref<MatR> scratch, Eige
         for (size_t l = 1; l < last; ++l) {
             src->array() = src->array().max(Scalar(0));
             dst->rowwise() = mlp.layers[l].bias;
-            dst->noalias() += *src * mlp.layers[l].weight_t;
+            gemm_acc(*src, mlp.layers[l].weight_t, *dst);
             std::swap(src, dst);
         }
         src->array() = src->array().max(Scalar(0));
         out.rowwise() = mlp.layers[last].bias;
-        out.noalias() += *src * mlp.layers[last].weight_t;
+        gemm_acc(*src, mlp.layers[last].weight_t, out);
     }
     if (mlp.layer_norm) layer_norm(out, mlp.norm_weight, mlp.norm_bias);
 }

@@ -139,8 +139,8 @@ struct Simulator::Impl {
     void project_pair(const MatR& p0, const MatR& p1, const MatR& x) {
         parallel_for(row_blocks(V), [&](Index b, int) {
             const Index r0 = b * kBlockRows, n = std::min(kBlockRows, V - r0);
-            proj.block(r0, 0, n, C).noalias() = x.middleRows(r0, n) * p0;
-            proj.block(r0, C, n, C).noalias() = x.middleRows(r0, n) * p1;
+            kernels::gemm_set(x.middleRows(r0, n), p0, proj.block(r0, 0, n, C));
+            kernels::gemm_set(x.middleRows(r0, n), p1, proj.block(r0, C, n, C));
         });
     }
 
@@ -277,7 +277,7 @@ struct Simulator::Impl {
         using ConstMap = Eigen::Map<const Row>;
         const Index width = C;
         const ConstMap ln_w(net.propagation_norm_weight.data(), width), ln_b(net.propagation_norm_bias.data(), width);
-        const double inv_n = 1.0 / static_cast<double>(width);
+        const Scalar inv_n = Scalar(1) / static_cast<Scalar>(width);
         Row acc(width);
         for (Index i = v0; i < v1; ++i) {
             acc.setZero();
@@ -285,11 +285,11 @@ struct Simulator::Impl {
                 acc += ConstMap(gates.row(j).data(), width) * ConstMap(a.row(topo.senders[j]).data(), width);
             }
             acc = gamma * ConstMap(a.row(i).data(), width) + acc;
-            // LayerNorm with the statistics accumulated in double, as kernels::layer_norm
-            const double mean = acc.template cast<double>().sum() * inv_n;
-            const double var = (acc.template cast<double>() - mean).square().sum() * inv_n;
-            const Scalar inv = static_cast<Scalar>(1.0 / std::sqrt(var + static_cast<double>(kLayerNormEpsilon)));
-            Eigen::Map<Row>(a_next.row(i).data(), width) = (acc - static_cast<Scalar>(mean)) * inv * ln_w + ln_b;
+            // LayerNorm: vectorised tree sums (as torch's cascaded sums), centred variance
+            const Scalar mean = acc.sum() * inv_n;
+            acc -= mean;
+            const Scalar inv = Scalar(1) / std::sqrt(acc.square().sum() * inv_n + kLayerNormEpsilon);
+            Eigen::Map<Row>(a_next.row(i).data(), width) = acc * inv * ln_w + ln_b;
         }
     }
 
@@ -316,7 +316,7 @@ struct Simulator::Impl {
                     switch (C) {
                         case 16: gated_rows<16>(v0, v1, gamma); break;
                         case 32: gated_rows<32>(v0, v1, gamma); break;
-                        case 64: if (std::getenv("PB4U_GENERIC")) gated_rows<Eigen::Dynamic>(v0, v1, gamma); else gated_rows<64>(v0, v1, gamma); break;
+                        case 64: gated_rows<64>(v0, v1, gamma); break;
                         case 128: gated_rows<128>(v0, v1, gamma); break;
                         default: gated_rows<Eigen::Dynamic>(v0, v1, gamma); break;
                     }
@@ -330,7 +330,7 @@ struct Simulator::Impl {
                 const Index r0 = b * kBlockRows, n = std::min(kBlockRows, E2 - r0);
                 auto out = msg_fixed.middleRows(r0, n);
                 out.rowwise() = m.layers[0].bias;
-                out.noalias() += e.middleRows(r0, n) * m.first_parts[1];
+                kernels::gemm_acc(e.middleRows(r0, n), m.first_parts[1], out);
             });
             for (int step = 0; step < k; ++step) {
                 project_pair(m.first_parts[0], m.first_parts[2], a);  // (a_s part | a_r part)
@@ -367,8 +367,8 @@ struct Simulator::Impl {
             const Index r0 = b * kBlockRows, n = std::min(kBlockRows, V - r0);
             auto z = s.z.topLeftCorner(n, u.hidden());
             z.rowwise() = u.layers[0].bias;
-            z.noalias() += h0.middleRows(r0, n) * u.first_parts[0];
-            z.noalias() += a.middleRows(r0, n) * u.first_parts[1];
+            kernels::gemm_acc(h0.middleRows(r0, n), u.first_parts[0], z);
+            kernels::gemm_acc(a.middleRows(r0, n), u.first_parts[1], z);
             kernels::mlp_tail(u, z, s.t.topLeftCorner(n, u.hidden()), h.middleRows(r0, n));
         });
         if (tracing) record("updated", h);
@@ -389,7 +389,7 @@ struct Simulator::Impl {
                 z.row(j) = m.layers[0].bias + proj.block(topo.receivers[j0 + j], 0, 1, C) +
                            proj.block(topo.senders[j0 + j], C, 1, C);
             }
-            z.noalias() += ec * m.first_parts[2];
+            kernels::gemm_acc(ec, m.first_parts[2], z);
             auto y = s.y.topLeftCorner(n, C);
             kernels::mlp_tail(m, z, s.t.topLeftCorner(n, m.hidden()), y);
             ec += y;
@@ -414,12 +414,12 @@ struct Simulator::Impl {
                 auto z = s.z.topLeftCorner(n, m.hidden());
                 auto wc = w.middleRows(r0, n);
                 z.rowwise() = m.layers[0].bias;
-                z.noalias() += g * m.first_parts[0];
-                z.noalias() += wc * m.first_parts[1];
+                kernels::gemm_acc(g, m.first_parts[0], z);
+                kernels::gemm_acc(wc, m.first_parts[1], z);
                 auto y = s.y.topLeftCorner(n, C);
                 kernels::mlp_tail(m, z, s.t.topLeftCorner(n, m.hidden()), y);
                 wc += y;
-                wproj.middleRows(r0, n).noalias() = wc * nm.first_parts[2];
+                kernels::gemm_set(wc, nm.first_parts[2], wproj.middleRows(r0, n));
             });
         }
         // nodes: h += f_v([h, Σe, Σw])
@@ -435,8 +435,8 @@ struct Simulator::Impl {
                     if (widx >= 0) z.row(q) += wproj.row(widx);
                 }
             }
-            z.noalias() += hc * nm.first_parts[0];
-            z.noalias() += agg_e.middleRows(r0, n) * nm.first_parts[1];
+            kernels::gemm_acc(hc, nm.first_parts[0], z);
+            kernels::gemm_acc(agg_e.middleRows(r0, n), nm.first_parts[1], z);
             auto y = s.y.topLeftCorner(n, C);
             kernels::mlp_tail(nm, z, s.t.topLeftCorner(n, nm.hidden()), y);
             hc += y;

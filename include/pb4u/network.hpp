@@ -64,6 +64,11 @@ struct Network {
 
 namespace kernels {
 
+/// out += in · w for a block of rows (in: n × k, w: k × m, out: n × m). Narrow layers (k and m
+/// of 16, 32 or 64) use a register-blocked kernel; wider ones Eigen's GEMM.
+void gemm_acc(Eigen::Ref<const MatR> in, const MatR& w, Eigen::Ref<MatR> out);
+/// out = in · w (the same without accumulating).
+void gemm_set(Eigen::Ref<const MatR> in, const MatR& w, Eigen::Ref<MatR> out);
 /// out = in · W^T + b for a block of rows (no allocation for blocks up to a few hundred rows).
 void dense(const Dense& layer, Eigen::Ref<const MatR> in, Eigen::Ref<MatR> out);
 /// In-place LayerNorm of each row.
