@@ -2,6 +2,9 @@
 rollouts, drawn with matplotlib (orthographic projection, triangles painted back to front).
 
     python -m pb4u.preview --garment shirt.obj --body body.obj --out picture.png
+    python -m pb4u.preview --run out/run.h5 --frames 0,100,199 --out frames.png   # pb4u_sim --out run.h5
+    python -m pb4u.preview --run out/run.h5 --gif out/run.gif --every 2           # the whole rollout
+    python -m pb4u.preview --run out/shirt.pc2 --garment out/shirt.obj --frames 50 --out f50.png
 """
 from __future__ import annotations
 
@@ -103,17 +106,80 @@ def _save(fig, path, dpi) -> None:
     tmp.replace(target)
 
 
+def load_run(path: str | Path, garment_obj: str | None = None):
+    """(garment frames (T×V×3), garment faces, body frames or None, body faces or None, fps) of a
+    pb4u_sim output: an .h5 file, or a .pc2 cache with its first-frame OBJ."""
+    import pb4u_cpp
+    path = Path(path)
+    if path.suffix.lower() in (".h5", ".hdf5"):
+        import h5py
+        with h5py.File(path, "r") as h5:
+            garment = np.asarray(h5["garment/positions"])
+            faces = np.asarray(h5["garment/faces"])
+            body = np.asarray(h5["body/positions"]) if "body" in h5 else None
+            body_faces = np.asarray(h5["body/faces"]) if "body" in h5 else None
+            fps = float(h5.attrs.get("fps", 30.0))
+        return garment, faces, body, body_faces, fps
+    if path.suffix.lower() == ".pc2":
+        first = Path(garment_obj) if garment_obj else path.with_suffix(".obj")
+        mesh = pb4u_cpp.load_mesh(str(first))
+        data = path.read_bytes()
+        points, samples = np.frombuffer(data[12:32], "<i4")[[1, 4]]
+        frames = np.frombuffer(data[32:], np.float32).reshape(int(samples), int(points), 3)
+        return frames, np.asarray(mesh.faces), None, None, 30.0
+    raise ValueError(f"'{path}' is not a pb4u_sim output (.h5, or .pc2 with its .obj)")
+
+
 def main(argv: list[str] | None = None) -> int:
     import pb4u_cpp
 
     parser = argparse.ArgumentParser(prog="python -m pb4u.preview", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--garment", action="append", required=True, help="garment mesh (repeatable)")
+    parser.add_argument("--garment", action="append", help="garment mesh (repeatable); with --run .pc2: its OBJ")
     parser.add_argument("--body", help="body mesh")
+    parser.add_argument("--run", help="a pb4u_sim output: .h5 (garment and body), or .pc2")
+    parser.add_argument("--frames", default="", help="with --run: frames to draw side by side, e.g. 0,100,199")
+    parser.add_argument("--view", type=float, default=20.0, help="with --run: azimuth in degrees")
+    parser.add_argument("--gif", help="with --run: write the rollout as an animated GIF")
+    parser.add_argument("--every", type=int, default=1, help="with --gif: keep every n-th frame")
     parser.add_argument("--views", default="0,45,90", help="azimuths in degrees, comma-separated")
-    parser.add_argument("--out", required=True, help="PNG file")
+    parser.add_argument("--out", help="PNG file")
     args = parser.parse_args(argv)
     try:
+        if args.run:
+            garment, faces, body, body_faces, fps = load_run(args.run, (args.garment or [None])[0])
+            if args.body and body is None:
+                mesh = pb4u_cpp.load_mesh(args.body)
+                body, body_faces = np.asarray(mesh.vertices)[None], np.asarray(mesh.faces)
+
+            def layers_at(t):
+                out = []
+                if body is not None:
+                    out.append(Layer(body[min(t, len(body) - 1)], body_faces, BODY_COLOUR))
+                out.append(Layer(garment[t], faces, GARMENT_COLOUR))
+                return out
+
+            if not args.out and not args.gif:
+                raise ValueError("give --out FILE.png, --gif FILE.gif or both")
+            if args.out:
+                chosen = [int(f) for f in args.frames.split(",") if f] or [len(garment) - 1]
+                for t in chosen:
+                    if not 0 <= t < len(garment):
+                        raise ValueError(f"frame {t} is not in the run (it has frames 0 to {len(garment) - 1})")
+                fig, axes = plt.subplots(1, len(chosen), figsize=(3.0 * len(chosen), 4.2), squeeze=False)
+                for ax, t in zip(axes[0], chosen):
+                    draw(ax, layers_at(t), azimuth=args.view)
+                    ax.set_title(f"frame {t}", fontsize=9)
+                fig.tight_layout()
+                _save(fig, args.out, 100)
+                print(args.out)
+            if args.gif:
+                render_gif(args.gif, [layers_at(t) for t in range(0, len(garment), max(args.every, 1))],
+                           fps=fps / max(args.every, 1), azimuth=args.view)
+                print(args.gif)
+            return 0
+        if not args.garment or not args.out:
+            raise ValueError("give --garment FILE and --out FILE.png (or --run FILE)")
         layers = []
         if args.body:
             body = pb4u_cpp.load_mesh(args.body)
@@ -122,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
             mesh = pb4u_cpp.load_mesh(g)
             layers.append(Layer(mesh.vertices, mesh.faces, GARMENT_COLOUR))
         render_png(args.out, layers, views=[float(v) for v in args.views.split(",")])
-    except (pb4u_cpp.Error, ValueError) as error:
+    except (pb4u_cpp.Error, ValueError, OSError) as error:
         print(f"pb4u.preview: error: {error}", file=sys.stderr)
         return 1
     print(args.out)

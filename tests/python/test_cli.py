@@ -190,3 +190,23 @@ def test_makehuman_pair(sim_binary, shared_data, tmp_path):
     assert result.returncode == 0, result.stderr
     stats = json.loads((tmp_path / "s.json").read_text())
     assert stats["vertices"] == 1311 and stats["triangles"] == 2524
+
+
+def test_preview_draws_a_run(sim_binary, root, small_garment, tmp_path):
+    from PIL import Image
+
+    from pb4u import preview
+    sim(sim_binary, root, small_garment, tmp_path, "--out", tmp_path / "run.h5", frames=4)
+    assert preview.main(["--run", str(tmp_path / "run.h5"), "--frames", "0,4", "--out", str(tmp_path / "p.png"),
+                         "--gif", str(tmp_path / "r.gif")]) == 0
+    png = Image.open(tmp_path / "p.png")
+    assert png.size[0] > png.size[1] > 100          # two panels side by side
+    pixels = np.asarray(png.convert("RGB"), float)
+    assert (np.abs(pixels - [64, 115, 204]).sum(-1) < 60).mean() > 0.01   # the garment's blue is drawn
+    gif = Image.open(tmp_path / "r.gif")
+    assert gif.n_frames == 5
+    # a PC2 cache draws too, with the OBJ written beside it
+    sim(sim_binary, root, small_garment, tmp_path, "--out", tmp_path / "c.pc2", frames=2)
+    assert preview.main(["--run", str(tmp_path / "c.pc2"), "--frames", "2", "--out", str(tmp_path / "c.png")]) == 0
+    assert preview.main(["--run", str(tmp_path / "c.pc2"), "--frames", "9", "--out", str(tmp_path / "x.png")]) == 1
+    assert not (tmp_path / "x.png").exists()
