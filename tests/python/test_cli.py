@@ -210,3 +210,20 @@ def test_preview_draws_a_run(sim_binary, root, small_garment, tmp_path):
     assert preview.main(["--run", str(tmp_path / "c.pc2"), "--frames", "2", "--out", str(tmp_path / "c.png")]) == 0
     assert preview.main(["--run", str(tmp_path / "c.pc2"), "--frames", "9", "--out", str(tmp_path / "x.png")]) == 1
     assert not (tmp_path / "x.png").exists()
+
+
+def test_body_motion_from_a_point_cache_and_the_file_animation(sim_binary, root, small_garment, tmp_path):
+    body = pb4u_cpp.load_mesh(str(root / "assets" / "body.obj"))
+    frames = np.stack([np.asarray(body.vertices) + np.array([0.0, 0.0, 0.004 * t], np.float32) for t in range(10)])
+    pb4u_cpp.write_pc2(str(tmp_path / "body.pc2"), np.ascontiguousarray(frames, np.float32), 0.0, 1.0)
+    stats, _ = sim(sim_binary, root, small_garment, tmp_path, "--body-motion", tmp_path / "body.pc2", "--out",
+                   tmp_path / "moving.h5", frames=6)
+    assert "body" in stats["stage_ms"]            # a moving body refits its index every frame
+    with h5py.File(tmp_path / "moving.h5") as h5:
+        moved = h5["body/positions"][6] - h5["body/positions"][0]
+    np.testing.assert_allclose(moved[:, 2], 0.024, atol=1e-5)
+    # the body file's own skeleton animation
+    result = run(sim_binary, "--garment", small_garment, "--body", root / "assets" / "body.glb", "--body-motion",
+                 "skeleton", "--frames", 3, "--quiet", "--out", tmp_path / "walk.pc2")
+    assert result.returncode == 0, result.stderr
+    assert read_pc2(tmp_path / "walk.pc2")[3] == 4
