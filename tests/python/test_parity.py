@@ -5,6 +5,7 @@ and without a body, with pins."""
 from __future__ import annotations
 
 import dataclasses
+import zlib
 
 import numpy as np
 import pytest
@@ -56,7 +57,7 @@ def random_model(tmp_path_factory, name: str, decoder_scale: float = 1.0, **chan
     decoder too, which training starts at zero), written to a weight file. `decoder_scale` < 1
     gives gentle updates, for rollouts whose trajectories do not amplify rounding differences."""
     config = dataclasses.replace(ModelConfig(latent=32, hidden_layers=1, mgn_layers=2, l_base=0.0208), **changes)
-    torch.manual_seed(abs(hash(name)) % 2**31)
+    torch.manual_seed(zlib.crc32(name.encode()))   # stable across processes (str hashes are not)
     model = Pb4uModel(config)
     with torch.no_grad():
         for p in model.parameters():
@@ -83,7 +84,8 @@ VARIANTS = {
     "fixed_k_body": ({"fixed_k": 15}, 0, True, False),
     "mgn_body": ({"propagation": "none", "scaling": "off"}, 0, True, False),
 }
-#: gentle models for 50-frame rollouts: (configuration changes, with pins)
+#: gentle models for 50-frame rollouts (decoder scaled by 0.01, so that rounding differences are not
+#: amplified by the dynamics): (configuration changes, with pins)
 ROLLOUT_MODELS = {
     "gentle_gated": ({}, False),
     "gentle_edge_mlp_pins": ({"propagation": "edge_mlp"}, True),
@@ -95,7 +97,7 @@ ROLLOUT_MODELS = {
 def models(tmp_path_factory):
     out = {name: random_model(tmp_path_factory, name, **changes) for name, (changes, *_rest) in VARIANTS.items()}
     for name, (changes, _) in ROLLOUT_MODELS.items():
-        out[name] = random_model(tmp_path_factory, name, decoder_scale=0.05, **changes)
+        out[name] = random_model(tmp_path_factory, name, decoder_scale=0.01, **changes)
     shipped, _ = load_weights(asset_path("pb4u_default.h5"))
     out["default"] = (shipped.eval(), str(asset_path("pb4u_default.h5")))
     return out
@@ -217,6 +219,7 @@ def test_fifty_frames_match_torch(level, variant, models, garments, body):
     assert np.isfinite(got["positions"]).all()
     error = np.abs(got["positions"] - expected).max(axis=(1, 2))
     assert error[1] < STEP_TOLERANCE
+    print(f"Lv{level} {variant}: deviation after 50 frames {error[-1]:.2e} m")
     assert error[-1] < ROLLOUT_TOLERANCE, f"largest deviation per frame: {error.round(6)}"
     # the garment moved: this is not a comparison of two still meshes
     assert np.abs(expected[-1] - expected[0]).max() > 0.01
