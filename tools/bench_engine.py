@@ -211,8 +211,26 @@ def write_markdown(rows, sgemm, args, path: Path, command: str) -> None:
         lines.append(f"| {model} | " + " | ".join(f"{1e6 * r['cpp_ms'] / (r['vertices'] * max(r['K'], 1)):.0f}"
                                                    for r in rows if r["model"] == model) + " |")
     lines += ["", "## Targets", ""]
-    for check in targets(rows, sgemm):
+    checks = targets(rows, sgemm)
+    for check in checks:
         lines.append(f"- {check}")
+    missed = " ".join(checks)
+    notes = []
+    if "MISSED: MLP phases" in missed:
+        notes.append("MLP phases below half of SGEMM: the shipped default's layers are 32 wide, so each GEMM is "
+                     "(rows × 32)·(32 × 32), a tenth of the work per byte of a square SGEMM; these phases also "
+                     "include the gathers of projected node rows per edge, the LayerNorms and the sums per receiver. "
+                     "The paper-size model's 128-wide layers reach a much larger share.")
+    if "MISSED: at least 3×" in missed:
+        notes.append("Less than 3× faster than torch: at the paper's size both engines spend most of a frame in "
+                     "large dense GEMMs, where torch's MKL runs close to the SGEMM peak; the engine saves the "
+                     "concatenations and two thirds of every first layer's edge work, which bounds its lead at the "
+                     "coarse levels. Its lead grows with the level, where torch's gathers and scatters dominate.")
+    if "MISSED: shipped default" in missed:
+        notes.append("A per-frame time above the target: see the per-stage table; contact and propagation grow "
+                     "with the level, and timings on this shared machine vary by ±20% from run to run.")
+    if notes:
+        lines += ["", "## Why targets are missed", ""] + [f"- {n}" for n in notes]
     path.write_text("\n".join(lines) + "\n")
 
 

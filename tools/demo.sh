@@ -8,6 +8,10 @@ cd "$ROOT"
 mkdir -p out/demo
 echo "== pb4u_sim: assets/shirt.obj on assets/body.glb (its own 2 s walk, looped), 200 frames"
 build/bin/pb4u_sim --garment assets/shirt.obj --body assets/body.glb --body-motion skeleton --loop-motion \
-  --frames 200 --out out/demo/shirt.pc2 --stats-json out/demo/stats.json
-echo "demo: wrote $ROOT/out/demo/shirt.pc2 (a point cache: in Blender import out/demo/shirt.obj and add a"
-echo "      Mesh Cache modifier on shirt.pc2), and the run's summary $ROOT/out/demo/stats.json"
+  --frames 200 --out out/demo/shirt.pc2 --out out/demo/shirt.h5 --stats-json out/demo/stats.json
+.venv/bin/python -m pb4u.preview --run out/demo/shirt.h5 --frames 0,30,100,200 --out out/demo/frames.png >/dev/null
+echo "demo: wrote, in $ROOT/out/demo/:"
+echo "  shirt.pc2 + shirt.obj  a point cache: in Blender import shirt.obj, add a Mesh Cache modifier on shirt.pc2"
+echo "  shirt.h5               garment and body per frame, energies and timings"
+echo "  frames.png             frames 0, 30, 100 and 200 drawn by python -m pb4u.preview"
+echo "  stats.json             the run's summary"

@@ -37,8 +37,8 @@ std::atomic<bool> g_stop{false};
 extern "C" void on_interrupt(int) { g_stop = true; }
 
 struct Options {
-    std::string garment, body, scene, weights, body_motion, material, out, stats_json, scaling;
-    std::vector<std::string> pins;
+    std::string garment, body, scene, weights, body_motion, material, stats_json, scaling;
+    std::vector<std::string> pins, out;
     std::optional<int> frames, k;
     std::optional<double> fps, friction, scale;
     std::string gravity, wind;
@@ -165,9 +165,11 @@ int run(const Options& o, const char* argv0) {
     else if (o.scene.empty()) scene.frames = 100;
     if (o.fps) scene.fps = *o.fps;
     if (!o.weights.empty()) scene.weights = o.weights;
-    if (!o.out.empty()) scene.output = o.out;
+    // outputs: the flags' (each format once), else the scene file's
+    std::vector<fs::path> outputs(o.out.begin(), o.out.end());
+    if (outputs.empty() && !scene.output.empty()) outputs.push_back(scene.output);
     if (!o.stats_json.empty()) scene.stats_json = o.stats_json;
-    if (!scene.output.empty()) pb4u::check_output_path(scene.output);
+    for (const fs::path& out : outputs) pb4u::check_output_path(out);
 
     pb4u::RunSettings settings = pb4u::settings_from_scene(scene, default_weights(argv0));
     if (o.k) settings.options.k = *o.k;
@@ -192,7 +194,7 @@ int run(const Options& o, const char* argv0) {
     };
     const pb4u::RunResult result = pb4u::run_simulation(settings, progress);
     if (bar) std::fprintf(stderr, "\n");
-    if (!scene.output.empty()) pb4u::write_result(result, scene.output, settings, weights_name);
+    for (const fs::path& out : outputs) pb4u::write_result(result, out, settings, weights_name);
     const std::string stats = pb4u::stats_json(result);
     if (!scene.stats_json.empty()) {
         pb4u::AtomicFile file(scene.stats_json);
@@ -213,7 +215,7 @@ int run(const Options& o, const char* argv0) {
                      "penetration max %.2f%%, stretch max %.3f\n",
                      result.frames_done(), result.interrupted ? " (interrupted)" : "", result.vertices, result.k,
                      median, total / std::max(result.frames_done(), 1), 100.0 * pen, str);
-        if (!scene.output.empty()) std::fprintf(stderr, "pb4u_sim: wrote %s\n", scene.output.string().c_str());
+        for (const fs::path& out : outputs) std::fprintf(stderr, "pb4u_sim: wrote %s\n", out.string().c_str());
         if (!scene.stats_json.empty()) std::fprintf(stderr, "pb4u_sim: wrote %s\n", scene.stats_json.string().c_str());
     }
     return result.interrupted ? 130 : 0;
@@ -252,7 +254,7 @@ int main(int argc, char** argv) {
         ->check(CLI::IsMember({"vertex", "global", "off"}));
     app.add_option("--out,-o", o.out,
                    "output: a folder or name_####.obj (OBJ sequence), .pc2 (point cache, first frame as .obj "
-                   "beside it) or .h5 (everything)");
+                   "beside it) or .h5 (everything); repeat it to write several");
     app.add_option("--stats-json", o.stats_json, "write a summary of the run as JSON");
     app.add_option("--scale", o.scale, "unit scale of the input meshes (0.01 for centimetres)")
         ->check(CLI::PositiveNumber);
