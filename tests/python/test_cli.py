@@ -158,7 +158,10 @@ def test_bad_input_one_line_no_output(sim_binary, root, small_garment, tmp_path)
     mesh = pb4u_cpp.load_mesh(str(small_garment))
     in_cm = tmp_path / "shirt_cm.obj"
     pb4u_cpp.save_obj(str(in_cm), np.asarray(mesh.vertices * 100, np.float32), np.asarray(mesh.faces, np.int32))
+    nonfinite = tmp_path / "nan.obj"
+    nonfinite.write_text("v 0 0 0\nv 1 0 0\nv nan 1 0\nf 1 2 3\n")
     cases = {
+        "non-finite": ["--garment", nonfinite],
         "missing": ["--garment", tmp_path / "missing.obj"],
         "unreadable": ["--garment", bad],
         "format": ["--garment", tmp_path / "x.unknown"],
