@@ -3,12 +3,64 @@
 #include <algorithm>
 #include <cmath>
 
+#include <unsupported/Eigen/AutoDiff>
+
 #include "pb4u/error.hpp"
 
 namespace pb4u {
 namespace {
 
+Vec3d at(const MatX3& x, Index i) { return x.row(i).transpose().cast<double>(); }
 Vec3d at(ConstRef<MatX3> x, Index i) { return x.row(i).transpose().cast<double>(); }
+Vec3d at(const MatX3d& x, Index i) { return x.row(i).transpose(); }
+
+template <class T>
+using V3 = Eigen::Matrix<T, 3, 1>;
+
+double value_of(double v) { return v; }
+template <class D>
+double value_of(const Eigen::AutoDiffScalar<D>& v) { return v.value(); }
+
+/// StVK membrane energy of one face: A·h·(μ‖G‖² + ½λ tr(G)²), G = ½(FᵀF − I), F = Ds·Dm⁻¹.
+template <class T>
+T stretch_element(const V3<T>& a, const V3<T>& b, const V3<T>& c, const Eigen::Matrix2d& dm_inverse, double mu,
+                  double lambda, double area) {
+    Eigen::Matrix<T, 3, 2> ds;
+    ds.col(0) = b - a;
+    ds.col(1) = c - a;
+    const Eigen::Matrix<T, 3, 2> F = ds * dm_inverse.cast<T>();
+    const Eigen::Matrix<T, 2, 2> G = T(0.5) * (F.transpose() * F - Eigen::Matrix<T, 2, 2>::Identity());
+    const T tr = G(0, 0) + G(1, 1);
+    const T g2 = G(0, 0) * G(0, 0) + G(0, 1) * G(0, 1) + G(1, 0) * G(1, 0) + G(1, 1) * G(1, 1);
+    return T(area * kThickness) * (T(mu) * g2 + T(0.5 * lambda) * tr * tr);
+}
+
+/// The signed dihedral angle of a hinge, for any scalar type (see dihedral_angle).
+template <class T>
+T dihedral(const V3<T>& x0, const V3<T>& x1, const V3<T>& x2, const V3<T>& x3) {
+    const V3<T> e = x1 - x0;
+    const V3<T> n0 = e.cross(x2 - x0);
+    const V3<T> n1 = (x3 - x0).cross(e);
+    T len = e.norm();
+    if (value_of(len) < 1e-30) len = T(1e-30);
+    const T s = n0.cross(n1).dot(e) / len;
+    const T c = n0.dot(n1);
+    if (value_of(s) * value_of(s) + value_of(c) * value_of(c) <= 1e-40) return T(0.0);
+    using std::atan2;
+    return atan2(s, c);
+}
+
+/// Bending energy of one hinge: k_b·w·½·δ², δ = θ − θ₀ wrapped to (−π, π].
+template <class T>
+T bend_element(const V3<T>& x0, const V3<T>& x1, const V3<T>& x2, const V3<T>& x3, double rest_angle, double weight,
+               double kb) {
+    using std::atan2;
+    using std::cos;
+    using std::sin;
+    T d = dihedral(x0, x1, x2, x3) - T(rest_angle);
+    d = atan2(sin(d), cos(d));
+    return T(kb * weight * 0.5) * d * d;
+}
 
 }  // namespace
 
@@ -26,14 +78,8 @@ double EnergyTerms::operator[](const std::string& name) const {
 }
 
 double dihedral_angle(const Vec3d& x0, const Vec3d& x1, const Vec3d& x2, const Vec3d& x3) {
-    const Vec3d e = x1 - x0;
-    const Vec3d n0 = e.cross(x2 - x0);   // face (v0, v1, v2)
-    const Vec3d n1 = (x3 - x0).cross(e); // face (v1, v0, v3), wound the same way
-    const double len = std::max(e.norm(), 1e-30);
-    const double s = n0.cross(n1).dot(e / len);
-    const double c = n0.dot(n1);
-    if (s * s + c * c <= 1e-40) return 0.0;
-    return std::atan2(s, c);
+    // faces (v0, v1, v2) and (v1, v0, v3), wound the same way
+    return dihedral<double>(x0, x1, x2, x3);
 }
 
 Energy::Energy(ConstRef<MatX3> rest, ConstRef<MatX3i> faces) : faces_(faces) {
@@ -69,55 +115,85 @@ Energy::Energy(ConstRef<MatX3> rest, ConstRef<MatX3i> faces) : faces_(faces) {
 EnergyTerms Energy::terms(ConstRef<MatX3> x, ConstRef<MatX3> x_t, ConstRef<MatX3> v_t, const Material& m, double dt,
                           const Vec3d& acceleration, const EnergyConfig& config, const VertexContacts* next,
                           const VertexContacts* now) const {
+    const MatX3d xd = x.cast<double>(), xtd = x_t.cast<double>(), vtd = v_t.cast<double>();
+    return terms(xd, xtd, vtd, m, dt, acceleration, config, next, now, nullptr);
+}
+
+EnergyTerms Energy::terms(const MatX3d& x, const MatX3d& x_t, const MatX3d& v_t, const Material& m, double dt,
+                          const Vec3d& acceleration, const EnergyConfig& config, const VertexContacts* next,
+                          const VertexContacts* now, MatX3d* gradient) const {
     const Index V = num_vertices();
     PB4U_CHECK(x.rows() == V && x_t.rows() == V && v_t.rows() == V, "The energy needs positions of ", V,
                " vertices; got ", x.rows(), ", ", x_t.rows(), " and ", v_t.rows(), " rows.");
     PB4U_CHECK(dt > 0, "The time step must be positive.");
+    if (gradient != nullptr) *gradient = MatX3d::Zero(V, 3);
     EnergyTerms out;
     double stretching = 0;
+    using Ad9 = Eigen::AutoDiffScalar<Eigen::Matrix<double, 9, 1>>;
+    using Ad12 = Eigen::AutoDiffScalar<Eigen::Matrix<double, 12, 1>>;
     for (Index f = 0; f < static_cast<Index>(faces_.rows()); ++f) {
         if (face_area_[f] == 0.0) continue;
-        const Vec3d a = at(x, faces_(f, 0));
-        Eigen::Matrix<double, 3, 2> ds;
-        ds.col(0) = at(x, faces_(f, 1)) - a;
-        ds.col(1) = at(x, faces_(f, 2)) - a;
-        const Eigen::Matrix<double, 3, 2> F = ds * dm_inverse_[static_cast<size_t>(f)];
-        const Eigen::Matrix2d G = 0.5 * (F.transpose() * F - Eigen::Matrix2d::Identity());
-        const double tr = G.trace();
-        stretching += face_area_[f] * kThickness * (m.mu * G.squaredNorm() + 0.5 * m.lambda * tr * tr);
+        const Eigen::Matrix2d& dmi = dm_inverse_[static_cast<size_t>(f)];
+        if (gradient == nullptr) {
+            stretching += stretch_element<double>(at(x, faces_(f, 0)), at(x, faces_(f, 1)), at(x, faces_(f, 2)), dmi,
+                                                  m.mu, m.lambda, face_area_[f]);
+            continue;
+        }
+        std::array<V3<Ad9>, 3> p;
+        for (int c = 0; c < 3; ++c) {
+            for (int k = 0; k < 3; ++k) p[static_cast<size_t>(c)][k] = Ad9(x(faces_(f, c), k), 9, 3 * c + k);
+        }
+        const Ad9 e = stretch_element<Ad9>(p[0], p[1], p[2], dmi, m.mu, m.lambda, face_area_[f]);
+        stretching += e.value();
+        for (int c = 0; c < 3; ++c) gradient->row(faces_(f, c)) += e.derivatives().segment<3>(3 * c).transpose();
     }
     double bending = 0;
     for (Index h = 0; h < static_cast<Index>(hinges_.rows()); ++h) {
-        const double theta = dihedral_angle(at(x, hinges_(h, 0)), at(x, hinges_(h, 1)), at(x, hinges_(h, 2)),
-                                            at(x, hinges_(h, 3)));
-        double d = theta - hinge_rest_angle_[h];
-        d = std::atan2(std::sin(d), std::cos(d));
-        bending += m.bending * hinge_weight_[h] * 0.5 * d * d;
+        if (gradient == nullptr) {
+            bending += bend_element<double>(at(x, hinges_(h, 0)), at(x, hinges_(h, 1)), at(x, hinges_(h, 2)),
+                                            at(x, hinges_(h, 3)), hinge_rest_angle_[h], hinge_weight_[h], m.bending);
+            continue;
+        }
+        std::array<V3<Ad12>, 4> p;
+        for (int c = 0; c < 4; ++c) {
+            for (int k = 0; k < 3; ++k) p[static_cast<size_t>(c)][k] = Ad12(x(hinges_(h, c), k), 12, 3 * c + k);
+        }
+        const Ad12 e = bend_element<Ad12>(p[0], p[1], p[2], p[3], hinge_rest_angle_[h], hinge_weight_[h], m.bending);
+        bending += e.value();
+        for (int c = 0; c < 4; ++c) gradient->row(hinges_(h, c)) += e.derivatives().segment<3>(3 * c).transpose();
     }
+    const double inv_dt2 = 1.0 / (dt * dt);
+    const bool friction_on = now != nullptr && config.friction > 0;
     double gravity = 0, inertia = 0, collision = 0, friction = 0;
     for (Index i = 0; i < V; ++i) {
         const double mass = m.density * vertex_area_[i];
         const Vec3d xi = at(x, i), xt = at(x_t, i);
+        const Vec3d predicted = xt + at(v_t, i);
         gravity -= mass * (xi - xt).dot(acceleration);
-        inertia += mass * (xi - (xt + at(v_t, i))).squaredNorm();
+        inertia += mass * (xi - predicted).squaredNorm();
+        Vec3d g = -mass * acceleration + mass * inv_dt2 * (xi - predicted);
         if (next != nullptr && next->active[static_cast<size_t>(i)]) {
-            const double d = (xi - at(next->point, i)).dot(at(next->normal, i));
+            const Vec3d n = at(next->normal, i);
+            const double d = (xi - at(next->point, i)).dot(n);
             const double depth = std::max(config.collision_epsilon - d, 0.0);
             collision += depth * depth * depth;
+            g -= 3.0 * config.collision_weight * depth * depth * n;
         }
-        if (now != nullptr && config.friction > 0 && now->active[static_cast<size_t>(i)]) {
+        if (friction_on && now->active[static_cast<size_t>(i)]) {
             const Vec3d n = at(now->normal, i);
             if ((xt - at(now->point, i)).dot(n) < config.friction_radius) {
                 const Vec3d slip = xi - (xt + at(now->body_motion, i));
                 const Vec3d tangential = slip - slip.dot(n) * n;
                 const double s = config.slip_smoothing;
-                friction += mass * (std::sqrt(tangential.squaredNorm() + s * s) - s);
+                const double smooth = std::sqrt(tangential.squaredNorm() + s * s);
+                friction += mass * (smooth - s);
+                g += config.friction * kGravity * mass * tangential / smooth;
             }
         }
+        if (gradient != nullptr) gradient->row(i) += g.transpose();
     }
-    out.value = {stretching, bending, gravity, inertia / (2.0 * dt * dt), config.collision_weight * collision,
-                 config.friction * kGravity * friction};
-    if (now == nullptr || config.friction <= 0) out.value[5] = 0.0;
+    out.value = {stretching, bending, gravity, inertia * 0.5 * inv_dt2, config.collision_weight * collision,
+                 friction_on ? config.friction * kGravity * friction : 0.0};
     return out;
 }
 

@@ -46,6 +46,9 @@ struct VertexContacts {
     MatX3 body_motion;               ///< (V×3) the body point's displacement over the frame (friction)
 };
 
+/// (N×3) double-precision positions or gradients.
+using MatX3d = RowMat<double, 3>;
+
 struct EnergyTerms {
     std::array<double, 6> value{};   ///< joules, in kEnergyTerms order
     double total() const;
@@ -63,6 +66,13 @@ public:
     EnergyTerms terms(ConstRef<MatX3> x, ConstRef<MatX3> x_t, ConstRef<MatX3> v_t, const Material& material,
                       double dt, const Vec3d& acceleration, const EnergyConfig& config,
                       const VertexContacts* next, const VertexContacts* now) const;
+
+    /// The same in double precision; with `gradient`, also the gradient of the total with respect
+    /// to x (V×3, J/m). Stretching and bending are differentiated per element by forward-mode
+    /// automatic differentiation, the other terms in closed form.
+    EnergyTerms terms(const MatX3d& x, const MatX3d& x_t, const MatX3d& v_t, const Material& material, double dt,
+                      const Vec3d& acceleration, const EnergyConfig& config, const VertexContacts* next,
+                      const VertexContacts* now, MatX3d* gradient) const;
 
     Index num_vertices() const { return static_cast<Index>(vertex_area_.size()); }
     const VecXd& vertex_area() const { return vertex_area_; }

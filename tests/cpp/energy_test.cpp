@@ -1,0 +1,102 @@
+// The C++ energy: zero where it should be, invariant under rigid motion, and its gradient against
+// central finite differences of the energy itself. Parity with torch: tests/python/test_energy_cpp.py.
+#include <catch2/catch.hpp>
+
+#include <random>
+
+#include "fixtures.hpp"
+#include "pb4u/body_query.hpp"
+#include "pb4u/energy.hpp"
+
+using namespace pb4u;
+
+namespace {
+
+struct Scene {
+    MatX3 rest;
+    MatX3i faces;
+    MatX3d x, x_t, v_t;
+    VertexContacts next, now;
+    Material material;
+    EnergyConfig config;
+
+    Scene() {
+        test::grid(8, 0.4, rest, faces);
+        std::mt19937 rng(7);
+        std::normal_distribution<double> noise(0.0, 4e-3);
+        x_t = rest.cast<double>();
+        for (Index i = 0; i < x_t.rows(); ++i) x_t(i, 1) += 0.02 * std::sin(8.0 * x_t(i, 0));   // a bent sheet
+        v_t = MatX3d::Zero(rest.rows(), 3);
+        x = x_t;
+        for (Index i = 0; i < x.rows(); ++i) {
+            for (int k = 0; k < 3; ++k) {
+                v_t(i, k) = 0.5 * noise(rng);
+                x(i, k) += noise(rng);
+            }
+        }
+        // a body plane just under the sheet: every vertex in contact, some of them inside
+        const Index n = static_cast<Index>(rest.rows());
+        for (VertexContacts* c : {&next, &now}) {
+            c->point = MatX3::Zero(n, 3);
+            c->normal = MatX3::Zero(n, 3);
+            c->body_motion = MatX3::Zero(n, 3);
+            c->active.assign(static_cast<size_t>(n), 1);
+            for (Index i = 0; i < n; ++i) {
+                c->point.row(i) = Vec3(static_cast<float>(x(i, 0)), 0.015f, static_cast<float>(x(i, 2))).transpose();
+                c->normal.row(i) = Vec3(0.f, 1.f, 0.f).transpose();
+                c->body_motion.row(i) = Vec3(0.002f, 0.f, -0.001f).transpose();
+            }
+        }
+        material.density = 0.3;
+        config.collision_weight = 5e4;
+        config.collision_epsilon = 4e-3;
+        config.friction = 0.6;
+        config.friction_radius = 0.05;
+    }
+};
+
+}  // namespace
+
+TEST_CASE("energy gradient matches central differences of every term", "[energy]") {
+    const Scene s;
+    const Energy energy(s.rest, s.faces);
+    const Vec3d acc(0.4, -9.81, 0.2);
+    MatX3d grad;
+    const EnergyTerms at = energy.terms(s.x, s.x_t, s.v_t, s.material, 1.0 / 30.0, acc, s.config, &s.next, &s.now, &grad);
+    for (const double v : at.value) CHECK(v != 0.0);   // every term is exercised
+    const double h = 1e-6;
+    double worst = 0, scale = grad.cwiseAbs().maxCoeff();
+    for (Index i = 0; i < s.x.rows(); i += 3) {
+        for (int k = 0; k < 3; ++k) {
+            MatX3d plus = s.x, minus = s.x;
+            plus(i, k) += h;
+            minus(i, k) -= h;
+            const double fd = (energy.terms(plus, s.x_t, s.v_t, s.material, 1.0 / 30.0, acc, s.config, &s.next, &s.now,
+                                            nullptr).total() -
+                               energy.terms(minus, s.x_t, s.v_t, s.material, 1.0 / 30.0, acc, s.config, &s.next, &s.now,
+                                            nullptr).total()) /
+                              (2 * h);
+            worst = std::max(worst, std::abs(fd - grad(i, k)));
+        }
+    }
+    INFO("largest gradient " << scale << ", largest difference " << worst);
+    CHECK(worst <= 1e-5 * scale);
+}
+
+TEST_CASE("stretching and bending vanish at rest and under rigid motion", "[energy]") {
+    const Scene s;
+    const Energy energy(s.rest, s.faces);
+    const MatX3d rest = s.rest.cast<double>();
+    const Eigen::Matrix3d r = Eigen::AngleAxisd(0.7, Vec3d(0.2, 1.0, -0.4).normalized()).toRotationMatrix();
+    const MatX3d moved = (rest * r.transpose()).rowwise() + Eigen::RowVector3d(0.3, -1.0, 2.0);
+    MatX3d grad;
+    for (const MatX3d* x : {&rest, &moved}) {
+        const EnergyTerms t = energy.terms(*x, *x, MatX3d::Zero(rest.rows(), 3), s.material, 1.0 / 30.0, Vec3d::Zero(),
+                                           s.config, nullptr, nullptr, &grad);
+        CHECK(std::abs(t["stretching"]) < 1e-14);
+        CHECK(std::abs(t["bending"]) < 1e-14);
+        CHECK(t["collision"] == 0.0);
+        CHECK(t["friction"] == 0.0);
+        CHECK(grad.cwiseAbs().maxCoeff() < 1e-9);
+    }
+}
