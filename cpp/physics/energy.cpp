@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 
+#include <Eigen/Eigenvalues>
 #include <unsupported/Eigen/AutoDiff>
 
 #include "pb4u/error.hpp"
@@ -19,7 +20,7 @@ using V3 = Eigen::Matrix<T, 3, 1>;
 
 double value_of(double v) { return v; }
 template <class D>
-double value_of(const Eigen::AutoDiffScalar<D>& v) { return v.value(); }
+double value_of(const Eigen::AutoDiffScalar<D>& v) { return value_of(v.value()); }   // nested: the innermost value
 
 /// StVK membrane energy of one face: A·h·(μ‖G‖² + ½λ tr(G)²), G = ½(FᵀF − I), F = Ds·Dm⁻¹.
 template <class T>
@@ -195,6 +196,119 @@ EnergyTerms Energy::terms(const MatX3d& x, const MatX3d& x_t, const MatX3d& v_t,
     out.value = {stretching, bending, gravity, inertia * 0.5 * inv_dt2, config.collision_weight * collision,
                  friction_on ? config.friction * kGravity * friction : 0.0};
     return out;
+}
+
+namespace {
+
+/// Second derivatives of an element energy of N scalar inputs by nested forward-mode AD.
+template <int N, class Fn>
+Eigen::Matrix<double, N, N> element_hessian(const Eigen::Matrix<double, N, 1>& q, Fn&& energy) {
+    using Inner = Eigen::AutoDiffScalar<Eigen::Matrix<double, N, 1>>;
+    using Outer = Eigen::AutoDiffScalar<Eigen::Matrix<Inner, N, 1>>;
+    Eigen::Matrix<Outer, N, 1> v;
+    for (int i = 0; i < N; ++i) {
+        v[i].value() = Inner(q[i], N, i);
+        v[i].derivatives() = Eigen::Matrix<Inner, N, 1>::Unit(N, i);
+        for (int j = 0; j < N; ++j) v[i].derivatives()[j].derivatives().setZero();
+    }
+    const Outer e = energy(v);
+    Eigen::Matrix<double, N, N> h;
+    for (int i = 0; i < N; ++i) {
+        for (int j = 0; j < N; ++j) h(i, j) = e.derivatives()[i].derivatives()[j];
+    }
+    return 0.5 * (h + h.transpose());
+}
+
+template <int N>
+Eigen::Matrix<double, N, N> project_psd(const Eigen::Matrix<double, N, N>& h) {
+    const Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, N, N>> eig(h);
+    const Eigen::Matrix<double, N, 1> clamped = eig.eigenvalues().cwiseMax(0.0);
+    return eig.eigenvectors() * clamped.asDiagonal() * eig.eigenvectors().transpose();
+}
+
+template <int N>
+void scatter(std::vector<Eigen::Triplet<double>>& out, const Eigen::Matrix<double, N, N>& h, const Index* vertices) {
+    for (int a = 0; a < N / 3; ++a) {
+        for (int b = 0; b < N / 3; ++b) {
+            for (int i = 0; i < 3; ++i) {
+                for (int j = 0; j < 3; ++j) {
+                    out.emplace_back(3 * vertices[a] + i, 3 * vertices[b] + j, h(3 * a + i, 3 * b + j));
+                }
+            }
+        }
+    }
+}
+
+}  // namespace
+
+Eigen::SparseMatrix<double> Energy::hessian(const MatX3d& x, const MatX3d& x_t, const MatX3d& /*v_t*/,
+                                            const Material& m, double dt, const EnergyConfig& config,
+                                            const VertexContacts* next, const VertexContacts* now,
+                                            bool project) const {
+    const Index V = num_vertices();
+    PB4U_CHECK(x.rows() == V && x_t.rows() == V, "The Hessian needs positions of ", V, " vertices.");
+    std::vector<Eigen::Triplet<double>> t;
+    t.reserve(static_cast<size_t>(81 * faces_.rows() + 144 * hinges_.rows() + 9 * V));
+    for (Index f = 0; f < static_cast<Index>(faces_.rows()); ++f) {
+        if (face_area_[f] == 0.0) continue;
+        Eigen::Matrix<double, 9, 1> q;
+        for (int c = 0; c < 3; ++c) q.segment<3>(3 * c) = x.row(faces_(f, c)).transpose();
+        const Eigen::Matrix2d& dmi = dm_inverse_[static_cast<size_t>(f)];
+        const double area = face_area_[f];
+        auto fn = [&](const auto& v) {
+            using T = typename std::decay_t<decltype(v)>::Scalar;
+            return stretch_element<T>(v.template segment<3>(0), v.template segment<3>(3), v.template segment<3>(6), dmi,
+                                      m.mu, m.lambda, area);
+        };
+        Eigen::Matrix<double, 9, 9> h = element_hessian<9>(q, fn);
+        if (project) h = project_psd<9>(h);
+        const Index vs[3] = {faces_(f, 0), faces_(f, 1), faces_(f, 2)};
+        scatter<9>(t, h, vs);
+    }
+    for (Index e = 0; e < static_cast<Index>(hinges_.rows()); ++e) {
+        if (hinge_weight_[e] == 0.0 || m.bending == 0.0) continue;
+        Eigen::Matrix<double, 12, 1> q;
+        for (int c = 0; c < 4; ++c) q.segment<3>(3 * c) = x.row(hinges_(e, c)).transpose();
+        const double rest = hinge_rest_angle_[e], weight = hinge_weight_[e];
+        auto fn = [&](const auto& v) {
+            using T = typename std::decay_t<decltype(v)>::Scalar;
+            return bend_element<T>(v.template segment<3>(0), v.template segment<3>(3), v.template segment<3>(6),
+                                   v.template segment<3>(9), rest, weight, m.bending);
+        };
+        Eigen::Matrix<double, 12, 12> h = element_hessian<12>(q, fn);
+        if (project) h = project_psd<12>(h);
+        const Index vs[4] = {hinges_(e, 0), hinges_(e, 1), hinges_(e, 2), hinges_(e, 3)};
+        scatter<12>(t, h, vs);
+    }
+    const bool friction_on = now != nullptr && config.friction > 0;
+    for (Index i = 0; i < V; ++i) {
+        const double mass = m.density * vertex_area_[i];
+        Eigen::Matrix3d h = (mass / (dt * dt)) * Eigen::Matrix3d::Identity();
+        const Vec3d xi = at(x, i), xt = at(x_t, i);
+        if (next != nullptr && next->active[static_cast<size_t>(i)]) {
+            const Vec3d n = at(next->normal, i);
+            const double depth = std::max(config.collision_epsilon - (xi - at(next->point, i)).dot(n), 0.0);
+            h += 6.0 * config.collision_weight * depth * n * n.transpose();
+        }
+        if (friction_on && now->active[static_cast<size_t>(i)]) {
+            const Vec3d n = at(now->normal, i);
+            if ((xt - at(now->point, i)).dot(n) < config.friction_radius) {
+                const Vec3d slip = xi - (xt + at(now->body_motion, i));
+                const Eigen::Matrix3d P = Eigen::Matrix3d::Identity() - n * n.transpose();
+                const Vec3d tangential = P * slip;
+                const double s = config.slip_smoothing;
+                const double smooth = std::sqrt(tangential.squaredNorm() + s * s);
+                h += config.friction * kGravity * mass *
+                     (P / smooth - tangential * tangential.transpose() / (smooth * smooth * smooth));
+            }
+        }
+        for (int a = 0; a < 3; ++a) {
+            for (int b = 0; b < 3; ++b) t.emplace_back(3 * i + a, 3 * i + b, h(a, b));
+        }
+    }
+    Eigen::SparseMatrix<double> H(3 * V, 3 * V);
+    H.setFromTriplets(t.begin(), t.end());
+    return H;
 }
 
 }  // namespace pb4u

@@ -3,6 +3,8 @@
 /// precision: StVK membrane stretching, bending relative to the rest angle, gravity plus external
 /// acceleration, inertia, body collision and friction. The same terms as python/pb4u/physics.py.
 #include <array>
+
+#include <Eigen/Sparse>
 #include <string>
 #include <vector>
 
@@ -73,6 +75,14 @@ public:
     EnergyTerms terms(const MatX3d& x, const MatX3d& x_t, const MatX3d& v_t, const Material& material, double dt,
                       const Vec3d& acceleration, const EnergyConfig& config, const VertexContacts* next,
                       const VertexContacts* now, MatX3d* gradient) const;
+
+    /// The Hessian of the total at x (3V × 3V, symmetric, coordinates ordered x0 y0 z0 x1 ...).
+    /// With `project`, each stretching and bending element's 9×9 / 12×12 Hessian is projected to
+    /// positive semi-definite (negative eigenvalues clamped to zero), so the sum is positive
+    /// semi-definite plus the inertia's m/dt² on the diagonal: what Newton's method needs.
+    Eigen::SparseMatrix<double> hessian(const MatX3d& x, const MatX3d& x_t, const MatX3d& v_t, const Material& material,
+                                        double dt, const EnergyConfig& config, const VertexContacts* next,
+                                        const VertexContacts* now, bool project = true) const;
 
     Index num_vertices() const { return static_cast<Index>(vertex_area_.size()); }
     const VecXd& vertex_area() const { return vertex_area_; }

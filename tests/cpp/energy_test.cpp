@@ -4,6 +4,8 @@
 
 #include <random>
 
+#include <Eigen/Eigenvalues>
+
 #include "fixtures.hpp"
 #include "pb4u/body_query.hpp"
 #include "pb4u/energy.hpp"
@@ -99,4 +101,39 @@ TEST_CASE("stretching and bending vanish at rest and under rigid motion", "[ener
         CHECK(t["friction"] == 0.0);
         CHECK(grad.cwiseAbs().maxCoeff() < 1e-9);
     }
+}
+
+TEST_CASE("energy Hessian matches differences of the gradient; the projected one is positive semi-definite",
+          "[energy]") {
+    const Scene s;
+    const Energy energy(s.rest, s.faces);
+    const Vec3d acc(0.0, -9.81, 0.0);
+    const double dt = 1.0 / 30.0;
+    const Eigen::SparseMatrix<double> H = energy.hessian(s.x, s.x_t, s.v_t, s.material, dt, s.config, &s.next, &s.now, false);
+    const Eigen::MatrixXd dense = Eigen::MatrixXd(H);
+    CHECK((dense - dense.transpose()).cwiseAbs().maxCoeff() < 1e-9 * dense.cwiseAbs().maxCoeff());
+    const double h = 1e-6;
+    double worst = 0;
+    for (Index i = 0; i < s.x.rows(); i += 4) {
+        for (int k = 0; k < 3; ++k) {
+            MatX3d plus = s.x, minus = s.x, gp, gm;
+            plus(i, k) += h;
+            minus(i, k) -= h;
+            energy.terms(plus, s.x_t, s.v_t, s.material, dt, acc, s.config, &s.next, &s.now, &gp);
+            energy.terms(minus, s.x_t, s.v_t, s.material, dt, acc, s.config, &s.next, &s.now, &gm);
+            const MatX3d column = (gp - gm) / (2 * h);
+            const Eigen::VectorXd fd = Eigen::Map<const Eigen::VectorXd>(column.data(), column.size());
+            worst = std::max(worst, (fd - dense.col(3 * i + k)).cwiseAbs().maxCoeff());
+        }
+    }
+    INFO("largest entry " << dense.cwiseAbs().maxCoeff() << ", largest difference " << worst);
+    CHECK(worst <= 1e-5 * dense.cwiseAbs().maxCoeff());
+    const Eigen::MatrixXd projected =
+        Eigen::MatrixXd(energy.hessian(s.x, s.x_t, s.v_t, s.material, dt, s.config, &s.next, &s.now, true));
+    const Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> eig(projected);
+    // positive definite: the element Hessians are PSD and inertia adds m/dt² on the diagonal
+    CHECK(eig.eigenvalues().minCoeff() > 0.0);
+    const Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> raw(dense);
+    INFO("smallest eigenvalue unprojected " << raw.eigenvalues().minCoeff() << ", projected " << eig.eigenvalues().minCoeff());
+    CHECK(eig.eigenvalues().minCoeff() >= raw.eigenvalues().minCoeff() - 1e-9);
 }
