@@ -18,6 +18,7 @@ if(NOT SKBUILD)
   write_basic_package_version_file("${PROJECT_BINARY_DIR}/pb4uConfigVersion.cmake"
     COMPATIBILITY SameMinorVersion)
   install(FILES "${PROJECT_BINARY_DIR}/pb4uConfig.cmake" "${PROJECT_BINARY_DIR}/pb4uConfigVersion.cmake"
+                "${PROJECT_SOURCE_DIR}/cmake/FindCHOLMOD.cmake"
           DESTINATION ${PB4U_CMAKE_DIR})
 endif()
 

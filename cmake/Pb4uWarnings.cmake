@@ -5,8 +5,8 @@ if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
   target_compile_options(pb4u_warnings INTERFACE -Wall -Wextra -Wpedantic -Wshadow
                          -Wnon-virtual-dtor -Wconversion -Wno-sign-conversion)
   if(PB4U_NATIVE AND CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
-    # GCC 12 reports its own AVX-512 intrinsics (inlined through Eigen) as maybe-uninitialised.
-    target_compile_options(pb4u_warnings INTERFACE -Wno-maybe-uninitialized)
+    # GCC 12 reports its own AVX-512 intrinsics (inlined through Eigen) as (maybe) uninitialised.
+    target_compile_options(pb4u_warnings INTERFACE -Wno-maybe-uninitialized -Wno-uninitialized)
   endif()
 elseif(MSVC)
   target_compile_options(pb4u_warnings INTERFACE /W4)

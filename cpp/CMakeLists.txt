@@ -17,6 +17,7 @@ target_sources(pb4u PRIVATE
   contact/closest_point.cpp
   core/threads.cpp
   physics/energy.cpp
+  physics/cholesky.cpp
   engine/network.cpp
   sim/runner.cpp
   engine/simulator.cpp
@@ -41,7 +42,7 @@ target_include_directories(pb4u PUBLIC
 target_compile_features(pb4u PUBLIC cxx_std_17)
 target_link_libraries(pb4u
   PUBLIC Eigen3::Eigen pb4u_arch
-  PRIVATE assimp::assimp tinyobjloader::tinyobjloader nanoflann::nanoflann embree tomlplusplus::tomlplusplus HDF5::HDF5
+  PRIVATE assimp::assimp tinyobjloader::tinyobjloader nanoflann::nanoflann embree tomlplusplus::tomlplusplus HDF5::HDF5 SuiteSparse::CHOLMOD
           $<BUILD_INTERFACE:pb4u_warnings>)
 # Every GEMM runs inside the engine's own parallel regions; Eigen must not start threads of its own.
 target_compile_definitions(pb4u PRIVATE EIGEN_DONT_PARALLELIZE)

@@ -8,6 +8,7 @@
 
 #include "fixtures.hpp"
 #include "pb4u/body_query.hpp"
+#include "pb4u/cholesky.hpp"
 #include "pb4u/energy.hpp"
 
 using namespace pb4u;
@@ -136,4 +137,35 @@ TEST_CASE("energy Hessian matches differences of the gradient; the projected one
     const Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> raw(dense);
     INFO("smallest eigenvalue unprojected " << raw.eigenvalues().minCoeff() << ", projected " << eig.eigenvalues().minCoeff());
     CHECK(eig.eigenvalues().minCoeff() >= raw.eigenvalues().minCoeff() - 1e-9);
+}
+
+TEST_CASE("CHOLMOD solves Newton systems, keeps its analysis and shifts an indefinite matrix", "[energy][cholesky]") {
+    const Scene s;
+    const Energy energy(s.rest, s.faces);
+    const double dt = 1.0 / 30.0;
+    Eigen::SparseMatrix<double> H = energy.hessian(s.x, s.x_t, s.v_t, s.material, dt, s.config, &s.next, &s.now);
+    H.makeCompressed();
+    MatX3d g;
+    energy.terms(s.x, s.x_t, s.v_t, s.material, dt, Vec3d(0, -9.81, 0), s.config, &s.next, &s.now, &g);
+    const Eigen::VectorXd b = Eigen::Map<const Eigen::VectorXd>(g.data(), g.size());
+    SparseCholesky chol;
+    CHECK(chol.factorize(H) == 0.0);
+    const Eigen::VectorXd x = chol.solve(b);
+    CHECK((H * x - b).norm() <= 1e-10 * b.norm());
+    CHECK(chol.supernodal());
+    // the same pattern at another state: no new analysis
+    Eigen::SparseMatrix<double> H2 = energy.hessian(s.x_t, s.x_t, s.v_t, s.material, dt, s.config, &s.next, &s.now);
+    H2.makeCompressed();
+    chol.factorize(H2);
+    CHECK(chol.analyses() == 1);
+    // a matrix with a negative eigenvalue is shifted until it factorises
+    Eigen::SparseMatrix<double> D(3, 3);
+    D.insert(0, 0) = 1.0;
+    D.insert(1, 1) = 2.0;
+    D.insert(2, 2) = -1e-6;
+    D.makeCompressed();
+    const double shift = chol.factorize(D);
+    CHECK(shift > 1e-6);
+    CHECK(shift < 1e-3);
+    CHECK(chol.analyses() == 2);
 }
