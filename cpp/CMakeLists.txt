@@ -18,6 +18,7 @@ target_sources(pb4u PRIVATE
   core/threads.cpp
   physics/energy.cpp
   physics/cholesky.cpp
+  physics/newton.cpp
   engine/network.cpp
   sim/runner.cpp
   engine/simulator.cpp

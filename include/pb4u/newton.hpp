@@ -1,0 +1,56 @@
+#pragma once
+/// The accuracy reference: per frame, the minimum of the same incremental potential the network
+/// minimises in one shot, by Newton's method (projected Hessians, CHOLMOD with the analysis kept
+/// across iterations and frames, a shifted retry when a Hessian is not positive definite, a
+/// backtracking line search on the energy, convergence on the gradient norm). Pins are hard
+/// constraints: their coordinates are eliminated.
+#include <vector>
+
+#include "pb4u/body_query.hpp"
+#include "pb4u/cholesky.hpp"
+#include "pb4u/energy.hpp"
+
+namespace pb4u {
+
+struct NewtonOptions {
+    int max_iterations = 50;
+    /// Converged when the largest residual force (J/m) is below this share of the heaviest
+    /// vertex's weight (m·9.81). Body contacts come from float32 queries, whose rounding (1e-8 m)
+    /// times a stiff collision penalty sets a floor near 1e-3 of a vertex's weight.
+    double tolerance = 1e-2;
+    int line_search_steps = 30;
+    double contact_radius = 0.03;   ///< m, body points within it enter the collision term
+};
+
+struct NewtonReport {
+    int iterations = 0;
+    bool converged = false;
+    double energy = 0.0;            ///< total at the result
+    double start_energy = 0.0;      ///< total at the inertial prediction x_t + v_t (E₀)
+    double gradient_norm = 0.0;     ///< largest residual force at the result, J/m
+    double tolerance = 0.0;         ///< the force it had to fall below
+    double largest_shift = 0.0;     ///< largest regularisation CHOLMOD needed
+    EnergyTerms terms;
+};
+
+class NewtonSolver {
+public:
+    NewtonSolver(ConstRef<MatX3> rest, ConstRef<MatX3i> faces);
+
+    /// One frame from x_t with per-frame velocity v_t. `body_next` (the BVH at t+1) gives the
+    /// collision contacts, re-queried at every iterate; `contact_now` the friction contacts at t.
+    /// `pinned` (V, may be empty) marks vertices held at `pin_targets`. Writes x_{t+1} into x.
+    NewtonReport step(const MatX3d& x_t, const MatX3d& v_t, const Material& material, double dt,
+                      const Vec3d& acceleration, const EnergyConfig& config, const BodyQuery* body_next,
+                      const VertexContacts* contact_now, const std::vector<std::uint8_t>& pinned,
+                      const MatX3d* pin_targets, const NewtonOptions& options, MatX3d& x);
+
+    const Energy& energy() const { return energy_; }
+
+private:
+    Energy energy_;
+    SparseCholesky cholesky_;
+    std::vector<SurfacePoint> contacts_;
+};
+
+}  // namespace pb4u
