@@ -40,6 +40,8 @@ struct Options {
     std::string garment, body, scene, weights, body_motion, material, stats_json, scaling;
     std::vector<std::string> pins, out;
     std::optional<int> frames, k;
+    std::string solver = "gnn";
+    int newton_iterations = 50;
     std::optional<double> fps, friction, scale;
     std::string gravity, wind;
     std::string up = "y";
@@ -173,6 +175,8 @@ int run(const Options& o, const char* argv0) {
 
     pb4u::RunSettings settings = pb4u::settings_from_scene(scene, default_weights(argv0));
     if (o.k) settings.options.k = *o.k;
+    settings.solver = o.solver;
+    settings.newton_iterations = o.newton_iterations;
     settings.options.scaling = o.scaling;
     const std::string weights_name = (scene.weights.empty() ? default_weights(argv0) : scene.weights).filename().string();
 
@@ -252,6 +256,12 @@ int main(int argc, char** argv) {
         ->check(CLI::PositiveNumber);
     app.add_option("--scaling", o.scaling, "update scaling: vertex, global or off (default: the weights')")
         ->check(CLI::IsMember({"vertex", "global", "off"}));
+    app.add_option("--solver", o.solver,
+                   "gnn (the network, default) or newton (each frame's optimum of the same energy, by Newton's "
+                   "method with CHOLMOD)")
+        ->check(CLI::IsMember({"gnn", "newton"}));
+    app.add_option("--newton-iters", o.newton_iterations, "cap on Newton iterations per frame (default 50)")
+        ->check(CLI::PositiveNumber);
     app.add_option("--out,-o", o.out,
                    "output: a folder or name_####.obj (OBJ sequence), .pc2 (point cache, first frame as .obj "
                    "beside it) or .h5 (everything); repeat it to write several");

@@ -11,6 +11,7 @@
 
 #include "pb4u/atomic_file.hpp"
 #include "pb4u/error.hpp"
+#include "pb4u/newton.hpp"
 #include "pb4u/skeleton.hpp"
 #include "pb4u/topology.hpp"
 #include "pb4u/version.hpp"
@@ -269,8 +270,17 @@ RunResult run_simulation(const RunSettings& s, const std::function<bool(const Fr
                        s.motion->num_vertices(), " vertices; the body has ", s.body->num_vertices(), ".");
         }
     }
+    PB4U_CHECK(s.solver == "gnn" || s.solver == "newton", "Unknown solver '", s.solver, "'; choose gnn or newton.");
+    PB4U_CHECK(s.newton_iterations >= 1, "Newton needs at least one iteration per frame.");
     RunResult r;
+    r.solver = s.solver;
+    const bool newton = s.solver == "newton";
     Simulator sim(s.weights, s.garment.vertices, s.garment.faces, s.options);
+    std::unique_ptr<NewtonSolver> newton_solver;
+    if (newton) newton_solver = std::make_unique<NewtonSolver>(s.garment.vertices, s.garment.faces);
+    EnergyConfig newton_config;   // the training's incremental potential
+    newton_config.collision_weight = 5e5;
+
     const Index V = sim.num_vertices();
     r.k = sim.steps();
     r.vertices = V;
@@ -280,6 +290,7 @@ RunResult run_simulation(const RunSettings& s, const std::function<bool(const Fr
     const bool moving = has_body && s.motion && !s.motion->is_static();
     const bool gravity = s.gravity.squaredNorm() > 0, wind = s.wind.squaredNorm() > 0;
     const bool friction = has_body && s.friction > 0;
+    newton_config.friction = friction ? s.friction : 0.0;
     if (gravity) r.effects.emplace_back("gravity");
     if (wind) r.effects.emplace_back("wind");
     if (has_body) r.effects.emplace_back("collision");
@@ -372,10 +383,46 @@ RunResult run_simulation(const RunSettings& s, const std::function<bool(const Fr
         }
         const BodyFrame frame = has_body ? BodyFrame(query_now.get(), body_next.data(), static_cast<Index>(body_next.rows()))
                                          : BodyFrame();
-        sim.step(x, prev, params, frame, next);
-        const StageTimes& st = sim.last_timings();
-        for (int k = 0; k < kStageCount; ++k) {
-            if (st.ms[static_cast<size_t>(k)] >= 0) add_time(stage_name(static_cast<Stage>(k)), st.ms[static_cast<size_t>(k)]);
+        if (newton) {
+            const auto t0 = Clock::now();
+            const MatX3d xd = x.cast<double>(), vd = (x - prev).cast<double>();
+            std::optional<VertexContacts> now_contacts;
+            if (friction) {
+                query_now->closest(x, radius, after);
+                now_contacts = contacts_from(after, V);
+                for (Index i = 0; i < V; ++i) {
+                    const SurfacePoint& p = after[static_cast<size_t>(i)];
+                    if (p.found()) {
+                        now_contacts->body_motion.row(i) =
+                            (query_now->interpolate(body_next, p) - query_now->interpolate(body_now, p)).transpose();
+                    }
+                }
+            }
+            std::vector<std::uint8_t> mask;
+            MatX3d pin_d;
+            if (has_pins) {
+                mask.assign(static_cast<size_t>(V), 0);
+                for (const Index i : space_pins) mask[static_cast<size_t>(i)] = 1;
+                for (const Index i : body_pins) mask[static_cast<size_t>(i)] = 1;
+                pin_d = targets.cast<double>();
+            }
+            NewtonOptions nopt;
+            nopt.max_iterations = s.newton_iterations;
+            nopt.contact_radius = s.weights.config.contact_radius;
+            MatX3d out;
+            const NewtonReport rep = newton_solver->step(xd, vd, s.material, params.dt, params.acceleration, newton_config,
+                                                         has_body ? next_query : nullptr, now_contacts ? &*now_contacts : nullptr,
+                                                         mask, has_pins ? &pin_d : nullptr, nopt, out);
+            next = out.cast<Scalar>();
+            r.newton_iterations.push_back(rep.iterations);
+            if (!rep.converged) ++r.newton_unconverged;
+            add_time("newton", ms_since(t0));
+        } else {
+            sim.step(x, prev, params, frame, next);
+            const StageTimes& st = sim.last_timings();
+            for (int k = 0; k < kStageCount; ++k) {
+                if (st.ms[static_cast<size_t>(k)] >= 0) add_time(stage_name(static_cast<Stage>(k)), st.ms[static_cast<size_t>(k)]);
+            }
         }
         PB4U_CHECK(next.allFinite(), "The simulation diverged at frame ", t + 1,
                    ": positions became infinite or NaN. Nothing was written; try a smaller time step (higher --fps) "
@@ -390,9 +437,12 @@ RunResult run_simulation(const RunSettings& s, const std::function<bool(const Fr
             c_next = contacts_from(after, V);
             for (const SurfacePoint& p : after) inside += p.found() && p.distance < 0 ? 1.0 : 0.0;
             if (friction) {
-                c_now = contacts_from(sim.last_contacts(), V);
+                std::vector<SurfacePoint> start;
+                if (newton) query_now->closest(x, radius, start);
+                const std::vector<SurfacePoint>& at_t = newton ? start : sim.last_contacts();
+                c_now = contacts_from(at_t, V);
                 for (Index i = 0; i < V; ++i) {
-                    const SurfacePoint& p = sim.last_contacts()[static_cast<size_t>(i)];
+                    const SurfacePoint& p = at_t[static_cast<size_t>(i)];
                     if (p.found()) {
                         c_now->body_motion.row(i) =
                             (query_now->interpolate(body_next, p) - query_now->interpolate(body_now, p)).transpose();
@@ -454,7 +504,7 @@ void write_result(const RunResult& r, const fs::path& path, const RunSettings& s
     }
 }
 
-std::string stats_json(const RunResult& r, const std::string& solver) {
+std::string stats_json(const RunResult& r) {
     std::ostringstream j;
     j << "{\n";
     j << "  \"frames\": " << r.frames_done() << ",\n";
@@ -493,7 +543,13 @@ std::string stats_json(const RunResult& r, const std::string& solver) {
     for (size_t i = 0; i < r.effects.size(); ++i) j << (i ? ", " : "") << json_string(r.effects[i]);
     j << "],\n";
     j << "  \"interrupted\": " << (r.interrupted ? "true" : "false") << ",\n";
-    j << "  \"solver\": " << json_string(solver) << "\n}\n";
+    if (r.solver == "newton") {
+        std::vector<double> it(r.newton_iterations.begin(), r.newton_iterations.end());
+        j << "  \"newton_iterations\": {\"median\": " << json_number(median(it)) << ", \"max\": "
+          << json_number(it.empty() ? 0.0 : *std::max_element(it.begin(), it.end())) << ", \"unconverged_frames\": "
+          << r.newton_unconverged << "},\n";
+    }
+    j << "  \"solver\": " << json_string(r.solver) << "\n}\n";
     return j.str();
 }
 

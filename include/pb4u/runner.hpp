@@ -34,6 +34,10 @@ struct RunSettings {
     double friction = 0.5;
     int frames = 100;
     double fps = 30.0;
+    /// "gnn" (the network) or "newton" (the minimum of each frame's incremental potential, with
+    /// the training's collision penalty: weight 5e5, ε = 2 mm)
+    std::string solver = "gnn";
+    int newton_iterations = 50;   ///< the cap on Newton iterations per frame
 };
 
 /// What one frame measured, handed to the progress callback.
@@ -57,6 +61,9 @@ struct RunResult {
     std::vector<std::string> effects;                    ///< of gravity, wind, collision, friction, pins
     int k = 0;
     Index vertices = 0, triangles = 0;
+    std::string solver = "gnn";
+    std::vector<int> newton_iterations;                  ///< per frame, with the Newton solver
+    int newton_unconverged = 0;                          ///< frames that hit the cap
     bool interrupted = false;                            ///< stopped early by the callback
     int frames_done() const { return static_cast<int>(garment.size()) - 1; }
 };
@@ -80,6 +87,6 @@ void write_result(const RunResult& result, const std::filesystem::path& path, co
 void check_output_path(const std::filesystem::path& path);
 
 /// The summary of a run as JSON text (the --stats-json keys).
-std::string stats_json(const RunResult& result, const std::string& solver = "gnn");
+std::string stats_json(const RunResult& result);
 
 }  // namespace pb4u

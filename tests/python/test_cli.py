@@ -230,3 +230,10 @@ def test_body_motion_from_a_point_cache_and_the_file_animation(sim_binary, root,
                  "skeleton", "--frames", 3, "--quiet", "--out", tmp_path / "walk.pc2")
     assert result.returncode == 0, result.stderr
     assert read_pc2(tmp_path / "walk.pc2")[3] == 4
+
+
+def test_newton_solver_runs_the_same_scene(sim_binary, root, small_garment, tmp_path):
+    stats, _ = sim(sim_binary, root, small_garment, tmp_path, "--solver", "newton", "--newton-iters", 8, frames=2)
+    assert stats["solver"] == "newton" and stats["newton_iterations"]["max"] <= 8
+    assert "newton" in stats["stage_ms"] and "propagation" not in stats["stage_ms"]
+    assert stats["stretch_max"] < 1.5 and stats["penetration_max"] < 0.01
