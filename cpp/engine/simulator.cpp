@@ -3,7 +3,6 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
-#include <cstdlib>
 
 #include "pb4u/error.hpp"
 #include "pb4u/mesh.hpp"

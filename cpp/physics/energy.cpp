@@ -65,6 +65,22 @@ T bend_element(const V3<T>& x0, const V3<T>& x1, const V3<T>& x2, const V3<T>& x
 
 }  // namespace
 
+VertexContacts vertex_contacts(const std::vector<SurfacePoint>& points, Index n) {
+    VertexContacts c;
+    c.point = MatX3::Zero(n, 3);
+    c.normal = MatX3::Zero(n, 3);
+    c.body_motion = MatX3::Zero(n, 3);
+    c.active.assign(static_cast<size_t>(n), 0);
+    for (Index i = 0; i < n && i < static_cast<Index>(points.size()); ++i) {
+        const SurfacePoint& p = points[static_cast<size_t>(i)];
+        if (!p.found()) continue;
+        c.active[static_cast<size_t>(i)] = 1;
+        c.point.row(i) = p.point.transpose();
+        c.normal.row(i) = p.normal.transpose();
+    }
+    return c;
+}
+
 double EnergyTerms::total() const {
     double t = 0;
     for (const double v : value) t += v;

@@ -9,22 +9,8 @@ namespace pb4u {
 namespace {
 
 VertexContacts contacts_at(const BodyQuery& body, const MatX3d& x, Scalar radius, std::vector<SurfacePoint>& scratch) {
-    const MatX3 xf = x.cast<Scalar>();
-    body.closest(xf, radius, scratch);
-    const Index n = static_cast<Index>(x.rows());
-    VertexContacts c;
-    c.point = MatX3::Zero(n, 3);
-    c.normal = MatX3::Zero(n, 3);
-    c.body_motion = MatX3::Zero(n, 3);
-    c.active.assign(static_cast<size_t>(n), 0);
-    for (Index i = 0; i < n; ++i) {
-        const SurfacePoint& p = scratch[static_cast<size_t>(i)];
-        if (!p.found()) continue;
-        c.active[static_cast<size_t>(i)] = 1;
-        c.point.row(i) = p.point.transpose();
-        c.normal.row(i) = p.normal.transpose();
-    }
-    return c;
+    body.closest(x.cast<Scalar>(), radius, scratch);
+    return vertex_contacts(scratch, static_cast<Index>(x.rows()));
 }
 
 }  // namespace

@@ -75,22 +75,6 @@ std::shared_ptr<const BodyMotion> motion_of(const BodySpecification& b, Mesh& bo
     return std::make_shared<SkeletalMotion>(skinned, std::move(animation), b.loop);
 }
 
-VertexContacts contacts_from(const std::vector<SurfacePoint>& points, Index n) {
-    VertexContacts c;
-    c.point = MatX3::Zero(n, 3);
-    c.normal = MatX3::Zero(n, 3);
-    c.body_motion = MatX3::Zero(n, 3);
-    c.active.assign(static_cast<size_t>(n), 0);
-    for (Index i = 0; i < n && i < static_cast<Index>(points.size()); ++i) {
-        const SurfacePoint& p = points[static_cast<size_t>(i)];
-        if (!p.found()) continue;
-        c.active[static_cast<size_t>(i)] = 1;
-        c.point.row(i) = p.point.transpose();
-        c.normal.row(i) = p.normal.transpose();
-    }
-    return c;
-}
-
 double median(std::vector<double> v) {
     if (v.empty()) return 0.0;
     std::sort(v.begin(), v.end());
@@ -362,8 +346,10 @@ RunResult run_simulation(const RunSettings& s, const std::function<bool(const Fr
     std::vector<SurfacePoint> after;
     r.garment.push_back(x);
     auto add_time = [&](const std::string& stage, double ms) { r.timing[stage].push_back(ms); };
+    std::vector<SurfacePoint> start_contacts;
     for (int t = 0; t < s.frames; ++t) {
         const auto t_frame = Clock::now();
+        std::optional<VertexContacts> now_contacts;   // friction contacts at t (Newton)
         if (moving) {
             const auto t0 = Clock::now();
             if (t > 0) {
@@ -386,12 +372,11 @@ RunResult run_simulation(const RunSettings& s, const std::function<bool(const Fr
         if (newton) {
             const auto t0 = Clock::now();
             const MatX3d xd = x.cast<double>(), vd = (x - prev).cast<double>();
-            std::optional<VertexContacts> now_contacts;
             if (friction) {
-                query_now->closest(x, radius, after);
-                now_contacts = contacts_from(after, V);
+                query_now->closest(x, radius, start_contacts);
+                now_contacts = vertex_contacts(start_contacts, V);
                 for (Index i = 0; i < V; ++i) {
-                    const SurfacePoint& p = after[static_cast<size_t>(i)];
+                    const SurfacePoint& p = start_contacts[static_cast<size_t>(i)];
                     if (p.found()) {
                         now_contacts->body_motion.row(i) =
                             (query_now->interpolate(body_next, p) - query_now->interpolate(body_now, p)).transpose();
@@ -431,18 +416,15 @@ RunResult run_simulation(const RunSettings& s, const std::function<bool(const Fr
         const auto t0 = Clock::now();
         const MatX3 v_t = x - prev;
         double inside = 0;
-        std::optional<VertexContacts> c_next, c_now;
+        std::optional<VertexContacts> c_next, c_now = now_contacts;
         if (has_body) {
             next_query->closest(next, radius, after);
-            c_next = contacts_from(after, V);
+            c_next = vertex_contacts(after, V);
             for (const SurfacePoint& p : after) inside += p.found() && p.distance < 0 ? 1.0 : 0.0;
-            if (friction) {
-                std::vector<SurfacePoint> start;
-                if (newton) query_now->closest(x, radius, start);
-                const std::vector<SurfacePoint>& at_t = newton ? start : sim.last_contacts();
-                c_now = contacts_from(at_t, V);
+            if (friction && !newton) {   // Newton's contacts at t were found above
+                c_now = vertex_contacts(sim.last_contacts(), V);
                 for (Index i = 0; i < V; ++i) {
-                    const SurfacePoint& p = at_t[static_cast<size_t>(i)];
+                    const SurfacePoint& p = sim.last_contacts()[static_cast<size_t>(i)];
                     if (p.found()) {
                         c_now->body_motion.row(i) =
                             (query_now->interpolate(body_next, p) - query_now->interpolate(body_now, p)).transpose();

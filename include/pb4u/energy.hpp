@@ -8,6 +8,7 @@
 #include <string>
 #include <vector>
 
+#include "pb4u/body_query.hpp"
 #include "pb4u/material.hpp"
 #include "pb4u/topology.hpp"
 #include "pb4u/types.hpp"
@@ -50,6 +51,10 @@ struct VertexContacts {
 
 /// (N×3) double-precision positions or gradients.
 using MatX3d = RowMat<double, 3>;
+
+/// Per-vertex contacts (body motion zero) from nearest body points, one per vertex (`points` may be
+/// shorter: the rest are inactive).
+VertexContacts vertex_contacts(const std::vector<SurfacePoint>& points, Index num_vertices);
 
 struct EnergyTerms {
     std::array<double, 6> value{};   ///< joules, in kEnergyTerms order
