@@ -7,26 +7,12 @@
 #include <hdf5.h>
 
 #include "pb4u/error.hpp"
+#include "../io/h5_handle.hpp"
 
 namespace pb4u {
 namespace {
 
-/// Closes an HDF5 handle when it goes out of scope.
-class Handle {
-public:
-    Handle(hid_t id, herr_t (*close)(hid_t)) : id_(id), close_(close) {}
-    ~Handle() {
-        if (id_ >= 0) close_(id_);
-    }
-    Handle(const Handle&) = delete;
-    Handle& operator=(const Handle&) = delete;
-    hid_t get() const { return id_; }
-    bool valid() const { return id_ >= 0; }
-
-private:
-    hid_t id_;
-    herr_t (*close_)(hid_t);
-};
+using Handle = detail::H5Handle;
 
 /// HDF5 prints its own error stack by default; the library must not print.
 void silence_hdf5() { H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr); }

@@ -10,6 +10,7 @@
 #include <hdf5.h>
 
 #include "pb4u/atomic_file.hpp"
+#include "../io/h5_handle.hpp"
 #include "pb4u/error.hpp"
 #include "pb4u/newton.hpp"
 #include "pb4u/skeleton.hpp"
@@ -108,20 +109,7 @@ std::string json_string(const std::string& text) {
 
 // ---- HDF5 ---------------------------------------------------------------------------------------
 
-class H5Handle {
-public:
-    H5Handle(hid_t id, herr_t (*close)(hid_t)) : id_(id), close_(close) {}
-    ~H5Handle() {
-        if (id_ >= 0) close_(id_);
-    }
-    H5Handle(const H5Handle&) = delete;
-    H5Handle& operator=(const H5Handle&) = delete;
-    hid_t get() const { return id_; }
-
-private:
-    hid_t id_;
-    herr_t (*close_)(hid_t);
-};
+using detail::H5Handle;
 
 void h5_dataset(hid_t file, const std::string& name, hid_t mem_type, hid_t file_type, const std::vector<hsize_t>& dims,
                 const void* data) {
