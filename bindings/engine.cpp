@@ -129,18 +129,24 @@ void bind_engine(py::module_& m) {
              "contact_next / contact_t: dicts of point, normal, active (and body_motion) per vertex.");
 
     py::class_<Simulator>(m, "Simulator",
-                          "The inference engine on one garment: Simulator(weights, rest, faces, k=0, scaling='').\n"
-                          "weights is a pb4u_cpp.Weights or a path; k > 0 forces K; scaling overrides the weights'.")
+                          "The inference engine on one garment: Simulator(weights, rest, faces, k=0, scaling='',\n"
+                          "max_stretch=4, max_speed=50). weights is a pb4u_cpp.Weights or a path; k > 0 forces K;\n"
+                          "scaling overrides the weights'. A step whose result is not finite, stretches an edge past\n"
+                          "max_stretch times its rest length or moves a vertex faster than max_speed m/s raises\n"
+                          "pb4u_cpp.DivergenceError (0 turns a limit off).")
         .def(py::init([](const py::object& weights, const py::object& rest, const py::object& faces, int k,
-                         const std::string& scaling) {
+                         const std::string& scaling, double max_stretch, double max_speed) {
                  const FloatArray r = float_matrix(rest, "rest", 3);
                  const IndexArray f = index_matrix(faces, "faces", 3);
                  SimulatorOptions o;
                  o.k = k;
                  o.scaling = scaling;
+                 o.divergence.max_stretch = max_stretch;
+                 o.divergence.max_speed = max_speed;
                  return Simulator(weights_of(weights), as_points(r), as_triangles(f), o);
              }),
-             py::arg("weights"), py::arg("rest"), py::arg("faces"), py::arg("k") = 0, py::arg("scaling") = "")
+             py::arg("weights"), py::arg("rest"), py::arg("faces"), py::arg("k") = 0, py::arg("scaling") = "",
+             py::arg("max_stretch") = DivergenceLimits{}.max_stretch, py::arg("max_speed") = DivergenceLimits{}.max_speed)
         .def("step",
              [](Simulator& s, const py::object& x_t, const py::object& x_prev, double dt,
                 const std::array<double, 3>& acceleration, const Material& material, double friction,
@@ -199,6 +205,14 @@ void bind_engine(py::module_& m) {
                                    return d;
                                },
                                "The last step's intermediate results by stage name (copies).")
+        .def_property_readonly("health",
+                               [](const Simulator& s) {
+                                   py::dict d;
+                                   d["max_stretch"] = s.last_health().max_stretch;
+                                   d["max_speed"] = s.last_health().max_speed;
+                                   return d;
+                               },
+                               "The largest edge stretch and vertex speed (m/s) of the last step's result.")
         .def_property_readonly("timings", [](const Simulator& s) { return timings_dict(s.last_timings()); },
                                "Milliseconds of each stage of the last step that ran, and the total.")
         .def_property_readonly("last_update", [](const Simulator& s) { return s.last_update(); })

@@ -3,6 +3,7 @@
 
 #include "arrays.hpp"
 #include "pb4u/error.hpp"
+#include "pb4u/simulator.hpp"
 #include "pb4u/threads.hpp"
 #include "pb4u/version.hpp"
 
@@ -11,8 +12,27 @@ namespace py = pybind11;
 PYBIND11_MODULE(pb4u_cpp, m) {
     m.doc() = "pb4u's C++ engine: meshes, topology, bodies, weights and the simulator, with numpy arrays.";
     m.attr("__version__") = pb4u::version();
-    // pb4u::Error becomes pb4u_cpp.Error, a RuntimeError carrying the library's sentence.
-    py::register_exception<pb4u::Error>(m, "Error", PyExc_RuntimeError);
+    // pb4u::Error becomes pb4u_cpp.Error, a RuntimeError carrying the library's sentence;
+    // pb4u::DivergenceError becomes pb4u_cpp.DivergenceError (a pb4u_cpp.Error) with its measures.
+    const py::exception<pb4u::Error> error(m, "Error", PyExc_RuntimeError);
+    const py::exception<pb4u::DivergenceError> divergence(m, "DivergenceError", error.ptr());
+    py::register_exception_translator([](std::exception_ptr thrown) {
+        try {
+            if (thrown) std::rethrow_exception(thrown);
+        } catch (const pb4u::DivergenceError& e) {
+            const py::object type = py::module_::import("pb4u_cpp").attr("DivergenceError");
+            py::object instance = type(e.what());
+            static const char* const reasons[] = {"nonfinite", "stretch", "speed"};
+            instance.attr("reason") = reasons[static_cast<int>(e.reason)];
+            instance.attr("value") = e.value;
+            instance.attr("limit") = e.limit;
+            instance.attr("vertex") = e.vertex;
+            instance.attr("frame") = e.frame;
+            PyErr_SetObject(type.ptr(), instance.ptr());
+        } catch (const pb4u::Error& e) {
+            PyErr_SetString(py::module_::import("pb4u_cpp").attr("Error").ptr(), e.what());
+        }
+    });
 
     m.def("set_num_threads", &pb4u::set_num_threads, py::arg("n"),
           "Sets the number of threads of every parallel region of libpb4u.");

@@ -42,7 +42,7 @@ struct Options {
     std::optional<int> frames, k;
     std::string solver = "gnn";
     int newton_iterations = 50;
-    std::optional<double> fps, friction, scale;
+    std::optional<double> fps, friction, scale, max_stretch, max_speed;
     std::string gravity, wind;
     std::string up = "y";
     int threads = 0;
@@ -178,6 +178,8 @@ int run(const Options& o, const char* argv0) {
     settings.solver = o.solver;
     settings.newton_iterations = o.newton_iterations;
     settings.options.scaling = o.scaling;
+    if (o.max_stretch) settings.options.divergence.max_stretch = *o.max_stretch;
+    if (o.max_speed) settings.options.divergence.max_speed = *o.max_speed;
     const std::string weights_name = (scene.weights.empty() ? default_weights(argv0) : scene.weights).filename().string();
 
     std::signal(SIGINT, on_interrupt);
@@ -262,6 +264,11 @@ int main(int argc, char** argv) {
         ->check(CLI::IsMember({"gnn", "newton"}));
     app.add_option("--newton-iters", o.newton_iterations, "cap on Newton iterations per frame (default 50)")
         ->check(CLI::PositiveNumber);
+    app.add_option("--max-stretch", o.max_stretch,
+                   "stop with an error when an edge stretches past this many times its rest length (default 4; 0: off)")
+        ->check(CLI::NonNegativeNumber);
+    app.add_option("--max-speed", o.max_speed, "stop with an error when a vertex moves faster, in m/s (default 50; 0: off)")
+        ->check(CLI::NonNegativeNumber);
     app.add_option("--out,-o", o.out,
                    "output: a folder or name_####.obj (OBJ sequence), .pc2 (point cache, first frame as .obj "
                    "beside it) or .h5 (everything); repeat it to write several");

@@ -97,6 +97,8 @@ struct Simulator::Impl {
     bool tracing = false;
     std::map<std::string, MatR> trace;
     StageTimes times;
+    GuardEdges guard;
+    StepHealth health;
 
     void record(const std::string& name, const MatR& m) {
         if (tracing) trace[name] = m;
@@ -565,6 +567,9 @@ Simulator::Simulator(const Weights& weights, ConstRef<MatX3> rest, ConstRef<MatX
     s.pinned.assign(static_cast<size_t>(s.V), 0);
     s.pin_targets = rest;
     for (double& t : s.times.ms) t = -1;
+    PB4U_CHECK(options.divergence.max_stretch >= 0 && options.divergence.max_speed >= 0,
+               "The divergence limits must not be negative (0 turns one off).");
+    s.guard = GuardEdges::of(rest, s.topo);
 }
 
 Simulator::~Simulator() = default;
@@ -638,9 +643,11 @@ void Simulator::step(ConstRef<MatX3> x_t, ConstRef<MatX3> x_prev, const FramePar
         }
         for (int c = 0; c < 3; ++c) x_next(i, c) = (x_t(i, c) + (x_t(i, c) - x_prev(i, c))) + s.update(i, c);
     }
+    s.health = measure_step(s.guard, x_next, x_t, params.dt);
     s.times.ms[static_cast<int>(Stage::Integrate)] = ms_since(t0);
     s.times.total_ms = ms_since(t_all);
     if (s.tracing) s.record_any("positions", x_next);
+    check_step(s.health, s.options.divergence);
 }
 
 const MatX3& Simulator::last_update() const { return impl_->update; }
@@ -650,6 +657,7 @@ void Simulator::set_trace(bool on) {
 }
 const std::map<std::string, MatR>& Simulator::trace() const { return impl_->trace; }
 const StageTimes& Simulator::last_timings() const { return impl_->times; }
+const StepHealth& Simulator::last_health() const { return impl_->health; }
 int Simulator::steps() const { return impl_->k; }
 const std::string& Simulator::scaling() const { return impl_->scaling; }
 Index Simulator::last_world_edges() const { return impl_->W; }
@@ -669,6 +677,86 @@ double Simulator::dense_flops(Index world_edges) const {
     }
     f += mlp_flops(n.decoder, V);
     return f;
+}
+
+namespace {
+std::string divergence_message(DivergenceError::Reason reason, double value, double limit, Index vertex) {
+    switch (reason) {
+        case DivergenceError::Reason::NonFinite:
+            return detail::concat("The simulation diverged: vertex ", vertex, " became infinite or NaN.");
+        case DivergenceError::Reason::Stretch:
+            return detail::concat("The simulation diverged: an edge at vertex ", vertex, " stretched to ", value,
+                                  " times its rest length (limit ", limit, ").");
+        case DivergenceError::Reason::Speed:
+            break;
+    }
+    return detail::concat("The simulation diverged: vertex ", vertex, " moved at ", value, " m/s (limit ", limit, " m/s).");
+}
+}  // namespace
+
+DivergenceError::DivergenceError(Reason why, double measured, double bound, Index where)
+    : Error(divergence_message(why, measured, bound, where)), reason(why), value(measured), limit(bound), vertex(where) {}
+
+GuardEdges GuardEdges::of(ConstRef<MatX3> rest, const Topology& topology) {
+    const MatX2i& all = topology.edges;
+    double mean = 0;
+    std::vector<double> len(static_cast<size_t>(all.rows()));
+    for (Index e = 0; e < all.rows(); ++e) {
+        len[static_cast<size_t>(e)] = (rest.row(all(e, 1)) - rest.row(all(e, 0))).cast<double>().norm();
+        mean += len[static_cast<size_t>(e)];
+    }
+    mean /= static_cast<double>(std::max<Eigen::Index>(1, all.rows()));
+    std::vector<Index> keep;
+    for (Index e = 0; e < all.rows(); ++e) {
+        if (len[static_cast<size_t>(e)] >= 0.01 * mean && len[static_cast<size_t>(e)] > 0) keep.push_back(e);
+    }
+    GuardEdges g;
+    g.edges.resize(static_cast<Index>(keep.size()), 2);
+    g.rest_length.resize(static_cast<Index>(keep.size()));
+    for (size_t k = 0; k < keep.size(); ++k) {
+        g.edges.row(static_cast<Index>(k)) = all.row(keep[k]);
+        g.rest_length[static_cast<Index>(k)] = static_cast<Scalar>(len[static_cast<size_t>(keep[k])]);
+    }
+    return g;
+}
+
+StepHealth measure_step(const GuardEdges& guard, ConstRef<MatX3> x_next, ConstRef<MatX3> x_t, double dt) {
+    StepHealth h;
+    const Index V = static_cast<Index>(x_next.rows());
+    double speed2 = 0;
+    for (Index i = 0; i < V; ++i) {
+        const Scalar x = x_next(i, 0), y = x_next(i, 1), z = x_next(i, 2);
+        if (!(std::isfinite(x) && std::isfinite(y) && std::isfinite(z))) {
+            h.nonfinite_vertex = i;
+            return h;
+        }
+        const double d2 = (x_next.row(i) - x_t.row(i)).cast<double>().squaredNorm();
+        if (d2 > speed2) {
+            speed2 = d2;
+            h.speed_vertex = i;
+        }
+    }
+    h.max_speed = std::sqrt(speed2) / dt;
+    for (Index e = 0; e < guard.edges.rows(); ++e) {
+        const Index a = guard.edges(e, 0), b = guard.edges(e, 1);
+        const double ratio = static_cast<double>((x_next.row(b) - x_next.row(a)).norm() / guard.rest_length[e]);
+        if (ratio > h.max_stretch) {
+            h.max_stretch = ratio;
+            h.stretch_vertex = a;
+        }
+    }
+    return h;
+}
+
+void check_step(const StepHealth& h, const DivergenceLimits& limits) {
+    using R = DivergenceError::Reason;
+    if (h.nonfinite_vertex >= 0) throw DivergenceError(R::NonFinite, std::nan(""), std::nan(""), h.nonfinite_vertex);
+    if (limits.max_stretch > 0 && h.max_stretch > limits.max_stretch) {
+        throw DivergenceError(R::Stretch, h.max_stretch, limits.max_stretch, h.stretch_vertex);
+    }
+    if (limits.max_speed > 0 && h.max_speed > limits.max_speed) {
+        throw DivergenceError(R::Speed, h.max_speed, limits.max_speed, h.speed_vertex);
+    }
 }
 
 Rollout simulate(Simulator& sim, ConstRef<MatX3> start, int frames, const FrameParams& params,
@@ -698,7 +786,12 @@ Rollout simulate(Simulator& sim, ConstRef<MatX3> start, int frames, const FrameP
             const MatX3& next_frame = frame(t + 1);
             body = BodyFrame(query.get(), next_frame.data(), static_cast<Index>(next_frame.rows()));
         }
-        sim.step(x, prev, params, body, next);
+        try {
+            sim.step(x, prev, params, body, next);
+        } catch (DivergenceError& e) {
+            e.frame = t + 1;
+            throw;
+        }
         prev.swap(x);
         x.swap(next);
         out.positions.push_back(x);

@@ -170,6 +170,9 @@ void write_h5(const RunResult& r, const fs::path& path, const RunSettings& s, co
         }
         for (const auto& [term, values] : r.energy) h5_series(file.get(), "energy/" + term, values);
         for (const auto& [stage, values] : r.timing) h5_series(file.get(), "timing/" + stage, values);
+        h5_series(file.get(), "stretch", r.stretch);
+        h5_series(file.get(), "penetration", r.penetration);
+        h5_series(file.get(), "frame_ms", r.frame_ms);
         h5_attribute(file.get(), "fps", s.fps);
         h5_attribute(file.get(), "K", static_cast<double>(r.k));
         h5_attribute(file.get(), "frames", static_cast<double>(r.frames_done()));
@@ -194,6 +197,17 @@ OutputKind output_kind(const fs::path& path) {
     PB4U_CHECK(ext.empty(), "The output '", path.string(), "' has an unsupported format: use a folder, a pattern "
                "such as out/frame_####.obj, a .pc2 point cache or an .h5 file.");
     return OutputKind::ObjSequence;  // a folder
+}
+
+/// A run that diverged stops here with the frame, what the guard saw, and what to try.
+[[noreturn]] void diverged(int frame, const DivergenceError& e) {
+    std::string what = e.what();
+    const std::string lead = "The simulation diverged: ";
+    if (what.rfind(lead, 0) == 0) what = what.substr(lead.size());
+    if (!what.empty() && what.back() == '.') what.pop_back();
+    fail("The simulation diverged at frame ", frame, ": ", what,
+         ". Nothing was written. The model cannot handle this scene as given; try a higher --fps, a coarser "
+         "garment, or a start further from the body (the limits are --max-stretch and --max-speed).");
 }
 
 }  // namespace
@@ -324,11 +338,7 @@ RunResult run_simulation(const RunSettings& s, const std::function<bool(const Fr
         sim.set_pins(mask, targets);
     }
     Energy energy(s.garment.vertices, s.garment.faces);
-    const MatX2i& edges = topo.edges;
-    VecX rest_len(edges.rows());
-    for (Index e = 0; e < edges.rows(); ++e) {
-        rest_len[e] = std::max((s.garment.vertices.row(edges(e, 1)) - s.garment.vertices.row(edges(e, 0))).norm(), 1e-12f);
-    }
+    const GuardEdges guard = GuardEdges::of(s.garment.vertices, topo);
 
     MatX3 prev = x, next(V, 3);
     std::vector<SurfacePoint> after;
@@ -391,15 +401,24 @@ RunResult run_simulation(const RunSettings& s, const std::function<bool(const Fr
             if (!rep.converged) ++r.newton_unconverged;
             add_time("newton", ms_since(t0));
         } else {
-            sim.step(x, prev, params, frame, next);
+            try {
+                sim.step(x, prev, params, frame, next);
+            } catch (const DivergenceError& e) {
+                diverged(t + 1, e);
+            }
             const StageTimes& st = sim.last_timings();
             for (int k = 0; k < kStageCount; ++k) {
                 if (st.ms[static_cast<size_t>(k)] >= 0) add_time(stage_name(static_cast<Stage>(k)), st.ms[static_cast<size_t>(k)]);
             }
         }
-        PB4U_CHECK(next.allFinite(), "The simulation diverged at frame ", t + 1,
-                   ": positions became infinite or NaN. Nothing was written; try a smaller time step (higher --fps) "
-                   "or a coarser mesh.");
+        const StepHealth health = newton ? measure_step(guard, next, x, params.dt) : sim.last_health();
+        if (newton) {
+            try {
+                check_step(health, s.options.divergence);
+            } catch (const DivergenceError& e) {
+                diverged(t + 1, e);
+            }
+        }
         // the frame's energy, penetration and stretch
         const auto t0 = Clock::now();
         const MatX3 v_t = x - prev;
@@ -429,10 +448,7 @@ RunResult run_simulation(const RunSettings& s, const std::function<bool(const Fr
             if (term == "friction" && !friction) continue;
             r.energy[term].push_back(e.value[k]);
         }
-        double stretch = 0;
-        for (Index k = 0; k < edges.rows(); ++k) {
-            stretch = std::max(stretch, static_cast<double>((next.row(edges(k, 1)) - next.row(edges(k, 0))).norm() / rest_len[k]));
-        }
+        const double stretch = health.max_stretch;
         add_time("energy", ms_since(t0));
         prev.swap(x);
         x.swap(next);
@@ -509,6 +525,18 @@ std::string stats_json(const RunResult& r) {
     j << "  \"penetration_max\": " << json_number(max_of(r.penetration)) << ",\n";
     j << "  \"stretch_max\": " << json_number(max_of(r.stretch)) << ",\n";
     j << "  \"nonfinite_frames\": 0,\n";
+    const auto series = [&j](const char* name, const std::vector<double>& v) {
+        j << "    " << json_string(name) << ": [";
+        for (size_t i = 0; i < v.size(); ++i) j << (i ? ", " : "") << json_number(v[i]);
+        j << "]";
+    };
+    j << "  \"per_frame\": {\n";
+    series("energy_total", totals);
+    j << ",\n";
+    series("stretch", r.stretch);
+    j << ",\n";
+    series("penetration", r.penetration);
+    j << "\n  },\n";
     j << "  \"effects\": [";
     for (size_t i = 0; i < r.effects.size(); ++i) j << (i ? ", " : "") << json_string(r.effects[i]);
     j << "],\n";

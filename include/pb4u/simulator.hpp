@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "pb4u/body_query.hpp"
+#include "pb4u/error.hpp"
 #include "pb4u/material.hpp"
 #include "pb4u/network.hpp"
 #include "pb4u/topology.hpp"
@@ -17,11 +18,53 @@
 
 namespace pb4u {
 
+/// Where a step counts as diverged: the guard checks every step's result and throws
+/// pb4u::DivergenceError past a limit. A limit of 0 turns that check off; non-finite positions are
+/// always caught. The torch reference applies the same limits (pb4u.simulate.DivergenceLimits).
+struct DivergenceLimits {
+    double max_stretch = 4.0;   ///< largest edge length over its rest length (cloth is torn well before)
+    double max_speed = 50.0;    ///< m/s, the fastest vertex (a garment on a person stays far below)
+};
+
 /// Choices that override the weight file's settings.
 struct SimulatorOptions {
     int k = 0;               ///< > 0 forces this many propagation steps
     std::string scaling;     ///< "" keeps the weights' update scaling; else "vertex", "global" or "off"
+    DivergenceLimits divergence;
 };
+
+/// Thrown by Simulator::step when its result breaks a DivergenceLimits limit or is not finite.
+/// The positions it wrote are that result; callers stop and discard them.
+class DivergenceError : public Error {
+public:
+    enum class Reason { NonFinite, Stretch, Speed };
+    DivergenceError(Reason reason, double value, double limit, Index vertex);
+    Reason reason;
+    double value, limit;   ///< the measured stretch or speed and its limit (NaN for NonFinite)
+    Index vertex;          ///< a vertex where it happened
+    int frame = 0;         ///< 1-based frame, set by callers that count frames (simulate, the runner)
+};
+
+/// What the guard measured on a step's result.
+struct StepHealth {
+    double max_stretch = 0.0;   ///< largest edge length over rest length
+    double max_speed = 0.0;     ///< m/s
+    Index stretch_vertex = -1, speed_vertex = -1, nonfinite_vertex = -1;   ///< where (-1: none)
+};
+
+/// The edges the stretch guard measures, with their rest lengths: every mesh edge at least 1% as
+/// long as the mean edge (shorter ones come from slivers and unwelded duplicates and have no
+/// meaningful stretch).
+struct GuardEdges {
+    MatX2i edges;
+    VecX rest_length;
+    static GuardEdges of(ConstRef<MatX3> rest, const Topology& topology);
+};
+
+/// Measures a step's result `x_next` (V×3) from `x_t` over the time step `dt`.
+StepHealth measure_step(const GuardEdges& guard, ConstRef<MatX3> x_next, ConstRef<MatX3> x_t, double dt);
+/// Throws DivergenceError when `health` breaks `limits` (non-finite first, then stretch, then speed).
+void check_step(const StepHealth& health, const DivergenceLimits& limits);
 
 /// What changes from scene to scene and may change from frame to frame.
 struct FrameParams {
@@ -74,7 +117,8 @@ public:
     bool has_pins() const;
 
     /// One frame: from positions at t and t−1 computes those at t+1 into `x_next` (V×3). With a
-    /// body, vertices within the contact radius of its surface at t get world edges.
+    /// body, vertices within the contact radius of its surface at t get world edges. Throws
+    /// DivergenceError when the result is not finite or breaks the options' divergence limits.
     void step(ConstRef<MatX3> x_t, ConstRef<MatX3> x_prev, const FrameParams& params, const BodyFrame& body,
               Eigen::Ref<MatX3> x_next);
     /// The per-frame update a (V×3) of the last step: x_{t+1} = x_t + (x_t − x_{t−1}) + a, before pins.
@@ -86,6 +130,8 @@ public:
     const std::map<std::string, MatR>& trace() const;
 
     const StageTimes& last_timings() const;
+    /// The largest stretch and speed of the last step's result (what the divergence guard checked).
+    const StepHealth& last_health() const;
     /// Propagation steps K of this garment (0 without a propagation block).
     int steps() const;
     /// The update scaling in use: "vertex", "global" or "off".

@@ -53,7 +53,7 @@ def measure(model, data: Dataset, garment: str, motion: str, frames: int) -> dic
     scene = SceneState(graph=graph, body_frames=body_frames, body_faces=body["faces"], dt=1.0 / data.fps,
                        material=Material(), friction=0.5)
     started = time.time()
-    out = rollout(model, scene, frames, losses=EVALUATION)
+    out = rollout(model, scene, frames, losses=EVALUATION, limits=None)  # the table shows divergence as it is
     seconds = time.time() - started
     positions = out["positions"].numpy()
     finite = bool(np.isfinite(positions).all())

@@ -1,5 +1,5 @@
 """Rollouts of the torch reference: per frame, body contact from pb4u_cpp, one network step,
-Euler integration with pins, and (optionally) the frame's physics terms."""
+Euler integration with pins, the divergence guard, and (optionally) the frame's physics terms."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -12,6 +12,56 @@ from pb4u.features import WorldEdges
 from pb4u.graph import GarmentGraph
 from pb4u.model import Pb4uModel, integrate
 from pb4u.physics import EVALUATION, Contact, LossConfig, Material, energy_terms
+
+
+@dataclass
+class DivergenceLimits:
+    """Where a step counts as diverged (the engine's pb4u::DivergenceLimits, same defaults); 0 turns
+    a limit off, and non-finite positions are always caught."""
+    max_stretch: float = 4.0   # largest edge length over its rest length
+    max_speed: float = 50.0    # m/s, the fastest vertex
+
+
+class DivergenceError(RuntimeError):
+    """A step's result is not finite or breaks a DivergenceLimits limit; the message is the engine's."""
+
+    def __init__(self, reason: str, value: float, limit: float, vertex: int):
+        self.reason, self.value, self.limit, self.vertex = reason, value, limit, vertex
+        if reason == "nonfinite":
+            text = f"vertex {vertex} became infinite or NaN."
+        elif reason == "stretch":
+            text = f"an edge at vertex {vertex} stretched to {value:g} times its rest length (limit {limit:g})."
+        else:
+            text = f"vertex {vertex} moved at {value:g} m/s (limit {limit:g} m/s)."
+        super().__init__("The simulation diverged: " + text)
+
+
+def guard_edges(graph: GarmentGraph) -> tuple[torch.Tensor, torch.Tensor]:
+    """The edges the stretch guard measures and their rest lengths: those at least 1% as long as the
+    mean edge (as pb4u::GuardEdges)."""
+    e = graph.edges
+    length = (graph.rest[e[:, 1]].double() - graph.rest[e[:, 0]].double()).norm(dim=-1)
+    keep = (length >= 0.01 * length.mean()) & (length > 0)
+    return e[keep], length[keep].to(graph.rest.dtype)
+
+
+def check_step(x_next: torch.Tensor, x_t: torch.Tensor, guard: tuple[torch.Tensor, torch.Tensor], dt: float,
+               limits: DivergenceLimits) -> dict:
+    """Measures a step's result like pb4u::measure_step and raises DivergenceError like
+    pb4u::check_step (non-finite first, then stretch, then speed). Returns the measures."""
+    finite = torch.isfinite(x_next).all(dim=1)
+    if not bool(finite.all()):
+        raise DivergenceError("nonfinite", float("nan"), float("nan"), int((~finite).nonzero()[0]))
+    speed = (x_next.double() - x_t.double()).norm(dim=1) / dt
+    edges, rest = guard
+    stretch = (x_next[edges[:, 1]] - x_next[edges[:, 0]]).norm(dim=-1) / rest
+    i = int(stretch.argmax()) if len(stretch) else -1
+    health = {"max_stretch": float(stretch[i]) if i >= 0 else 0.0, "max_speed": float(speed.max())}
+    if limits.max_stretch > 0 and health["max_stretch"] > limits.max_stretch:
+        raise DivergenceError("stretch", health["max_stretch"], limits.max_stretch, int(edges[i, 0]))
+    if limits.max_speed > 0 and health["max_speed"] > limits.max_speed:
+        raise DivergenceError("speed", health["max_speed"], limits.max_speed, int(speed.argmax()))
+    return health
 
 
 @dataclass
@@ -89,9 +139,12 @@ def push_out_start(scene: SceneState, x0: torch.Tensor) -> tuple[torch.Tensor, d
 
 @torch.no_grad()
 def rollout(model: Pb4uModel, scene: SceneState, frames: int, x0: torch.Tensor | None = None,
-            losses: LossConfig | None = EVALUATION, steps: int | None = None) -> dict:
+            losses: LossConfig | None = EVALUATION, steps: int | None = None,
+            limits: DivergenceLimits | None = DivergenceLimits()) -> dict:
     """Simulates `frames` frames from the rest shape (or x0) after the push-out pre-pass. Returns
-    positions (frames+1 × V × 3) and, with `losses`, each term per frame (and their total)."""
+    positions (frames+1 × V × 3) and, with `losses`, each term per frame (and their total). With
+    `limits`, a step that diverges raises DivergenceError (its `frame` attribute says which);
+    without, the rollout runs on whatever happens."""
     x = scene.graph.rest.clone() if x0 is None else x0.clone()
     x, report = push_out_start(scene, x)
     prev = x.clone()
@@ -101,6 +154,7 @@ def rollout(model: Pb4uModel, scene: SceneState, frames: int, x0: torch.Tensor |
     positions = [x.clone()]
     energies: dict[str, list[float]] = {}
     radius = model.config.contact_radius
+    guard = guard_edges(scene.graph) if limits is not None else None
     for t in range(frames):
         if track is not None:
             track.seek(t)
@@ -111,6 +165,12 @@ def rollout(model: Pb4uModel, scene: SceneState, frames: int, x0: torch.Tensor |
         update = model(scene.graph, x, prev, scene.dt, scene.acceleration, scene.material, scene.friction, pinned,
                        world, steps)
         x_next = integrate(x, prev, update, pinned, targets)
+        if limits is not None:
+            try:
+                check_step(x_next, x, guard, scene.dt, limits)
+            except DivergenceError as e:
+                e.frame = t + 1
+                raise
         if losses is not None:
             c_next = contact_next(track.next, x_next, radius) if track is not None else None
             terms = energy_terms(x_next, x, x - prev, scene.graph, scene.material, scene.dt, scene.acceleration,

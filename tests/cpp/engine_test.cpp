@@ -56,11 +56,11 @@ TEST_CASE("the engine steps a sheet: K from the formula, finite positions, absen
 
 TEST_CASE("forced K and update scaling override the weights") {
     const Sheet s;
-    Simulator forced(default_weights(), s.v, s.f, SimulatorOptions{3, "global"});
+    Simulator forced(default_weights(), s.v, s.f, SimulatorOptions{3, "global", {}});
     CHECK(forced.steps() == 3);
     CHECK(forced.scaling() == "global");
-    CHECK_THROWS_AS(Simulator(default_weights(), s.v, s.f, SimulatorOptions{0, "sideways"}), Error);
-    CHECK_THROWS_AS(Simulator(default_weights(), s.v, s.f, SimulatorOptions{-2, ""}), Error);
+    CHECK_THROWS_AS(Simulator(default_weights(), s.v, s.f, SimulatorOptions{0, "sideways", {}}), Error);
+    CHECK_THROWS_AS(Simulator(default_weights(), s.v, s.f, SimulatorOptions{-2, "", {}}), Error);
 }
 
 TEST_CASE("results do not depend on the number of threads") {
@@ -114,4 +114,77 @@ TEST_CASE("bad input to the engine gets a sentence") {
     CHECK_THROWS_AS(Simulator(default_weights(), empty, no_faces), Error);
     std::vector<std::uint8_t> short_mask(3, 1);
     CHECK_THROWS_WITH(sim.set_pins(short_mask, s.v), Catch::Contains("pin mask"));
+}
+
+TEST_CASE("the divergence guard measures every step and stops at its limits", "[engine][guard]") {
+    const Sheet s(6, 0.5);
+    const Topology topo = build_topology(static_cast<Index>(s.v.rows()), s.f);
+    const GuardEdges guard = GuardEdges::of(s.v, topo);
+    CHECK(guard.edges.rows() == topo.edges.rows());   // a regular sheet: every edge is measured
+    const double dt = 1.0 / 30.0;
+    const DivergenceLimits limits;
+
+    SECTION("a still result is healthy") {
+        const StepHealth h = measure_step(guard, s.v, s.v, dt);
+        CHECK(h.max_stretch == Approx(1.0));
+        CHECK(h.max_speed == 0.0);
+        CHECK_NOTHROW(check_step(h, limits));
+    }
+    SECTION("an edge stretched past the limit names its vertex") {
+        MatX3 x = s.v;
+        x.row(0) += Vec3(5.0f * 0.5f / 6.0f, 0.0f, 0.0f).transpose() * -1.0f;   // vertex 0 pulled 5 edges away
+        const StepHealth h = measure_step(guard, x, x, dt);
+        CHECK(h.max_stretch > 4.0);
+        try {
+            check_step(h, limits);
+            FAIL("no divergence reported");
+        } catch (const DivergenceError& e) {
+            CHECK(e.reason == DivergenceError::Reason::Stretch);
+            CHECK(e.vertex == 0);
+            CHECK(e.limit == 4.0);
+            CHECK_THAT(e.what(), Catch::Contains("stretched to") && Catch::Contains("(limit 4)"));
+        }
+        CHECK_NOTHROW(check_step(h, DivergenceLimits{0.0, 50.0}));   // 0 turns the limit off
+    }
+    SECTION("a vertex faster than the limit") {
+        MatX3 x = s.v;
+        x.row(7) += Vec3(0.0f, 0.0f, 2.0f).transpose();   // 2 m in one frame: 60 m/s
+        const StepHealth h = measure_step(guard, x, s.v, dt);
+        CHECK(h.max_speed == Approx(60.0).epsilon(1e-5));
+        CHECK(h.speed_vertex == 7);
+        CHECK_THROWS_MATCHES(check_step(h, DivergenceLimits{0.0, 50.0}), DivergenceError,
+                             Catch::Matchers::Message("The simulation diverged: vertex 7 moved at 60 m/s (limit 50 m/s)."));
+    }
+    SECTION("non-finite positions are caught even with every limit off") {
+        MatX3 x = s.v;
+        x(3, 1) = std::numeric_limits<Scalar>::quiet_NaN();
+        const StepHealth h = measure_step(guard, x, s.v, dt);
+        CHECK(h.nonfinite_vertex == 3);
+        CHECK_THROWS_AS(check_step(h, DivergenceLimits{0.0, 0.0}), DivergenceError);
+    }
+    SECTION("edges shorter than 1% of the mean (duplicates, slivers) are not measured") {
+        MatX3 v(4, 3);
+        v << 0, 0, 0, 0.1f, 0, 0, 0, 0.1f, 0, 0.1f, 1e-6f, 0;   // vertex 3 sits on top of vertex 1
+        MatX3i f(2, 3);
+        f << 0, 1, 2, 1, 3, 2;
+        const Topology t = build_topology(4, f);
+        CHECK(GuardEdges::of(v, t).edges.rows() == t.edges.rows() - 1);
+    }
+}
+
+TEST_CASE("the simulator throws DivergenceError past its limits and reports its health", "[engine][guard]") {
+    const Sheet s;
+    SimulatorOptions strict;
+    strict.divergence.max_speed = 1e-3;   // m/s: gravity alone breaks it at the first step
+    Simulator sim(default_weights(), s.v, s.f, strict);
+    MatX3 next(s.v.rows(), 3);
+    CHECK_THROWS_AS(sim.step(s.v, s.v, FrameParams{}, BodyFrame{}, next), DivergenceError);
+    CHECK(sim.last_health().max_speed > 1e-3);
+    CHECK(next.allFinite());   // the result is there for a caller that wants to look at it
+    SimulatorOptions bad;
+    bad.divergence.max_stretch = -1;
+    CHECK_THROWS_WITH(Simulator(default_weights(), s.v, s.f, bad), Catch::Contains("must not be negative"));
+    Simulator relaxed(default_weights(), s.v, s.f);
+    CHECK_NOTHROW(relaxed.step(s.v, s.v, FrameParams{}, BodyFrame{}, next));
+    CHECK(relaxed.last_health().max_stretch >= 1.0);
 }

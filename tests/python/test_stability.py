@@ -1,0 +1,146 @@
+"""Stability: the divergence guard of the engine and of the torch reference stop at the same frame,
+vertex and measure; pb4u_sim stops a diverging run with one line and writes nothing; and the fast
+cases of the stability suite (tools/stability.py: degenerate garments, a tiny garment, pins only,
+a body with holes or flipped normals) each pass or are detected, never fail."""
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+import pb4u_cpp
+from pb4u._paths import asset_path
+from pb4u.graph import GarmentGraph
+from pb4u.simulate import DivergenceError, DivergenceLimits, SceneState, check_step, guard_edges, rollout
+from pb4u.weights import load_weights
+
+
+@pytest.fixture(scope="module")
+def shirt():
+    mesh = pb4u_cpp.load_mesh(str(asset_path("shirt.obj")))
+    return np.ascontiguousarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.int32)
+
+
+@pytest.fixture(scope="module")
+def body():
+    mesh = pb4u_cpp.load_mesh(str(asset_path("body.obj")))
+    return np.ascontiguousarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.int32)
+
+
+def first_divergence_torch(model, scene, frames, limits):
+    try:
+        rollout(model, scene, frames, losses=None, limits=limits)
+    except DivergenceError as e:
+        return e.frame, e.reason, e.vertex, e.value
+    return None
+
+
+def first_divergence_cpp(weights, rest, faces, frames, limits, body):
+    sim = pb4u_cpp.Simulator(weights, rest, faces, max_stretch=limits.max_stretch, max_speed=limits.max_speed)
+    try:
+        sim.rollout(rest, frames, body_frames=None if body is None else body[0][None], body_faces=None if body is None else body[1])
+    except pb4u_cpp.DivergenceError as e:
+        assert isinstance(e, pb4u_cpp.Error)
+        return e.frame, e.reason, e.vertex, e.value
+    return None
+
+
+@pytest.mark.parametrize("with_body", [False, True], ids=["free", "body"])
+@pytest.mark.parametrize("max_stretch", [1.5, 3.0])
+def test_engine_and_torch_stop_at_the_same_step(shirt, body, with_body, max_stretch):
+    """The shipped model, which drifts within tens of frames on this shirt, is stopped by both
+    guards at the same frame and vertex with the same stretch (to float rounding)."""
+    torch.set_num_threads(2)
+    pb4u_cpp.set_num_threads(2)
+    model, _ = load_weights(asset_path("pb4u_default.h5"))
+    model.eval()
+    rest, faces = shirt
+    limits = DivergenceLimits(max_stretch=max_stretch)
+    scene = SceneState(GarmentGraph.build(rest, faces), body[0][None] if with_body else None,
+                       body[1] if with_body else None)
+    expected = first_divergence_torch(model, scene, 80, limits)
+    got = first_divergence_cpp(str(asset_path("pb4u_default.h5")), rest, faces, 80, limits, body if with_body else None)
+    assert expected is not None, "the shipped model no longer drifts here: pick a harder scene for this test"
+    assert got is not None
+    assert got[:3] == expected[:3]
+    assert got[3] == pytest.approx(expected[3], rel=1e-3)
+    assert got[3] > max_stretch
+
+
+def test_torch_guard_measures_like_the_engine(shirt):
+    rest, faces = shirt
+    graph = GarmentGraph.build(rest, faces)
+    guard = guard_edges(graph)
+    x = torch.tensor(rest)
+    health = check_step(x, x, guard, 1 / 30, DivergenceLimits())
+    assert health == {"max_stretch": pytest.approx(1.0), "max_speed": 0.0}
+    moved = x.clone()
+    moved[5] += torch.tensor([0.0, 3.0, 0.0])   # 3 m in a frame: 90 m/s
+    with pytest.raises(DivergenceError, match="stretched to"):   # the stretch is checked before the speed
+        check_step(moved, x, guard, 1 / 30, DivergenceLimits())
+    with pytest.raises(DivergenceError, match=r"vertex 5 moved at 90 m/s \(limit 50 m/s\)"):
+        check_step(moved, x, guard, 1 / 30, DivergenceLimits(max_stretch=0))
+    moved[9, 2] = float("nan")
+    with pytest.raises(DivergenceError, match="vertex 9 became infinite or NaN"):
+        check_step(moved, x, guard, 1 / 30, DivergenceLimits(0, 0))
+    sim = pb4u_cpp.Simulator(str(asset_path("pb4u_default.h5")), rest, faces)
+    sim.step(rest, rest)
+    assert set(sim.health) == {"max_stretch", "max_speed"}
+
+
+def test_cli_stops_a_diverging_run_with_one_line_and_no_output(sim_binary, shirt, tmp_path):
+    out, stats = tmp_path / "run.h5", tmp_path / "stats.json"
+    p = subprocess.run([str(sim_binary), "--garment", str(asset_path("shirt.obj")), "--frames", "30", "--quiet",
+                        "--max-stretch", "1.05", "--out", str(out), "--stats-json", str(stats)],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 1
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "diverged at frame" in lines[0] and "--max-stretch" in lines[0], p.stderr
+    assert not out.exists() and not stats.exists() and not list(tmp_path.iterdir())
+    # with the guard off the same run finishes (finite positions are all it then asks for)
+    p = subprocess.run([str(sim_binary), "--garment", str(asset_path("shirt.obj")), "--frames", "8", "--quiet",
+                        "--max-stretch", "0", "--max-speed", "0", "--stats-json", str(stats)],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    per_frame = json.loads(stats.read_text())["per_frame"]
+    assert len(per_frame["stretch"]) == 8 and max(per_frame["stretch"]) > 1.05
+
+
+FAST_CASES = ["tiny_garment", "zero_area", "duplicate_vertices", "sliver", "non_manifold", "isolated_vertices",
+              "pins_only", "body_with_holes", "body_flipped"]
+
+
+@pytest.fixture(scope="module")
+def suite(root):
+    spec = importlib.util.spec_from_file_location("stability", root / "tools" / "stability.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["stability"] = module   # its dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_fast_stability_cases_pass_or_are_detected(suite, sim_binary, tmp_path):
+    cases = {c.name: c for c in suite.build_cases(tmp_path, quick=True, only=FAST_CASES)}
+    assert set(cases) == set(FAST_CASES)
+    rows = []
+    for name in FAST_CASES:
+        case = cases[name]
+        case.frames = 40
+        rows.append(suite.run_case(sim_binary, case, "gnn", None, tmp_path, 2, 300))
+    rows.append(suite.run_case(sim_binary, cases["non_manifold"], "newton", None, tmp_path, 2, 300))
+    for r in rows:
+        assert r["status"] in ("pass", "detected"), r
+        if r["status"] == "detected":
+            assert "diverged at frame" in r["message"]
+    # the judge itself: a finished run outside the bounds is a failure
+    ok, _ = suite.judge({"frames": 40, "per_frame": {"energy_total": [0.0] * 40, "stretch": [1.0] * 39 + [2.0],
+                                                     "penetration": [0.0] * 40}})
+    assert not ok
+    ok, _ = suite.judge({"frames": 40, "per_frame": {"energy_total": [0.01] * 40, "stretch": [1.1] * 40,
+                                                     "penetration": [0.01] * 40}})
+    assert ok
