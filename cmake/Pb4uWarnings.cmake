@@ -18,3 +18,20 @@ add_library(pb4u_arch INTERFACE)
 if(PB4U_NATIVE AND CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
   target_compile_options(pb4u_arch INTERFACE -march=native)
 endif()
+
+# Sanitizers (tools/sanitize.sh, tools/fuzz.sh): PB4U_SANITIZE=address,undefined instruments
+# everything built here, and consumers of that build too (a sanitized library needs its runtime).
+if(PB4U_SANITIZE)
+  if(NOT CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
+    message(FATAL_ERROR "PB4U_SANITIZE needs GCC or Clang.")
+  endif()
+  target_compile_options(pb4u_arch INTERFACE -fsanitize=${PB4U_SANITIZE} -fno-omit-frame-pointer
+                         -fno-sanitize-recover=all)
+  target_link_options(pb4u_arch INTERFACE -fsanitize=${PB4U_SANITIZE})
+endif()
+if(PB4U_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
+    message(FATAL_ERROR "PB4U_FUZZ needs clang (libFuzzer): CXX=clang++-14 CC=clang-14.")
+  endif()
+  target_compile_options(pb4u_arch INTERFACE -fsanitize=fuzzer-no-link)   # coverage for libFuzzer
+endif()

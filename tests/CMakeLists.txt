@@ -22,11 +22,14 @@ target_compile_definitions(pb4u_tests PRIVATE
 catch_discover_tests(pb4u_tests EXTRA_ARGS --nthreads 2)
 
 # A step allocates nothing after the first: this executable counts every malloc while one runs.
-add_executable(pb4u_alloc_test cpp/alloc_test.cpp)
-target_link_libraries(pb4u_alloc_test PRIVATE pb4u::pb4u)
-target_compile_definitions(pb4u_alloc_test PRIVATE PB4U_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
-  PB4U_SHARED_DATA_DIR="${PROJECT_SOURCE_DIR}/../shared/data")
-add_test(NAME engine.no_allocation_per_step COMMAND pb4u_alloc_test)
+# (Not under AddressSanitizer, which owns malloc itself.)
+if(NOT PB4U_SANITIZE MATCHES "address")
+  add_executable(pb4u_alloc_test cpp/alloc_test.cpp)
+  target_link_libraries(pb4u_alloc_test PRIVATE pb4u::pb4u)
+  target_compile_definitions(pb4u_alloc_test PRIVATE PB4U_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+    PB4U_SHARED_DATA_DIR="${PROJECT_SOURCE_DIR}/../shared/data")
+  add_test(NAME engine.no_allocation_per_step COMMAND pb4u_alloc_test)
+endif()
 
 # The example application: a separate C++ project that finds the installed package (pb4u::pb4u),
 # simulates 10 frames and writes an OBJ.

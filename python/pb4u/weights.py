@@ -43,13 +43,22 @@ def save_weights(model: Pb4uModel, path: str | Path, training: dict | None = Non
         for short, attr in NORMALIZERS.items():
             norm = getattr(model, attr)
             g = h5.create_group(f"normalizers/{short}")
-            g["mean"] = norm.mean.numpy()
-            g["std"] = norm.std.numpy()
+            g.create_dataset("mean", data=norm.mean.numpy(), fletcher32=True)
+            g.create_dataset("std", data=norm.std.numpy(), fletcher32=True)
             g.attrs["count"] = float(norm.count)
         tensors = h5.create_group("tensors")
         for name, p in model.named_parameters():
-            tensors[name] = p.detach().float().numpy()
+            # a Fletcher-32 checksum per tensor: readers refuse a file whose bytes were damaged
+            tensors.create_dataset(name, data=p.detach().float().numpy(), fletcher32=True)
     os.replace(tmp, target)
+
+
+def _read(h5: h5py.File, key: str, path: Path) -> np.ndarray:
+    """A dataset's values; a damaged one (checksum, truncation) is a WeightFileError."""
+    try:
+        return np.asarray(h5[key][()])
+    except (OSError, KeyError, ValueError) as error:
+        raise WeightFileError(f"Cannot read '{key}' in '{path}': the file may be truncated or corrupt ({error}).") from None
 
 
 def load_weights(path: str | Path) -> tuple[Pb4uModel, dict]:
@@ -62,6 +71,13 @@ def load_weights(path: str | Path) -> tuple[Pb4uModel, dict]:
         h5 = h5py.File(path, "r")
     except OSError as error:
         raise WeightFileError(f"'{path}' is not a readable HDF5 weight file ({error}).") from None
+    try:
+        return _load_open(h5, path)
+    except (OSError, KeyError) as error:   # damaged metadata
+        raise WeightFileError(f"Cannot read the weight file '{path}': it may be truncated or corrupt ({error}).") from None
+
+
+def _load_open(h5: h5py.File, path: Path) -> tuple[Pb4uModel, dict]:
     with h5:
         if h5.attrs.get("format") != FORMAT:
             raise WeightFileError(f"'{path}' is not a pb4u weight file (its format is {h5.attrs.get('format')!r}).")
@@ -77,7 +93,9 @@ def load_weights(path: str | Path) -> tuple[Pb4uModel, dict]:
             key = f"tensors/{name}"
             if key not in h5:
                 raise WeightFileError(f"'{path}' lacks the tensor '{name}' of shape {tuple(p.shape)}.")
-            value = h5[key][()]
+            value = _read(h5, key, path)
+            if not np.isfinite(value).all():
+                raise WeightFileError(f"'{key}' in '{path}' holds a non-finite value.")
             if value.shape != tuple(p.shape):
                 raise WeightFileError(f"The tensor '{name}' in '{path}' has shape {value.shape}; the model needs "
                                       f"{tuple(p.shape)}.")
@@ -88,8 +106,8 @@ def load_weights(path: str | Path) -> tuple[Pb4uModel, dict]:
             for key in ("mean", "std"):
                 if f"normalizers/{short}/{key}" not in h5:
                     raise WeightFileError(f"'{path}' lacks the {short} normaliser's {key}.")
-            mean = np.array(h5[f"normalizers/{short}/mean"][()], np.float32)
-            std = np.array(h5[f"normalizers/{short}/std"][()], np.float32)
+            mean = np.array(_read(h5, f"normalizers/{short}/mean", path), np.float32)
+            std = np.array(_read(h5, f"normalizers/{short}/std", path), np.float32)
             if mean.shape != tuple(norm.mask.shape) or std.shape != mean.shape:
                 raise WeightFileError(f"The {short} normaliser in '{path}' has {mean.shape[0]} features; the model "
                                       f"has {norm.mask.shape[0]}.")
