@@ -8,6 +8,7 @@
 
 #include "arrays.hpp"
 #include "pb4u/energy.hpp"
+#include "pb4u/newton.hpp"
 #include "pb4u/simulator.hpp"
 
 namespace pb4u::py_bind {
@@ -127,6 +128,83 @@ void bind_engine(py::module_& m) {
              py::arg("contact_next") = py::none(), py::arg("contact_t") = py::none(),
              "Each term (joules) at candidate positions x of a step from x_t with per-frame velocity v_t.\n"
              "contact_next / contact_t: dicts of point, normal, active (and body_motion) per vertex.");
+
+    py::class_<NewtonSolver>(m, "Newton",
+                             "The accuracy reference: Newton(rest, faces). step() minimises one frame's incremental\n"
+                             "potential (the training's convention by default: collision weight 5e5, eps 2 mm).")
+        .def(py::init([](const py::object& rest, const py::object& faces) {
+                 const FloatArray r = float_matrix(rest, "rest", 3);
+                 const IndexArray f = index_matrix(faces, "faces", 3);
+                 return std::make_unique<NewtonSolver>(as_points(r), as_triangles(f));
+             }),
+             py::arg("rest"), py::arg("faces"))
+        .def("step",
+             [](NewtonSolver& n, const py::object& x_t, const py::object& v_t, const Material& material, double dt,
+                const std::array<double, 3>& acceleration, double collision_weight, double collision_epsilon,
+                double friction, const BodyQuery* body_next, const py::object& contact_t, const py::object& pinned,
+                const py::object& pin_targets, int max_iterations, double tolerance, double contact_radius) {
+                 const Index V = n.energy().num_vertices();
+                 const FloatArray xt = float_matrix(x_t, "x_t", 3), vt = float_matrix(v_t, "v_t", 3);
+                 if (xt.shape(0) != V || vt.shape(0) != V) {
+                     throw py::value_error("x_t and v_t must have shape (" + std::to_string(V) + ", 3).");
+                 }
+                 EnergyConfig config;
+                 config.collision_weight = collision_weight;
+                 config.collision_epsilon = collision_epsilon;
+                 config.friction = friction;
+                 VertexContacts now;
+                 const bool has_now = !contact_t.is_none();
+                 if (has_now) now = contacts_of(contact_t.cast<py::dict>(), V);
+                 std::vector<std::uint8_t> mask;
+                 MatX3d targets;
+                 if (!pinned.is_none()) {
+                     const auto flags = py::array_t<bool, py::array::c_style | py::array::forcecast>::ensure(pinned);
+                     if (!flags || flags.ndim() != 1 || flags.shape(0) != V) {
+                         throw py::value_error("pinned must be a boolean array of shape (" + std::to_string(V) + ",).");
+                     }
+                     mask.assign(flags.data(), flags.data() + V);
+                     if (pin_targets.is_none()) throw py::value_error("pinned needs pin_targets (V, 3).");
+                     targets = as_points(float_matrix(pin_targets, "pin_targets", 3)).cast<double>();
+                     if (targets.rows() != V) throw py::value_error("pin_targets must have one row per vertex.");
+                 }
+                 NewtonOptions o;
+                 o.max_iterations = max_iterations;
+                 o.tolerance = tolerance;
+                 o.contact_radius = contact_radius;
+                 const MatX3d xd = as_points(xt).cast<double>(), vd = as_points(vt).cast<double>();
+                 MatX3d out;
+                 NewtonReport r;
+                 {
+                     py::gil_scoped_release release;
+                     r = n.step(xd, vd, material, dt, Vec3d(acceleration[0], acceleration[1], acceleration[2]), config,
+                                body_next, has_now ? &now : nullptr, mask, mask.empty() ? nullptr : &targets, o, out);
+                 }
+                 py::dict rep;
+                 rep["iterations"] = r.iterations;
+                 rep["converged"] = r.converged;
+                 rep["energy"] = r.energy;
+                 rep["start_energy"] = r.start_energy;
+                 rep["gradient_norm"] = r.gradient_norm;
+                 rep["tolerance"] = r.tolerance;
+                 rep["largest_shift"] = r.largest_shift;
+                 rep["energy_history"] = r.energy_history;
+                 rep["gradient_history"] = r.gradient_history;
+                 rep["line_search_failed"] = r.line_search_failures > 0;
+                 py::dict terms;
+                 for (size_t i = 0; i < kEnergyTerms.size(); ++i) terms[kEnergyTerms[i]] = r.terms.value[i];
+                 rep["terms"] = terms;
+                 return py::make_tuple(MatX3(out.cast<Scalar>()), rep);
+             },
+             py::arg("x_t"), py::arg("v_t"), py::kw_only(), py::arg("material") = Material(), py::arg("dt") = 1.0 / 30.0,
+             py::arg("acceleration") = std::array<double, 3>{0.0, -9.81, 0.0}, py::arg("collision_weight") = 5e5,
+             py::arg("collision_epsilon") = 2e-3, py::arg("friction") = 0.5, py::arg("body_next") = nullptr,
+             py::arg("contact_t") = py::none(), py::arg("pinned") = py::none(), py::arg("pin_targets") = py::none(),
+             py::arg("max_iterations") = 50, py::arg("tolerance") = 1e-2, py::arg("contact_radius") = 0.03,
+             "One frame from x_t with per-frame velocity v_t (V, 3 float32): returns (x_next, report). body_next is\n"
+             "the body's BodyQuery at t+1 (contacts re-queried at every iterate); contact_t the friction contacts at\n"
+             "t (dict as for Energy.terms); pinned / pin_targets hold vertices. report: iterations, converged,\n"
+             "energy, start_energy, gradient_norm, tolerance, largest_shift, energy_history, gradient_history,\n"
+             "line_search_failed, terms.");
 
     py::class_<Simulator>(m, "Simulator",
                           "The inference engine on one garment: Simulator(weights, rest, faces, k=0, scaling='',\n"

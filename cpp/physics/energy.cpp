@@ -7,6 +7,8 @@
 #include <unsupported/Eigen/AutoDiff>
 
 #include "pb4u/error.hpp"
+#include "pb4u/threads.hpp"
+#include "../core/parallel.hpp"
 
 namespace pb4u {
 namespace {
@@ -127,6 +129,54 @@ Energy::Energy(ConstRef<MatX3> rest, ConstRef<MatX3i> faces) : faces_(faces) {
         const double pair = face_area_[topo.hinge_faces(h, 0)] + face_area_[topo.hinge_faces(h, 1)];
         hinge_weight_[h] = pair > 0 ? (x1 - x0).squaredNorm() / (4.0 * pair) : 0.0;
     }
+    // the Hessian's sparsity: every face couples its 3 vertices, every hinge its 4, and each vertex
+    // itself; each element entry's index into the value array is kept
+    const Index V = static_cast<Index>(rest.rows());
+    std::vector<Eigen::Triplet<double>> t;
+    t.reserve(static_cast<size_t>(81 * F + 144 * H + 9 * V));
+    auto block = [&t](const Index* v, int n) {
+        for (int a = 0; a < n; ++a)
+            for (int b = 0; b < n; ++b)
+                for (int i = 0; i < 3; ++i)
+                    for (int j = 0; j < 3; ++j) t.emplace_back(3 * v[a] + i, 3 * v[b] + j, 0.0);
+    };
+    for (Index f = 0; f < F; ++f) {
+        const Index v[3] = {faces(f, 0), faces(f, 1), faces(f, 2)};
+        block(v, 3);
+    }
+    for (Index h = 0; h < H; ++h) {
+        const Index v[4] = {hinges_(h, 0), hinges_(h, 1), hinges_(h, 2), hinges_(h, 3)};
+        block(v, 4);
+    }
+    for (Index i = 0; i < V; ++i) block(&i, 1);
+    pattern_.resize(3 * V, 3 * V);
+    pattern_.setFromTriplets(t.begin(), t.end());
+    pattern_.makeCompressed();
+    const int* outer = pattern_.outerIndexPtr();
+    const int* inner = pattern_.innerIndexPtr();
+    auto slot = [&](Index row, Index col) {
+        const int* first = inner + outer[col];
+        const int* last = inner + outer[col + 1];
+        return static_cast<int>(std::lower_bound(first, last, row) - inner);
+    };
+    auto slots = [&](std::vector<int>& out, const Index* v, int n) {
+        for (int a = 0; a < n; ++a)
+            for (int b = 0; b < n; ++b)
+                for (int i = 0; i < 3; ++i)
+                    for (int j = 0; j < 3; ++j) out.push_back(slot(3 * v[a] + i, 3 * v[b] + j));
+    };
+    face_slots_.reserve(static_cast<size_t>(81 * F));
+    for (Index f = 0; f < F; ++f) {
+        const Index v[3] = {faces(f, 0), faces(f, 1), faces(f, 2)};
+        slots(face_slots_, v, 3);
+    }
+    hinge_slots_.reserve(static_cast<size_t>(144 * H));
+    for (Index h = 0; h < H; ++h) {
+        const Index v[4] = {hinges_(h, 0), hinges_(h, 1), hinges_(h, 2), hinges_(h, 3)};
+        slots(hinge_slots_, v, 4);
+    }
+    vertex_slots_.reserve(static_cast<size_t>(9 * V));
+    for (Index i = 0; i < V; ++i) slots(vertex_slots_, &i, 1);
 }
 
 EnergyTerms Energy::terms(ConstRef<MatX3> x, ConstRef<MatX3> x_t, ConstRef<MatX3> v_t, const Material& m, double dt,
@@ -216,25 +266,6 @@ EnergyTerms Energy::terms(const MatX3d& x, const MatX3d& x_t, const MatX3d& v_t,
 
 namespace {
 
-/// Second derivatives of an element energy of N scalar inputs by nested forward-mode AD.
-template <int N, class Fn>
-Eigen::Matrix<double, N, N> element_hessian(const Eigen::Matrix<double, N, 1>& q, Fn&& energy) {
-    using Inner = Eigen::AutoDiffScalar<Eigen::Matrix<double, N, 1>>;
-    using Outer = Eigen::AutoDiffScalar<Eigen::Matrix<Inner, N, 1>>;
-    Eigen::Matrix<Outer, N, 1> v;
-    for (int i = 0; i < N; ++i) {
-        v[i].value() = Inner(q[i], N, i);
-        v[i].derivatives() = Eigen::Matrix<Inner, N, 1>::Unit(N, i);
-        for (int j = 0; j < N; ++j) v[i].derivatives()[j].derivatives().setZero();
-    }
-    const Outer e = energy(v);
-    Eigen::Matrix<double, N, N> h;
-    for (int i = 0; i < N; ++i) {
-        for (int j = 0; j < N; ++j) h(i, j) = e.derivatives()[i].derivatives()[j];
-    }
-    return 0.5 * (h + h.transpose());
-}
-
 template <int N>
 Eigen::Matrix<double, N, N> project_psd(const Eigen::Matrix<double, N, N>& h) {
     const Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, N, N>> eig(h);
@@ -242,17 +273,93 @@ Eigen::Matrix<double, N, N> project_psd(const Eigen::Matrix<double, N, N>& h) {
     return eig.eigenvectors() * clamped.asDiagonal() * eig.eigenvectors().transpose();
 }
 
-template <int N>
-void scatter(std::vector<Eigen::Triplet<double>>& out, const Eigen::Matrix<double, N, N>& h, const Index* vertices) {
-    for (int a = 0; a < N / 3; ++a) {
-        for (int b = 0; b < N / 3; ++b) {
-            for (int i = 0; i < 3; ++i) {
-                for (int j = 0; j < 3; ++j) {
-                    out.emplace_back(3 * vertices[a] + i, 3 * vertices[b] + j, h(3 * a + i, 3 * b + j));
-                }
-            }
+
+/// ∇θ of the dihedral angle (12, vertex-major) in closed form: the wings move along their face
+/// normals, ∇θ_2 = −|e| n0/|n0|², ∇θ_3 = −|e| n1/|n1|², the edge vertices share the rest by
+/// where the wings project onto the edge, and the four sum to zero.
+template <class T>
+Eigen::Matrix<T, 12, 1> dihedral_gradient(const V3<T>& x0, const V3<T>& x1, const V3<T>& x2, const V3<T>& x3) {
+    const V3<T> e = x1 - x0;
+    const T len2 = e.squaredNorm();
+    using std::sqrt;
+    const T len = sqrt(len2);
+    const V3<T> n0 = e.cross(x2 - x0), n1 = (x3 - x0).cross(e);
+    const V3<T> g2 = -len * n0 / n0.squaredNorm(), g3 = -len * n1 / n1.squaredNorm();
+    const V3<T> g0 = ((x2 - x1).dot(e) / len2) * g2 + ((x3 - x1).dot(e) / len2) * g3;
+    Eigen::Matrix<T, 12, 1> g;
+    g << g0, -g0 - g2 - g3, g2, g3;
+    return g;
+}
+
+/// The bending Hessian of one hinge (12×12): E = ½ k w δ², so ∇²E = k w (∇θ ∇θᵀ + δ ∇²θ), with ∇²θ
+/// the forward-mode derivative of the closed-form ∇θ. Degenerate hinges (a face of zero area) give 0.
+Eigen::Matrix<double, 12, 12> bend_hessian(const Eigen::Matrix<double, 12, 1>& q, double rest_angle, double weight,
+                                           double kb) {
+    const Vec3d x0 = q.segment<3>(0), x1 = q.segment<3>(3), x2 = q.segment<3>(6), x3 = q.segment<3>(9);
+    const Vec3d e = x1 - x0;
+    const double a0 = e.cross(x2 - x0).squaredNorm(), a1 = (x3 - x0).cross(e).squaredNorm();
+    const double scale = std::max(e.squaredNorm(), 1e-30);
+    if (!(a0 > 1e-24 * scale * scale) || !(a1 > 1e-24 * scale * scale)) return Eigen::Matrix<double, 12, 12>::Zero();
+    using Ad = Eigen::AutoDiffScalar<Eigen::Matrix<double, 12, 1>>;
+    std::array<V3<Ad>, 4> p;
+    for (int c = 0; c < 4; ++c) {
+        for (int k = 0; k < 3; ++k) p[static_cast<size_t>(c)][k] = Ad(q[3 * c + k], 12, 3 * c + k);
+    }
+    const Eigen::Matrix<Ad, 12, 1> g = dihedral_gradient<Ad>(p[0], p[1], p[2], p[3]);
+    Eigen::Matrix<double, 12, 1> gv;
+    Eigen::Matrix<double, 12, 12> J;
+    for (int i = 0; i < 12; ++i) {
+        gv[i] = g[i].value();
+        J.row(i) = g[i].derivatives().transpose();
+    }
+    double d = dihedral(x0, x1, x2, x3) - rest_angle;
+    d = std::atan2(std::sin(d), std::cos(d));
+    return (kb * weight) * (gv * gv.transpose() + d * 0.5 * (J + J.transpose()));
+}
+
+/// The StVK stretching Hessian of one face (9×9, vertex-major) in closed form: with F = Σ_c x_c d_cᵀ
+/// and P = F·S, S = 2μG + λ tr(G) I, the blocks of ∂P/∂F are K_ij = S_ji I + μ(f_j f_iᵀ + δ_ij F Fᵀ)
+/// + λ f_i f_jᵀ (f_i the columns of F), and H_ab = A·h Σ_ij d_a[i] d_b[j] K_ij.
+Eigen::Matrix<double, 9, 9> stretch_hessian(const Vec3d& x0, const Vec3d& x1, const Vec3d& x2,
+                                            const Eigen::Matrix2d& dmi, double mu, double lambda, double area,
+                                            bool project) {
+    Eigen::Matrix<double, 3, 2> ds;
+    ds.col(0) = x1 - x0;
+    ds.col(1) = x2 - x0;
+    const Eigen::Matrix<double, 3, 2> F = ds * dmi;
+    const Eigen::Matrix2d G = 0.5 * (F.transpose() * F - Eigen::Matrix2d::Identity());
+    const Eigen::Matrix2d S = 2.0 * mu * G + lambda * G.trace() * Eigen::Matrix2d::Identity();
+    const Eigen::Matrix3d FFt = F * F.transpose();
+    Eigen::Matrix<double, 6, 6> K;
+    for (int i = 0; i < 2; ++i) {
+        for (int j = 0; j < 2; ++j) {
+            Eigen::Matrix3d k = S(j, i) * Eigen::Matrix3d::Identity() + mu * F.col(j) * F.col(i).transpose() +
+                                lambda * F.col(i) * F.col(j).transpose();
+            if (i == j) k += mu * FFt;
+            K.block<3, 3>(3 * i, 3 * j) = k;
         }
     }
+    if (project) {
+        const Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 6, 6>> eig(0.5 * (K + K.transpose()));
+        K = eig.eigenvectors() * eig.eigenvalues().cwiseMax(0.0).asDiagonal() * eig.eigenvectors().transpose();
+    }
+    // d_c: F = x0 d0ᵀ + x1 d1ᵀ + x2 d2ᵀ
+    Eigen::Matrix<double, 2, 3> d;
+    d.col(1) = dmi.row(0).transpose();
+    d.col(2) = dmi.row(1).transpose();
+    d.col(0) = -d.col(1) - d.col(2);
+    Eigen::Matrix<double, 9, 9> h;
+    const double scale = area * kThickness;
+    for (int a = 0; a < 3; ++a) {
+        for (int b = 0; b < 3; ++b) {
+            Eigen::Matrix3d blk = Eigen::Matrix3d::Zero();
+            for (int i = 0; i < 2; ++i) {
+                for (int j = 0; j < 2; ++j) blk += (d(i, a) * d(j, b)) * K.block<3, 3>(3 * i, 3 * j);
+            }
+            h.block<3, 3>(3 * a, 3 * b) = scale * blk;
+        }
+    }
+    return h;
 }
 
 }  // namespace
@@ -263,38 +370,49 @@ Eigen::SparseMatrix<double> Energy::hessian(const MatX3d& x, const MatX3d& x_t, 
                                             bool project) const {
     const Index V = num_vertices();
     PB4U_CHECK(x.rows() == V && x_t.rows() == V, "The Hessian needs positions of ", V, " vertices.");
-    std::vector<Eigen::Triplet<double>> t;
-    t.reserve(static_cast<size_t>(81 * faces_.rows() + 144 * hinges_.rows() + 9 * V));
-    for (Index f = 0; f < static_cast<Index>(faces_.rows()); ++f) {
-        if (face_area_[f] == 0.0) continue;
-        Eigen::Matrix<double, 9, 1> q;
-        for (int c = 0; c < 3; ++c) q.segment<3>(3 * c) = x.row(faces_(f, c)).transpose();
-        const Eigen::Matrix2d& dmi = dm_inverse_[static_cast<size_t>(f)];
-        const double area = face_area_[f];
-        auto fn = [&](const auto& v) {
-            using T = typename std::decay_t<decltype(v)>::Scalar;
-            return stretch_element<T>(v.template segment<3>(0), v.template segment<3>(3), v.template segment<3>(6), dmi,
-                                      m.mu, m.lambda, area);
-        };
-        Eigen::Matrix<double, 9, 9> h = element_hessian<9>(q, fn);
-        if (project) h = project_psd<9>(h);
-        const Index vs[3] = {faces_(f, 0), faces_(f, 1), faces_(f, 2)};
-        scatter<9>(t, h, vs);
-    }
-    for (Index e = 0; e < static_cast<Index>(hinges_.rows()); ++e) {
-        if (hinge_weight_[e] == 0.0 || m.bending == 0.0) continue;
-        Eigen::Matrix<double, 12, 1> q;
-        for (int c = 0; c < 4; ++c) q.segment<3>(3 * c) = x.row(hinges_(e, c)).transpose();
-        const double rest = hinge_rest_angle_[e], weight = hinge_weight_[e];
-        auto fn = [&](const auto& v) {
-            using T = typename std::decay_t<decltype(v)>::Scalar;
-            return bend_element<T>(v.template segment<3>(0), v.template segment<3>(3), v.template segment<3>(6),
-                                   v.template segment<3>(9), rest, weight, m.bending);
-        };
-        Eigen::Matrix<double, 12, 12> h = element_hessian<12>(q, fn);
-        if (project) h = project_psd<12>(h);
-        const Index vs[4] = {hinges_(e, 0), hinges_(e, 1), hinges_(e, 2), hinges_(e, 3)};
-        scatter<12>(t, h, vs);
+    Eigen::SparseMatrix<double> H = pattern_;
+    const Index nnz = static_cast<Index>(H.nonZeros());
+    const int threads = std::max(1, num_threads());
+    // one value array per thread, summed at the end: elements sharing a vertex need no locks
+    std::vector<std::vector<double>> partial(static_cast<size_t>(threads));
+    const Index F = static_cast<Index>(faces_.rows()), Hn = static_cast<Index>(hinges_.rows());
+    const Index chunks = std::max<Index>(1, std::min<Index>(threads, (F + Hn) / 256 + 1));
+    detail::parallel_for(chunks, [&](Index chunk, int tid) {
+        std::vector<double>& out = partial[static_cast<size_t>(tid)];
+        if (out.empty()) out.assign(static_cast<size_t>(nnz), 0.0);
+        const Index f0 = F * chunk / chunks, f1 = F * (chunk + 1) / chunks;
+        for (Index f = f0; f < f1; ++f) {
+            if (face_area_[f] == 0.0) continue;
+            const Eigen::Matrix<double, 9, 9> h =
+                stretch_hessian(at(x, faces_(f, 0)), at(x, faces_(f, 1)), at(x, faces_(f, 2)),
+                                dm_inverse_[static_cast<size_t>(f)], m.mu, m.lambda, face_area_[f], project);
+            const int* slot = &face_slots_[static_cast<size_t>(81 * f)];
+            int k = 0;
+            for (int a = 0; a < 3; ++a)
+                for (int b = 0; b < 3; ++b)
+                    for (int i = 0; i < 3; ++i)
+                        for (int j = 0; j < 3; ++j) out[static_cast<size_t>(slot[k++])] += h(3 * a + i, 3 * b + j);
+        }
+        if (m.bending == 0.0) return;
+        const Index h0 = Hn * chunk / chunks, h1 = Hn * (chunk + 1) / chunks;
+        for (Index e = h0; e < h1; ++e) {
+            if (hinge_weight_[e] == 0.0) continue;
+            Eigen::Matrix<double, 12, 1> q;
+            for (int c = 0; c < 4; ++c) q.segment<3>(3 * c) = x.row(hinges_(e, c)).transpose();
+            Eigen::Matrix<double, 12, 12> h = bend_hessian(q, hinge_rest_angle_[e], hinge_weight_[e], m.bending);
+            if (project) h = project_psd<12>(h);
+            const int* slot = &hinge_slots_[static_cast<size_t>(144 * e)];
+            int k = 0;
+            for (int a = 0; a < 4; ++a)
+                for (int b = 0; b < 4; ++b)
+                    for (int i = 0; i < 3; ++i)
+                        for (int j = 0; j < 3; ++j) out[static_cast<size_t>(slot[k++])] += h(3 * a + i, 3 * b + j);
+        }
+    });
+    double* values = H.valuePtr();
+    for (const std::vector<double>& p : partial) {
+        if (p.empty()) continue;
+        for (Index k = 0; k < nnz; ++k) values[k] += p[static_cast<size_t>(k)];
     }
     const bool friction_on = now != nullptr && config.friction > 0;
     for (Index i = 0; i < V; ++i) {
@@ -318,12 +436,10 @@ Eigen::SparseMatrix<double> Energy::hessian(const MatX3d& x, const MatX3d& x_t, 
                      (P / smooth - tangential * tangential.transpose() / (smooth * smooth * smooth));
             }
         }
-        for (int a = 0; a < 3; ++a) {
-            for (int b = 0; b < 3; ++b) t.emplace_back(3 * i + a, 3 * i + b, h(a, b));
-        }
+        const int* slot = &vertex_slots_[static_cast<size_t>(9 * i)];
+        for (int a = 0; a < 3; ++a)
+            for (int b = 0; b < 3; ++b) values[slot[3 * a + b]] += h(a, b);
     }
-    Eigen::SparseMatrix<double> H(3 * V, 3 * V);
-    H.setFromTriplets(t.begin(), t.end());
     return H;
 }
 

@@ -52,12 +52,15 @@ NewtonReport NewtonSolver::step(const MatX3d& x_t, const MatX3d& v_t, const Mate
     for (r.iterations = 0; r.iterations <= options.max_iterations; ++r.iterations) {
         free_gradient(g);
         r.gradient_norm = g.cwiseAbs().maxCoeff();
+        r.energy_history.push_back(terms.total());
+        r.gradient_history.push_back(r.gradient_norm);
         if (r.gradient_norm <= r.tolerance) {
             r.converged = true;
             break;
         }
         if (r.iterations == options.max_iterations) break;
-        Eigen::SparseMatrix<double> H = energy_.hessian(x, x_t, v_t, m, dt, config, next_ptr, contact_now, true);
+        const bool project = r.gradient_norm > options.exact_below * r.tolerance;
+        Eigen::SparseMatrix<double> H = energy_.hessian(x, x_t, v_t, m, dt, config, next_ptr, contact_now, project);
         if (has_pins) {
             // eliminate pinned coordinates: identity rows and columns
             for (int k = 0; k < H.outerSize(); ++k) {
@@ -88,9 +91,12 @@ NewtonReport NewtonSolver::step(const MatX3d& x_t, const MatX3d& v_t, const Mate
                 break;
             }
         }
-        if (!accepted) break;   // no descent left at this precision: report as not converged
+        if (!accepted) {   // no descent left at this precision: report as not converged
+            r.line_search_failures = 1;
+            break;
+        }
         x = trial;
-        if (body_next != nullptr) next = contacts_at(*body_next, x, radius, contacts_);
+        if (body_next != nullptr && r.iterations < options.requery_iterations) next = contacts_at(*body_next, x, radius, contacts_);
         terms = energy_.terms(x, x_t, v_t, m, dt, acceleration, config, next_ptr, contact_now, &g);
     }
     r.terms = terms;

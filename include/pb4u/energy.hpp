@@ -82,9 +82,12 @@ public:
                       const VertexContacts* now, MatX3d* gradient) const;
 
     /// The Hessian of the total at x (3V × 3V, symmetric, coordinates ordered x0 y0 z0 x1 ...).
-    /// With `project`, each stretching and bending element's 9×9 / 12×12 Hessian is projected to
-    /// positive semi-definite (negative eigenvalues clamped to zero), so the sum is positive
-    /// semi-definite plus the inertia's m/dt² on the diagonal: what Newton's method needs.
+    /// With `project`, each element's Hessian is projected to positive semi-definite (negative
+    /// eigenvalues clamped to zero): stretching through its 6×6 Hessian in the deformation
+    /// gradient F (closed form; H = Gᵀ·proj(∂²Ψ/∂F²)·G with F = G·x), bending through its 12×12
+    /// one (nested forward-mode AD), so the sum is positive semi-definite plus the inertia's m/dt²
+    /// on the diagonal: what Newton's method needs. Assembled in parallel into a sparsity pattern
+    /// built once per garment.
     Eigen::SparseMatrix<double> hessian(const MatX3d& x, const MatX3d& x_t, const MatX3d& v_t, const Material& material,
                                         double dt, const EnergyConfig& config, const VertexContacts* next,
                                         const VertexContacts* now, bool project = true) const;
@@ -99,6 +102,8 @@ private:
     std::vector<Eigen::Matrix2d> dm_inverse_;       ///< (F) inverse rest shape matrices
     VecXd hinge_rest_angle_, hinge_weight_;         ///< (H)
     VecXd vertex_area_;                             ///< (V) a third of the incident rest areas
+    Eigen::SparseMatrix<double> pattern_;           ///< the Hessian's sparsity, values zero
+    std::vector<int> face_slots_, hinge_slots_, vertex_slots_;   ///< value index of each element entry
 };
 
 /// Signed dihedral angle θ = atan2((n0×n1)·ê, n0·n1) of the hinge (v0, v1, v2, v3); 0 when a face is degenerate.

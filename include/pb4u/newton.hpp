@@ -20,6 +20,14 @@ struct NewtonOptions {
     double tolerance = 1e-2;
     int line_search_steps = 30;
     double contact_radius = 0.03;   ///< m, body points within it enter the collision term
+    /// Body contacts (nearest point and normal per vertex) are re-queried at each of the first
+    /// this many iterates, then held: a contact set that flips between two faces from one iterate
+    /// to the next would otherwise keep Newton from converging.
+    int requery_iterations = 8;
+    /// Element Hessians are projected to positive semi-definite while the residual is above this
+    /// many tolerances; closer to the minimum the exact Hessian (CHOLMOD shifts it where it is not
+    /// positive definite) restores Newton's fast convergence, which projection slows to linear.
+    double exact_below = 100.0;
 };
 
 struct NewtonReport {
@@ -31,6 +39,9 @@ struct NewtonReport {
     double tolerance = 0.0;         ///< the force it had to fall below
     double largest_shift = 0.0;     ///< largest regularisation CHOLMOD needed
     EnergyTerms terms;
+    std::vector<double> energy_history;     ///< total at the start and after each iteration
+    std::vector<double> gradient_history;   ///< largest residual force at the same points
+    int line_search_failures = 0;           ///< 1 when it stopped for want of a descent step
 };
 
 class NewtonSolver {
@@ -38,7 +49,8 @@ public:
     NewtonSolver(ConstRef<MatX3> rest, ConstRef<MatX3i> faces);
 
     /// One frame from x_t with per-frame velocity v_t. `body_next` (the BVH at t+1) gives the
-    /// collision contacts, re-queried at every iterate; `contact_now` the friction contacts at t.
+    /// collision contacts (re-queried at the first iterates, see NewtonOptions::requery_iterations);
+    /// `contact_now` the friction contacts at t.
     /// `pinned` (V, may be empty) marks vertices held at `pin_targets`. Writes x_{t+1} into x.
     NewtonReport step(const MatX3d& x_t, const MatX3d& v_t, const Material& material, double dt,
                       const Vec3d& acceleration, const EnergyConfig& config, const BodyQuery* body_next,

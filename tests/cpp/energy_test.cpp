@@ -169,3 +169,38 @@ TEST_CASE("CHOLMOD solves Newton systems, keeps its analysis and shifts an indef
     CHECK(shift < 1e-3);
     CHECK(chol.analyses() == 2);
 }
+
+TEST_CASE("stretching and bending Hessians, each on its own, match differences of their gradients", "[energy]") {
+    const Scene s;
+    const Energy energy(s.rest, s.faces);
+    const double dt = 1.0 / 30.0;
+    EnergyConfig none = s.config;
+    none.friction = 0.0;
+    for (const char* term : {"stretching", "bending"}) {
+        Material m = s.material;
+        m.density = 1e-12;   // no inertia to hide the term's entries
+        if (std::string(term) == "stretching") {
+            m.bending = 0.0;
+        } else {
+            m.mu = m.lambda = 0.0;
+        }
+        const Eigen::MatrixXd dense = Eigen::MatrixXd(energy.hessian(s.x, s.x_t, s.v_t, m, dt, none, nullptr, nullptr, false));
+        const double h = 1e-7;
+        double worst = 0;
+        for (Index i = 0; i < s.x.rows(); i += 3) {
+            for (int k = 0; k < 3; ++k) {
+                MatX3d plus = s.x, minus = s.x, gp, gm;
+                plus(i, k) += h;
+                minus(i, k) -= h;
+                energy.terms(plus, s.x_t, s.v_t, m, dt, Vec3d::Zero(), none, nullptr, nullptr, &gp);
+                energy.terms(minus, s.x_t, s.v_t, m, dt, Vec3d::Zero(), none, nullptr, nullptr, &gm);
+                const MatX3d column = (gp - gm) / (2 * h);
+                const Eigen::VectorXd fd = Eigen::Map<const Eigen::VectorXd>(column.data(), column.size());
+                worst = std::max(worst, (fd - dense.col(3 * i + k)).cwiseAbs().maxCoeff());
+            }
+        }
+        INFO(term << ": largest entry " << dense.cwiseAbs().maxCoeff() << ", largest difference " << worst);
+        CHECK(dense.cwiseAbs().maxCoeff() > 0);
+        CHECK(worst <= 1e-5 * dense.cwiseAbs().maxCoeff());
+    }
+}
