@@ -154,7 +154,7 @@ def test_rollout_on_the_walking_body(shirt_graph):
     walk = pb4u_cpp.SkeletalMotion(body, body.animations[0])
     frames = np.stack([walk.positions(t / 30) for t in range(21)])
     scene = SceneState(graph=shirt_graph, body_frames=frames, body_faces=np.asarray(body.mesh.faces))
-    out = rollout(randomise(Pb4uModel(TINY), 2), scene, 20)
+    out = rollout(randomise(Pb4uModel(TINY), 2), scene, 20, limits=None)   # random weights: any motion
     assert out["positions"].shape == (21, shirt_graph.num_vertices, 3)
     assert np.isfinite(out["positions"].numpy()).all()
     assert set(out["energy"]) == {"stretching", "bending", "gravity", "inertia", "collision", "friction", "total"}
