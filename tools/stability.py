@@ -5,7 +5,8 @@
     .venv/bin/python tools/stability.py --quick    # shorter runs, no 100K-triangle case (a few minutes)
 
 Every case runs the shipped default weights (or --weights) with the divergence guard at its
-defaults, and a few cheap ones also with the Newton solver. A case:
+defaults, and most also with the Newton solver (20 frames, at most 20 iterations each; in --quick
+only the small garments). A case:
 - passes when the run finishes, every position is finite, the total energy of every frame stays
   within ENERGY_BOUND, and once the garment has settled (frames after SETTLE_SHARE of the run)
   the largest edge stretch stays under STRETCH_BOUND and the share of penetrating vertices under
@@ -117,28 +118,28 @@ def build_cases(work: Path, quick: bool, only: list[str] | None = None) -> list[
     near = query.closest(np.ascontiguousarray(sv, np.float32), 1.0)
     inside = np.asarray(near["point"], np.float64) - 0.01 * np.asarray(near["normal"], np.float64)
     cases.append(Case("start_inside", "the shirt starting 1 cm inside the body (pushed out before frame 1)",
-                      write_obj(work / "shirt_inside.obj", inside, sf), body_obj, [], n))
+                      write_obj(work / "shirt_inside.obj", inside, sf), body_obj, [], n, newton=not quick))
     cases.append(Case("fall_onto_body", "the shirt starting 0.5 m above the body, falling onto it",
-                      write_obj(work / "shirt_above.obj", sv + [0.0, 0.5, 0.0], sf), body_obj, [], max(n, 90)))
+                      write_obj(work / "shirt_above.obj", sv + [0.0, 0.5, 0.0], sf), body_obj, [], max(n, 90), newton=not quick))
 
     # fast motion, as point caches of the body at 30 fps
     frames = np.arange(n + 1) / 30.0
     spin = np.stack([bv @ rotation_y(2 * np.pi * 3.0 * t).T for t in frames])
     cases.append(Case("spin_3_turns", "the body spinning at 3 turns per second",
-                      shirt, body_obj, ["--body-motion", str(body_cache(work / "spin.pc2", spin))], n))
+                      shirt, body_obj, ["--body-motion", str(body_cache(work / "spin.pc2", spin))], n, newton=not quick))
     arm = bv[:, 0] > 0.25   # the right arm beyond the shoulder
     limb = []
     for t in frames:        # up and down, 10 m/s at the middle of each swing
         y = 0.15 * np.sin(2 * np.pi * (10.0 / (2 * np.pi * 0.15)) * t)
         limb.append(bv + np.where(arm[:, None], [0.0, y, 0.0], 0.0))
     cases.append(Case("limb_10_m_s", "the right arm swinging up and down at up to 10 m/s",
-                      shirt, body_obj, ["--body-motion", str(body_cache(work / "limb.pc2", np.stack(limb)))], n))
+                      shirt, body_obj, ["--body-motion", str(body_cache(work / "limb.pc2", np.stack(limb)))], n, newton=not quick))
     stop = [bv + [0.0, 0.0, min(t, 0.5) * 3.0] for t in frames]   # 3 m/s forwards, then a dead stop
     cases.append(Case("sudden_stop", "the body running forwards at 3 m/s and stopping dead at 0.5 s",
-                      shirt, body_obj, ["--body-motion", str(body_cache(work / "stop.pc2", np.stack(stop)))], n))
+                      shirt, body_obj, ["--body-motion", str(body_cache(work / "stop.pc2", np.stack(stop)))], n, newton=not quick))
 
     cases.append(Case("fps_10", "10 frames per second (dt = 0.1 s), walking", shirt, body_glb, walk + ["--fps", "10"],
-                      max(20, n // 3)))
+                      max(20, n // 3), newton=not quick))
     cases.append(Case("fps_120", "120 frames per second, walking", shirt, body_glb, walk + ["--fps", "120"], n * 2))
 
     lo = {k: v[0] for k, v in MATERIAL_RANGES.items()}
@@ -146,9 +147,9 @@ def build_cases(work: Path, quick: bool, only: list[str] | None = None) -> list[
     soft = f"mu={lo['mu']},lambda={lo['lam']},bending={lo['bending']},density={lo['density']}"
     stiff = f"mu={hi['mu']},lambda={hi['lam']},bending={hi['bending']},density={hi['density']}"
     cases.append(Case("material_soft", "the softest, lightest material of the training ranges", shirt, body_glb,
-                      walk + ["--material", soft], n))
+                      walk + ["--material", soft], n, newton=not quick))
     cases.append(Case("material_stiff", "the stiffest, heaviest material of the training ranges", shirt, body_glb,
-                      walk + ["--material", stiff], n))
+                      walk + ["--material", stiff], n, newton=not quick))
     cases.append(Case("density_light_stiff", "the lightest density with the stiffest membrane", shirt, body_glb,
                       walk + ["--material", f"mu={hi['mu']},lambda={hi['lam']},density={lo['density']}"], n))
     cases.append(Case("density_heavy_soft", "the heaviest density with the softest membrane", shirt, body_glb,
@@ -157,7 +158,7 @@ def build_cases(work: Path, quick: bool, only: list[str] | None = None) -> list[
     tiny_v, tiny_f = garment(work, "tshirt", 100)
     tiny = write_obj(work / "tshirt_tiny.obj", tiny_v, tiny_f)
     cases.append(Case("pins_only", "the shirt hanging from its highest vertices, no body", shirt, None,
-                      ["--pin", "highest"], n, newton=False))
+                      ["--pin", "highest"], n, newton=not quick))
     if want("waistband_pinned", "separate_pieces"):
         skirt_v, skirt_f = garment(work, "skirt", 4000)
         skirt = write_obj(work / "skirt.obj", skirt_v, skirt_f)
@@ -197,9 +198,9 @@ def build_cases(work: Path, quick: bool, only: list[str] | None = None) -> list[
     keep[np.random.default_rng(0).choice(len(bf), len(bf) // 20, replace=False)] = False
     holes = write_obj(work / "body_holes.obj", bv, bf[keep])
     cases.append(Case("body_with_holes", "a body with 5% of its triangles removed (not watertight)",
-                      shirt, holes, [], n))
+                      shirt, holes, [], n, newton=not quick))
     flipped = write_obj(work / "body_flipped.obj", bv, bf[:, ::-1])
-    cases.append(Case("body_flipped", "a body with every normal flipped (inside out)", shirt, flipped, [], n))
+    cases.append(Case("body_flipped", "a body with every normal flipped (inside out)", shirt, flipped, [], n, newton=not quick))
     return [c for c in cases if want(c.name)]
 
 

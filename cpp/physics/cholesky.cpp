@@ -6,6 +6,9 @@
 #include <cholmod.h>
 
 #include "pb4u/error.hpp"
+#ifdef PB4U_WITH_OPENMP
+#include <omp.h>
+#endif
 
 namespace pb4u {
 
@@ -56,7 +59,33 @@ struct SparseCholesky::Impl {
 SparseCholesky::SparseCholesky() : impl_(std::make_unique<Impl>()) {}
 SparseCholesky::~SparseCholesky() = default;
 
+namespace {
+/// CHOLMOD's supernodal kernels call BLAS on many small blocks; an OpenMP build of OpenBLAS would
+/// start a team of all threads for each of them, which costs more than it saves (5× slower on
+/// 2 cores, measured). While one lives, BLAS called from this thread runs on one thread.
+class SerialBlas {
+public:
+    SerialBlas() {
+#ifdef PB4U_WITH_OPENMP
+        before_ = omp_get_max_threads();
+        omp_set_num_threads(1);
+#endif
+    }
+    ~SerialBlas() {
+#ifdef PB4U_WITH_OPENMP
+        omp_set_num_threads(before_);
+#endif
+    }
+    SerialBlas(const SerialBlas&) = delete;
+    SerialBlas& operator=(const SerialBlas&) = delete;
+
+private:
+    int before_ = 1;
+};
+}  // namespace
+
 double SparseCholesky::factorize(const Eigen::SparseMatrix<double>& A) {
+    const SerialBlas serial;
     Impl& s = *impl_;
     PB4U_CHECK(A.rows() == A.cols() && A.rows() > 0, "The matrix to factorise must be square and non-empty.");
     PB4U_CHECK(A.isCompressed(), "The matrix to factorise must be compressed (makeCompressed()).");
@@ -86,6 +115,7 @@ double SparseCholesky::factorize(const Eigen::SparseMatrix<double>& A) {
 }
 
 Eigen::VectorXd SparseCholesky::solve(const Eigen::VectorXd& b) const {
+    const SerialBlas serial;
     const Impl& s = *impl_;
     PB4U_CHECK(s.factor != nullptr && b.size() == s.size, "solve() needs a factorisation of a ", s.size, "-row matrix.");
     cholmod_dense rhs{};
