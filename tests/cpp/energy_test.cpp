@@ -60,6 +60,30 @@ struct Scene {
 
 }  // namespace
 
+namespace {
+/// The largest difference between columns of `dense` (the Hessian at s.x) and central differences
+/// of the gradient with step `h`, over the coordinates of every `stride`-th vertex.
+double fd_hessian_error(const Energy& energy, const Scene& s, const Material& m, const EnergyConfig& config,
+                        const Vec3d& acceleration, const VertexContacts* next, const VertexContacts* now,
+                        const Eigen::MatrixXd& dense, double h, Index stride) {
+    const double dt = 1.0 / 30.0;
+    double worst = 0;
+    for (Index i = 0; i < s.x.rows(); i += stride) {
+        for (int k = 0; k < 3; ++k) {
+            MatX3d plus = s.x, minus = s.x, gp, gm;
+            plus(i, k) += h;
+            minus(i, k) -= h;
+            energy.terms(plus, s.x_t, s.v_t, m, dt, acceleration, config, next, now, &gp);
+            energy.terms(minus, s.x_t, s.v_t, m, dt, acceleration, config, next, now, &gm);
+            const MatX3d column = (gp - gm) / (2 * h);
+            const Eigen::VectorXd fd = Eigen::Map<const Eigen::VectorXd>(column.data(), column.size());
+            worst = std::max(worst, (fd - dense.col(3 * i + k)).cwiseAbs().maxCoeff());
+        }
+    }
+    return worst;
+}
+}  // namespace
+
 TEST_CASE("energy gradient matches central differences of every term", "[energy]") {
     const Scene s;
     const Energy energy(s.rest, s.faces);
@@ -113,20 +137,7 @@ TEST_CASE("energy Hessian matches differences of the gradient; the projected one
     const Eigen::SparseMatrix<double> H = energy.hessian(s.x, s.x_t, s.v_t, s.material, dt, s.config, &s.next, &s.now, false);
     const Eigen::MatrixXd dense = Eigen::MatrixXd(H);
     CHECK((dense - dense.transpose()).cwiseAbs().maxCoeff() < 1e-9 * dense.cwiseAbs().maxCoeff());
-    const double h = 1e-6;
-    double worst = 0;
-    for (Index i = 0; i < s.x.rows(); i += 4) {
-        for (int k = 0; k < 3; ++k) {
-            MatX3d plus = s.x, minus = s.x, gp, gm;
-            plus(i, k) += h;
-            minus(i, k) -= h;
-            energy.terms(plus, s.x_t, s.v_t, s.material, dt, acc, s.config, &s.next, &s.now, &gp);
-            energy.terms(minus, s.x_t, s.v_t, s.material, dt, acc, s.config, &s.next, &s.now, &gm);
-            const MatX3d column = (gp - gm) / (2 * h);
-            const Eigen::VectorXd fd = Eigen::Map<const Eigen::VectorXd>(column.data(), column.size());
-            worst = std::max(worst, (fd - dense.col(3 * i + k)).cwiseAbs().maxCoeff());
-        }
-    }
+    const double worst = fd_hessian_error(energy, s, s.material, s.config, acc, &s.next, &s.now, dense, 1e-6, 4);
     INFO("largest entry " << dense.cwiseAbs().maxCoeff() << ", largest difference " << worst);
     CHECK(worst <= 1e-5 * dense.cwiseAbs().maxCoeff());
     const Eigen::MatrixXd projected =
@@ -185,20 +196,7 @@ TEST_CASE("stretching and bending Hessians, each on its own, match differences o
             m.mu = m.lambda = 0.0;
         }
         const Eigen::MatrixXd dense = Eigen::MatrixXd(energy.hessian(s.x, s.x_t, s.v_t, m, dt, none, nullptr, nullptr, false));
-        const double h = 1e-7;
-        double worst = 0;
-        for (Index i = 0; i < s.x.rows(); i += 3) {
-            for (int k = 0; k < 3; ++k) {
-                MatX3d plus = s.x, minus = s.x, gp, gm;
-                plus(i, k) += h;
-                minus(i, k) -= h;
-                energy.terms(plus, s.x_t, s.v_t, m, dt, Vec3d::Zero(), none, nullptr, nullptr, &gp);
-                energy.terms(minus, s.x_t, s.v_t, m, dt, Vec3d::Zero(), none, nullptr, nullptr, &gm);
-                const MatX3d column = (gp - gm) / (2 * h);
-                const Eigen::VectorXd fd = Eigen::Map<const Eigen::VectorXd>(column.data(), column.size());
-                worst = std::max(worst, (fd - dense.col(3 * i + k)).cwiseAbs().maxCoeff());
-            }
-        }
+        const double worst = fd_hessian_error(energy, s, m, none, Vec3d::Zero(), nullptr, nullptr, dense, 1e-7, 3);
         INFO(term << ": largest entry " << dense.cwiseAbs().maxCoeff() << ", largest difference " << worst);
         CHECK(dense.cwiseAbs().maxCoeff() > 0);
         CHECK(worst <= 1e-5 * dense.cwiseAbs().maxCoeff());

@@ -29,3 +29,12 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.skip(f"third-party meshes not found at {SHARED_DATA}")
     return SHARED_DATA
+
+
+@pytest.fixture(scope="session")
+def body():
+    """The shipped body (assets/body.obj): float32 vertices and int32 faces."""
+    import numpy as np
+    import pb4u_cpp
+    mesh = pb4u_cpp.load_mesh(str(ROOT / "assets" / "body.obj"))
+    return np.ascontiguousarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.int32)

@@ -36,12 +36,6 @@ def threads():
 
 
 @pytest.fixture(scope="module")
-def body():
-    mesh = pb4u_cpp.load_mesh(str(asset_path("body.obj")))
-    return np.ascontiguousarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.int32)
-
-
-@pytest.fixture(scope="module")
 def garments():
     """The t-shirt at the four resolution levels (docs/ASSET_LEVELS.md)."""
     from pb4u.assets.garments import LEVELS as TRIANGLES, make_garment

@@ -26,12 +26,6 @@ def shirt():
     return np.ascontiguousarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.int32)
 
 
-@pytest.fixture(scope="module")
-def body():
-    mesh = pb4u_cpp.load_mesh(str(asset_path("body.obj")))
-    return np.ascontiguousarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.int32)
-
-
 def first_divergence_torch(model, scene, frames, limits):
     try:
         rollout(model, scene, frames, losses=None, limits=limits)
