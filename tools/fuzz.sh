@@ -64,10 +64,9 @@ fuzz() {   # name binary extension dictionary-free run
       "$ROOT/build-fuzz/bin/$binary" -max_total_time="$BUDGET" -timeout=20 -rss_limit_mb=4096 -max_len=65536 \
       -print_final_stats=1 -fork=1 -ignore_crashes=1 corpus seeds > log.txt 2>&1 ) || true
   local runs crashes leaks timeouts corpus
-  runs=$(grep -oE 'stat::number_of_executed_units: *[0-9]+' "$dir/log.txt" | grep -oE '[0-9]+$' | awk '{s+=$1} END {print s+0}')
-  if [ "$runs" = "0" ]; then
-    runs=$(grep -oE '#[0-9]+' "$dir/log.txt" | tail -1 | tr -d '#'); runs=${runs:-0}
-  fi
+  # fork mode prints "#<inputs>: cov: ..." lines; the last one counts every input run
+  runs=$(grep -oE '^#[0-9]+' "$dir/log.txt" | tail -1 | tr -d '#' || true)
+  runs=${runs:-0}
   crashes=$(ls "$dir" | grep -c '^crash-' || true)
   leaks=$(ls "$dir" | grep -c '^leak-' || true)
   timeouts=$(ls "$dir" | grep -c '^timeout-' || true)

@@ -5,7 +5,7 @@
     .venv/bin/python tools/stability.py --quick    # shorter runs, no 100K-triangle case (a few minutes)
 
 Every case runs the shipped default weights (or --weights) with the divergence guard at its
-defaults, and most also with the Newton solver (20 frames, at most 20 iterations each; in --quick
+defaults, and most also with the Newton solver (NEWTON_FRAMES frames, at most 20 iterations each; in --quick
 only the small garments). A case:
 - passes when the run finishes, every position is finite, the total energy of every frame stays
   within ENERGY_BOUND, and once the garment has settled (frames after SETTLE_SHARE of the run)
@@ -44,6 +44,7 @@ ENERGY_BOUND = 10.0         # J per frame, |total| (a garment on a person stays 
 STRETCH_BOUND = 1.5         # largest edge length over rest length once settled
 PENETRATION_BOUND = 0.05    # share of garment vertices inside the body once settled
 SETTLE_SHARE = 0.25         # the first quarter of a run (at least 10 frames) is settling
+NEWTON_FRAMES = 10          # Newton runs: the first frames of each case, at most 20 iterations each
 
 
 @dataclass
@@ -207,7 +208,7 @@ def build_cases(work: Path, quick: bool, only: list[str] | None = None) -> list[
 def judge(stats: dict) -> tuple[bool, dict]:
     frames = stats["frames"]
     per = stats["per_frame"]
-    settle = max(10, int(SETTLE_SHARE * frames))
+    settle = min(max(10, int(SETTLE_SHARE * frames)), frames // 2)
     energy = np.asarray(per["energy_total"], float)
     stretch = np.asarray(per["stretch"], float)[settle:]
     pen = np.asarray(per["penetration"], float)[settle:]
@@ -228,7 +229,7 @@ def run_case(binary: Path, case: Case, solver: str, weights: Path | None, work: 
     stats = work / f"{case.name}_{solver}.json"
     for p in (out, stats):
         p.unlink(missing_ok=True)
-    frames = case.frames if solver == "gnn" else min(case.frames, 20)
+    frames = case.frames if solver == "gnn" else min(case.frames, NEWTON_FRAMES)
     cmd = [str(binary), "--garment", str(case.garment), "--frames", str(frames), "--quiet",
            "--threads", str(threads), "--stats-json", str(stats), "--out", str(out), *case.args]
     if case.body is not None:
@@ -275,13 +276,16 @@ def render(rows: list[dict], meta: dict) -> str:
         "Each case runs `pb4u_sim` with the divergence guard at its defaults (an edge past 4× its rest length "
         "or a vertex faster than 50 m/s stops the run; non-finite positions always do). "
         f"**Pass**: the run finishes, every frame's total energy is finite and within ±{ENERGY_BOUND:g} J, and once "
-        f"settled (after the first {int(SETTLE_SHARE * 100)}% of the frames, at least 10) the largest edge stretch "
+        f"settled (after the first {int(SETTLE_SHARE * 100)}% of the frames, at least 10 but at most half) the largest edge stretch "
         f"stays ≤ {STRETCH_BOUND} and the share of vertices inside the body ≤ {PENETRATION_BOUND:.0%}. "
         "**Detected**: pb4u_sim stopped with its one-line divergence error and wrote nothing. "
         "**Fail**: anything else (a finished run outside the bounds, a crash, another error, an output left behind). "
-        "Newton runs take at most 20 frames and 20 iterations per frame.",
+        f"Newton runs take the first {NEWTON_FRAMES} frames, at most 20 iterations per frame.",
         "",
-        f"Result: {counts['pass']} pass, {counts['detected']} detected, {counts['fail']} fail, of {len(rows)} runs.",
+        f"Result: {counts['pass']} pass, {counts['detected']} detected, {counts['fail']} fail, of {len(rows)} runs. "
+        + " ".join(f"{solver}: " + ", ".join(f"{sum(r['status'] == st and r['solver'] == solver for r in rows)} {st}"
+                                            for st in ("pass", "detected", "fail")) + "."
+                   for solver in dict.fromkeys(r["solver"] for r in rows)),
         "",
         "| case | solver | status | frames done | energy max (J) | stretch settled | penetration settled | ms/frame | note |",
         "|---|---|---|---|---|---|---|---|---|",

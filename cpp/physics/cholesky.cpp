@@ -80,7 +80,7 @@ public:
     SerialBlas& operator=(const SerialBlas&) = delete;
 
 private:
-    int before_ = 1;
+    [[maybe_unused]] int before_ = 1;
 };
 }  // namespace
 

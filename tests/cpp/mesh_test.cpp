@@ -101,8 +101,35 @@ TEST_CASE("bad mesh files get a sentence", "[mesh][io][errors]") {
     CHECK_THROWS_WITH(load_mesh(test::write_text(dir / "nan.obj", "v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n")),
                       Contains("non-finite"));
     CHECK_THROWS_WITH(load_mesh(test::write_text(dir / "junk.ply", "this is not a ply file\n")),
-                      Contains("Cannot read"));
+                      Contains("does not start with 'ply'"));
     CHECK_THROWS_AS(load_mesh(test::write_text(dir / "junk.glb", "glTF\x02")), Error);
+}
+
+TEST_CASE("malformed PLY headers are refused before the reader sees them", "[mesh][io][errors][fuzz]") {
+    // the shapes of the headers on which assimp's PLY reader looped without end (tools/fuzz.sh)
+    const auto dir = test::temp_dir("ply");
+    const std::string start = "ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\n";
+    const std::string body = "0 0 0\n1 0 0\n0 1 0\n1 1 0\n3 0 1 2\n3 1 3 2\n";
+    const std::pair<std::string, const char*> cases[] = {
+        {start + "property float z\nelement face 2\nproperty list 2\nend_header\n" + body, "'property' needs"},
+        {"ply\nformat ascii ].0\nelement vertex 4\nend_header\n" + body, "'format' must be"},
+        {start + "property float z\nelement face 2\nproperty list uchar int vertex_indices\nend_head#r\n" + body,
+         "unknown keyword 'end_head#r'"},
+        {start + "property float z\nelement face 2\nproperty list uchar int vertex_indices\n" + body, "unknown keyword '0'"},
+        {start + "property float z\nelement face 2\nproperty list uchar int vertex_indices\n", "no 'end_header'"},
+        {start + "property float z\nelement face 2000000\nproperty list uchar int vertex_indices\nend_header\n" + body,
+         "truncated"},
+        {"ply\nformat ascii 1.0\nproperty float x\nend_header\n", "before any element"},
+    };
+    int n = 0;
+    for (const auto& [text, phrase] : cases) {
+        INFO(text);
+        CHECK_THROWS_WITH(load_mesh(test::write_text(dir / ("bad" + std::to_string(n++) + ".ply"), text)), Contains(phrase));
+    }
+    const Mesh ok = load_mesh(test::write_text(dir / "good.ply",
+                                               start + "property float z\nelement face 2\nproperty list uchar int "
+                                                       "vertex_indices\nend_header\n" + body));
+    CHECK(ok.faces.rows() == 2);
 }
 
 TEST_CASE("make_mesh validates arrays", "[mesh][errors]") {
