@@ -1,6 +1,9 @@
 #include "pb4u/weights.hpp"
 
 #include <cmath>
+#include <filesystem>
+#include <limits>
+#include <type_traits>
 #include <memory>
 #include <system_error>
 
@@ -52,10 +55,25 @@ T read_number_attribute(hid_t object, const char* name, const std::string& file)
     double value = 0.0;
     PB4U_CHECK(H5Aread(attr.get(), H5T_NATIVE_DOUBLE, &value) >= 0, "Cannot read the attribute '", name, "' in '",
                file, "'.");
+    PB4U_CHECK(std::isfinite(value), "The attribute '", name, "' in '", file, "' is not a finite number.");
+    if constexpr (std::is_integral_v<T>) {
+        PB4U_CHECK(value >= static_cast<double>(std::numeric_limits<T>::min()) &&
+                       value <= static_cast<double>(std::numeric_limits<T>::max()) && value == std::floor(value),
+                   "The attribute '", name, "' in '", file, "' is ", value, ", not a whole number in range.");
+    }
     return static_cast<T>(value);
 }
 
-Tensor read_dataset(hid_t file_id, const std::string& path, const std::string& file) {
+std::string shape_text(const std::vector<Index>& shape) {
+    std::string s = "(";
+    for (size_t i = 0; i < shape.size(); ++i) s += (i ? ", " : "") + std::to_string(shape[i]);
+    return s + (shape.size() == 1 ? ",)" : ")");
+}
+
+/// A float dataset; `expected` (when not empty) is its shape, checked before anything is allocated,
+/// and no dataset may claim more values than the file could hold (4 bytes each, uncompressed).
+Tensor read_dataset(hid_t file_id, const std::string& path, const std::string& file,
+                    const std::vector<Index>& expected = {}) {
     Tensor t;
     PB4U_CHECK(H5Lexists(file_id, path.c_str(), H5P_DEFAULT) > 0, "missing");
     Handle set(H5Dopen2(file_id, path.c_str(), H5P_DEFAULT), H5Dclose);
@@ -65,11 +83,22 @@ Tensor read_dataset(hid_t file_id, const std::string& path, const std::string& f
     PB4U_CHECK(rank >= 0 && rank <= 8, "'", path, "' in '", file, "' has an unreadable shape.");
     std::vector<hsize_t> dims(static_cast<size_t>(rank));
     H5Sget_simple_extent_dims(space.get(), dims.data(), nullptr);
-    size_t count = 1;
+    std::error_code ec;
+    const std::uintmax_t file_bytes = std::filesystem::file_size(file, ec);
+    long double count_claimed = 1;
     for (const hsize_t d : dims) {
-        t.shape.push_back(static_cast<Index>(d));
-        count *= static_cast<size_t>(d);
+        count_claimed *= static_cast<long double>(d);
+        t.shape.push_back(d <= static_cast<hsize_t>(std::numeric_limits<Index>::max()) ? static_cast<Index>(d) : -1);
     }
+    if (!expected.empty() && t.shape != expected) {
+        std::string claimed = "(";
+        for (size_t i = 0; i < dims.size(); ++i) claimed += (i ? ", " : "") + std::to_string(dims[i]);
+        fail("The tensor '", path, "' in '", file, "' has shape ", claimed, dims.size() == 1 ? ",)" : ")",
+             "; the model needs ", shape_text(expected), ".");
+    }
+    PB4U_CHECK(!ec && count_claimed * 4 <= static_cast<long double>(file_bytes), "'", path, "' in '", file,
+               "' claims more values than the file holds: the file is truncated or corrupt.");
+    const size_t count = static_cast<size_t>(count_claimed);
     t.values.resize(count);
     if (count > 0) {
         PB4U_CHECK(H5Dread(set.get(), H5T_NATIVE_FLOAT, H5S_ALL, H5S_ALL, H5P_DEFAULT, t.values.data()) >= 0,
@@ -81,11 +110,6 @@ Tensor read_dataset(hid_t file_id, const std::string& path, const std::string& f
     return t;
 }
 
-std::string shape_text(const std::vector<Index>& shape) {
-    std::string s = "(";
-    for (size_t i = 0; i < shape.size(); ++i) s += (i ? ", " : "") + std::to_string(shape[i]);
-    return s + (shape.size() == 1 ? ",)" : ")");
-}
 
 void add_mlp(std::map<std::string, std::vector<Index>>& out, const std::string& name, Index inputs, Index latent,
              int hidden, Index outputs, bool layer_norm) {
@@ -111,7 +135,7 @@ NormalizerStats read_normalizer(hid_t file_id, const std::string& name, Index wi
                        H5Lexists(file_id, ("normalizers/" + name).c_str(), H5P_DEFAULT) > 0 &&
                        H5Lexists(file_id, path.c_str(), H5P_DEFAULT) > 0,
                    "The weight file '", file, "' lacks the ", name, " normaliser's ", key, ".");
-        const Tensor t = read_dataset(file_id, path, file);
+        const Tensor t = read_dataset(file_id, path, file, {width});
         PB4U_CHECK(t.shape.size() == 1 && t.shape[0] == width, "The ", name, " normaliser in '", file, "' has shape ",
                    shape_text(t.shape), "; the model has ", width, " ", name, " features.");
         VecX v = Eigen::Map<const VecX>(t.values.data(), width);
@@ -197,7 +221,8 @@ Weights load_weights(const std::filesystem::path& path) {
     c.k_max = read_number_attribute<int>(root, "config.k_max", file);
     c.contact_radius = read_number_attribute<double>(root, "config.contact_radius", file);
     c.output_scale = read_number_attribute<double>(root, "config.output_scale", file);
-    PB4U_CHECK(c.latent > 0 && c.hidden_layers >= 0 && c.mgn_layers >= 0 && c.k_base > 0 && c.l_base > 0,
+    PB4U_CHECK(c.latent > 0 && c.latent <= 4096 && c.hidden_layers >= 0 && c.hidden_layers <= 16 && c.mgn_layers >= 0 &&
+                   c.mgn_layers <= 256 && c.k_base > 0 && c.l_base > 0 && std::isfinite(c.l_base),
                "'", file, "' has an impossible configuration (latent ", c.latent, ", hidden layers ", c.hidden_layers,
                ", MGN layers ", c.mgn_layers, ", k_base ", c.k_base, ", l_base ", c.l_base, ").");
     PB4U_CHECK(c.propagation == "gated" || c.propagation == "edge_mlp" || c.propagation == "none", "'", file,
@@ -212,7 +237,7 @@ Weights load_weights(const std::filesystem::path& path) {
         const std::string key = "tensors/" + name;
         PB4U_CHECK(H5Lexists(root, "tensors", H5P_DEFAULT) > 0 && H5Lexists(root, key.c_str(), H5P_DEFAULT) > 0,
                    "'", file, "' lacks the tensor '", name, "' of shape ", shape_text(shape), ".");
-        Tensor t = read_dataset(root, key, file);
+        Tensor t = read_dataset(root, key, file, shape);
         PB4U_CHECK(t.shape == shape, "The tensor '", name, "' in '", file, "' has shape ", shape_text(t.shape),
                    "; the model needs ", shape_text(shape), ".");
         w.tensors.emplace(name, std::move(t));

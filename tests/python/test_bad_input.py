@@ -4,6 +4,7 @@ scene files with unknown keys, wrong types or missing files, empty meshes, a gar
 than its body, and arrays of the wrong dtype, shape or layout through pb4u_cpp."""
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 
@@ -99,11 +100,15 @@ def test_damaged_tensor_is_refused_by_its_checksum(tmp_path, weights_bytes):
         load_weights_torch(path)
 
 
-def test_corrupt_length_field_found_by_fuzzing_is_refused(root):
-    """A weight file whose string attribute claims a length of 1.6 GB (found by tools/fuzz.sh):
-    HDF5 allocates what it claims, then the reader refuses the file with a sentence."""
-    with pytest.raises(pb4u_cpp.Error):
-        pb4u_cpp.load_weights(root / "tests" / "data" / "fuzz_weights_vlen_length.h5")
+@pytest.mark.parametrize("name, phrase", [
+    ("fuzz_weights_vlen_length.h5", ""),                               # HDF5 allocates 1.6 GB, then fails
+    ("fuzz_weights_huge_count.h5", "not a whole number in range"),     # was undefined behaviour (double → int)
+    ("fuzz_weights_huge_shape.h5", "the model needs (12,)"),           # was a 10^16-float allocation
+])
+def test_weight_files_found_by_fuzzing_are_refused(root, name, phrase):
+    """Inputs of tools/fuzz.sh that reached pb4u's own reader code: each is now a sentence."""
+    with pytest.raises(pb4u_cpp.Error, match=re.escape(phrase)):
+        pb4u_cpp.load_weights(root / "tests" / "data" / name)
 
 
 def test_other_architecture_and_newer_version_through_the_cli(sim_binary, tmp_path, weights_bytes):
