@@ -53,11 +53,19 @@ pb4u_cpp.save_obj(str(work / "mesh_obj/seeds/quad.obj"), v, f)
 pb4u_cpp.write_pc2(str(work / "pc2/seeds/two.pc2"), np.stack([v, v + 0.1]).astype(np.float32), 0.0, 1.0)
 EOF
 
+# assimp 5.2 leaks 1-3 KB on some malformed ASCII STL files (allocated and lost inside libassimp,
+# found by an earlier run of this script); suppressed so that the budget looks for other findings.
+printf 'leak:libassimp.so\n' > "$WORK/lsan.supp"
+export LSAN_OPTIONS="suppressions=$WORK/lsan.supp:print_suppressions=0"
+
 rows=()
 fuzz() {   # name binary extension dictionary-free run
   local name="$1" binary="$2" ext="${3:-}"
   local dir="$WORK/$name"
-  mkdir -p "$dir/corpus"
+  mkdir -p "$dir/corpus" "$dir/previous"
+  # findings of an earlier run move aside: the counts below are this run's
+  find "$dir" -maxdepth 1 -type f \( -name 'crash-*' -o -name 'leak-*' -o -name 'timeout-*' -o -name 'oom-*' \) \
+    -exec mv -t "$dir/previous" {} +
   echo "== fuzzing $name for ${BUDGET} s"
   ( cd "$dir" && PB4U_FUZZ_MESH_EXT="$ext" ASAN_OPTIONS=detect_leaks=1:abort_on_error=0 \
       UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
@@ -83,7 +91,7 @@ fuzz pc2 pb4u_fuzz_pc2
 
 {
   echo "{\"date\": \"$(date -u +%F)\", \"machine\": \"$(uname -m), $(nproc) cores\", \"command\": \"tools/fuzz.sh $BUDGET\","
-  echo " \"notes\": \"libFuzzer (clang 14) with AddressSanitizer, LeakSanitizer and UndefinedBehaviorSanitizer; one input is one file read by the reader under test; a pb4u::Error is the expected answer to a bad input.\","
+  echo " \"notes\": \"libFuzzer (clang 14) with AddressSanitizer, LeakSanitizer and UndefinedBehaviorSanitizer; one input is one file read by the reader under test; a pb4u::Error is the expected answer to a bad input. Leaks inside libassimp are suppressed (assimp 5.2 loses 1-3 KB on some malformed ASCII STL files). Earlier findings, fixed and kept as tests: PLY headers on which assimp looped without end (now refused by pb4u before assimp reads them; tests/cpp/mesh_test.cpp), and a weight file whose corrupt string length makes HDF5 allocate 1.6 GB before it fails (refused; tests/python/test_bad_input.py).\","
   echo " \"rows\": ["
   for i in "${!rows[@]}"; do
     sep=","; [ "$i" -eq $((${#rows[@]} - 1)) ] && sep=""

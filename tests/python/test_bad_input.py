@@ -101,7 +101,7 @@ def test_damaged_tensor_is_refused_by_its_checksum(tmp_path, weights_bytes):
 
 
 @pytest.mark.parametrize("name, phrase", [
-    ("fuzz_weights_vlen_length.h5", ""),                               # HDF5 allocates 1.6 GB, then fails
+    ("fuzz_weights_vlen_length.h5", "Cannot read the attribute"),      # HDF5 allocates 1.6 GB, then fails
     ("fuzz_weights_huge_count.h5", "not a whole number in range"),     # was undefined behaviour (double → int)
     ("fuzz_weights_huge_shape.h5", "the model needs (12,)"),           # was a 10^16-float allocation
 ])
