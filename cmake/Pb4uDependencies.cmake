@@ -6,6 +6,7 @@ find_package(nanoflann REQUIRED)
 find_package(embree 3 REQUIRED)
 find_package(tomlplusplus 3 REQUIRED)
 find_package(HDF5 REQUIRED COMPONENTS C)
+find_package(ZLIB REQUIRED)            # the weight files' seal (CRC-32)
 find_package(CHOLMOD REQUIRED)          # cmake/FindCHOLMOD.cmake
 if(PB4U_USE_OPENMP)
   find_package(OpenMP REQUIRED COMPONENTS CXX)

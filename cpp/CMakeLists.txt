@@ -43,7 +43,7 @@ target_include_directories(pb4u PUBLIC
 target_compile_features(pb4u PUBLIC cxx_std_17)
 target_link_libraries(pb4u
   PUBLIC Eigen3::Eigen pb4u_arch
-  PRIVATE assimp::assimp tinyobjloader::tinyobjloader nanoflann::nanoflann embree tomlplusplus::tomlplusplus HDF5::HDF5 SuiteSparse::CHOLMOD
+  PRIVATE assimp::assimp tinyobjloader::tinyobjloader nanoflann::nanoflann embree tomlplusplus::tomlplusplus HDF5::HDF5 ZLIB::ZLIB SuiteSparse::CHOLMOD
           $<BUILD_INTERFACE:pb4u_warnings>)
 # Every GEMM runs inside the engine's own parallel regions; Eigen must not start threads of its own.
 target_compile_definitions(pb4u PRIVATE EIGEN_DONT_PARALLELIZE)

@@ -48,7 +48,9 @@ pb4u_cpp.save_obj(str(work / "mesh_obj/seeds/quad.obj"), v, f)
     "element face 2\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n1 1 0\n3 0 1 2\n3 1 3 2\n")
 (work / "mesh_stl/seeds/tri.stl").write_text(
     "solid t\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\nendloop\nendfacet\nendsolid t\n")
-(work / "weights/seeds/tiny.h5").write_bytes(Path("tests/data/tiny_weights.h5").read_bytes())
+(work / "weights/seeds/tiny.h5").write_bytes(Path("tests/data/tiny_weights.h5").read_bytes())   # no seal
+from pb4u.weights import load_weights, save_weights
+save_weights(load_weights("tests/data/tiny_weights.h5")[0], work / "weights/seeds/tiny_sealed.h5")   # sealed
 (work / "scene/seeds/scene.toml").write_text(Path("assets/scene.toml").read_text())
 pb4u_cpp.write_pc2(str(work / "pc2/seeds/two.pc2"), np.stack([v, v + 0.1]).astype(np.float32), 0.0, 1.0)
 EOF
@@ -91,7 +93,7 @@ fuzz pc2 pb4u_fuzz_pc2
 
 {
   echo "{\"date\": \"$(date -u +%F)\", \"machine\": \"$(uname -m), $(nproc) cores\", \"command\": \"tools/fuzz.sh $BUDGET\","
-  echo " \"notes\": \"libFuzzer (clang 14) with AddressSanitizer, LeakSanitizer and UndefinedBehaviorSanitizer; one input is one file read by the reader under test; a pb4u::Error is the expected answer to a bad input. Leaks inside libassimp are suppressed (assimp 5.2 loses 1-3 KB on some malformed ASCII STL files). Earlier findings, fixed and kept as tests: PLY headers on which assimp looped without end (now refused by pb4u before assimp reads them; tests/cpp/mesh_test.cpp), and a weight file whose corrupt string length makes HDF5 allocate 1.6 GB before it fails (refused; tests/python/test_bad_input.py).\","
+  echo " \"notes\": \"libFuzzer (clang 14) with AddressSanitizer, LeakSanitizer and UndefinedBehaviorSanitizer; one input is one file read by the reader under test; a pb4u::Error is the expected answer to a bad input. Leaks inside libassimp are suppressed (assimp 5.2 loses 1-3 KB on some malformed ASCII STL files). The weight seeds are one sealed and one unsealed file: crashes in the weights row are inside libhdf5 1.10.8 on unsealed files (a sealed file is checked against its CRC before HDF5 parses it). Earlier findings, fixed and kept as tests: PLY files on which assimp looped without end or aborted (now refused by pb4u before assimp reads them; tests/cpp/mesh_test.cpp), and weight files that reached undefined behaviour, a 10^16-float allocation or a 1.6 GB HDF5 allocation (refused; tests/python/test_bad_input.py).\","
   echo " \"rows\": ["
   for i in "${!rows[@]}"; do
     sep=","; [ "$i" -eq $((${#rows[@]} - 1)) ] && sep=""

@@ -8,7 +8,7 @@ PB4U_ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$PB4U_ROOT"
 
 APT_PACKAGES=(build-essential cmake ninja-build pkg-config git python3 python3-venv python3-dev
-              libeigen3-dev libsuitesparse-dev libassimp-dev libhdf5-dev pybind11-dev catch2
+              libeigen3-dev libsuitesparse-dev libassimp-dev libhdf5-dev zlib1g-dev pybind11-dev catch2
               libcli11-dev libtinyobjloader-dev libnanoflann-dev libembree-dev libtomlplusplus-dev
               libopenblas0-openmp)   # OpenBLAS for CHOLMOD's dense kernels (Debian's default BLAS is the reference one)
 

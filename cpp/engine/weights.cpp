@@ -1,6 +1,8 @@
 #include "pb4u/weights.hpp"
 
 #include <cmath>
+#include <fstream>
+#include <sstream>
 #include <filesystem>
 #include <limits>
 #include <type_traits>
@@ -8,6 +10,7 @@
 #include <system_error>
 
 #include <hdf5.h>
+#include <zlib.h>
 
 #include "pb4u/error.hpp"
 #include "../io/h5_handle.hpp"
@@ -191,10 +194,43 @@ std::map<std::string, std::vector<Index>> expected_tensors(const ModelConfig& c)
     return out;
 }
 
+namespace {
+/// The seal in the 512-byte user block (python/pb4u/weights.py writes it): "pb4u-sealed-weights
+/// crc32 <hex> length <bytes>". A sealed file is checked before HDF5 parses anything.
+void check_seal(const std::filesystem::path& path, const std::string& file) {
+    constexpr size_t kSealSize = 512;
+    static const std::string magic = "pb4u-sealed-weights";
+    std::ifstream in(path, std::ios::binary);
+    std::string head(kSealSize, '\0');
+    in.read(head.data(), static_cast<std::streamsize>(kSealSize));
+    if (static_cast<size_t>(in.gcount()) < magic.size() || head.compare(0, magic.size(), magic) != 0) return;
+    std::istringstream words(head.substr(0, head.find('\n')));
+    std::string m, crc_key, length_key, crc_text;
+    unsigned long long length = 0;
+    words >> m >> crc_key >> crc_text >> length_key >> length;
+    PB4U_CHECK(words && crc_key == "crc32" && length_key == "length" && crc_text.size() == 8, "The weight file '", file,
+               "' has a damaged seal.");
+    const unsigned long expected = std::stoul(crc_text, nullptr, 16);
+    uLong crc = crc32(0L, Z_NULL, 0);
+    unsigned long long seen = 0;
+    std::vector<char> buffer(1 << 16);
+    while (in) {
+        in.read(buffer.data(), static_cast<std::streamsize>(buffer.size()));
+        const std::streamsize got = in.gcount();
+        if (got <= 0) break;
+        crc = crc32(crc, reinterpret_cast<const Bytef*>(buffer.data()), static_cast<uInt>(got));
+        seen += static_cast<unsigned long long>(got);
+    }
+    PB4U_CHECK(seen == length && crc == expected, "The weight file '", file,
+               "' is truncated or corrupt: its checksum does not match its seal. Copy or export it again.");
+}
+}  // namespace
+
 Weights load_weights(const std::filesystem::path& path) {
     const std::string file = path.string();
     std::error_code ec;
     PB4U_CHECK(std::filesystem::is_regular_file(path, ec), "The weight file '", file, "' does not exist.");
+    check_seal(path, file);
     silence_hdf5();
     PB4U_CHECK(H5Fis_hdf5(file.c_str()) > 0, "'", file, "' is not an HDF5 weight file.");
     Handle h5(H5Fopen(file.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT), H5Fclose);

@@ -101,9 +101,10 @@ void append_node(const aiScene& scene, const aiNode& node, const aiMatrix4x4& pa
     for (unsigned c = 0; c < node.mNumChildren; ++c) append_node(scene, *node.mChildren[c], transform, raw);
 }
 
-/// Checks a PLY file's header before assimp sees it: assimp 5.2's PLY reader loops without end on
-/// some malformed headers (found by fuzzing, tools/fuzz.sh). The header must end within 64 KiB,
-/// every line must be a known keyword with valid fields, and the elements must fit in the file.
+/// Checks a PLY file before assimp sees it: assimp 5.2's PLY reader loops without end on some
+/// malformed headers and aborts on some ASCII data (found by fuzzing, tools/fuzz.sh). The header
+/// must end within 64 KiB, every line must be a known keyword with valid fields, the elements must
+/// fit in the file, and every value of an ASCII body must be a number.
 void check_ply_header(const fs::path& path) {
     std::ifstream in(path, std::ios::binary);
     std::string head(65536, '\0');
@@ -178,6 +179,23 @@ void check_ply_header(const fs::path& path) {
         }
     }
     if (!ended) fail(where, " has no 'end_header' within its first 64 KiB.");
+    if (ascii) {
+        // every value of an ASCII body is a number (assimp aborts on some bytes that are not)
+        std::ifstream body(path, std::ios::binary);
+        body.seekg(static_cast<std::streamoff>(header_bytes));
+        std::string token;
+        long long index = 0;
+        while (body >> token) {
+            char* end = nullptr;
+            (void)std::strtod(token.c_str(), &end);
+            if (end == token.c_str() || *end != '\0') {
+                std::string shown;
+                for (const char c : token.substr(0, 16)) shown += std::isprint(static_cast<unsigned char>(c)) ? c : '?';
+                fail(where, " holds '", shown, "' where its ASCII data needs a number (value ", index + 1, ").");
+            }
+            ++index;
+        }
+    }
     needed += element_count * element_bytes;
     // each ASCII value needs a digit and a separator; binary values their size (the last separator may be missing)
     if (needed > static_cast<long double>(file_size - std::min(file_size, header_bytes)) + 1) {

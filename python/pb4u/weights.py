@@ -6,11 +6,17 @@ the C++ engine. docs/WEIGHTS.md describes it field by field.
                                    training (JSON: data, steps, level, seed, final losses)
     /normalizers/<name>/mean, /std   float32 (features,)   name: node, edge, world
     /tensors/<parameter name>        float32, the shape of the torch parameter
+
+The first 512 bytes are an HDF5 user block holding a seal: a text line with the CRC-32 and the
+length of the rest of the file. Both readers check it before HDF5 parses anything, so a damaged or
+truncated file is refused with a sentence (libhdf5 itself can crash on damaged metadata). Files
+without a seal (older ones, or written with h5py by hand) are read unchecked; `seal` adds one.
 """
 from __future__ import annotations
 
 import json
 import os
+import zlib
 from pathlib import Path
 
 import h5py
@@ -28,11 +34,46 @@ class WeightFileError(ValueError):
     """A weight file that pb4u cannot use; the message says why."""
 
 
+SEAL_SIZE = 512
+SEAL_MAGIC = b"pb4u-sealed-weights"
+
+
+def seal(path: str | Path) -> None:
+    """Writes the seal (CRC-32 and length of everything after the user block) into the weight
+    file's 512-byte user block; the file must have been created with that user block."""
+    path = Path(path)
+    with h5py.File(path, "r") as h5:
+        if h5.userblock_size != SEAL_SIZE:
+            raise WeightFileError(f"'{path}' has no {SEAL_SIZE}-byte user block to hold a seal.")
+    data = path.read_bytes()
+    body = data[SEAL_SIZE:]
+    line = SEAL_MAGIC + f" crc32 {zlib.crc32(body):08x} length {len(body)}\n".encode()
+    with open(path, "r+b") as f:
+        f.write(line.ljust(SEAL_SIZE, b"\0"))
+
+
+def check_seal(path: Path) -> None:
+    """Raises WeightFileError when the file carries a seal that its bytes do not match."""
+    with open(path, "rb") as f:
+        head = f.read(SEAL_SIZE)
+        if not head.startswith(SEAL_MAGIC):
+            return   # unsealed: read as it is
+        words = head.split(b"\n", 1)[0].split()
+        try:
+            crc, length = int(words[2], 16), int(words[4])
+        except (IndexError, ValueError):
+            raise WeightFileError(f"The weight file '{path}' has a damaged seal.") from None
+        body = f.read()
+    if len(body) != length or zlib.crc32(body) != crc:
+        raise WeightFileError(f"The weight file '{path}' is truncated or corrupt: its checksum does not match "
+                              "its seal. Copy or export it again.")
+
+
 def save_weights(model: Pb4uModel, path: str | Path, training: dict | None = None) -> None:
     """Writes the model's weights, normalisers and hyper-parameters, whole or not at all."""
     target = Path(path)
     tmp = target.with_name(target.name + ".tmp")
-    with h5py.File(tmp, "w") as h5:
+    with h5py.File(tmp, "w", userblock_size=SEAL_SIZE) as h5:
         h5.attrs["format"] = FORMAT
         h5.attrs["format_version"] = FORMAT_VERSION
         h5.attrs["architecture"] = ARCHITECTURE
@@ -50,6 +91,7 @@ def save_weights(model: Pb4uModel, path: str | Path, training: dict | None = Non
         for name, p in model.named_parameters():
             # a Fletcher-32 checksum per tensor: readers refuse a file whose bytes were damaged
             tensors.create_dataset(name, data=p.detach().float().numpy(), fletcher32=True)
+    seal(tmp)
     os.replace(tmp, target)
 
 
@@ -67,6 +109,7 @@ def load_weights(path: str | Path) -> tuple[Pb4uModel, dict]:
     path = Path(path)
     if not path.exists():
         raise WeightFileError(f"The weight file '{path}' does not exist.")
+    check_seal(path)
     try:
         h5 = h5py.File(path, "r")
     except OSError as error:

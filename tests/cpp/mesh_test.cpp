@@ -105,8 +105,8 @@ TEST_CASE("bad mesh files get a sentence", "[mesh][io][errors]") {
     CHECK_THROWS_AS(load_mesh(test::write_text(dir / "junk.glb", "glTF\x02")), Error);
 }
 
-TEST_CASE("malformed PLY headers are refused before the reader sees them", "[mesh][io][errors][fuzz]") {
-    // the shapes of the headers on which assimp's PLY reader looped without end (tools/fuzz.sh)
+TEST_CASE("malformed PLY files are refused before the reader sees them", "[mesh][io][errors][fuzz]") {
+    // the shapes of the files on which assimp's PLY reader looped without end or aborted (tools/fuzz.sh)
     const auto dir = test::temp_dir("ply");
     const std::string start = "ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\n";
     const std::string body = "0 0 0\n1 0 0\n0 1 0\n1 1 0\n3 0 1 2\n3 1 3 2\n";
@@ -120,6 +120,10 @@ TEST_CASE("malformed PLY headers are refused before the reader sees them", "[mes
         {start + "property float z\nelement face 2000000\nproperty list uchar int vertex_indices\nend_header\n" + body,
          "truncated"},
         {"ply\nformat ascii 1.0\nproperty float x\nend_header\n", "before any element"},
+        // on which assimp aborted: bytes in the ASCII data
+        {start + "property float z\nelement face 2\nproperty list uchar int vertex_indices\nend_header\n"
+                 "0 0 0\n1 0 0\n0 1 0\n1 1 0\xf6\xcc\xdf 0 0\n0 2",
+         "needs a number"},
     };
     int n = 0;
     for (const auto& [text, phrase] : cases) {

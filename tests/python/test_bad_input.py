@@ -14,7 +14,7 @@ import pytest
 
 import pb4u_cpp
 from pb4u._paths import asset_path
-from pb4u.weights import WeightFileError, load_weights as load_weights_torch
+from pb4u.weights import WeightFileError, load_weights as load_weights_torch, seal
 
 
 def run(binary, *args):
@@ -85,19 +85,33 @@ def test_corrupt_weights_never_crash(tmp_path, weights_bytes):
     assert cpp.count("refused") > 20
 
 
-def test_damaged_tensor_is_refused_by_its_checksum(tmp_path, weights_bytes):
-    """One flipped bit inside a tensor's values: without its checksum the file would load."""
+def test_damaged_files_are_refused_by_their_seal_and_tensors_by_their_checksums(tmp_path, weights_bytes):
+    """One flipped bit inside a tensor's values: the file's seal (CRC-32 over everything after the
+    user block) refuses it before HDF5 reads anything; with the seal wiped, the tensor's own
+    Fletcher-32 checksum still does. A flipped bit in the seal's padding changes nothing."""
     import h5py as h5
+    assert weights_bytes.startswith(b"pb4u-sealed-weights crc32 ")
     with h5.File(asset_path("pb4u_default.h5"), "r") as f:
         offset = f["tensors/decoder.0.weight"].id.get_chunk_info(0).byte_offset
     data = bytearray(weights_bytes)
     data[offset + 8] ^= 0x01
     path = tmp_path / "bit.h5"
     path.write_bytes(bytes(data))
+    with pytest.raises(pb4u_cpp.Error, match="checksum does not match its seal"):
+        pb4u_cpp.load_weights(path)
+    with pytest.raises(WeightFileError, match="checksum does not match its seal"):
+        load_weights_torch(path)
+    data[:512] = bytes(512)   # no seal: HDF5 reads the file, the tensor's checksum fails
+    path.write_bytes(bytes(data))
     with pytest.raises(pb4u_cpp.Error, match="decoder.0.weight.*truncated or corrupt"):
         pb4u_cpp.load_weights(path)
     with pytest.raises(WeightFileError, match="decoder.0.weight"):
         load_weights_torch(path)
+    data = bytearray(weights_bytes)
+    data[400] ^= 0xFF   # the seal's padding
+    path.write_bytes(bytes(data))
+    pb4u_cpp.load_weights(path)
+    load_weights_torch(path)
 
 
 @pytest.mark.parametrize("name, phrase", [
@@ -119,6 +133,7 @@ def test_other_architecture_and_newer_version_through_the_cli(sim_binary, tmp_pa
         path.write_bytes(weights_bytes)
         with h5py.File(path, "a") as h5:
             h5.attrs[attr] = value
+        seal(path)  # an edited file needs a new seal
         with pytest.raises(pb4u_cpp.Error, match=phrase):
             pb4u_cpp.load_weights(path)
         assert_one_line_no_output(run(sim_binary, "--garment", garment, "--weights", path, "--frames", 2,

@@ -16,7 +16,7 @@ from pb4u.graph import GarmentGraph, propagation_steps
 from pb4u.model import VARIANTS, ModelConfig, Pb4uModel, integrate, variant_config
 from pb4u.physics import Material
 from pb4u.simulate import SceneState, rollout
-from pb4u.weights import WeightFileError, load_weights, save_weights
+from pb4u.weights import WeightFileError, load_weights, save_weights, seal
 
 TINY = ModelConfig(latent=16, hidden_layers=1, mgn_layers=2, k_max=8)
 
@@ -113,22 +113,26 @@ def test_weight_file_errors(shirt_graph, tmp_path):
     save_weights(model, path)
     with h5py.File(path, "a") as h5:
         h5.attrs["format_version"] = 99
+    seal(path)  # an edited file needs a new seal
     with pytest.raises(WeightFileError, match="version 99"):
         load_weights(path)
     save_weights(model, path)
     with h5py.File(path, "a") as h5:
         del h5["tensors/decoder.2.weight"]
+    seal(path)  # an edited file needs a new seal
     with pytest.raises(WeightFileError, match="lacks the tensor 'decoder.2.weight'"):
         load_weights(path)
     save_weights(model, path)
     with h5py.File(path, "a") as h5:
         del h5["tensors/node_encoder.0.weight"]
         h5["tensors/node_encoder.0.weight"] = np.zeros((3, 3), np.float32)
+    seal(path)  # an edited file needs a new seal
     with pytest.raises(WeightFileError, match=r"has shape \(3, 3\)"):
         load_weights(path)
     save_weights(model, path)
     with h5py.File(path, "a") as h5:
         h5.attrs["architecture"] = "hood"
+    seal(path)  # an edited file needs a new seal
     with pytest.raises(WeightFileError, match="'hood' model"):
         load_weights(path)
     (tmp_path / "junk.h5").write_bytes(b"not hdf5 at all")

@@ -8,7 +8,7 @@ import torch
 
 import pb4u_cpp
 from pb4u.model import ModelConfig, Pb4uModel
-from pb4u.weights import save_weights
+from pb4u.weights import save_weights, seal
 
 
 @pytest.mark.parametrize("config", [ModelConfig(latent=8, hidden_layers=1, mgn_layers=2),
@@ -34,16 +34,19 @@ def test_cpp_refuses_bad_weight_files(tmp_path):
     save_weights(Pb4uModel(ModelConfig(latent=8, mgn_layers=1)), path)
     with h5py.File(path, "a") as h5:
         h5.attrs["format_version"] = 2
+    seal(path)  # an edited file needs a new seal
     with pytest.raises(pb4u_cpp.Error, match="version 2; this pb4u reads versions up to 1"):
         pb4u_cpp.load_weights(path)
     save_weights(Pb4uModel(ModelConfig(latent=8, mgn_layers=1)), path)
     with h5py.File(path, "a") as h5:
         del h5["tensors/layers.0.node.0.bias"]
+    seal(path)  # an edited file needs a new seal
     with pytest.raises(pb4u_cpp.Error, match=r"lacks the tensor 'layers.0.node.0.bias' of shape \(8,\)"):
         pb4u_cpp.load_weights(path)
     save_weights(Pb4uModel(ModelConfig(latent=8, mgn_layers=1)), path)
     with h5py.File(path, "a") as h5:
         h5.attrs["config.mgn_layers"] = 2  # the file now promises a second layer it does not hold
+    seal(path)  # an edited file needs a new seal
     with pytest.raises(pb4u_cpp.Error, match="lacks the tensor 'layers.1"):
         pb4u_cpp.load_weights(path)
     data = path.read_bytes()
