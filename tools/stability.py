@@ -280,7 +280,9 @@ def render(rows: list[dict], meta: dict) -> str:
         f"stays ≤ {STRETCH_BOUND} and the share of vertices inside the body ≤ {PENETRATION_BOUND:.0%}. "
         "**Detected**: pb4u_sim stopped with its one-line divergence error and wrote nothing. "
         "**Fail**: anything else (a finished run outside the bounds, a crash, another error, an output left behind). "
-        f"Newton runs take the first {NEWTON_FRAMES} frames, at most 20 iterations per frame.",
+        f"Newton runs take the first {NEWTON_FRAMES} frames, at most 20 iterations per frame. The ms/frame column is "
+        "the wall time of this run, which shared the machine with other jobs: a sanity figure, not a benchmark "
+        "(docs/BENCHMARKS.md has those).",
         "",
         f"Result: {counts['pass']} pass, {counts['detected']} detected, {counts['fail']} fail, of {len(rows)} runs. "
         + " ".join(f"{solver}: " + ", ".join(f"{sum(r['status'] == st and r['solver'] == solver for r in rows)} {st}"
