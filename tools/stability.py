@@ -298,7 +298,7 @@ def render(rows: list[dict], meta: dict) -> str:
             note = note.split(": ", 2)[-1].split(". Nothing")[0] if ": " in note else note
         lines.append(f"| {r['case']} | {r['solver']} | {r['status']} | {r.get('frames_done', '–')}/{r['frames']} | "
                      f"{fmt(r.get('energy_abs_max'))} | {fmt(r.get('stretch_settled_max'))} | "
-                     f"{fmt(r.get('penetration_settled_max'), '.2%') if r.get('penetration_settled_max') is not None else '–'} | "
+                     f"{fmt(r.get('penetration_settled_max'), '.2%')} | "
                      f"{fmt(r.get('ms_per_frame'), '.1f')} | {note.replace('|', '/')} |")
     lines += ["", "Cases:", ""]
     seen = set()

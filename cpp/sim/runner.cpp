@@ -338,7 +338,9 @@ RunResult run_simulation(const RunSettings& s, const std::function<bool(const Fr
         sim.set_pins(mask, targets);
     }
     Energy energy(s.garment.vertices, s.garment.faces);
-    const GuardEdges guard = GuardEdges::of(s.garment.vertices, topo);
+    // the network's steps measure themselves (Simulator::last_health); Newton's are measured here
+    std::optional<GuardEdges> guard;
+    if (newton) guard = GuardEdges::of(s.garment.vertices, topo);
 
     MatX3 prev = x, next(V, 3);
     std::vector<SurfacePoint> after;
@@ -411,7 +413,7 @@ RunResult run_simulation(const RunSettings& s, const std::function<bool(const Fr
                 if (st.ms[static_cast<size_t>(k)] >= 0) add_time(stage_name(static_cast<Stage>(k)), st.ms[static_cast<size_t>(k)]);
             }
         }
-        const StepHealth health = newton ? measure_step(guard, next, x, params.dt) : sim.last_health();
+        const StepHealth health = newton ? measure_step(*guard, next, x, params.dt) : sim.last_health();
         if (newton) {
             try {
                 check_step(health, s.options.divergence);
