@@ -62,10 +62,7 @@ int main() {
     MatX3 v, body_v;
     MatX3i f, body_f;
     test::grid(40, 0.6, v, f);
-    test::sphere(0.25, 20, 40, body_v, body_f);
-    body_v.col(1).array() -= 0.26f;
-    body_v.col(0).array() += 0.3f;
-    body_v.col(2).array() += 0.3f;
+    test::sphere_under_sheet(0.25, 0.01, 20, 40, body_v, body_f);
     const BodyQuery body(body_v, body_f);
     const BodyFrame frame(&body, body_v.data(), static_cast<Index>(body_v.rows()));
     int failures = 0;

@@ -60,6 +60,15 @@ inline void sphere(double r, int rings, int segments, MatX3& v, MatX3i& f) {
     f = Eigen::Map<const MatX3i>(tris.data(), static_cast<Eigen::Index>(tris.size() / 3), 3);
 }
 
+/// A sphere of radius r under the corner region of a grid sheet: its top `gap` below the sheet's
+/// plane, centred at (0.3, ·, 0.3) (the grid spans [0, size]² at y = 0).
+inline void sphere_under_sheet(double r, double gap, int rings, int segments, MatX3& v, MatX3i& f) {
+    sphere(r, rings, segments, v, f);
+    v.col(1).array() -= static_cast<Scalar>(r + gap);
+    v.col(0).array() += 0.3f;
+    v.col(2).array() += 0.3f;
+}
+
 /// A fresh empty folder under the system's temporary directory.
 inline std::filesystem::path temp_dir(const std::string& name) {
     const auto dir = std::filesystem::temp_directory_path() / ("pb4u_test_" + name);

@@ -13,10 +13,7 @@ TEST_CASE("Newton converges on a pinned sheet falling onto a sphere", "[newton]"
     MatX3 rest, sphere_v;
     MatX3i faces, sphere_f;
     test::grid(20, 0.6, rest, faces);
-    test::sphere(0.25, 16, 32, sphere_v, sphere_f);
-    sphere_v.col(1).array() -= 0.255f;
-    sphere_v.col(0).array() += 0.3f;
-    sphere_v.col(2).array() += 0.3f;
+    test::sphere_under_sheet(0.25, 0.005, 16, 32, sphere_v, sphere_f);
     const BodyQuery body(sphere_v, sphere_f);
     NewtonSolver newton(rest, faces);
     std::vector<std::uint8_t> pinned(static_cast<size_t>(rest.rows()), 0);
