@@ -266,6 +266,17 @@ EnergyTerms Energy::terms(const MatX3d& x, const MatX3d& x_t, const MatX3d& v_t,
 
 namespace {
 
+/// Adds an element Hessian (vertex-major blocks) into a value array at its slots, in the order
+/// the slots were recorded: vertex a, vertex b, then row and column within the 3×3 block.
+template <int N>
+void accumulate(std::vector<double>& out, const int* slot, const Eigen::Matrix<double, N, N>& h) {
+    int k = 0;
+    for (int a = 0; a < N / 3; ++a)
+        for (int b = 0; b < N / 3; ++b)
+            for (int i = 0; i < 3; ++i)
+                for (int j = 0; j < 3; ++j) out[static_cast<size_t>(slot[k++])] += h(3 * a + i, 3 * b + j);
+}
+
 template <int N>
 Eigen::Matrix<double, N, N> project_psd(const Eigen::Matrix<double, N, N>& h) {
     const Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, N, N>> eig(h);
@@ -386,12 +397,7 @@ Eigen::SparseMatrix<double> Energy::hessian(const MatX3d& x, const MatX3d& x_t, 
             const Eigen::Matrix<double, 9, 9> h =
                 stretch_hessian(at(x, faces_(f, 0)), at(x, faces_(f, 1)), at(x, faces_(f, 2)),
                                 dm_inverse_[static_cast<size_t>(f)], m.mu, m.lambda, face_area_[f], project);
-            const int* slot = &face_slots_[static_cast<size_t>(81 * f)];
-            int k = 0;
-            for (int a = 0; a < 3; ++a)
-                for (int b = 0; b < 3; ++b)
-                    for (int i = 0; i < 3; ++i)
-                        for (int j = 0; j < 3; ++j) out[static_cast<size_t>(slot[k++])] += h(3 * a + i, 3 * b + j);
+            accumulate<9>(out, &face_slots_[static_cast<size_t>(81 * f)], h);
         }
         if (m.bending == 0.0) return;
         const Index h0 = Hn * chunk / chunks, h1 = Hn * (chunk + 1) / chunks;
@@ -401,12 +407,7 @@ Eigen::SparseMatrix<double> Energy::hessian(const MatX3d& x, const MatX3d& x_t, 
             for (int c = 0; c < 4; ++c) q.segment<3>(3 * c) = x.row(hinges_(e, c)).transpose();
             Eigen::Matrix<double, 12, 12> h = bend_hessian(q, hinge_rest_angle_[e], hinge_weight_[e], m.bending);
             if (project) h = project_psd<12>(h);
-            const int* slot = &hinge_slots_[static_cast<size_t>(144 * e)];
-            int k = 0;
-            for (int a = 0; a < 4; ++a)
-                for (int b = 0; b < 4; ++b)
-                    for (int i = 0; i < 3; ++i)
-                        for (int j = 0; j < 3; ++j) out[static_cast<size_t>(slot[k++])] += h(3 * a + i, 3 * b + j);
+            accumulate<12>(out, &hinge_slots_[static_cast<size_t>(144 * e)], h);
         }
     });
     double* values = H.valuePtr();
