@@ -27,6 +27,7 @@ target_sources(pb4u PRIVATE
   io/obj_sequence.cpp
   io/pc2.cpp
   mesh/load.cpp
+  mesh/ply.cpp
   mesh/validate.cpp
   mesh/weld.cpp
   mesh/obj_writer.cpp

@@ -38,7 +38,7 @@ import pb4u_cpp
 work = Path(sys.argv[1])
 v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], np.float32)
 f = np.array([[0, 1, 2], [1, 3, 2]], np.int32)
-for name in ("mesh_obj", "mesh_ply", "mesh_stl", "weights", "scene", "pc2"):
+for name in ("mesh_obj", "mesh_ply", "mesh_stl", "weights", "weights_sealed", "scene", "pc2"):
     (work / name / "seeds").mkdir(parents=True, exist_ok=True)
 pb4u_cpp.save_obj(str(work / "mesh_obj/seeds/quad.obj"), v, f)
 (work / "mesh_obj/seeds/texture.obj").write_text(
@@ -48,9 +48,10 @@ pb4u_cpp.save_obj(str(work / "mesh_obj/seeds/quad.obj"), v, f)
     "element face 2\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n1 1 0\n3 0 1 2\n3 1 3 2\n")
 (work / "mesh_stl/seeds/tri.stl").write_text(
     "solid t\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\nendloop\nendfacet\nendsolid t\n")
-(work / "weights/seeds/tiny.h5").write_bytes(Path("tests/data/tiny_weights.h5").read_bytes())   # no seal
-from pb4u.weights import load_weights, save_weights
-save_weights(load_weights("tests/data/tiny_weights.h5")[0], work / "weights/seeds/tiny_sealed.h5")   # sealed
+sealed = Path("tests/data/tiny_weights.h5").read_bytes()
+(work / "weights/seeds/tiny_sealed.h5").write_bytes(sealed)
+(work / "weights/seeds/tiny_unsealed.h5").write_bytes(sealed[512:])
+(work / "weights_sealed/seeds/tiny.h5").write_bytes(sealed[512:])   # the harness seals each input
 (work / "scene/seeds/scene.toml").write_text(Path("assets/scene.toml").read_text())
 pb4u_cpp.write_pc2(str(work / "pc2/seeds/two.pc2"), np.stack([v, v + 0.1]).astype(np.float32), 0.0, 1.0)
 EOF
@@ -61,15 +62,15 @@ printf 'leak:libassimp.so\n' > "$WORK/lsan.supp"
 export LSAN_OPTIONS="suppressions=$WORK/lsan.supp:print_suppressions=0"
 
 rows=()
-fuzz() {   # name binary extension dictionary-free run
-  local name="$1" binary="$2" ext="${3:-}"
+fuzz() {   # name binary [mesh extension] [1: the harness seals each weight input]
+  local name="$1" binary="$2" ext="${3:-}" seal="${4:-}"
   local dir="$WORK/$name"
   mkdir -p "$dir/corpus" "$dir/previous"
   # findings of an earlier run move aside: the counts below are this run's
   find "$dir" -maxdepth 1 -type f \( -name 'crash-*' -o -name 'leak-*' -o -name 'timeout-*' -o -name 'oom-*' \) \
     -exec mv -t "$dir/previous" {} +
   echo "== fuzzing $name for ${BUDGET} s"
-  ( cd "$dir" && PB4U_FUZZ_MESH_EXT="$ext" ASAN_OPTIONS=detect_leaks=1:abort_on_error=0 \
+  ( cd "$dir" && if [ -n "$seal" ]; then export PB4U_FUZZ_SEAL=1; fi && PB4U_FUZZ_MESH_EXT="$ext" ASAN_OPTIONS=detect_leaks=1:abort_on_error=0 \
       UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
       "$ROOT/build-fuzz/bin/$binary" -max_total_time="$BUDGET" -timeout=20 -rss_limit_mb=4096 -max_len=65536 \
       -print_final_stats=1 -fork=1 -ignore_crashes=1 corpus seeds > log.txt 2>&1 ) || true
@@ -88,12 +89,13 @@ fuzz mesh_obj pb4u_fuzz_mesh .obj
 fuzz mesh_ply pb4u_fuzz_mesh .ply
 fuzz mesh_stl pb4u_fuzz_mesh .stl
 fuzz weights pb4u_fuzz_weights
+fuzz weights_sealed pb4u_fuzz_weights "" 1
 fuzz scene pb4u_fuzz_scene
 fuzz pc2 pb4u_fuzz_pc2
 
 {
   echo "{\"date\": \"$(date -u +%F)\", \"machine\": \"$(uname -m), $(nproc) cores\", \"command\": \"tools/fuzz.sh $BUDGET\","
-  echo " \"notes\": \"libFuzzer (clang 14) with AddressSanitizer, LeakSanitizer and UndefinedBehaviorSanitizer; one input is one file read by the reader under test; a pb4u::Error is the expected answer to a bad input. Leaks inside libassimp are suppressed (assimp 5.2 loses 1-3 KB on some malformed ASCII STL files). The weight seeds are one sealed and one unsealed file: crashes in the weights row are inside libhdf5 1.10.8 on unsealed files (a sealed file is checked against its CRC before HDF5 parses it). Crashes in the mesh_ply row are inside libassimp 5.2 (an abort in its PLY reader and a fault in its post-processing, on files whose faces name vertices that do not exist): not fixed yet. Earlier findings, fixed and kept as tests: PLY files on which assimp looped without end or aborted (now refused by pb4u before assimp reads them; tests/cpp/mesh_test.cpp), and weight files that reached undefined behaviour, a 10^16-float allocation or a 1.6 GB HDF5 allocation (refused; tests/python/test_bad_input.py).\","
+  echo " \"notes\": \"libFuzzer (clang 14) with AddressSanitizer, LeakSanitizer and UndefinedBehaviorSanitizer; one input is one file read by the reader under test; a pb4u::Error is the expected answer to a bad input. Leaks inside libassimp are suppressed (assimp 5.2 loses 1-3 KB on some malformed ASCII STL files). PLY is read by pb4u's own reader (assimp 5.2's looped, aborted and read out of bounds on malformed files). The weights row is the file as a user hands it over: without a valid seal it is refused before libhdf5 parses it. The weights_sealed row seals each input in the harness, so libhdf5 1.10.8 parses crafted content: its findings are inside libhdf5 and show that a deliberately crafted weight file with a valid seal can still crash it (the seal stops damage, not malice). Earlier findings, fixed and kept as tests: PLY files on which assimp looped without end, aborted or read out of bounds (tests/cpp/mesh_test.cpp), and weight files that reached undefined behaviour, a 10^16-float allocation or a 1.6 GB HDF5 allocation in pb4u's reader (refused; tests/python/test_bad_input.py).\","
   echo " \"rows\": ["
   for i in "${!rows[@]}"; do
     sep=","; [ "$i" -eq $((${#rows[@]} - 1)) ] && sep=""

@@ -1,5 +1,7 @@
 #include "pb4u/weights.hpp"
 
+#include <algorithm>
+#include <cctype>
 #include <cmath>
 #include <fstream>
 #include <sstream>
@@ -196,19 +198,32 @@ std::map<std::string, std::vector<Index>> expected_tensors(const ModelConfig& c)
 
 namespace {
 /// The seal in the 512-byte user block (python/pb4u/weights.py writes it): "pb4u-sealed-weights
-/// crc32 <hex> length <bytes>". A sealed file is checked before HDF5 parses anything.
+/// crc32 <hex> length <bytes>". It is checked before HDF5 parses anything, and a file without one
+/// is refused: libhdf5 1.10 crashes on some damaged files (tools/fuzz.sh found overflows in it).
 void check_seal(const std::filesystem::path& path, const std::string& file) {
     constexpr size_t kSealSize = 512;
     static const std::string magic = "pb4u-sealed-weights";
     std::ifstream in(path, std::ios::binary);
     std::string head(kSealSize, '\0');
     in.read(head.data(), static_cast<std::streamsize>(kSealSize));
-    if (static_cast<size_t>(in.gcount()) < magic.size() || head.compare(0, magic.size(), magic) != 0) return;
+    static const std::string hdf5_signature = "\x89HDF\r\n\x1a\n";
+    const bool sealed = static_cast<size_t>(in.gcount()) >= magic.size() && head.compare(0, magic.size(), magic) == 0;
+    std::string after(hdf5_signature.size(), '\0');
+    in.read(after.data(), static_cast<std::streamsize>(after.size()));
+    in.clear();
+    in.seekg(static_cast<std::streamoff>(kSealSize));
+    PB4U_CHECK(sealed || head.compare(0, hdf5_signature.size(), hdf5_signature) == 0 || after == hdf5_signature, "'", file,
+               "' is not an HDF5 weight file.");
+    PB4U_CHECK(sealed, "The weight file '", file,
+               "' has no pb4u seal, so pb4u does not let HDF5 read it (libhdf5 can crash on damaged files). Files "
+               "written by `python -m pb4u.export` are sealed; seal an edited one with `python -m pb4u.weights seal "
+               "FILE`.");
     std::istringstream words(head.substr(0, head.find('\n')));
     std::string m, crc_key, length_key, crc_text;
     unsigned long long length = 0;
     words >> m >> crc_key >> crc_text >> length_key >> length;
-    PB4U_CHECK(words && crc_key == "crc32" && length_key == "length" && crc_text.size() == 8, "The weight file '", file,
+    const bool hex = std::all_of(crc_text.begin(), crc_text.end(), [](unsigned char c) { return std::isxdigit(c); });
+    PB4U_CHECK(words && crc_key == "crc32" && length_key == "length" && crc_text.size() == 8 && hex, "The weight file '", file,
                "' has a damaged seal.");
     const unsigned long expected = std::stoul(crc_text, nullptr, 16);
     uLong crc = crc32(0L, Z_NULL, 0);

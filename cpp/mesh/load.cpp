@@ -15,17 +15,14 @@
 #include "pb4u/error.hpp"
 #include "pb4u/mesh.hpp"
 #include "pb4u/topology.hpp"
+#include "raw_mesh.hpp"
 
 namespace pb4u {
 namespace fs = std::filesystem;
 
 namespace {
 
-/// Vertices and triangles as read, before validation and clean-up.
-struct RawMesh {
-    std::vector<Scalar> xyz;
-    std::vector<Index> tri;
-};
+using detail::RawMesh;
 
 std::string lower_extension(const fs::path& path) {
     std::string ext = path.extension().string();
@@ -99,108 +96,6 @@ void append_node(const aiScene& scene, const aiNode& node, const aiMatrix4x4& pa
         }
     }
     for (unsigned c = 0; c < node.mNumChildren; ++c) append_node(scene, *node.mChildren[c], transform, raw);
-}
-
-/// Checks a PLY file before assimp sees it: assimp 5.2's PLY reader loops without end on some
-/// malformed headers and aborts on some ASCII data (found by fuzzing, tools/fuzz.sh). The header
-/// must end within 64 KiB, every line must be a known keyword with valid fields, the elements must
-/// fit in the file, and every value of an ASCII body must be a number.
-void check_ply_header(const fs::path& path) {
-    std::ifstream in(path, std::ios::binary);
-    std::string head(65536, '\0');
-    in.read(head.data(), static_cast<std::streamsize>(head.size()));
-    head.resize(static_cast<size_t>(in.gcount()));
-    const std::uintmax_t file_size = fs::file_size(path);
-    const std::string where = "The PLY file '" + path.string() + "'";
-    auto bad = [&](int line, const std::string& why) {
-        fail(where, " has a malformed header (line ", line, "): ", why, ".");
-    };
-    const auto scalar_size = [](const std::string& t) -> int {
-        static const std::pair<const char*, int> types[] = {
-            {"char", 1},   {"uchar", 1},  {"int8", 1},   {"uint8", 1},   {"short", 2},   {"ushort", 2},
-            {"int16", 2},  {"uint16", 2}, {"int", 4},    {"uint", 4},    {"int32", 4},   {"uint32", 4},
-            {"float", 4},  {"float32", 4}, {"double", 8}, {"float64", 8}};
-        for (const auto& [name, size] : types) {
-            if (t == name) return size;
-        }
-        return 0;
-    };
-    std::istringstream lines(head);
-    std::string line;
-    int number = 0;
-    bool ascii = true, ended = false, has_element = false;
-    long double needed = 0, element_count = 0, element_bytes = 0;
-    std::uintmax_t header_bytes = 0;
-    while (std::getline(lines, line)) {
-        ++number;
-        header_bytes += line.size() + 1;
-        if (!line.empty() && line.back() == '\r') line.pop_back();
-        std::istringstream words(line);
-        std::string key;
-        words >> key;
-        if (number == 1) {
-            if (key != "ply") bad(1, "it does not start with 'ply'");
-            continue;
-        }
-        if (key == "comment" || key == "obj_info") continue;
-        std::vector<std::string> f;
-        for (std::string w; words >> w;) f.push_back(w);
-        if (key == "format") {
-            if (f.size() != 2 || (f[0] != "ascii" && f[0] != "binary_little_endian" && f[0] != "binary_big_endian") ||
-                f[1] != "1.0") {
-                bad(number, "'format' must be ascii, binary_little_endian or binary_big_endian, version 1.0");
-            }
-            ascii = f[0] == "ascii";
-        } else if (key == "element") {
-            if (f.size() != 2 || f[1].empty() || !std::all_of(f[1].begin(), f[1].end(), [](unsigned char c) { return std::isdigit(c); }) ||
-                f[1].size() > 12) {
-                bad(number, "'element' needs a name and a count");
-            }
-            needed += element_count * element_bytes;
-            element_count = std::stold(f[1]);
-            element_bytes = 0;
-            has_element = true;
-        } else if (key == "property") {
-            if (!has_element) bad(number, "a property comes before any element");
-            if (f.size() == 4 && f[0] == "list" && scalar_size(f[1]) > 0 && scalar_size(f[2]) > 0) {
-                element_bytes += ascii ? 2 : scalar_size(f[1]);   // at least the (empty) list's count
-            } else if (f.size() == 2 && scalar_size(f[0]) > 0) {
-                element_bytes += ascii ? 2 : scalar_size(f[0]);
-            } else {
-                bad(number, "'property' needs a type and a name, or 'list', two types and a name");
-            }
-        } else if (key == "end_header" && f.empty()) {
-            ended = true;
-            break;
-        } else {
-            std::string shown;
-            for (const char c : key.substr(0, 24)) shown += std::isprint(static_cast<unsigned char>(c)) ? c : '?';
-            bad(number, "unknown keyword '" + shown + "'");
-        }
-    }
-    if (!ended) fail(where, " has no 'end_header' within its first 64 KiB.");
-    if (ascii) {
-        // every value of an ASCII body is a number (assimp aborts on some bytes that are not)
-        std::ifstream body(path, std::ios::binary);
-        body.seekg(static_cast<std::streamoff>(header_bytes));
-        std::string token;
-        long long index = 0;
-        while (body >> token) {
-            char* end = nullptr;
-            (void)std::strtod(token.c_str(), &end);
-            if (end == token.c_str() || *end != '\0') {
-                std::string shown;
-                for (const char c : token.substr(0, 16)) shown += std::isprint(static_cast<unsigned char>(c)) ? c : '?';
-                fail(where, " holds '", shown, "' where its ASCII data needs a number (value ", index + 1, ").");
-            }
-            ++index;
-        }
-    }
-    needed += element_count * element_bytes;
-    // each ASCII value needs a digit and a separator; binary values their size (the last separator may be missing)
-    if (needed > static_cast<long double>(file_size - std::min(file_size, header_bytes)) + 1) {
-        fail(where, " is truncated: its header announces more elements than the file holds.");
-    }
 }
 
 RawMesh read_with_assimp(const fs::path& path) {
@@ -288,8 +183,7 @@ Mesh load_mesh(const fs::path& path, const LoadOptions& options) {
              " formats in all).");
     }
 
-    if (ext == "ply") check_ply_header(path);
-    RawMesh raw = ext == "obj" ? read_obj(path) : read_with_assimp(path);
+    RawMesh raw = ext == "obj" ? read_obj(path) : ext == "ply" ? detail::read_ply(path) : read_with_assimp(path);
     const std::string what = "mesh in '" + path.string() + "'";
     PB4U_CHECK(!raw.xyz.empty(), "The ", what, " is empty: it has no vertices.");
     PB4U_CHECK(!raw.tri.empty(), "The ", what, " has no triangles.");

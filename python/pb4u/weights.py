@@ -9,13 +9,15 @@ the C++ engine. docs/WEIGHTS.md describes it field by field.
 
 The first 512 bytes are an HDF5 user block holding a seal: a text line with the CRC-32 and the
 length of the rest of the file. Both readers check it before HDF5 parses anything, so a damaged or
-truncated file is refused with a sentence (libhdf5 itself can crash on damaged metadata). Files
-without a seal (older ones, or written with h5py by hand) are read unchecked; `seal` adds one.
+truncated file is refused with a sentence (libhdf5 itself can crash on damaged metadata), and both
+refuse a file without a seal. `seal` (or `python -m pb4u.weights seal FILE`) seals a file that
+was edited with h5py or written without one.
 """
 from __future__ import annotations
 
 import json
 import os
+import sys
 import zlib
 from pathlib import Path
 
@@ -38,26 +40,38 @@ SEAL_SIZE = 512
 SEAL_MAGIC = b"pb4u-sealed-weights"
 
 
+HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+
+
 def seal(path: str | Path) -> None:
-    """Writes the seal (CRC-32 and length of everything after the user block) into the weight
-    file's 512-byte user block; the file must have been created with that user block."""
+    """Seals a weight file: writes the CRC-32 and length of everything after the 512-byte user
+    block into that block. A file without a user block gets one (HDF5 finds its superblock at
+    offset 512 as well as at 0). The file is rewritten whole or not at all."""
     path = Path(path)
-    with h5py.File(path, "r") as h5:
-        if h5.userblock_size != SEAL_SIZE:
-            raise WeightFileError(f"'{path}' has no {SEAL_SIZE}-byte user block to hold a seal.")
     data = path.read_bytes()
-    body = data[SEAL_SIZE:]
+    if data[SEAL_SIZE:SEAL_SIZE + len(HDF5_SIGNATURE)] == HDF5_SIGNATURE:
+        body = data[SEAL_SIZE:]
+    elif data.startswith(HDF5_SIGNATURE):
+        body = data
+    else:
+        raise WeightFileError(f"'{path}' is not an HDF5 file, so it cannot be sealed as a weight file.")
     line = SEAL_MAGIC + f" crc32 {zlib.crc32(body):08x} length {len(body)}\n".encode()
-    with open(path, "r+b") as f:
-        f.write(line.ljust(SEAL_SIZE, b"\0"))
+    tmp = path.with_name(path.name + ".sealing")
+    tmp.write_bytes(line.ljust(SEAL_SIZE, b"\0") + body)
+    os.replace(tmp, path)
 
 
 def check_seal(path: Path) -> None:
-    """Raises WeightFileError when the file carries a seal that its bytes do not match."""
+    """Raises WeightFileError unless the file carries a seal that its bytes match."""
     with open(path, "rb") as f:
         head = f.read(SEAL_SIZE)
         if not head.startswith(SEAL_MAGIC):
-            return   # unsealed: read as it is
+            if not head.startswith(HDF5_SIGNATURE) and f.read(len(HDF5_SIGNATURE)) != HDF5_SIGNATURE:
+                raise WeightFileError(f"'{path}' is not an HDF5 weight file.")
+            raise WeightFileError(
+                f"The weight file '{path}' has no pb4u seal, so pb4u does not let HDF5 read it (libhdf5 can crash "
+                "on damaged files). Files written by `python -m pb4u.export` are sealed; seal an edited one with "
+                "`python -m pb4u.weights seal FILE`.")
         words = head.split(b"\n", 1)[0].split()
         try:
             crc, length = int(words[2], 16), int(words[4])
@@ -168,3 +182,23 @@ def model_from_checkpoint(path: str | Path) -> tuple[Pb4uModel, dict]:
     model.load_state_dict(state["model"])
     model.eval()
     return model, state
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+    parser = argparse.ArgumentParser(prog="python -m pb4u.weights", description="Weight-file utilities.")
+    commands = parser.add_subparsers(dest="command", required=True)
+    sealing = commands.add_parser("seal", help="seal weight files after editing them with h5py")
+    sealing.add_argument("files", nargs="+", type=Path)
+    args = parser.parse_args(argv)
+    for path in args.files:
+        try:
+            seal(path)
+        except (OSError, WeightFileError) as error:
+            print(f"pb4u.weights: {error}", file=sys.stderr)
+            return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

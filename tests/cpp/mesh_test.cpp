@@ -1,4 +1,7 @@
 #include <catch2/catch.hpp>
+#include <algorithm>
+#include <cstring>
+#include <fstream>
 
 #include "fixtures.hpp"
 #include "pb4u/error.hpp"
@@ -105,8 +108,9 @@ TEST_CASE("bad mesh files get a sentence", "[mesh][io][errors]") {
     CHECK_THROWS_AS(load_mesh(test::write_text(dir / "junk.glb", "glTF\x02")), Error);
 }
 
-TEST_CASE("malformed PLY files are refused before the reader sees them", "[mesh][io][errors][fuzz]") {
-    // the shapes of the files on which assimp's PLY reader looped without end or aborted (tools/fuzz.sh)
+TEST_CASE("malformed PLY files are refused with a sentence", "[mesh][io][errors][fuzz]") {
+    // the shapes of the files on which assimp's PLY reader looped without end, aborted or read out of
+    // bounds (tools/fuzz.sh), and on which pb4u's own reader must refuse instead
     const auto dir = test::temp_dir("ply");
     const std::string start = "ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\n";
     const std::string body = "0 0 0\n1 0 0\n0 1 0\n1 1 0\n3 0 1 2\n3 1 3 2\n";
@@ -124,6 +128,23 @@ TEST_CASE("malformed PLY files are refused before the reader sees them", "[mesh]
         {start + "property float z\nelement face 2\nproperty list uchar int vertex_indices\nend_header\n"
                  "0 0 0\n1 0 0\n0 1 0\n1 1 0\xf6\xcc\xdf 0 0\n0 2",
          "needs a number"},
+        // on which assimp read out of bounds: faces naming vertices that do not exist
+        {start + "property float z\nelement face 2\nproperty list uchar int vertex_indices\nend_header\n"
+                 "0 0 0\n1 0 0\n0 1 0\n1 1 0\n3 0 1 4\n3 1 3 2\n",
+         "vertex index 4"},
+        {start + "property float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n"
+                 "0 0 0\n1 0 0\n0 1 0\n1 1 0\n3 0 -1 2\n",
+         "vertex index -1"},
+        {start + "property float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n"
+                 "0 0 0\n1 0 0\n0 1 0\n1 1 0\n3 0 1.5 2\n",
+         "whole number"},
+        {start + "property float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n"
+                 "0 0 0\n1 0 0\n0 1 0\n1 1 0\n200 0 1 2\n",
+         "truncated"},
+        {start + "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0\n1 0\n0 1\n1 1\n3 0 1 2\n",
+         "no scalar property 'z'"},
+        {start + "property float z\nelement face 1\nproperty list uchar int corners\nend_header\n" + body,
+         "no 'vertex_indices' list"},
     };
     int n = 0;
     for (const auto& [text, phrase] : cases) {
@@ -134,6 +155,70 @@ TEST_CASE("malformed PLY files are refused before the reader sees them", "[mesh]
                                                start + "property float z\nelement face 2\nproperty list uchar int "
                                                        "vertex_indices\nend_header\n" + body));
     CHECK(ok.faces.rows() == 2);
+}
+
+namespace {
+template <typename T>
+void put(std::string& out, T value, bool big_endian) {
+    char bytes[sizeof(T)];
+    std::memcpy(bytes, &value, sizeof(T));
+    if (big_endian) std::reverse(bytes, bytes + sizeof(T));
+    out.append(bytes, sizeof(T));
+}
+}  // namespace
+
+TEST_CASE("PLY files load in ASCII and both binary byte orders, in the file's vertex order", "[mesh][io]") {
+    // a quad (one polygon, split into a fan), an isolated vertex, colours, normals and an edge
+    // element that the reader must step over, and a double-precision coordinate
+    const auto dir = test::temp_dir("ply_read");
+    const float xyz[5][3] = {{0, 0, 0}, {1, 0, 0}, {1, 1, 0.25f}, {0, 1, 0}, {5, 5, 5}};
+    const std::string header_tail =
+        "element vertex 5\nproperty float x\nproperty uchar red\nproperty double y\nproperty float z\n"
+        "element edge 1\nproperty int vertex1\nproperty int vertex2\n"
+        "element face 2\nproperty list uchar uint vertex_indices\nproperty list int short texture\n"
+        "comment a comment\nend_header\n";
+    std::string ascii = "ply\nformat ascii 1.0\n" + header_tail;
+    for (const auto& p : xyz) ascii += std::to_string(p[0]) + " 255 " + std::to_string(p[1]) + " " + std::to_string(p[2]) + "\n";
+    ascii += "0 1\n4 0 1 2 3 0\n3 3 2 0 2 7 7\n";
+    for (const bool big : {false, true}) {
+        std::string bin = std::string("ply\nformat ") + (big ? "binary_big_endian" : "binary_little_endian") + " 1.0\n" + header_tail;
+        for (const auto& p : xyz) {
+            put(bin, p[0], big);
+            put(bin, static_cast<std::uint8_t>(255), big);
+            put(bin, static_cast<double>(p[1]), big);
+            put(bin, p[2], big);
+        }
+        put(bin, 0, big);
+        put(bin, 1, big);
+        put(bin, static_cast<std::uint8_t>(4), big);
+        for (std::uint32_t i : {0u, 1u, 2u, 3u}) put(bin, i, big);
+        put(bin, 0, big);
+        put(bin, static_cast<std::uint8_t>(3), big);
+        for (std::uint32_t i : {3u, 2u, 0u}) put(bin, i, big);
+        put(bin, 2, big);
+        put(bin, static_cast<std::int16_t>(7), big);
+        put(bin, static_cast<std::int16_t>(7), big);
+        const auto path = dir / (big ? "big.ply" : "little.ply");
+        std::ofstream(path, std::ios::binary) << bin;
+        for (const auto& file : {path, test::write_text(dir / "ascii.ply", ascii)}) {
+            INFO(file.string());
+            LoadOptions options;
+            options.weld = false;
+            const Mesh m = load_mesh(file, options);
+            REQUIRE(m.num_vertices() == 5);
+            REQUIRE(m.num_faces() == 3);
+            CHECK(m.report.isolated_vertices == 1);
+            for (int i = 0; i < 5; ++i) {
+                for (int a = 0; a < 3; ++a) CHECK(m.vertices(i, a) == Approx(xyz[i][a]));
+            }
+            CHECK(m.faces.row(0) == Eigen::RowVector3i(0, 1, 2));
+            CHECK(m.faces.row(1) == Eigen::RowVector3i(0, 2, 3));
+            CHECK(m.faces.row(2) == Eigen::RowVector3i(3, 2, 0));
+        }
+        // cut inside the binary data
+        std::ofstream(dir / "cut.ply", std::ios::binary) << bin.substr(0, bin.size() - 5);
+        CHECK_THROWS_WITH(load_mesh(dir / "cut.ply"), Contains("truncated"));
+    }
 }
 
 TEST_CASE("make_mesh validates arrays", "[mesh][errors]") {

@@ -1,5 +1,8 @@
 #include <catch2/catch.hpp>
 
+#include <fstream>
+#include <iterator>
+
 #include "fixtures.hpp"
 #include "pb4u/error.hpp"
 #include "pb4u/weights.hpp"
@@ -27,4 +30,12 @@ TEST_CASE("bad weight files get a sentence", "[weights][errors]") {
     const auto dir = test::temp_dir("weights");
     CHECK_THROWS_WITH(load_weights(dir / "missing.h5"), Contains("does not exist"));
     CHECK_THROWS_WITH(load_weights(test::write_text(dir / "text.h5", "not hdf5")), Contains("not an HDF5"));
+    // the HDF5 content of a good file without its seal: refused before libhdf5 parses it
+    std::ifstream in(std::filesystem::path(__FILE__).parent_path().parent_path() / "data" / "tiny_weights.h5", std::ios::binary);
+    const std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    REQUIRE(bytes.size() > 512);
+    std::ofstream(dir / "unsealed.h5", std::ios::binary) << bytes.substr(512);
+    CHECK_THROWS_WITH(load_weights(dir / "unsealed.h5"), Contains("has no pb4u seal"));
+    CHECK_THROWS_WITH(load_weights(test::write_text(dir / "seal.h5", "pb4u-sealed-weights crc32 zzzzzzzz length 3\n")),
+                      Contains("damaged seal"));
 }

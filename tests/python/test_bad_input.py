@@ -87,8 +87,9 @@ def test_corrupt_weights_never_crash(tmp_path, weights_bytes):
 
 def test_damaged_files_are_refused_by_their_seal_and_tensors_by_their_checksums(tmp_path, weights_bytes):
     """One flipped bit inside a tensor's values: the file's seal (CRC-32 over everything after the
-    user block) refuses it before HDF5 reads anything; with the seal wiped, the tensor's own
-    Fletcher-32 checksum still does. A flipped bit in the seal's padding changes nothing."""
+    user block) refuses it before HDF5 reads anything; with the seal wiped the file is refused as
+    unsealed; sealed again over the damage, the tensor's own Fletcher-32 checksum still refuses it.
+    A flipped bit in the seal's padding changes nothing."""
     import h5py as h5
     assert weights_bytes.startswith(b"pb4u-sealed-weights crc32 ")
     with h5.File(asset_path("pb4u_default.h5"), "r") as f:
@@ -101,8 +102,13 @@ def test_damaged_files_are_refused_by_their_seal_and_tensors_by_their_checksums(
         pb4u_cpp.load_weights(path)
     with pytest.raises(WeightFileError, match="checksum does not match its seal"):
         load_weights_torch(path)
-    data[:512] = bytes(512)   # no seal: HDF5 reads the file, the tensor's checksum fails
+    data[:512] = bytes(512)   # the seal wiped
     path.write_bytes(bytes(data))
+    with pytest.raises(pb4u_cpp.Error, match="has no pb4u seal"):
+        pb4u_cpp.load_weights(path)
+    with pytest.raises(WeightFileError, match="has no pb4u seal"):
+        load_weights_torch(path)
+    seal(path)   # sealed over the damage: HDF5 reads the file, the tensor's checksum fails
     with pytest.raises(pb4u_cpp.Error, match="decoder.0.weight.*truncated or corrupt"):
         pb4u_cpp.load_weights(path)
     with pytest.raises(WeightFileError, match="decoder.0.weight"):
@@ -112,6 +118,37 @@ def test_damaged_files_are_refused_by_their_seal_and_tensors_by_their_checksums(
     path.write_bytes(bytes(data))
     pb4u_cpp.load_weights(path)
     load_weights_torch(path)
+
+
+@pytest.mark.parametrize("name", ["fuzz_hdf5_crash_a.h5", "fuzz_hdf5_crash_b.h5", "fuzz_hdf5_oom.h5"])
+def test_unsealed_files_never_reach_hdf5(root, tmp_path, name, sim_binary):
+    """Inputs of tools/fuzz.sh on which libhdf5 1.10.8 itself overflowed a buffer or asked for
+    exabytes: they carry no seal, so both readers and the CLI refuse them before HDF5 parses them."""
+    path = root / "tests" / "data" / name
+    with pytest.raises(pb4u_cpp.Error, match="has no pb4u seal"):
+        pb4u_cpp.load_weights(path)
+    with pytest.raises(WeightFileError, match="has no pb4u seal"):
+        load_weights_torch(path)
+    assert_one_line_no_output(run(sim_binary, "--garment", asset_path("shirt.obj"), "--weights", path,
+                                  "--frames", 2, "--out", tmp_path / "out.h5"), tmp_path, "has no pb4u seal")
+
+
+def test_seal_command_seals_a_file_written_without_one(tmp_path, weights_bytes):
+    """`python -m pb4u.weights seal FILE` gives an unsealed HDF5 file (no user block) a seal;
+    both readers then load it with the same values."""
+    path = tmp_path / "plain.h5"
+    path.write_bytes(weights_bytes[512:])   # the HDF5 content alone, as h5py would write it
+    with pytest.raises(pb4u_cpp.Error, match="has no pb4u seal"):
+        pb4u_cpp.load_weights(path)
+    done = subprocess.run([sys.executable, "-m", "pb4u.weights", "seal", str(path)], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert path.read_bytes() == weights_bytes
+    assert load_weights_torch(path)[0] is not None
+    pb4u_cpp.load_weights(path)
+    text = tmp_path / "text.h5"
+    text.write_text("not hdf5")
+    done = subprocess.run([sys.executable, "-m", "pb4u.weights", "seal", str(text)], capture_output=True, text=True)
+    assert done.returncode == 1 and "is not an HDF5 file" in done.stderr and done.stderr.count("\n") == 1
 
 
 @pytest.mark.parametrize("name, phrase", [

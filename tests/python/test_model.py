@@ -136,7 +136,7 @@ def test_weight_file_errors(shirt_graph, tmp_path):
     with pytest.raises(WeightFileError, match="'hood' model"):
         load_weights(path)
     (tmp_path / "junk.h5").write_bytes(b"not hdf5 at all")
-    with pytest.raises(WeightFileError, match="not a readable HDF5"):
+    with pytest.raises(WeightFileError, match="not an HDF5 weight file"):
         load_weights(tmp_path / "junk.h5")
     with pytest.raises(WeightFileError, match="does not exist"):
         load_weights(tmp_path / "missing.h5")

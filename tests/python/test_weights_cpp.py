@@ -58,6 +58,7 @@ def test_cpp_refuses_bad_weight_files(tmp_path):
         pb4u_cpp.load_weights(tmp_path / "text.h5")
     with h5py.File(tmp_path / "other.h5", "w") as h5:
         h5["x"] = np.zeros(3)
+    seal(tmp_path / "other.h5")
     with pytest.raises(pb4u_cpp.Error, match="not a pb4u weight file"):
         pb4u_cpp.load_weights(tmp_path / "other.h5")
     with pytest.raises(pb4u_cpp.Error, match="does not exist"):
