@@ -1,0 +1,66 @@
+"""The machinery of tools/accuracy_vs_time.py on a small scene: a sheet falling onto a floor. The
+study's claims rest on it: converged Newton is the lowest energy of the frame (E*), capped Newton
+lies between E* and the inertial prediction E₀, every method is priced by the same function."""
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+
+import pb4u_cpp
+from pb4u._paths import asset_path
+
+from test_mesh import grid
+
+
+@pytest.fixture(scope="module")
+def study(root):
+    sys.path.insert(0, str(root / "tools"))
+    import accuracy_vs_time
+    return accuracy_vs_time
+
+
+@pytest.fixture(scope="module")
+def scene(study):
+    v, f = grid(12, 0.4)
+    v = np.ascontiguousarray(v + [0.0, 0.004, 0.0], np.float32)   # horizontal, 4 mm above the floor
+    floor = np.array([[-2, 0, -2], [2, 0, -2], [2, 0, 2], [-2, 0, 2]], np.float32)
+    floor_faces = np.array([[0, 2, 1], [0, 3, 2]], np.int32)
+    prev = v + np.float32([0.0, 0.01, 0.0])   # falling at 0.3 m/s
+    frame = study.Frame(v, prev, floor, floor, floor_faces)
+    return v, f, frame
+
+
+def test_converged_newton_is_the_optimum_and_capped_newton_lies_between(study, scene):
+    v, f, frame = scene
+    dt = 1.0 / 30.0
+    energy = pb4u_cpp.Energy(v, f)
+    solver = pb4u_cpp.Newton(v, f)
+    x_star, _, report = study.newton_step(solver, frame, dt, study.CONVERGED)
+    assert report["converged"]
+    e_star = study.energy(energy, frame, x_star, dt, study.TRAINING)
+    e_zero = study.energy(energy, frame, frame.x_t + frame.v_t, dt, study.TRAINING)
+    assert e_star < e_zero
+    gaps = []
+    for n in (1, 2, 5):
+        x, ms, _ = study.newton_step(solver, frame, dt, n)
+        assert ms > 0
+        e = study.energy(energy, frame, x, dt, study.TRAINING)
+        gaps.append((e - e_star) / (e_zero - e_star))
+    assert all(-1e-6 <= g <= 1.0 for g in gaps)
+    assert gaps[-1] <= gaps[0]
+    # the shipped network's result, priced by the same function, is no lower than the optimum
+    gnn = study.GnnMethod("gnn", str(asset_path("pb4u_default.h5")), v, f)
+    x, ms = gnn.step(frame, dt)
+    assert x.shape == v.shape and ms > 0
+    assert study.energy(energy, frame, x, dt, study.TRAINING) >= e_star - 1e-9
+    # contacts at t+1 are found at the priced positions: sinking the sheet into the floor costs
+    below = x_star - np.float32([0.0, 0.01, 0.0])
+    assert study.energy(energy, frame, below, dt, study.TRAINING) > e_star + 1.0
+    assert study.energy(energy, frame, np.full_like(x_star, np.nan), dt, study.TRAINING) == float("inf")
+
+
+def test_pareto_front_keeps_the_points_nothing_beats(study):
+    points = [(10.0, 0.5, "a"), (5.0, 0.9, "b"), (20.0, 0.6, "c"), (30.0, 0.1, "d"), (5.0, 0.95, "e")]
+    assert [p[2] for p in study.pareto(points)] == ["b", "a", "d"]

@@ -1,0 +1,523 @@
+#!/usr/bin/env python3
+"""What accuracy costs in time. Every method takes the same frame starts (x_t, v_t) and produces
+x_{t+1}; each result is priced by the same incremental potential E (the six terms that training
+minimises and that Newton minimises by iteration), so the converged Newton solution E* of each frame
+is the optimum and every method's shortfall can be measured:
+
+    relative gap = (E − E*) / (E₀ − E*),  E₀ = E(x_t + v_t), the inertial prediction
+    total loss   = the six terms under HOOD's evaluation convention (collision weight 1, ε = 1e-3)
+
+The frame starts come from a converged Newton trajectory on an eval motion, so no method's own
+drift decides where the next frame starts. Methods: the GNN (shipped weights with the formula's K
+and several fixed K, per-vertex / global / no update scaling, the trained ablations, the per-edge
+message propagation and the paper-size model), Newton with 1, 2, 5, 20 iterations and converged,
+and a physics-based peer (Newton-physics' VBD cloth solver on warp's CPU backend) where it installs.
+
+    .venv/bin/python tools/accuracy_vs_time.py [--quick] [--json FILE] [--data data/eval.h5]
+    .venv/bin/python tools/accuracy_vs_time.py --convergence 200    # Newton on 200 frames at Lv4
+
+Writes docs/ACCURACY_VS_TIME.md, docs/accuracy_vs_time.json and docs/accuracy_vs_time.png (the
+--convergence run: docs/newton_convergence.json, shown in the same document).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+from datetime import date
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "python"))
+
+import pb4u_cpp  # noqa: E402
+from pb4u._paths import asset_path  # noqa: E402
+from pb4u.data import Dataset  # noqa: E402
+
+#: garment set -> (garment in the eval data, motion)
+SETS = {"project": ("tshirt", "mannequin_arm_raise_0"),
+        "makehuman": ("makehuman/female_tshirt", "makehuman_female_arm_raise")}
+NEWTON_ITERATIONS = (1, 2, 5, 20)
+CONVERGED = 200              # iteration cap of "converged" (it stops at the gradient tolerance)
+TRAINING = {"collision_weight": 5e5, "collision_epsilon": 2e-3}     # the potential Newton minimises
+HOOD = {"collision_weight": 1.0, "collision_epsilon": 1e-3}         # the evaluation convention
+RADIUS = 0.03                # m, contact radius (the shipped model's and Newton's)
+FRICTION = 0.5
+GRAVITY = (0.0, -9.81, 0.0)
+TERMS = ("stretching", "bending", "gravity", "inertia", "collision", "friction")
+
+
+class Frame:
+    """One frame start with everything every method needs: the state, the body at t and t+1."""
+
+    def __init__(self, x_t, x_prev, body_now, body_next, faces):
+        self.x_t = np.ascontiguousarray(x_t, np.float32)
+        self.x_prev = np.ascontiguousarray(x_prev, np.float32)
+        self.v_t = self.x_t - self.x_prev
+        self.body_now = np.ascontiguousarray(body_now, np.float32)
+        self.body_next = np.ascontiguousarray(body_next, np.float32)
+        self.query_now = pb4u_cpp.BodyQuery(self.body_now, faces)
+        self.query_next = pb4u_cpp.BodyQuery(self.body_next, faces)
+        self.query_faces = faces
+        # friction contacts at t, with the body's motion at each contact point
+        c = self.query_now.closest(self.x_t, RADIUS)
+        active = c["face"] >= 0
+        face = np.where(active, c["face"], 0).astype(np.int32)
+        motion = (self.query_now.interpolate(self.body_next, face, c["barycentric"])
+                  - self.query_now.interpolate(self.body_now, face, c["barycentric"]))
+        motion[~active] = 0
+        self.contact_t = {"point": c["point"], "normal": c["normal"], "active": active, "body_motion": motion}
+
+
+def energy(energy_model, frame: Frame, x: np.ndarray, dt: float, convention: dict) -> float:
+    """The total of the six terms at x, with contacts at t+1 found at x itself."""
+    x = np.ascontiguousarray(x, np.float32)
+    if not np.isfinite(x).all():
+        return float("inf")
+    c = frame.query_next.closest(x, RADIUS)
+    contact_next = {"point": c["point"], "normal": c["normal"], "active": c["face"] >= 0}
+    terms = energy_model.terms(x, frame.x_t, frame.v_t, dt=dt, acceleration=GRAVITY, friction=FRICTION,
+                               contact_next=contact_next, contact_t=frame.contact_t, **convention)
+    return float(sum(terms[k] for k in TERMS))
+
+
+def newton_step(solver, frame: Frame, dt: float, iterations: int):
+    started = time.perf_counter()
+    x, report = solver.step(frame.x_t, frame.v_t, dt=dt, acceleration=GRAVITY, friction=FRICTION,
+                            body_next=frame.query_next, contact_t=frame.contact_t, max_iterations=iterations,
+                            contact_radius=RADIUS, **TRAINING)
+    return x, 1000.0 * (time.perf_counter() - started), report
+
+
+class GnnMethod:
+    def __init__(self, name: str, weights: str, rest, faces, k: int = 0, scaling: str = "", trained: bool = True):
+        self.name, self.trained = name, trained
+        self.sim = pb4u_cpp.Simulator(weights, rest, faces, k=k, scaling=scaling, max_stretch=0, max_speed=0)
+        self.k = self.sim.k
+
+    def step(self, frame: Frame, dt: float):
+        times = []
+        for _ in range(2):   # the first call of a frame pays for nothing the second does not; keep the faster
+            started = time.perf_counter()
+            x = self.sim.step(frame.x_t, frame.x_prev, dt=dt, acceleration=GRAVITY, friction=FRICTION,
+                              body=frame.query_now, body_next=frame.body_next)
+            times.append(1000.0 * (time.perf_counter() - started))
+        return np.array(x), min(times)
+
+
+def make_weights(folder: Path) -> dict[str, tuple[str, bool]]:
+    """Weight files of every GNN variant: name -> (path, trained). Trained: the shipped default and
+    the ablation checkpoints under runs/ (exported here); untrained, for their cost only: the
+    per-edge message propagation and the paper's size (latent 128, 15 MeshGraphNet layers)."""
+    import torch
+    from pb4u.model import ModelConfig, Pb4uModel
+    from pb4u.weights import load_weights, model_from_checkpoint, save_weights
+    default = str(asset_path("pb4u_default.h5"))
+    out = {"gnn": (default, True)}
+    for variant in ("no_propagation_control", "no_update_scaling", "mgn"):
+        checkpoint = ROOT / "runs" / variant / "latest.pt"
+        if checkpoint.exists():
+            model, state = model_from_checkpoint(checkpoint)
+            path = folder / f"{variant}.h5"
+            save_weights(model, path, {"checkpoint": str(checkpoint), "steps": state["step"]})
+            out[f"gnn {variant}"] = (str(path), True)
+    base, _ = load_weights(default)
+    for name, change in (("gnn edge_mlp propagation", {"propagation": "edge_mlp"}),
+                         ("gnn paper size (128, 15 layers)", {"latent": 128, "mgn_layers": 15})):
+        torch.manual_seed(0)
+        config = ModelConfig.from_json(base.config.to_json())
+        for key, value in change.items():
+            setattr(config, key, value)
+        model = Pb4uModel(config)
+        for attr in ("node_normalizer", "edge_normalizer", "world_normalizer"):
+            getattr(model, attr).load_state_dict(getattr(base, attr).state_dict())
+        for parameter in model.decoder[-1].parameters():
+            torch.nn.init.normal_(parameter, std=0.01)
+        path = folder / (name.split()[1] + ".h5")
+        save_weights(model, path, {"random": True, "seed": 0})
+        out[name] = (str(path), False)
+    return out
+
+
+def scene_start(data: Dataset, garment: str, motion: str, level: int, frames: int):
+    """The garment at a level, the body's faces and positions for `frames` frames (the motion
+    looped), and the garment's start pushed out of the body."""
+    v, f, _ = data.garment(f"{garment}/lv{level}")
+    body = data.body(data.motion(motion)["body"])
+    body_frames = data.body_frames(motion)
+    if frames + 1 > len(body_frames):
+        body_frames = np.concatenate([body_frames] * ((frames + 1) // len(body_frames) + 1))
+    x0, _ = pb4u_cpp.push_out(pb4u_cpp.BodyQuery(np.ascontiguousarray(body_frames[0], np.float32), body["faces"]),
+                              np.ascontiguousarray(v, np.float32))
+    return v, f, body["faces"], body_frames, np.asarray(x0)
+
+
+def reference_frames(data: Dataset, garment: str, motion: str, level: int, warmup: int, frames: int):
+    """Frame starts along a converged Newton trajectory: `warmup` frames are simulated first, then
+    `frames` starts are kept (each with the converged result, its time and the report)."""
+    v, f, faces_b, body_frames, x0 = scene_start(data, garment, motion, level, warmup + frames)
+    solver = pb4u_cpp.Newton(v, f)
+    x, prev = x0, x0
+    kept = []
+    for t in range(warmup + frames):
+        frame = Frame(x, prev, body_frames[t], body_frames[t + 1], faces_b)
+        x_next, ms, report = newton_step(solver, frame, 1.0 / data.fps, CONVERGED)
+        if t >= warmup:
+            kept.append((frame, np.asarray(x_next), ms, report))
+        prev, x = x, np.asarray(x_next)
+    return v, f, solver, kept
+
+
+def study(args) -> dict:
+    data = Dataset(args.data)
+    dt = 1.0 / data.fps
+    levels = (1, 2) if args.quick else (1, 2, 3, 4)
+    warmup, frames = (2, 2) if args.quick else (args.warmup, args.frames)
+    rows, checks = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        weights = make_weights(Path(tmp))
+        peers = load_peers() if not args.no_peer else []
+        for set_name, (garment, motion) in SETS.items():
+            for level in levels:
+                started = time.time()
+                v, f, solver, kept = reference_frames(data, garment, motion, level, warmup, frames)
+                emodel = pb4u_cpp.Energy(v, f)
+                results: dict[str, dict] = {}
+
+                def record(name, frame, x, ms, extra=None):
+                    r = results.setdefault(name, {"ms": [], "E": [], "hood": [], **(extra or {})})
+                    r["ms"].append(ms)
+                    r["E"].append(energy(emodel, frame, x, dt, TRAINING))
+                    r["hood"].append(energy(emodel, frame, x, dt, HOOD))
+
+                gnns = []
+                for name, (path, trained) in weights.items():
+                    base = GnnMethod(name, path, v, f, trained=trained)
+                    gnns.append(base)
+                    if name == "gnn":
+                        base.name = f"gnn (formula K={base.k})"
+                        for k in sorted({1, 5, 15, 2 * base.k} - {base.k}):
+                            gnns.append(GnnMethod(f"gnn K={k}", path, v, f, k=k))
+                        gnns.append(GnnMethod("gnn global scaling", path, v, f, scaling="global"))
+                        gnns.append(GnnMethod("gnn no scaling", path, v, f, scaling="off"))
+                star, zero = [], []
+                for frame, x_star, ms_star, report in kept:
+                    e_star = energy(emodel, frame, x_star, dt, TRAINING)
+                    star.append(e_star)
+                    zero.append(energy(emodel, frame, frame.x_t + frame.v_t, dt, TRAINING))
+                    record("newton converged", frame, x_star, ms_star, {"iterations": [], "converged": []})
+                    results["newton converged"]["iterations"].append(report["iterations"])
+                    results["newton converged"]["converged"].append(bool(report["converged"]))
+                    for n in NEWTON_ITERATIONS:
+                        x, ms, _ = newton_step(solver, frame, dt, n)
+                        record(f"newton {n} it", frame, x, ms)
+                    for g in gnns:
+                        x, ms = g.step(frame, dt)
+                        record(g.name, frame, x, ms, {"trained": g.trained, "K": g.k})
+                    for peer in peers:
+                        x, ms = peer.step(v, f, frame, dt)
+                        record(peer.name, frame, x, ms)
+                # E* is the optimum only where Newton is at least as low as every other method
+                for name, r in results.items():
+                    if name.startswith("gnn"):
+                        above = [s > e + 1e-6 * max(1.0, abs(e)) for s, e in zip(star, r["E"]) if np.isfinite(e)]
+                        checks.append({"set": set_name, "level": level, "method": name, "frames": len(above),
+                                       "newton_above": int(sum(above))})
+                for name, r in results.items():
+                    gaps = [(e - s) / (z - s) if np.isfinite(e) and z - s > 0 else float("inf")
+                            for e, s, z in zip(r["E"], star, zero)]
+                    row = {"set": set_name, "level": level, "triangles": int(len(f)), "vertices": int(len(v)),
+                           "method": name, "ms_per_frame": statistics.median(r["ms"]),
+                           "total_loss": float(np.mean(r["hood"])), "energy": float(np.mean(r["E"])),
+                           "relative_gap": float(np.mean(gaps)), "frames": len(gaps),
+                           "trained": r.get("trained", True)}
+                    if "K" in r:
+                        row["K"] = r["K"]
+                    if "iterations" in r:
+                        row["iterations_median"] = statistics.median(r["iterations"])
+                        row["converged_frames"] = int(sum(r["converged"]))
+                    rows.append(row)
+                print(f"{set_name} Lv{level}: {len(f)} triangles, {len(kept)} frames, {time.time() - started:.0f} s",
+                      flush=True)
+                for row in rows[-len(results):]:
+                    print(f"   {row['method']:<34} {row['ms_per_frame']:9.1f} ms  gap {row['relative_gap']:10.3e}  "
+                          f"loss {row['total_loss']:10.3e}", flush=True)
+    data.close()
+    return {"rows": rows, "checks": checks, "warmup": warmup, "frames": frames, "levels": list(levels),
+            "peer": None if args.no_peer else peer_note()}
+
+
+# ---------------------------------------------------------------- the peer (Newton-physics VBD)
+
+_PEER_NOTE = ""
+
+
+def peer_note() -> str:
+    return _PEER_NOTE
+
+
+def load_peers() -> list:
+    """Newton-physics' VBD cloth solver on warp's CPU backend at two settings (its examples' 10
+    substeps of 10 iterations, and one substep of 10), or none (with the reason kept) when it does
+    not install or run here."""
+    global _PEER_NOTE
+    try:
+        sys.path.insert(0, str(ROOT / "tools"))
+        from peer_vbd import VbdPeer   # tools/peer_vbd.py
+        peers = [VbdPeer(10, 10), VbdPeer(1, 10)]
+        _PEER_NOTE = peers[0].description + "; also 1 substep of 10 iterations"
+        return peers
+    except Exception as error:   # an optional peer: the study runs without it and says why
+        _PEER_NOTE = f"not run: {type(error).__name__}: {error}"
+        print(f"peer: {_PEER_NOTE}", file=sys.stderr)
+        return []
+
+
+# ---------------------------------------------------------------- the convergence run
+
+def convergence(args) -> dict:
+    """Converged Newton, frame after frame, on the project garment at Lv4. Resumable: the state
+    and the per-frame records are saved every 5 frames under runs/newton_convergence/."""
+    data = Dataset(args.data)
+    garment, motion = SETS["project"]
+    level = 4
+    frames = args.convergence
+    v, f, faces_b, body_frames, x0 = scene_start(data, garment, motion, level, frames)
+    folder = ROOT / "runs" / "newton_convergence"
+    folder.mkdir(parents=True, exist_ok=True)
+    state_path, log_path = folder / "state.npz", folder / "frames.json"
+    solver = pb4u_cpp.Newton(v, f)
+    if state_path.exists() and log_path.exists():
+        saved = np.load(state_path)
+        x, prev = saved["x"], saved["prev"]
+        log = json.loads(log_path.read_text())
+        out, seconds = log["frames"], log["seconds"]
+        print(f"resuming after frame {len(out)}", flush=True)
+    else:
+        x, prev = x0, x0
+        out, seconds = [], 0.0
+
+    def save():
+        np.savez(folder / "state.tmp.npz", x=x, prev=prev)
+        os.replace(folder / "state.tmp.npz", state_path)
+        write_json({"frames": out, "seconds": seconds}, log_path)
+
+    for t in range(len(out), frames):
+        started = time.time()
+        frame = Frame(x, prev, body_frames[t], body_frames[t + 1], faces_b)
+        x_next, ms, report = newton_step(solver, frame, 1.0 / data.fps, CONVERGED)
+        x_next = np.asarray(x_next)
+        out.append({"frame": t + 1, "iterations": report["iterations"], "converged": bool(report["converged"]),
+                    "gradient_norm": report["gradient_norm"], "tolerance": report["tolerance"],
+                    "energy": report["energy"], "ms": ms, "finite": bool(np.isfinite(x_next).all())})
+        prev, x = x, x_next
+        seconds += time.time() - started
+        if (t + 1) % 5 == 0 or t + 1 == frames:
+            save()
+            done = sum(o["converged"] for o in out)
+            print(f"frame {t + 1}: {report['iterations']} iterations, |g| {report['gradient_norm']:.3e} "
+                  f"(tolerance {report['tolerance']:.3e}), {ms / 1000:.1f} s; converged so far {done}/{len(out)}",
+                  flush=True)
+    data.close()
+    return {"set": "project", "garment": garment, "motion": motion, "level": level, "triangles": int(len(f)),
+            "frames": out, "seconds": seconds}
+
+
+# ---------------------------------------------------------------- the document
+
+def pareto(points: list[tuple[float, float, str]]) -> list[tuple[float, float, str]]:
+    """The points that no other point beats in both time and gap, sorted by time."""
+    front, best = [], float("inf")
+    for ms, gap, name in sorted(points):
+        if gap < best:
+            front.append((ms, gap, name))
+            best = gap
+    return front
+
+
+def plain_words(rows: list[dict], set_name: str, level: int) -> str:
+    here = [r for r in rows if r["set"] == set_name and r["level"] == level]
+    gnn = next((r for r in here if r["method"].startswith("gnn (formula")), None)
+    newtons = sorted((r for r in here if r["method"].startswith("newton ") and r["method"].endswith(" it")),
+                     key=lambda r: r["ms_per_frame"])
+    conv = next((r for r in here if r["method"] == "newton converged"), None)
+    if gnn is None or not newtons or conv is None:
+        return ""
+    matched = next((r for r in newtons if r["relative_gap"] <= gnn["relative_gap"]), None)
+    text = (f"Lv{level} ({here[0]['triangles']} triangles): the shipped GNN takes {gnn['ms_per_frame']:.0f} ms per "
+            f"frame at a gap of {gnn['relative_gap']:.3g}; converged Newton takes {conv['ms_per_frame']:.0f} ms "
+            f"({conv['ms_per_frame'] / gnn['ms_per_frame']:.1f}× the GNN's time). ")
+    if matched is None:
+        text += "No capped Newton run is as inaccurate as the GNN: even 1 iteration is more accurate."
+    elif matched is newtons[0] and newtons[0]["relative_gap"] <= gnn["relative_gap"]:
+        text += (f"Newton with {matched['method'].split()[1]} iteration reaches a smaller gap "
+                 f"({matched['relative_gap']:.3g}) in {matched['ms_per_frame']:.0f} ms: the GNN is "
+                 f"{matched['ms_per_frame'] / gnn['ms_per_frame']:.1f}× faster than that, but less accurate.")
+    else:
+        text += (f"Newton needs {matched['method'].split()[1]} iterations ({matched['ms_per_frame']:.0f} ms) to be as "
+                 f"accurate: at equal accuracy the GNN is {matched['ms_per_frame'] / gnn['ms_per_frame']:.1f}× faster.")
+    return text
+
+
+def plot(rows: list[dict], path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    levels = sorted({r["level"] for r in rows})
+    fig, axes = plt.subplots(1, len(levels), figsize=(4.2 * len(levels), 4.2), squeeze=False)
+    styles = {"project": ("o", "tab:blue"), "makehuman": ("s", "tab:orange")}
+    for ax, level in zip(axes[0], levels):
+        for set_name, (marker, colour) in styles.items():
+            here = [r for r in rows if r["level"] == level and r["set"] == set_name and r["trained"]
+                    and np.isfinite(r["relative_gap"])]
+            if not here:
+                continue
+            floor = 1e-6
+            pts = [(r["ms_per_frame"], max(r["relative_gap"], floor), r["method"]) for r in here]
+            ax.scatter([p[0] for p in pts], [p[1] for p in pts], marker=marker, color=colour, alpha=0.6,
+                       label=f"{set_name}")
+            front = pareto(pts)
+            ax.plot([p[0] for p in front], [p[1] for p in front], color=colour, lw=1)
+            for ms, gap, name in front:
+                ax.annotate(name.replace("gnn ", "").replace("newton ", "N "), (ms, gap), fontsize=6,
+                            xytext=(3, 3), textcoords="offset points")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_title(f"Lv{level}")
+        ax.set_xlabel("ms per frame")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0][0].set_ylabel("relative gap (E − E*) / (E₀ − E*)")
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle("Accuracy against time: the Pareto front per level (trained methods)")
+    fig.tight_layout()
+    tmp = path.with_name(path.name + ".tmp.png")
+    fig.savefig(tmp, dpi=130)
+    os.replace(tmp, path)
+
+
+def write_document(result: dict, conv: dict | None, meta: dict, path: Path) -> None:
+    lines = ["# What accuracy costs in time", ""]
+    if result:
+        rows = result["rows"]
+        lines += [
+            f"Measured {meta['date']} on {meta['machine']} with `{meta['command']}`, nothing else running; "
+            f"{meta['threads']} threads for the engine and CHOLMOD's BLAS.", "",
+            "Every method starts from the same frame starts (x_t, v_t), taken along a converged Newton trajectory "
+            f"({result['warmup']} frames simulated first, then {result['frames']} frame starts per level), and is "
+            "priced by the same incremental potential E: the six terms that training minimises and Newton "
+            "minimises by iteration (collision weight 5e5, ε = 2 mm), contacts at t+1 found at each result. "
+            "E* is the converged Newton energy of the frame, E₀ the energy of the inertial prediction x_t + v_t; "
+            "the **relative gap** (E − E*)/(E₀ − E*) is 0 at the optimum and 1 for doing nothing but inertia. "
+            "The **total loss** is the sum of the six terms under HOOD's evaluation convention (cotton, collision "
+            "weight 1, ε = 1e-3). ms per frame is the median over the frame starts of one method's whole step "
+            "(features, contacts and network for the GNN; Hessians, factorisations and line searches for Newton).",
+            "", "![Pareto front per level](accuracy_vs_time.png)", "", "## What the front shows", ""]
+        for set_name in SETS:
+            for level in result["levels"]:
+                words = plain_words(rows, set_name, level)
+                if words:
+                    lines.append(f"- {set_name}: {words}")
+        lines += ["", "Garment sets: project = the `tshirt` of the eval data on the mannequin's arm-raise motion; "
+                  "makehuman = the MakeHuman `female_tshirt` resampled to each level on the MakeHuman female's "
+                  "arm raise. All GNN weights were trained at one coarse level only: every level here is unseen.", ""]
+        checks = result["checks"]
+        bad = [c for c in checks if c["newton_above"] > 0]
+        total = sum(c["frames"] for c in checks)
+        lines += ["## Is E* the optimum?", "",
+                  f"On {total} (method, frame) pairs of the GNN methods, converged Newton's energy was above the GNN "
+                  f"result's on {sum(c['newton_above'] for c in checks)}." +
+                  ("" if not bad else " Where: " + "; ".join(f"{c['set']} Lv{c['level']} {c['method']} "
+                                                           f"({c['newton_above']} of {c['frames']})" for c in bad)),
+                  ""]
+        lines += ["## Numbers", "",
+                  "| set | level | method | ms/frame | relative gap | total loss (HOOD) | notes |",
+                  "|---|---|---|---|---|---|---|"]
+        for r in rows:
+            notes = []
+            if "K" in r:
+                notes.append(f"K={r['K']}")
+            if "iterations_median" in r:
+                notes.append(f"median {r['iterations_median']:g} iterations, {r['converged_frames']}/{r['frames']} "
+                             "converged")
+            if not r["trained"]:
+                notes.append("untrained: cost only, its accuracy means nothing")
+            gap = f"{r['relative_gap']:.3e}" if np.isfinite(r["relative_gap"]) else "not finite"
+            lines.append(f"| {r['set']} | Lv{r['level']} ({r['triangles']}) | {r['method']} | {r['ms_per_frame']:.1f} | "
+                         f"{gap} | {r['total_loss']:.4e} | {', '.join(notes)} |")
+        lines += ["", f"Peer simulator: {result.get('peer') or 'not run (--no-peer)'}", ""]
+    if conv:
+        fr = conv["frames"]
+        done = sum(o["converged"] for o in fr)
+        its = [o["iterations"] for o in fr]
+        lines += ["## Newton on a 200-frame run at Lv4", "",
+                  f"`{conv.get('command', 'tools/accuracy_vs_time.py --convergence')}` ({conv['date']}, "
+                  f"{conv['machine']}): the project `tshirt` at Lv4 ({conv['triangles']} triangles) on "
+                  f"`{conv['motion']}` (looped), {len(fr)} frames, iteration cap {CONVERGED}, "
+                  f"{conv['seconds'] / 60:.0f} min on {conv.get('threads', '?')} thread(s) (a convergence check, not a timing: "
+                  "it ran beside other jobs).", "",
+                  f"- converged (gradient norm below its tolerance): **{done} of {len(fr)} frames**",
+                  f"- iterations per frame: median {statistics.median(its):g}, max {max(its)}",
+                  f"- every frame finite: {all(o['finite'] for o in fr)}",
+                  f"- ms per frame: median {statistics.median(o['ms'] for o in fr):.0f}", ""]
+        worst = sorted(fr, key=lambda o: o["gradient_norm"] / max(o["tolerance"], 1e-30))[-3:]
+        lines.append("Largest gradient norm against tolerance: " + ", ".join(
+            f"frame {o['frame']}: {o['gradient_norm']:.3e} / {o['tolerance']:.3e}" for o in worst) + ".")
+        lines.append("")
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text("\n".join(lines))
+    os.replace(tmp, path)
+
+
+def write_json(obj, path: Path) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=1))
+    os.replace(tmp, path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", default=str(ROOT / "data" / "eval.h5"))
+    p.add_argument("--quick", action="store_true", help="Lv1 and Lv2, 2 frame starts: a few minutes")
+    p.add_argument("--json", help="also write one row per level and method here")
+    p.add_argument("--warmup", type=int, default=4, help="Newton frames simulated before the first frame start")
+    p.add_argument("--frames", type=int, default=4, help="frame starts per level")
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--no-peer", action="store_true", help="leave out the peer simulator")
+    p.add_argument("--convergence", type=int, default=0, metavar="FRAMES",
+                   help="instead: Newton on FRAMES frames at Lv4, writing docs/newton_convergence.json")
+    p.add_argument("--docs", default=str(ROOT / "docs"))
+    args = p.parse_args(argv)
+    if not Path(args.data).exists():
+        print(f"accuracy_vs_time: no eval data at {args.data}; build it with "
+              "`python -m pb4u.data build --kind eval --out data/eval.h5`", file=sys.stderr)
+        return 1
+    pb4u_cpp.set_num_threads(args.threads)
+    docs = Path(args.docs)
+    meta = {"date": date.today().isoformat(), "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+            "threads": args.threads, "command": "tools/accuracy_vs_time.py " + " ".join(argv or sys.argv[1:])}
+    conv_path, study_path = docs / "newton_convergence.json", docs / "accuracy_vs_time.json"
+    if args.convergence:
+        conv = convergence(args) | meta
+        write_json(conv, conv_path)
+        result = json.loads(study_path.read_text()) if study_path.exists() else None
+    else:
+        result = study(args) | {"meta": meta}
+        write_json(result, study_path)
+        if args.json:
+            write_json(result["rows"], Path(args.json))
+        plot(result["rows"], docs / "accuracy_vs_time.png")
+        conv = json.loads(conv_path.read_text()) if conv_path.exists() else None
+    write_document(result or {}, conv, (result or {}).get("meta", meta), docs / "ACCURACY_VS_TIME.md")
+    print(f"accuracy_vs_time: wrote {docs / 'ACCURACY_VS_TIME.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
