@@ -363,6 +363,9 @@ def plain_words(rows: list[dict], set_name: str, level: int) -> str:
     else:
         text += (f"Newton needs {matched['method'].split()[1]} iterations ({matched['ms_per_frame']:.0f} ms) to be as "
                  f"accurate: at equal accuracy the GNN is {matched['ms_per_frame'] / gnn['ms_per_frame']:.1f}× faster.")
+    for peer in (r for r in here if r["method"].startswith("peer")):
+        text += (f" The peer {peer['method'][5:]} takes {peer['ms_per_frame']:.0f} ms at a gap of "
+                 f"{peer['relative_gap']:.3g} under this energy.")
     return text
 
 
@@ -456,9 +459,13 @@ def write_document(result: dict, conv: dict | None, meta: dict, path: Path) -> N
         fr = conv["frames"]
         done = sum(o["converged"] for o in fr)
         its = [o["iterations"] for o in fr]
-        lines += ["## Newton on a 200-frame run at Lv4", "",
+        lines += ["## Newton on a 200-frame run at Lv4", ""]
+        if conv.get("in_progress"):
+            lines += [f"**Not finished yet: {len(fr)} of 200 frames so far** (the run resumes from "
+                      "runs/newton_convergence/ with the same command).", ""]
+        lines += [
                   f"`{conv.get('command', 'tools/accuracy_vs_time.py --convergence')}` ({conv['date']}, "
-                  f"{conv['machine']}): the project `tshirt` at Lv4 ({conv['triangles']} triangles) on "
+                  f"{conv['machine']}): the project `tshirt` at Lv4 ({conv['triangles'] or 38128} triangles) on "
                   f"`{conv['motion']}` (looped), {len(fr)} frames, iteration cap {CONVERGED}, "
                   f"{conv['seconds'] / 60:.0f} min on {conv.get('threads', '?')} thread(s) (a convergence check, not a timing: "
                   "it ran beside other jobs).", "",
@@ -473,6 +480,18 @@ def write_document(result: dict, conv: dict | None, meta: dict, path: Path) -> N
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text("\n".join(lines))
     os.replace(tmp, path)
+
+
+def partial_convergence() -> dict | None:
+    """The records of a convergence run that has not finished yet (runs/newton_convergence/)."""
+    log = ROOT / "runs" / "newton_convergence" / "frames.json"
+    if not log.exists():
+        return None
+    saved = json.loads(log.read_text())
+    return {"garment": SETS["project"][0], "motion": SETS["project"][1], "level": 4, "triangles": None,
+            "frames": saved["frames"], "seconds": saved["seconds"], "in_progress": True, "threads": 1,
+            "date": date.today().isoformat(), "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+            "command": "tools/accuracy_vs_time.py --convergence 200 --threads 1"}
 
 
 def write_json(obj, path: Path) -> None:
@@ -492,6 +511,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-peer", action="store_true", help="leave out the peer simulator")
     p.add_argument("--convergence", type=int, default=0, metavar="FRAMES",
                    help="instead: Newton on FRAMES frames at Lv4, writing docs/newton_convergence.json")
+    p.add_argument("--render", action="store_true", help="only rebuild the document and the plot from the JSON")
     p.add_argument("--docs", default=str(ROOT / "docs"))
     args = p.parse_args(argv)
     if not Path(args.data).exists():
@@ -503,7 +523,11 @@ def main(argv: list[str] | None = None) -> int:
     meta = {"date": date.today().isoformat(), "machine": f"{platform.machine()}, {os.cpu_count()} cores",
             "threads": args.threads, "command": "tools/accuracy_vs_time.py " + " ".join(argv or sys.argv[1:])}
     conv_path, study_path = docs / "newton_convergence.json", docs / "accuracy_vs_time.json"
-    if args.convergence:
+    if args.render:
+        result = json.loads(study_path.read_text())
+        plot(result["rows"], docs / "accuracy_vs_time.png")
+        conv = json.loads(conv_path.read_text()) if conv_path.exists() else partial_convergence()
+    elif args.convergence:
         conv = convergence(args) | meta
         write_json(conv, conv_path)
         result = json.loads(study_path.read_text()) if study_path.exists() else None
@@ -513,7 +537,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.json:
             write_json(result["rows"], Path(args.json))
         plot(result["rows"], docs / "accuracy_vs_time.png")
-        conv = json.loads(conv_path.read_text()) if conv_path.exists() else None
+        conv = json.loads(conv_path.read_text()) if conv_path.exists() else partial_convergence()
     write_document(result or {}, conv, (result or {}).get("meta", meta), docs / "ACCURACY_VS_TIME.md")
     print(f"accuracy_vs_time: wrote {docs / 'ACCURACY_VS_TIME.md'}")
     return 0
