@@ -374,9 +374,11 @@ def plot(rows: list[dict], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     levels = sorted({r["level"] for r in rows})
-    fig, axes = plt.subplots(1, len(levels), figsize=(4.2 * len(levels), 4.2), squeeze=False)
+    cols = 2 if len(levels) > 2 else len(levels)
+    rows_n = (len(levels) + cols - 1) // cols
+    fig, axes = plt.subplots(rows_n, cols, figsize=(6.0 * cols, 5.0 * rows_n), squeeze=False)
     styles = {"project": ("o", "tab:blue"), "makehuman": ("s", "tab:orange")}
-    for ax, level in zip(axes[0], levels):
+    for ax, level in zip(axes.ravel(), levels):
         for set_name, (marker, colour) in styles.items():
             here = [r for r in rows if r["level"] == level and r["set"] == set_name and r["trained"]
                     and np.isfinite(r["relative_gap"])]
@@ -389,14 +391,15 @@ def plot(rows: list[dict], path: Path) -> None:
             front = pareto(pts)
             ax.plot([p[0] for p in front], [p[1] for p in front], color=colour, lw=1)
             for ms, gap, name in front:
-                ax.annotate(name.replace("gnn ", "").replace("newton ", "N "), (ms, gap), fontsize=6,
+                ax.annotate(name.replace("gnn ", "").replace("newton ", "N "), (ms, gap), fontsize=7,
                             xytext=(3, 3), textcoords="offset points")
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_title(f"Lv{level}")
         ax.set_xlabel("ms per frame")
         ax.grid(True, which="both", alpha=0.3)
-    axes[0][0].set_ylabel("relative gap (E − E*) / (E₀ − E*)")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("relative gap (E − E*) / (E₀ − E*)")
     axes[0][0].legend(fontsize=7)
     fig.suptitle("Accuracy against time: the Pareto front per level (trained methods)")
     fig.tight_layout()
@@ -421,13 +424,22 @@ def write_document(result: dict, conv: dict | None, meta: dict, path: Path) -> N
             "The **total loss** is the sum of the six terms under HOOD's evaluation convention (cotton, collision "
             "weight 1, ε = 1e-3). ms per frame is the median over the frame starts of one method's whole step "
             "(features, contacts and network for the GNN; Hessians, factorisations and line searches for Newton).",
-            "", "![Pareto front per level](accuracy_vs_time.png)", "", "## What the front shows", ""]
+            "", "![Pareto front per level](accuracy_vs_time.png)", "",
+            "The plot shows the trained methods (gaps under 1e-6 are drawn at 1e-6); the untrained variants are in "
+            "the table for their cost.", "", "## What the front shows", ""]
         for set_name in SETS:
             for level in result["levels"]:
                 words = plain_words(rows, set_name, level)
                 if words:
                     lines.append(f"- {set_name}: {words}")
-        lines += ["", "Garment sets: project = the `tshirt` of the eval data on the mannequin's arm-raise motion; "
+        lines += ["", "Reading the gaps: a gap above 1 is worse than the inertial prediction alone. The energy's "
+                  "collision term (weight 5e5 on the depth inside a 2 mm band around the body) dominates such "
+                  "results: the shipped GNN and the peer leave vertices inside or close to the body, which the "
+                  "potential prices heavily (probe on the first MakeHuman Lv1 frame start: the 10×10 VBD result has "
+                  "52 vertices inside the body and 2,797 within 2 mm, a collision term of 0.91 J against 8e-5 J at "
+                  "E*). The HOOD total loss weighs collisions by 1 instead and ranks the same results differently. "
+                  "The peer minimises its own potential (its contact model, bending and damping), not this one.",
+                  "", "Garment sets: project = the `tshirt` of the eval data on the mannequin's arm-raise motion; "
                   "makehuman = the MakeHuman `female_tshirt` resampled to each level on the MakeHuman female's "
                   "arm raise. All GNN weights were trained at one coarse level only: every level here is unseen.", ""]
         checks = result["checks"]
