@@ -316,7 +316,8 @@ def convergence(args) -> dict:
         x_next = np.asarray(x_next)
         out.append({"frame": t + 1, "iterations": report["iterations"], "converged": bool(report["converged"]),
                     "gradient_norm": report["gradient_norm"], "tolerance": report["tolerance"],
-                    "energy": report["energy"], "ms": ms, "finite": bool(np.isfinite(x_next).all())})
+                    "energy": report["energy"], "ms": ms, "finite": bool(np.isfinite(x_next).all()),
+                    "threads": args.threads})
         prev, x = x, x_next
         seconds += time.time() - started
         if (t + 1) % 5 == 0 or t + 1 == frames:
@@ -479,8 +480,9 @@ def write_document(result: dict, conv: dict | None, meta: dict, path: Path) -> N
                   f"`{conv.get('command', 'tools/accuracy_vs_time.py --convergence')}` ({conv['date']}, "
                   f"{conv['machine']}): the project `tshirt` at Lv4 ({conv['triangles'] or 38128} triangles) on "
                   f"`{conv['motion']}` (looped), {len(fr)} frames, iteration cap {CONVERGED}, "
-                  f"{conv['seconds'] / 60:.0f} min on {conv.get('threads', '?')} thread(s) (a convergence check, not a timing: "
-                  "it ran beside other jobs).", "",
+                  f"{conv['seconds'] / 60:.0f} min on "
+                  f"{'/'.join(str(t) for t in sorted({o.get('threads', 1) for o in fr}))} thread(s) (a convergence "
+                  "check, not a timing: it was resumed and shared the machine).", "",
                   f"- converged (gradient norm below its tolerance): **{done} of {len(fr)} frames**",
                   f"- iterations per frame: median {statistics.median(its):g}, max {max(its)}",
                   f"- every frame finite: {all(o['finite'] for o in fr)}",
