@@ -76,16 +76,25 @@ class Frame:
         self.contact_t = {"point": c["point"], "normal": c["normal"], "active": active, "body_motion": motion}
 
 
-def energy(energy_model, frame: Frame, x: np.ndarray, dt: float, convention: dict) -> float:
-    """The total of the six terms at x, with contacts at t+1 found at x itself."""
+def energies(energy_model, frame: Frame, x: np.ndarray, dt: float, conventions: tuple[dict, ...]) -> list[float]:
+    """The total of the six terms at x under each convention, with contacts at t+1 found once, at
+    x itself."""
     x = np.ascontiguousarray(x, np.float32)
     if not np.isfinite(x).all():
-        return float("inf")
+        return [float("inf")] * len(conventions)
     c = frame.query_next.closest(x, RADIUS)
     contact_next = {"point": c["point"], "normal": c["normal"], "active": c["face"] >= 0}
-    terms = energy_model.terms(x, frame.x_t, frame.v_t, dt=dt, acceleration=GRAVITY, friction=FRICTION,
-                               contact_next=contact_next, contact_t=frame.contact_t, **convention)
-    return float(sum(terms[k] for k in TERMS))
+    out = []
+    for convention in conventions:
+        terms = energy_model.terms(x, frame.x_t, frame.v_t, dt=dt, acceleration=GRAVITY, friction=FRICTION,
+                                   contact_next=contact_next, contact_t=frame.contact_t, **convention)
+        out.append(float(sum(terms[k] for k in TERMS)))
+    return out
+
+
+def energy(energy_model, frame: Frame, x: np.ndarray, dt: float, convention: dict) -> float:
+    """The total of the six terms at x under one convention."""
+    return energies(energy_model, frame, x, dt, (convention,))[0]
 
 
 def newton_step(solver, frame: Frame, dt: float, iterations: int):
@@ -194,8 +203,9 @@ def study(args) -> dict:
                 def record(name, frame, x, ms, extra=None):
                     r = results.setdefault(name, {"ms": [], "E": [], "hood": [], **(extra or {})})
                     r["ms"].append(ms)
-                    r["E"].append(energy(emodel, frame, x, dt, TRAINING))
-                    r["hood"].append(energy(emodel, frame, x, dt, HOOD))
+                    e, hood = energies(emodel, frame, x, dt, (TRAINING, HOOD))
+                    r["E"].append(e)
+                    r["hood"].append(hood)
 
                 gnns = []
                 for name, (path, trained) in weights.items():
@@ -209,10 +219,9 @@ def study(args) -> dict:
                         gnns.append(GnnMethod("gnn no scaling", path, v, f, scaling="off"))
                 star, zero = [], []
                 for frame, x_star, ms_star, report in kept:
-                    e_star = energy(emodel, frame, x_star, dt, TRAINING)
-                    star.append(e_star)
-                    zero.append(energy(emodel, frame, frame.x_t + frame.v_t, dt, TRAINING))
                     record("newton converged", frame, x_star, ms_star, {"iterations": [], "converged": []})
+                    star.append(results["newton converged"]["E"][-1])
+                    zero.append(energy(emodel, frame, frame.x_t + frame.v_t, dt, TRAINING))
                     results["newton converged"]["iterations"].append(report["iterations"])
                     results["newton converged"]["converged"].append(bool(report["converged"]))
                     for n in NEWTON_ITERATIONS:

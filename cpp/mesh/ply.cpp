@@ -140,7 +140,11 @@ Header parse_header(const std::string& data, const std::string& where) {
 class ValueReader {
 public:
     ValueReader(const std::string& data, size_t pos, Format format, const std::string& where)
-        : data_(data), pos_(pos), format_(format), where_(where) {}
+        : data_(data), pos_(pos), format_(format), where_(where) {
+        const std::uint16_t probe = 1;
+        const bool host_little = *reinterpret_cast<const unsigned char*>(&probe) == 1;
+        swap_ = format != Format::Ascii && host_little != (format == Format::LittleEndian);
+    }
 
     size_t remaining() const { return data_.size() - pos_; }
 
@@ -188,9 +192,7 @@ private:
         unsigned char bytes[8];
         std::memcpy(bytes, data_.data() + pos_, static_cast<size_t>(size));
         pos_ += static_cast<size_t>(size);
-        const std::uint16_t probe = 1;
-        const bool host_little = *reinterpret_cast<const unsigned char*>(&probe) == 1;
-        if (host_little != (format_ == Format::LittleEndian)) std::reverse(bytes, bytes + size);
+        if (swap_) std::reverse(bytes, bytes + size);
         switch (kind) {
             case Kind::Int8: return static_cast<double>(static_cast<std::int8_t>(bytes[0]));
             case Kind::UInt8: return static_cast<double>(bytes[0]);
@@ -216,6 +218,7 @@ private:
     size_t pos_;
     Format format_;
     const std::string& where_;
+    bool swap_ = false;   ///< the file's byte order is not the host's
     std::uint64_t index_ = 0;
 };
 
@@ -236,7 +239,6 @@ RawMesh read_ply(const fs::path& path) {
     // ASCII value needs a digit and a separator (the last separator may be missing), every binary
     // value its size, every list at least its length.
     long double needed = 0;
-    std::uint64_t vertex_count = 0;
     const Element* vertex = nullptr;
     const Element* face = nullptr;
     for (const Element& e : header.elements) {
@@ -250,7 +252,7 @@ RawMesh read_ply(const fs::path& path) {
         fail(where, " is truncated: its header announces more elements than the file holds.");
     }
     PB4U_CHECK(vertex != nullptr, where, " has no 'vertex' element.");
-    vertex_count = vertex->count;
+    const std::uint64_t vertex_count = vertex->count;
     PB4U_CHECK(vertex_count <= static_cast<std::uint64_t>(std::numeric_limits<Index>::max()), where, " has ",
                vertex_count, " vertices, more than pb4u can index.");
     int axis_of[3] = {-1, -1, -1};
