@@ -1,5 +1,6 @@
 """Running z-score normalisation whose statistics are model state (MeshGraphNets' Normalizer):
-accumulated during the warm-up of training, capped at 1e6 accumulations, std floor 1e-8. Columns
+accumulated over the first steps of training (pb4u.train's normalizer_steps; an optional cap on
+the rows counted), std floor 1e-8. Columns
 not marked for normalisation pass through unchanged. The float32 `mean` and `std` buffers are what
 the forward pass uses and what the weight file stores."""
 from __future__ import annotations
@@ -9,7 +10,7 @@ from torch import nn
 
 
 class Normalizer(nn.Module):
-    def __init__(self, mask: torch.Tensor, max_accumulations: float = 1e6, std_epsilon: float = 1e-8):
+    def __init__(self, mask: torch.Tensor, max_accumulations: float = float("inf"), std_epsilon: float = 1e-8):
         super().__init__()
         n = mask.shape[0]
         self.register_buffer("mask", mask.clone())

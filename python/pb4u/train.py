@@ -3,18 +3,20 @@
     python -m pb4u.train --data data/train.h5 --out runs/full [--variant full] [--steps 50000]
     python -m pb4u.train --smoke --out /tmp/smoke        # a tiny model on a tiny mesh, seconds
 
-The recipe follows the official one (REFERENCE §4), adapted to a CPU: Adam, lr × (0.5^(step/decay)
-+ 0.01), gradient-norm clip 1.0, warm-up iterations that only gather the normalisers' statistics,
-rollouts of 1 + step/rollout_period frames (at most 5) with gradients detached between frames,
-K drawn from 1..k_max at every step, the collision weight ramped from 5e3 to 5e5. Changes for a
-short CPU run: a tenth (not half) of the sequence starts settle with dt = 1/3 s on a still body,
-since one-step drapes were the largest source of early blow-ups; instead of position noise, each
+The recipe follows the official one (REFERENCE §4), adapted to a CPU: Adam, lr × (0.5^(step/decay) +
+0.01), gradient-norm clip 1.0, warm-up iterations that only gather the normalisers' statistics
+(which go on gathering over the first normalizer_steps steps, so that they see moving garments and
+not only garments at rest), rollouts of 1 + step/rollout_period frames (at most 5) with gradients
+detached between frames, K drawn from 1..k_max at every step, the collision weight ramped from 5e3
+to 5e5. Changes for a short CPU run: a tenth (not half) of the sequence starts settle with dt = 1/3
+s on a still body, since one-step drapes were the largest source of early blow-ups; position noise
+(σ = 3 mm) on x_t at the start of each rollout as in the official recipe, and on top of it each
 sample keeps the state its last rollout left (the model trains on its own rollouts) and restarts
 from rest when that state has gone bad (vertices inside the body, edges stretched 1.5×, non-finite)
-or now and then at random. Materials, friction and wind are drawn at random per sequence; a share of
-the sequences hang from pins at the top of the garment on a still body, so that the pinned input
-is trained. Checkpoints (latest.pt) make a run resumable; the same
-seed and data give the same run.
+or now and then at random. Materials, friction and wind (any direction) are drawn at random per
+sequence; a share of the sequences hang from pins at the top of the garment on a still body, so that
+the pinned input is trained. Checkpoints (latest.pt, and step_<N>.pt with --keep-every) make a run
+resumable; the same seed and data give the same run.
 """
 from __future__ import annotations
 
@@ -44,6 +46,7 @@ from pb4u.simulate import contact_next, world_edges
 class TrainConfig:
     steps: int = 50000
     warmup: int = 100
+    normalizer_steps: int = 1000      # the normalisers gather statistics over the first steps (warm-up included)
     lr: float = 5e-5
     lr_decay_steps: int = 10000
     clip: float = 1.0
@@ -58,12 +61,14 @@ class TrainConfig:
     collision_end: float = 5e5
     collision_ramp: int = 25000
     checkpoint_every: int = 500
+    keep_every: int = 0               # > 0: also keep step_<N>.pt every this many steps (equal-step comparisons)
     log_every: int = 50
     reset_probability: float = 0.02   # a sequence restarts from rest now and then
     pin_probability: float = 0.15     # a sequence hangs from pins (the top of the garment) on a still body
     pin_share_max: float = 0.08       # ... pinning up to this share of its vertices
     reset_inside_share: float = 0.1   # ... and whenever this share of its vertices ends inside the body
     reset_stretch: float = 1.5        # ... or an edge ends stretched beyond this ratio to its rest length
+    noise: float = 3e-3               # m, Gaussian noise on the positions x_t at the start of each rollout
     seed: int = 0
 
 
@@ -107,8 +112,8 @@ class Sequence:
         self.friction = float(rng.uniform(0.0, config.friction_max))
         wind = np.zeros(3)
         if rng.random() < config.wind_probability:
-            angle = rng.uniform(0, 2 * np.pi)
-            wind = rng.uniform(0, config.wind_max) * np.array([np.cos(angle), 0.0, np.sin(angle)])
+            direction = rng.normal(size=3)  # any direction, up and down included
+            wind = rng.uniform(0, config.wind_max) * direction / np.linalg.norm(direction)
         self.acceleration = torch.tensor([0.0, -9.81, 0.0]) + torch.as_tensor(wind, dtype=torch.float32)
 
     def bodies(self) -> tuple[np.ndarray, np.ndarray, float]:
@@ -189,7 +194,9 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
     count = 0
     while step < config.steps:
         warm = step < config.warmup
-        model.set_accumulating(warm)
+        # Statistics come from the model's own rollouts of moving bodies, not only from warm-up states at
+        # rest: those have zero velocity, and a zero std would scale every later velocity by 1/epsilon.
+        model.set_accumulating(step < max(config.warmup, config.normalizer_steps))
         progress = min(1.0, step / max(1, config.collision_ramp))
         losses = LossConfig(collision_weight=config.collision_start * (config.collision_end / config.collision_start) ** progress)
         for g in optimizer.param_groups:
@@ -199,6 +206,11 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
             seq.reset(rng, config)
         length = min(config.rollout_max, 1 + step // config.rollout_period)
         optimizer.zero_grad()
+        if config.noise > 0 and not warm:
+            # the official position noise: x_t (and so v_t) perturbed, pins kept; the model learns to undo
+            # stretched, bent and shaken states that its own rollouts would otherwise only meet at inference
+            noise = torch.as_tensor(rng.normal(0.0, config.noise, size=tuple(seq.x.shape)), dtype=seq.x.dtype)
+            seq.x = torch.where(seq.pinned[:, None], seq.x, seq.x + noise)
         for _ in range(length):
             body_now, body_next, dt = seq.bodies()
             seq.now.update(body_now)
@@ -246,10 +258,14 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
             sums, count = {k: 0.0 for k in TERMS}, 0
         if bar is not None:
             bar.update(1)
-        if step % config.checkpoint_every == 0 or step == config.steps:
-            save_atomic({"model": model.state_dict(), "model_config": model.config.to_json(),
-                         "optimizer": optimizer.state_dict(), "step": step, "log": log,
-                         "train_config": json.dumps(dataclasses.asdict(config)), "data": str(data_path)}, checkpoint)
+        keep = config.keep_every > 0 and step % config.keep_every == 0
+        if step % config.checkpoint_every == 0 or step == config.steps or keep:
+            state = {"model": model.state_dict(), "model_config": model.config.to_json(),
+                     "optimizer": optimizer.state_dict(), "step": step, "log": log,
+                     "train_config": json.dumps(dataclasses.asdict(config)), "data": str(data_path)}
+            save_atomic(state, checkpoint)
+            if keep:
+                save_atomic(state, out / f"step_{step}.pt")
     if bar is not None:
         bar.close()
     data.close()
@@ -288,7 +304,8 @@ def main(argv: list[str] | None = None) -> int:
             build(BuildConfig(kind="train", train_triangles=400, motions_per_kind=1, garment_types=("tshirt",),
                               max_frames=6), data)
         model_config = dataclasses.replace(model_config, latent=16, hidden_layers=1, mgn_layers=1, k_max=8)
-        train_config = dataclasses.replace(train_config, steps=args.steps or 30, warmup=5, checkpoint_every=10,
+        train_config = dataclasses.replace(train_config, steps=args.steps or 30, warmup=5, normalizer_steps=15,
+                                           checkpoint_every=10,
                                            log_every=5, rollout_period=10)
     if data is None:
         p.error("--data is required unless --smoke")

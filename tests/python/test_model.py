@@ -174,3 +174,7 @@ def test_smoke_training_is_resumable_and_deterministic(tmp_path):
     assert main(["--smoke", "--out", str(tmp_path / "a"), "--quiet", "--steps", "20"]) == 0  # resumes at 12
     state = torch.load(tmp_path / "a" / "latest.pt", weights_only=False)
     assert state["step"] == 20
+    # the normalisers saw moving garments, not only the warm-up's garments at rest: a velocity std at the
+    # floor would scale every velocity by 1e8 and drown every other input
+    assert (state["model"]["node_normalizer.std"][:3] > 1e-6).all()
+    assert (state["model"]["edge_normalizer.std"][6] > 1e-6)  # the stretch column
