@@ -6,7 +6,10 @@ the share of penetrating vertices and the largest edge stretch. Writes docs/RESU
     python -m pb4u.evaluate --data data/eval.h5 --model full=runs/full/latest.pt \\
         --model no_propagation_control=runs/no_propagation_control/latest.pt ... [--quick] [--json rows.json]
 
-A model is a weight file (.h5) or a training checkpoint (.pt).
+A model is a weight file (.h5) or a training checkpoint (.pt). The C++ engine runs the rollouts
+(`--engine cpp`, the default: it is several times faster than torch eager, and long rollouts at Lv4
+are affordable); `--engine torch` runs the reference instead. Either way the energies are the torch
+terms on the rollout's positions, and the two agree to about 1e-4 (tests/python/test_evaluate.py).
 """
 from __future__ import annotations
 
@@ -14,6 +17,7 @@ import argparse
 import json
 import platform
 import sys
+import tempfile
 import time
 from collections import defaultdict
 from datetime import date
@@ -26,8 +30,8 @@ import pb4u_cpp
 from pb4u.data import Dataset
 from pb4u.graph import GarmentGraph
 from pb4u.physics import EVALUATION, Material
-from pb4u.simulate import SceneState, rollout
-from pb4u.weights import load_weights, model_from_checkpoint
+from pb4u.simulate import SceneState, rollout, rollout_energy
+from pb4u.weights import load_weights, model_from_checkpoint, save_weights
 
 QUICK_GARMENTS = ("tshirt", "skirt", "dress", "makehuman/female_tshirt", "makehuman/male_pants")
 
@@ -36,13 +40,40 @@ def load_model(path: str):
     return load_weights(path)[0] if path.endswith(".h5") else model_from_checkpoint(path)[0]
 
 
+def weight_file(path: str, folder: Path) -> str:
+    """A weight file for the C++ engine: the file itself, or a checkpoint exported into `folder`."""
+    if path.endswith(".h5"):
+        return path
+    model, state = model_from_checkpoint(path)
+    out = folder / (Path(path).parent.name + "_" + Path(path).stem + ".h5")
+    save_weights(model, out, {"checkpoint": path, "steps": state["step"]})
+    return str(out)
+
+
+def engine_rollout(weights: str, scene: SceneState, frames: int, radius: float) -> dict:
+    """The same rollout as `rollout` (push-out, then `frames` steps, no divergence guard) run by the
+    C++ engine; its energies come from the torch terms, by the same code."""
+    sim = pb4u_cpp.Simulator(weights, np.ascontiguousarray(scene.graph.rest.numpy(), np.float32),
+                             np.ascontiguousarray(scene.graph.faces.numpy(), np.int32), max_stretch=0, max_speed=0)
+    material = pb4u_cpp.Material()
+    material.mu, material.lambda_ = scene.material.mu, scene.material.lam
+    material.bending, material.density = scene.material.bending, scene.material.density
+    run = sim.rollout(np.ascontiguousarray(scene.graph.rest.numpy(), np.float32), frames, dt=scene.dt,
+                      acceleration=tuple(float(a) for a in scene.acceleration), material=material,
+                      friction=scene.friction, body_frames=np.ascontiguousarray(scene.body_frames, np.float32),
+                      body_faces=np.asarray(scene.body_faces, np.int32))
+    positions = torch.as_tensor(run["positions"])
+    return {"positions": positions, "energy": rollout_energy(scene, positions, radius, EVALUATION)}
+
+
 def garment_set(name: str, attrs: dict) -> str:
     if name.startswith("makehuman/"):
         return "makehuman"
     return "held_out" if attrs.get("held_out") else "project"
 
 
-def measure(model, data: Dataset, garment: str, motion: str, frames: int) -> dict:
+def measure(model, data: Dataset, garment: str, motion: str, frames: int, weights: str | None = None) -> dict:
+    """One rollout's row; with `weights`, the C++ engine runs it (the model still gives K)."""
     v, f, attrs = data.garment(garment)
     graph = GarmentGraph.build(v, f)
     body_frames = data.body_frames(motion)
@@ -53,7 +84,10 @@ def measure(model, data: Dataset, garment: str, motion: str, frames: int) -> dic
     scene = SceneState(graph=graph, body_frames=body_frames, body_faces=body["faces"], dt=1.0 / data.fps,
                        material=Material(), friction=0.5)
     started = time.time()
-    out = rollout(model, scene, frames, losses=EVALUATION, limits=None)  # the table shows divergence as it is
+    if weights:
+        out = engine_rollout(weights, scene, frames, model.config.contact_radius)
+    else:
+        out = rollout(model, scene, frames, losses=EVALUATION, limits=None)  # the table shows divergence as it is
     seconds = time.time() - started
     positions = out["positions"].numpy()
     finite = bool(np.isfinite(positions).all())
@@ -154,17 +188,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", help="write one row per level, variant and garment set")
     p.add_argument("--out", default="docs/RESULTS.md")
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--engine", choices=["cpp", "torch"], default="cpp",
+                   help="who runs the rollouts: the C++ engine (default, the fast one) or the torch reference; "
+                        "the energies are the torch terms either way")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
+    pb4u_cpp.set_num_threads(args.threads)
+    scratch = tempfile.TemporaryDirectory(prefix="pb4u_evaluate_")
     models = dict(m.split("=", 1) for m in args.model)
     rows = []
     with Dataset(args.data) as data:
         pairs = select(data, args.quick, tuple(g for g in args.garments.split(",") if g))
         for variant, path in models.items():
             model = load_model(path)
+            weights = weight_file(path, Path(scratch.name)) if args.engine == "cpp" else None
             for garment, motion in pairs:
                 frames = args.frames or (20 if args.quick else int(data.motion(motion)["frames"]) - 1)
-                row = measure(model, data, garment, motion, frames)
+                row = measure(model, data, garment, motion, frames, weights)
                 row["variant"] = variant
                 rows.append(row)
                 print(json.dumps({k: row[k] for k in ("variant", "garment", "motion", "total_loss", "penetration",

@@ -172,15 +172,49 @@ def rollout(model: Pb4uModel, scene: SceneState, frames: int, x0: torch.Tensor |
                 e.frame = t + 1
                 raise
         if losses is not None:
-            c_next = contact_next(track.next, x_next, radius) if track is not None else None
-            terms = energy_terms(x_next, x, x - prev, scene.graph, scene.material, scene.dt, scene.acceleration,
-                                 losses, c_next, contact_t)
-            for name, value in terms.items():
+            for name, value in step_energy(scene, track, x, prev, x_next, contact_t, radius, losses).items():
                 energies.setdefault(name, []).append(float(value))
         prev, x = x, x_next
         positions.append(x.clone())
     out = {"positions": torch.stack(positions), "push_out": report}
     if energies:
-        out["energy"] = {k: np.asarray(v) for k, v in energies.items()}
-        out["energy"]["total"] = np.sum([np.asarray(v) for v in energies.values()], axis=0)
+        out["energy"] = with_total(energies)
     return out
+
+
+def with_total(energies: dict[str, list[float]]) -> dict[str, np.ndarray]:
+    out = {k: np.asarray(v) for k, v in energies.items()}
+    out["total"] = np.sum([np.asarray(v) for v in energies.values()], axis=0)
+    return out
+
+
+def step_energy(scene: SceneState, track: "BodyTrack | None", x, prev, x_next, contact_t, radius: float,
+                losses: LossConfig) -> dict[str, torch.Tensor]:
+    """The six terms of one frame x → x_next (track at that frame, contact_t from world_edges)."""
+    c_next = contact_next(track.next, x_next, radius) if track is not None else None
+    return energy_terms(x_next, x, x - prev, scene.graph, scene.material, scene.dt, scene.acceleration, losses,
+                        c_next, contact_t)
+
+
+@torch.no_grad()
+def rollout_energy(scene: SceneState, positions: torch.Tensor, radius: float,
+                   losses: LossConfig = EVALUATION) -> dict[str, np.ndarray]:
+    """Each term per frame of a rollout made elsewhere (the C++ engine's positions, frames+1 × V × 3,
+    starting at rest after the push-out), by the same code as `rollout`'s."""
+    track = BodyTrack(scene.body_frames, scene.body_faces) if scene.body_frames is not None else None
+    energies: dict[str, list[float]] = {}
+    for t in range(positions.shape[0] - 1):
+        x, x_next = positions[t], positions[t + 1]
+        prev = positions[t - 1] if t > 0 else x
+        if not torch.isfinite(x_next).all() or not torch.isfinite(x).all():
+            for name in energies or dict.fromkeys(losses.terms):
+                energies.setdefault(name, []).append(float("nan"))
+            continue
+        contact_t = None
+        if track is not None:
+            track.seek(t)
+            _, contact_t = world_edges(track.now, track.faces, track.frame_positions(t), track.frame_positions(t + 1),
+                                       x, radius)
+        for name, value in step_energy(scene, track, x, prev, x_next, contact_t, radius, losses).items():
+            energies.setdefault(name, []).append(float(value))
+    return with_total(energies)
