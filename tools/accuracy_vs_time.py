@@ -425,6 +425,7 @@ def write_document(result: dict, conv: dict | None, meta: dict, path: Path) -> N
         lines += [
             f"Measured {meta['date']} on {meta['machine']} with `{meta['command']}`, nothing else running; "
             f"{meta['threads']} threads for the engine and CHOLMOD's BLAS.", "",
+            *([f"GNN weights: {meta['weights']}.", ""] if meta.get("weights") else []),
             "Every method starts from the same frame starts (x_t, v_t), taken along a converged Newton trajectory "
             f"({result['warmup']} frames simulated first, then {result['frames']} frame starts per level), and is "
             "priced by the same incremental potential E: the six terms that training minimises and Newton "
@@ -555,6 +556,10 @@ def main(argv: list[str] | None = None) -> int:
         write_json(conv, conv_path)
         result = json.loads(study_path.read_text()) if study_path.exists() else None
     else:
+        from pb4u.weights import load_weights
+        training = load_weights(str(asset_path("pb4u_default.h5")))[1]
+        meta["weights"] = (f"assets/pb4u_default.h5 as of {meta['date']}: {training.get('steps', '?')} training "
+                           f"iterations, from {training.get('checkpoint', 'an unnamed checkpoint')}")
         result = study(args) | {"meta": meta}
         write_json(result, study_path)
         if args.json:

@@ -19,7 +19,8 @@ from pb4u.physics import TERMS
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--run", action="append", required=True, help="VARIANT=FOLDER")
+    p.add_argument("--run", action="append", required=True,
+                   help="VARIANT=FOLDER (its latest.pt) or VARIANT=CHECKPOINT (e.g. runs/full/step_5000.pt)")
     p.add_argument("--default", default="full", help="the run shipped as assets/pb4u_default.h5")
     p.add_argument("--out", default="docs/TRAINING.md")
     p.add_argument("--note", action="append", default=[], help="a paragraph to add at the end")
@@ -28,7 +29,9 @@ def main() -> int:
              "(2 cores; four runs at a time, one torch thread each).", ""]
     for spec in args.run:
         variant, folder = spec.split("=", 1)
-        state = torch.load(Path(folder) / "latest.pt", weights_only=False)
+        checkpoint = Path(folder) if folder.endswith(".pt") else Path(folder) / "latest.pt"
+        folder = str(checkpoint.parent)
+        state = torch.load(checkpoint, weights_only=False)
         config = json.loads(state["train_config"])
         model = json.loads(state["model_config"])
         log = state["log"]
@@ -38,8 +41,10 @@ def main() -> int:
         lines += [f"## {variant}{shipped}", "",
                   f"`.venv/bin/python -m pb4u.train --data {state['data']} --out {folder} --variant {variant} "
                   f"--steps {config['steps']} --lr-decay-steps {config['lr_decay_steps']} --rollout-period "
-                  f"{config['rollout_period']} --collision-ramp {config['collision_ramp']} --seed {config['seed']} --threads 1`",
-                  "", f"- iterations done: {state['step']} of {config['steps']}; wall time {wall / 60:.0f} min",
+                  f"{config['rollout_period']} --collision-ramp {config['collision_ramp']} --keep-every "
+                  f"{config.get('keep_every', 0)} --seed {config['seed']} --threads 1`",
+                  "", f"- checkpoint: `{checkpoint}`",
+                  f"- iterations done: {state['step']} of {config['steps']}; wall time {wall / 60:.0f} min",
                   f"- model: latent {model['latent']}, {model['hidden_layers']} hidden layer(s) per MLP, "
                   f"{model['mgn_layers']} MGN layers, propagation {model['propagation']}, scaling {model['scaling']}, "
                   f"K {'fixed ' + str(model['fixed_k']) if model['fixed_k'] else 'drawn from 1..' + str(model['k_max'])}, "

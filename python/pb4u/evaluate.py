@@ -188,6 +188,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", help="write one row per level, variant and garment set")
     p.add_argument("--out", default="docs/RESULTS.md")
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--note", action="append", default=[], help="a paragraph to add at the end of the document")
     p.add_argument("--engine", choices=["cpp", "torch"], default="cpp",
                    help="who runs the rollouts: the C++ engine (default, the fast one) or the torch reference; "
                         "the energies are the torch terms either way")
@@ -213,7 +214,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(table, indent=1))
     meta = {"date": date.today().isoformat(), "machine": f"{platform.machine()}, {platform.processor() or 'CPU'}, "
-            f"{torch.get_num_threads()} torch threads", "command": "python -m pb4u.evaluate " + " ".join(argv or sys.argv[1:]),
+            f"{args.threads} threads, rollouts on the {'C++ engine' if args.engine == 'cpp' else 'torch reference'}",
+            "notes": args.note, "command": "python -m pb4u.evaluate " + " ".join(argv or sys.argv[1:]),
             "models": ", ".join(f"{k} ({v})" for k, v in models.items()), "training": "see docs/TRAINING.md"}
     write_markdown(Path(args.out), table, meta)
     print(json.dumps({"out": args.out, "rows": len(table)}))
