@@ -53,12 +53,13 @@ def weight_file(path: str, folder: Path) -> str:
 def engine_rollout(weights: str, scene: SceneState, frames: int, radius: float) -> dict:
     """The same rollout as `rollout` (push-out, then `frames` steps, no divergence guard) run by the
     C++ engine; its energies come from the torch terms, by the same code."""
-    sim = pb4u_cpp.Simulator(weights, np.ascontiguousarray(scene.graph.rest.numpy(), np.float32),
-                             np.ascontiguousarray(scene.graph.faces.numpy(), np.int32), max_stretch=0, max_speed=0)
+    rest = np.ascontiguousarray(scene.graph.rest.numpy(), np.float32)
+    sim = pb4u_cpp.Simulator(weights, rest, np.ascontiguousarray(scene.graph.faces.numpy(), np.int32),
+                             max_stretch=0, max_speed=0)
     material = pb4u_cpp.Material()
     material.mu, material.lambda_ = scene.material.mu, scene.material.lam
     material.bending, material.density = scene.material.bending, scene.material.density
-    run = sim.rollout(np.ascontiguousarray(scene.graph.rest.numpy(), np.float32), frames, dt=scene.dt,
+    run = sim.rollout(rest, frames, dt=scene.dt,
                       acceleration=tuple(float(a) for a in scene.acceleration), material=material,
                       friction=scene.friction, body_frames=np.ascontiguousarray(scene.body_frames, np.float32),
                       body_faces=np.asarray(scene.body_faces, np.int32))
