@@ -208,12 +208,14 @@ void bind_engine(py::module_& m) {
 
     py::class_<Simulator>(m, "Simulator",
                           "The inference engine on one garment: Simulator(weights, rest, faces, k=0, scaling='',\n"
-                          "max_stretch=4, max_speed=50). weights is a pb4u_cpp.Weights or a path; k > 0 forces K;\n"
-                          "scaling overrides the weights'. A step whose result is not finite, stretches an edge past\n"
-                          "max_stretch times its rest length or moves a vertex faster than max_speed m/s raises\n"
-                          "pb4u_cpp.DivergenceError (0 turns a limit off).")
+                          "max_stretch=4, max_speed=50, drift_stretch=1.5, drift_frames=10). weights is a\n"
+                          "pb4u_cpp.Weights or a path; k > 0 forces K; scaling overrides the weights'. A step whose\n"
+                          "result is not finite, stretches an edge past max_stretch times its rest length, moves a\n"
+                          "vertex faster than max_speed m/s, or ends the drift_frames-th step in a row with an edge\n"
+                          "past drift_stretch raises pb4u_cpp.DivergenceError (0 turns a limit off).")
         .def(py::init([](const py::object& weights, const py::object& rest, const py::object& faces, int k,
-                         const std::string& scaling, double max_stretch, double max_speed) {
+                         const std::string& scaling, double max_stretch, double max_speed, double drift_stretch,
+                         int drift_frames) {
                  const FloatArray r = float_matrix(rest, "rest", 3);
                  const IndexArray f = index_matrix(faces, "faces", 3);
                  SimulatorOptions o;
@@ -221,10 +223,14 @@ void bind_engine(py::module_& m) {
                  o.scaling = scaling;
                  o.divergence.max_stretch = max_stretch;
                  o.divergence.max_speed = max_speed;
+                 o.divergence.drift_stretch = drift_stretch;
+                 o.divergence.drift_frames = drift_frames;
                  return Simulator(weights_of(weights), as_points(r), as_triangles(f), o);
              }),
              py::arg("weights"), py::arg("rest"), py::arg("faces"), py::arg("k") = 0, py::arg("scaling") = "",
-             py::arg("max_stretch") = DivergenceLimits{}.max_stretch, py::arg("max_speed") = DivergenceLimits{}.max_speed)
+             py::arg("max_stretch") = DivergenceLimits{}.max_stretch, py::arg("max_speed") = DivergenceLimits{}.max_speed,
+             py::arg("drift_stretch") = DivergenceLimits{}.drift_stretch,
+             py::arg("drift_frames") = DivergenceLimits{}.drift_frames)
         .def("step",
              [](Simulator& s, const py::object& x_t, const py::object& x_prev, double dt,
                 const std::array<double, 3>& acceleration, const Material& material, double friction,
@@ -291,6 +297,10 @@ void bind_engine(py::module_& m) {
                                    return d;
                                },
                                "The largest edge stretch and vertex speed (m/s) of the last step's result.")
+        .def("reset_guard", &Simulator::reset_guard,
+             "Clears the drift guard's count of stretched steps in a row (a new sequence starts; rollout does it).")
+        .def_property_readonly("drift_streak", &Simulator::drift_streak,
+                               "Steps in a row so far whose largest stretch is above drift_stretch.")
         .def_property_readonly("timings", [](const Simulator& s) { return timings_dict(s.last_timings()); },
                                "Milliseconds of each stage of the last step that ran, and the total.")
         .def_property_readonly("last_update", [](const Simulator& s) { return s.last_update(); })

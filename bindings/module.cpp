@@ -22,12 +22,13 @@ PYBIND11_MODULE(pb4u_cpp, m) {
         } catch (const pb4u::DivergenceError& e) {
             const py::object type = py::module_::import("pb4u_cpp").attr("DivergenceError");
             py::object instance = type(e.what());
-            static const char* const reasons[] = {"nonfinite", "stretch", "speed"};
+            static const char* const reasons[] = {"nonfinite", "stretch", "speed", "drift"};
             instance.attr("reason") = reasons[static_cast<int>(e.reason)];
             instance.attr("value") = e.value;
             instance.attr("limit") = e.limit;
             instance.attr("vertex") = e.vertex;
             instance.attr("frame") = e.frame;
+            instance.attr("steps") = e.steps;
             PyErr_SetObject(type.ptr(), instance.ptr());
         } catch (const pb4u::Error& e) {
             PyErr_SetString(py::module_::import("pb4u_cpp").attr("Error").ptr(), e.what());

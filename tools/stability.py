@@ -273,8 +273,9 @@ def render(rows: list[dict], meta: dict) -> str:
         f"Measured {meta['date']} on {meta['machine']} with `{meta['command']}` "
         f"(weights: {meta['weights']}; {meta['threads']} threads; {meta['wall_minutes']:.1f} min).",
         "",
-        "Each case runs `pb4u_sim` with the divergence guard at its defaults (an edge past 4× its rest length "
-        "or a vertex faster than 50 m/s stops the run; non-finite positions always do). "
+        "Each case runs `pb4u_sim` with the divergence guard at its defaults (an edge past 4× its rest length, "
+        "a vertex faster than 50 m/s, or the largest stretch above 1.5 for 10 frames in a row stops the run; "
+        "non-finite positions always do). "
         f"**Pass**: the run finishes, every frame's total energy is finite and within ±{ENERGY_BOUND:g} J, and once "
         f"settled (after the first {int(SETTLE_SHARE * 100)}% of the frames, at least 10 but at most half) the largest edge stretch "
         f"stays ≤ {STRETCH_BOUND} and the share of vertices inside the body ≤ {PENETRATION_BOUND:.0%}. "

@@ -42,7 +42,8 @@ struct Options {
     std::optional<int> frames, k;
     std::string solver = "gnn";
     int newton_iterations = 50;
-    std::optional<double> fps, friction, scale, max_stretch, max_speed;
+    std::optional<double> fps, friction, scale, max_stretch, max_speed, drift_stretch;
+    std::optional<int> drift_frames;
     std::string gravity, wind;
     std::string up = "y";
     int threads = 0;
@@ -180,6 +181,8 @@ int run(const Options& o, const char* argv0) {
     settings.options.scaling = o.scaling;
     if (o.max_stretch) settings.options.divergence.max_stretch = *o.max_stretch;
     if (o.max_speed) settings.options.divergence.max_speed = *o.max_speed;
+    if (o.drift_stretch) settings.options.divergence.drift_stretch = *o.drift_stretch;
+    if (o.drift_frames) settings.options.divergence.drift_frames = *o.drift_frames;
     const std::string weights_name = (scene.weights.empty() ? default_weights(argv0) : scene.weights).filename().string();
 
     std::signal(SIGINT, on_interrupt);
@@ -268,6 +271,12 @@ int main(int argc, char** argv) {
                    "stop with an error when an edge stretches past this many times its rest length (default 4; 0: off)")
         ->check(CLI::NonNegativeNumber);
     app.add_option("--max-speed", o.max_speed, "stop with an error when a vertex moves faster, in m/s (default 50; 0: off)")
+        ->check(CLI::NonNegativeNumber);
+    app.add_option("--drift-stretch", o.drift_stretch,
+                   "stop with an error when the largest edge stays stretched past this many times its rest length "
+                   "for --drift-frames frames in a row (default 1.5; 0: off)")
+        ->check(CLI::NonNegativeNumber);
+    app.add_option("--drift-frames", o.drift_frames, "frames in a row for --drift-stretch (default 10; 0: off)")
         ->check(CLI::NonNegativeNumber);
     app.add_option("--out,-o", o.out,
                    "output: a folder or name_####.obj (OBJ sequence), .pc2 (point cache, first frame as .obj "

@@ -98,6 +98,7 @@ struct Simulator::Impl {
     std::map<std::string, MatR> trace;
     StageTimes times;
     GuardEdges guard;
+    DivergenceGuard divergence;
     StepHealth health;
 
     void record(const std::string& name, const MatR& m) {
@@ -567,9 +568,8 @@ Simulator::Simulator(const Weights& weights, ConstRef<MatX3> rest, ConstRef<MatX
     s.pinned.assign(static_cast<size_t>(s.V), 0);
     s.pin_targets = rest;
     for (double& t : s.times.ms) t = -1;
-    PB4U_CHECK(options.divergence.max_stretch >= 0 && options.divergence.max_speed >= 0,
-               "The divergence limits must not be negative (0 turns one off).");
     s.guard = GuardEdges::of(rest, s.topo);
+    s.divergence = DivergenceGuard(options.divergence);
 }
 
 Simulator::~Simulator() = default;
@@ -647,7 +647,7 @@ void Simulator::step(ConstRef<MatX3> x_t, ConstRef<MatX3> x_prev, const FramePar
     s.times.ms[static_cast<int>(Stage::Integrate)] = ms_since(t0);
     s.times.total_ms = ms_since(t_all);
     if (s.tracing) s.record_any("positions", x_next);
-    check_step(s.health, s.options.divergence);
+    s.divergence.check(s.health);
 }
 
 const MatX3& Simulator::last_update() const { return impl_->update; }
@@ -658,6 +658,8 @@ void Simulator::set_trace(bool on) {
 const std::map<std::string, MatR>& Simulator::trace() const { return impl_->trace; }
 const StageTimes& Simulator::last_timings() const { return impl_->times; }
 const StepHealth& Simulator::last_health() const { return impl_->health; }
+void Simulator::reset_guard() { impl_->divergence.reset(); }
+int Simulator::drift_streak() const { return impl_->divergence.streak(); }
 int Simulator::steps() const { return impl_->k; }
 const std::string& Simulator::scaling() const { return impl_->scaling; }
 Index Simulator::last_world_edges() const { return impl_->W; }
@@ -680,13 +682,17 @@ double Simulator::dense_flops(Index world_edges) const {
 }
 
 namespace {
-std::string divergence_message(DivergenceError::Reason reason, double value, double limit, Index vertex) {
+std::string divergence_message(DivergenceError::Reason reason, double value, double limit, Index vertex, int steps) {
     switch (reason) {
         case DivergenceError::Reason::NonFinite:
             return detail::concat("The simulation diverged: vertex ", vertex, " became infinite or NaN.");
         case DivergenceError::Reason::Stretch:
             return detail::concat("The simulation diverged: an edge at vertex ", vertex, " stretched to ", value,
                                   " times its rest length (limit ", limit, ").");
+        case DivergenceError::Reason::Drift:
+            return detail::concat("The simulation diverged: the garment has stayed stretched past ", limit,
+                                  " times its rest length for ", steps, " frames in a row (now ", value, " at vertex ",
+                                  vertex, ").");
         case DivergenceError::Reason::Speed:
             break;
     }
@@ -694,8 +700,13 @@ std::string divergence_message(DivergenceError::Reason reason, double value, dou
 }
 }  // namespace
 
-DivergenceError::DivergenceError(Reason why, double measured, double bound, Index where)
-    : Error(divergence_message(why, measured, bound, where)), reason(why), value(measured), limit(bound), vertex(where) {}
+DivergenceError::DivergenceError(Reason why, double measured, double bound, Index where, int in_a_row)
+    : Error(divergence_message(why, measured, bound, where, in_a_row)),
+      reason(why),
+      value(measured),
+      limit(bound),
+      vertex(where),
+      steps(in_a_row) {}
 
 GuardEdges GuardEdges::of(ConstRef<MatX3> rest, const Topology& topology) {
     const MatX2i& all = topology.edges;
@@ -759,6 +770,24 @@ void check_step(const StepHealth& h, const DivergenceLimits& limits) {
     }
 }
 
+DivergenceGuard::DivergenceGuard(const DivergenceLimits& limits) : limits_(limits) {
+    PB4U_CHECK(limits.max_stretch >= 0 && limits.max_speed >= 0 && limits.drift_stretch >= 0 && limits.drift_frames >= 0,
+               "The divergence limits must not be negative (0 turns one off).");
+    PB4U_CHECK(limits.drift_stretch == 0 || limits.drift_stretch >= 1,
+               "The drift stretch is a ratio of lengths and must be at least 1 (0 turns it off), not ",
+               limits.drift_stretch, ".");
+}
+
+void DivergenceGuard::check(const StepHealth& h) {
+    check_step(h, limits_);
+    const bool drifting = limits_.drift_stretch > 0 && limits_.drift_frames > 0;
+    streak_ = drifting && h.max_stretch > limits_.drift_stretch ? streak_ + 1 : 0;
+    if (drifting && streak_ >= limits_.drift_frames) {
+        throw DivergenceError(DivergenceError::Reason::Drift, h.max_stretch, limits_.drift_stretch, h.stretch_vertex,
+                              streak_);
+    }
+}
+
 Rollout simulate(Simulator& sim, ConstRef<MatX3> start, int frames, const FrameParams& params,
                  const std::vector<MatX3>& body_frames, ConstRef<MatX3i> body_faces) {
     PB4U_CHECK(frames >= 0, "The number of frames must not be negative.");
@@ -772,6 +801,7 @@ Rollout simulate(Simulator& sim, ConstRef<MatX3> start, int frames, const FrameP
         out.push_out = push_out(*query, x, 2e-3f);
     }
     if (sim.has_pins()) sim.set_pin_targets(x);
+    sim.reset_guard();
     MatX3 prev = x, next(x.rows(), 3);
     out.positions.reserve(static_cast<size_t>(frames) + 1);
     out.positions.push_back(x);

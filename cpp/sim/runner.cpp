@@ -207,7 +207,7 @@ OutputKind output_kind(const fs::path& path) {
     if (!what.empty() && what.back() == '.') what.pop_back();
     fail("The simulation diverged at frame ", frame, ": ", what,
          ". Nothing was written. The model cannot handle this scene as given; try a higher --fps, a coarser "
-         "garment, or a start further from the body (the limits are --max-stretch and --max-speed).");
+         "garment, or a start further from the body (the limits are --max-stretch, --max-speed, --drift-stretch and --drift-frames).");
 }
 
 }  // namespace
@@ -341,6 +341,7 @@ RunResult run_simulation(const RunSettings& s, const std::function<bool(const Fr
     // the network's steps measure themselves (Simulator::last_health); Newton's are measured here
     std::optional<GuardEdges> guard;
     if (newton) guard = GuardEdges::of(s.garment.vertices, topo);
+    DivergenceGuard newton_guard(s.options.divergence);
 
     MatX3 prev = x, next(V, 3);
     std::vector<SurfacePoint> after;
@@ -416,7 +417,7 @@ RunResult run_simulation(const RunSettings& s, const std::function<bool(const Fr
         const StepHealth health = newton ? measure_step(*guard, next, x, params.dt) : sim.last_health();
         if (newton) {
             try {
-                check_step(health, s.options.divergence);
+                newton_guard.check(health);
             } catch (const DivergenceError& e) {
                 diverged(t + 1, e);
             }

@@ -24,6 +24,10 @@ namespace pb4u {
 struct DivergenceLimits {
     double max_stretch = 4.0;   ///< largest edge length over its rest length (cloth is torn well before)
     double max_speed = 50.0;    ///< m/s, the fastest vertex (a garment on a person stays far below)
+    /// Slow drift: the largest stretch staying above drift_stretch for drift_frames steps in a row
+    /// (a garment torn for a third of a second at 30 fps, not one frame's spike). 0 in either turns it off.
+    double drift_stretch = 1.5;
+    int drift_frames = 10;
 };
 
 /// Choices that override the weight file's settings.
@@ -37,11 +41,12 @@ struct SimulatorOptions {
 /// The positions it wrote are that result; callers stop and discard them.
 class DivergenceError : public Error {
 public:
-    enum class Reason { NonFinite, Stretch, Speed };
-    DivergenceError(Reason reason, double value, double limit, Index vertex);
+    enum class Reason { NonFinite, Stretch, Speed, Drift };
+    DivergenceError(Reason reason, double value, double limit, Index vertex, int steps = 0);
     Reason reason;
     double value, limit;   ///< the measured stretch or speed and its limit (NaN for NonFinite)
     Index vertex;          ///< a vertex where it happened
+    int steps;             ///< Drift: the steps in a row beyond the limit (0 otherwise)
     int frame = 0;         ///< 1-based frame, set by callers that count frames (simulate, the runner)
 };
 
@@ -63,8 +68,28 @@ struct GuardEdges {
 
 /// Measures a step's result `x_next` (V×3) from `x_t` over the time step `dt`.
 StepHealth measure_step(const GuardEdges& guard, ConstRef<MatX3> x_next, ConstRef<MatX3> x_t, double dt);
-/// Throws DivergenceError when `health` breaks `limits` (non-finite first, then stretch, then speed).
+/// Throws DivergenceError when `health` breaks a per-step limit of `limits` (non-finite first, then
+/// stretch, then speed); the drift limit spans steps and is DivergenceGuard's.
 void check_step(const StepHealth& health, const DivergenceLimits& limits);
+
+/// The guard of a sequence of steps: check_step's limits on each step, and the drift limit, which
+/// counts the steps in a row whose largest stretch is above DivergenceLimits::drift_stretch.
+class DivergenceGuard {
+public:
+    explicit DivergenceGuard(const DivergenceLimits& limits = {});
+    /// Throws DivergenceError when `health` breaks a per-step limit (check_step); otherwise counts it
+    /// into the drift streak and throws when the streak reaches drift_frames.
+    void check(const StepHealth& health);
+    /// A new sequence starts: the streak is cleared.
+    void reset() { streak_ = 0; }
+    /// Steps in a row so far above the drift stretch.
+    int streak() const { return streak_; }
+    const DivergenceLimits& limits() const { return limits_; }
+
+private:
+    DivergenceLimits limits_;
+    int streak_ = 0;
+};
 
 /// What changes from scene to scene and may change from frame to frame.
 struct FrameParams {
@@ -132,6 +157,11 @@ public:
     const StageTimes& last_timings() const;
     /// The largest stretch and speed of the last step's result (what the divergence guard checked).
     const StepHealth& last_health() const;
+    /// Clears the drift guard's count of stretched steps in a row: call it when a new sequence
+    /// starts on the same simulator (simulate() does).
+    void reset_guard();
+    /// Steps in a row so far whose largest stretch is above the drift limit.
+    int drift_streak() const;
     /// Propagation steps K of this garment (0 without a propagation block).
     int steps() const;
     /// The update scaling in use: "vertex", "global" or "off".

@@ -20,15 +20,20 @@ class DivergenceLimits:
     a limit off, and non-finite positions are always caught."""
     max_stretch: float = 4.0   # largest edge length over its rest length
     max_speed: float = 50.0    # m/s, the fastest vertex
+    drift_stretch: float = 1.5  # slow drift: the largest stretch above this ...
+    drift_frames: int = 10      # ... for this many steps in a row (0 in either: off)
 
 
 class DivergenceError(RuntimeError):
     """A step's result is not finite or breaks a DivergenceLimits limit; the message is the engine's."""
 
-    def __init__(self, reason: str, value: float, limit: float, vertex: int):
-        self.reason, self.value, self.limit, self.vertex = reason, value, limit, vertex
+    def __init__(self, reason: str, value: float, limit: float, vertex: int, steps: int = 0):
+        self.reason, self.value, self.limit, self.vertex, self.steps = reason, value, limit, vertex, steps
         if reason == "nonfinite":
             text = f"vertex {vertex} became infinite or NaN."
+        elif reason == "drift":
+            text = (f"the garment has stayed stretched past {limit:g} times its rest length for {steps} frames in a row "
+                    f"(now {value:g} at vertex {vertex}).")
         elif reason == "stretch":
             text = f"an edge at vertex {vertex} stretched to {value:g} times its rest length (limit {limit:g})."
         else:
@@ -56,12 +61,30 @@ def check_step(x_next: torch.Tensor, x_t: torch.Tensor, guard: tuple[torch.Tenso
     edges, rest = guard
     stretch = (x_next[edges[:, 1]] - x_next[edges[:, 0]]).norm(dim=-1) / rest
     i = int(stretch.argmax()) if len(stretch) else -1
-    health = {"max_stretch": float(stretch[i]) if i >= 0 else 0.0, "max_speed": float(speed.max())}
+    health = {"max_stretch": float(stretch[i]) if i >= 0 else 0.0, "max_speed": float(speed.max()),
+              "stretch_vertex": int(edges[i, 0]) if i >= 0 else -1}
     if limits.max_stretch > 0 and health["max_stretch"] > limits.max_stretch:
-        raise DivergenceError("stretch", health["max_stretch"], limits.max_stretch, int(edges[i, 0]))
+        raise DivergenceError("stretch", health["max_stretch"], limits.max_stretch, health["stretch_vertex"])
     if limits.max_speed > 0 and health["max_speed"] > limits.max_speed:
         raise DivergenceError("speed", health["max_speed"], limits.max_speed, int(speed.argmax()))
     return health
+
+
+class DivergenceGuard:
+    """The guard of a sequence of steps (pb4u::DivergenceGuard): check_step's limits on each step and
+    the drift limit, which counts the steps in a row whose largest stretch is above drift_stretch."""
+
+    def __init__(self, graph: GarmentGraph, limits: DivergenceLimits):
+        self.edges, self.limits, self.streak = guard_edges(graph), limits, 0
+
+    def check(self, x_next: torch.Tensor, x_t: torch.Tensor, dt: float) -> dict:
+        lim = self.limits
+        drifting = lim.drift_stretch > 0 and lim.drift_frames > 0
+        health = check_step(x_next, x_t, self.edges, dt, lim)
+        self.streak = self.streak + 1 if drifting and health["max_stretch"] > lim.drift_stretch else 0
+        if drifting and self.streak >= lim.drift_frames:
+            raise DivergenceError("drift", health["max_stretch"], lim.drift_stretch, health["stretch_vertex"], self.streak)
+        return health
 
 
 @dataclass
@@ -154,7 +177,7 @@ def rollout(model: Pb4uModel, scene: SceneState, frames: int, x0: torch.Tensor |
     positions = [x.clone()]
     energies: dict[str, list[float]] = {}
     radius = model.config.contact_radius
-    guard = guard_edges(scene.graph) if limits is not None else None
+    guard = DivergenceGuard(scene.graph, limits) if limits is not None else None
     for t in range(frames):
         if track is not None:
             track.seek(t)
@@ -167,7 +190,7 @@ def rollout(model: Pb4uModel, scene: SceneState, frames: int, x0: torch.Tensor |
         x_next = integrate(x, prev, update, pinned, targets)
         if limits is not None:
             try:
-                check_step(x_next, x, guard, scene.dt, limits)
+                guard.check(x_next, x, scene.dt)
             except DivergenceError as e:
                 e.frame = t + 1
                 raise

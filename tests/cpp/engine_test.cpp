@@ -172,6 +172,47 @@ TEST_CASE("the divergence guard measures every step and stops at its limits", "[
     }
 }
 
+TEST_CASE("the drift guard stops a garment that stays stretched, not one frame's spike", "[engine][guard]") {
+    DivergenceLimits limits;
+    limits.drift_stretch = 1.5;
+    limits.drift_frames = 3;
+    DivergenceGuard guard(limits);
+    StepHealth stretched, fine;
+    stretched.max_stretch = 1.8;   // past the drift limit, well within max_stretch
+    stretched.stretch_vertex = 12;
+    fine.max_stretch = 1.2;
+    CHECK_NOTHROW(guard.check(stretched));
+    CHECK_NOTHROW(guard.check(stretched));
+    CHECK(guard.streak() == 2);
+    CHECK_NOTHROW(guard.check(fine));   // a healthy step breaks the streak
+    CHECK(guard.streak() == 0);
+    CHECK_NOTHROW(guard.check(stretched));
+    CHECK_NOTHROW(guard.check(stretched));
+    try {
+        guard.check(stretched);
+        FAIL("no drift reported");
+    } catch (const DivergenceError& e) {
+        CHECK(e.reason == DivergenceError::Reason::Drift);
+        CHECK(e.steps == 3);
+        CHECK(e.vertex == 12);
+        CHECK(e.value == 1.8);
+        CHECK(std::string(e.what()) ==
+              "The simulation diverged: the garment has stayed stretched past 1.5 times its rest length for 3 frames in a "
+              "row (now 1.8 at vertex 12).");
+    }
+    guard.reset();
+    CHECK(guard.streak() == 0);
+    DivergenceLimits off = limits;
+    off.drift_frames = 0;   // 0 turns it off
+    DivergenceGuard lenient(off);
+    for (int i = 0; i < 20; ++i) CHECK_NOTHROW(lenient.check(stretched));
+    CHECK(lenient.streak() == 0);
+    limits.drift_stretch = 0.5;   // a stretch limit below 1 would stop every garment at rest
+    CHECK_THROWS_WITH(DivergenceGuard(limits), Catch::Contains("at least 1"));
+    limits.drift_frames = -1;
+    CHECK_THROWS_WITH(DivergenceGuard(limits), Catch::Contains("must not be negative"));
+}
+
 TEST_CASE("the simulator throws DivergenceError past its limits and reports its health", "[engine][guard]") {
     const Sheet s;
     SimulatorOptions strict;

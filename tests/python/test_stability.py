@@ -30,17 +30,18 @@ def first_divergence_torch(model, scene, frames, limits):
     try:
         rollout(model, scene, frames, losses=None, limits=limits)
     except DivergenceError as e:
-        return e.frame, e.reason, e.vertex, e.value
+        return e.frame, e.reason, e.vertex, e.value, e.steps
     return None
 
 
 def first_divergence_cpp(weights, rest, faces, frames, limits, body):
-    sim = pb4u_cpp.Simulator(weights, rest, faces, max_stretch=limits.max_stretch, max_speed=limits.max_speed)
+    sim = pb4u_cpp.Simulator(weights, rest, faces, max_stretch=limits.max_stretch, max_speed=limits.max_speed,
+                             drift_stretch=limits.drift_stretch, drift_frames=limits.drift_frames)
     try:
         sim.rollout(rest, frames, body_frames=None if body is None else body[0][None], body_faces=None if body is None else body[1])
     except pb4u_cpp.DivergenceError as e:
         assert isinstance(e, pb4u_cpp.Error)
-        return e.frame, e.reason, e.vertex, e.value
+        return e.frame, e.reason, e.vertex, e.value, e.steps
     return None
 
 
@@ -54,7 +55,7 @@ def test_engine_and_torch_stop_at_the_same_step(shirt, body, with_body, max_stre
     model, _ = load_weights(asset_path("pb4u_default.h5"))
     model.eval()
     rest, faces = shirt
-    limits = DivergenceLimits(max_stretch=max_stretch)
+    limits = DivergenceLimits(max_stretch=max_stretch, drift_frames=0)
     scene = SceneState(GarmentGraph.build(rest, faces), body[0][None] if with_body else None,
                        body[1] if with_body else None)
     expected = first_divergence_torch(model, scene, 80, limits)
@@ -66,13 +67,39 @@ def test_engine_and_torch_stop_at_the_same_step(shirt, body, with_body, max_stre
     assert got[3] > max_stretch
 
 
+def test_engine_and_torch_stop_a_slow_drift_at_the_same_step(shirt):
+    """The drift guard (the largest stretch past drift_stretch for drift_frames steps in a row) stops
+    both engines at the same frame, where the rollout without a guard first stays stretched that long."""
+    torch.set_num_threads(2)
+    pb4u_cpp.set_num_threads(2)
+    model, _ = load_weights(asset_path("pb4u_default.h5"))
+    model.eval()
+    rest, faces = shirt
+    scene = SceneState(GarmentGraph.build(rest, faces), None, None)
+    stretch = rollout(model, scene, 40, losses=None, limits=None)["positions"]
+    edges, length = guard_edges(scene.graph)
+    per_frame = ((stretch[1:, edges[:, 1]] - stretch[1:, edges[:, 0]]).norm(dim=-1) / length).max(dim=1).values
+    # a drift limit the run crosses well before any single-step limit would trip
+    drift = float(per_frame[5]) * 0.9
+    limits = DivergenceLimits(max_stretch=0, max_speed=0, drift_stretch=drift, drift_frames=4)
+    expected = first_divergence_torch(model, scene, 40, limits)
+    got = first_divergence_cpp(str(asset_path("pb4u_default.h5")), rest, faces, 40, limits, None)
+    assert expected is not None and expected[1] == "drift" and expected[4] == 4
+    above = (per_frame > drift).numpy()
+    first = next(t for t in range(len(above) - 3) if above[t:t + 4].all())
+    assert expected[0] == first + 4   # frames are 1-based: the 4th stretched frame in a row
+    assert got is not None and got[1] == "drift"
+    assert got[0] == expected[0] and got[2] == expected[2] and got[4] == expected[4]
+    assert got[3] == pytest.approx(expected[3], rel=1e-3)
+
+
 def test_torch_guard_measures_like_the_engine(shirt):
     rest, faces = shirt
     graph = GarmentGraph.build(rest, faces)
     guard = guard_edges(graph)
     x = torch.tensor(rest)
     health = check_step(x, x, guard, 1 / 30, DivergenceLimits())
-    assert health == {"max_stretch": pytest.approx(1.0), "max_speed": 0.0}
+    assert health["max_stretch"] == pytest.approx(1.0) and health["max_speed"] == 0.0
     moved = x.clone()
     moved[5] += torch.tensor([0.0, 3.0, 0.0])   # 3 m in a frame: 90 m/s
     with pytest.raises(DivergenceError, match="stretched to"):   # the stretch is checked before the speed
@@ -103,6 +130,12 @@ def test_cli_stops_a_diverging_run_with_one_line_and_no_output(sim_binary, shirt
     assert p.returncode == 0, p.stderr
     per_frame = json.loads(stats.read_text())["per_frame"]
     assert len(per_frame["stretch"]) == 8 and max(per_frame["stretch"]) > 1.05
+    # the drift guard alone: stretched past 1.05 for 3 frames in a row
+    p = subprocess.run([str(sim_binary), "--garment", str(asset_path("shirt.obj")), "--frames", "30", "--quiet",
+                        "--max-stretch", "0", "--max-speed", "0", "--drift-stretch", "1.05", "--drift-frames", "3",
+                        "--out", str(out)], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 1 and "for 3 frames in a row" in p.stderr and "--drift-stretch" in p.stderr, p.stderr
+    assert not out.exists()
 
 
 FAST_CASES = ["tiny_garment", "zero_area", "duplicate_vertices", "sliver", "non_manifold", "isolated_vertices",
