@@ -142,7 +142,8 @@ void bind_engine(py::module_& m) {
              [](NewtonSolver& n, const py::object& x_t, const py::object& v_t, const Material& material, double dt,
                 const std::array<double, 3>& acceleration, double collision_weight, double collision_epsilon,
                 double friction, const BodyQuery* body_next, const py::object& contact_t, const py::object& pinned,
-                const py::object& pin_targets, int max_iterations, double tolerance, double contact_radius) {
+                const py::object& pin_targets, int max_iterations, double tolerance, double contact_radius,
+                double exact_below, int requery_iterations) {
                  const Index V = n.energy().num_vertices();
                  const FloatArray xt = float_matrix(x_t, "x_t", 3), vt = float_matrix(v_t, "v_t", 3);
                  if (xt.shape(0) != V || vt.shape(0) != V) {
@@ -171,6 +172,8 @@ void bind_engine(py::module_& m) {
                  o.max_iterations = max_iterations;
                  o.tolerance = tolerance;
                  o.contact_radius = contact_radius;
+                 o.exact_below = exact_below;
+                 o.requery_iterations = requery_iterations;
                  const MatX3d xd = as_points(xt).cast<double>(), vd = as_points(vt).cast<double>();
                  MatX3d out;
                  NewtonReport r;
@@ -200,9 +203,13 @@ void bind_engine(py::module_& m) {
              py::arg("collision_epsilon") = 2e-3, py::arg("friction") = 0.5, py::arg("body_next") = nullptr,
              py::arg("contact_t") = py::none(), py::arg("pinned") = py::none(), py::arg("pin_targets") = py::none(),
              py::arg("max_iterations") = 50, py::arg("tolerance") = 1e-2, py::arg("contact_radius") = 0.03,
+             py::arg("exact_below") = NewtonOptions{}.exact_below,
+             py::arg("requery_iterations") = NewtonOptions{}.requery_iterations,
              "One frame from x_t with per-frame velocity v_t (V, 3 float32): returns (x_next, report). body_next is\n"
-             "the body's BodyQuery at t+1 (contacts re-queried at every iterate); contact_t the friction contacts at\n"
-             "t (dict as for Energy.terms); pinned / pin_targets hold vertices. report: iterations, converged,\n"
+             "the body's BodyQuery at t+1 (contacts re-queried at each of the first requery_iterations iterates,\n"
+             "then held); contact_t the friction contacts at t (dict as for Energy.terms); pinned / pin_targets\n"
+             "hold vertices; element Hessians are projected to PSD while the residual is above exact_below\n"
+             "tolerances. report: iterations, converged,\n"
              "energy, start_energy, gradient_norm, tolerance, largest_shift, energy_history, gradient_history,\n"
              "line_search_failed, terms.");
 

@@ -45,7 +45,7 @@ from pb4u.data import Dataset  # noqa: E402
 SETS = {"project": ("tshirt", "mannequin_arm_raise_0"),
         "makehuman": ("makehuman/female_tshirt", "makehuman_female_arm_raise")}
 NEWTON_ITERATIONS = (1, 2, 5, 20)
-CONVERGED = 200              # iteration cap of "converged" (it stops at the gradient tolerance)
+CONVERGED = 1000             # iteration cap of "converged" (it stops at the gradient tolerance)
 TRAINING = {"collision_weight": 5e5, "collision_epsilon": 2e-3}     # the potential Newton minimises
 HOOD = {"collision_weight": 1.0, "collision_epsilon": 1e-3}         # the evaluation convention
 RADIUS = 0.03                # m, contact radius (the shipped model's and Newton's)

@@ -64,3 +64,25 @@ def test_converged_newton_is_the_optimum_and_capped_newton_lies_between(study, s
 def test_pareto_front_keeps_the_points_nothing_beats(study):
     points = [(10.0, 0.5, "a"), (5.0, 0.9, "b"), (20.0, 0.6, "c"), (30.0, 0.1, "d"), (5.0, 0.95, "e")]
     assert [p[2] for p in study.pareto(points)] == ["b", "a", "d"]
+
+
+def test_newton_options_change_the_path_not_the_optimum(study, scene):
+    """exact_below and requery_iterations steer the iterates (the exact Hessian from the start;
+    contacts held from the first iterate), not the frame's minimum."""
+    v, f, frame = scene
+    dt = 1.0 / 30.0
+    energy = pb4u_cpp.Energy(v, f)
+    solver = pb4u_cpp.Newton(v, f)
+    common = dict(dt=dt, acceleration=study.GRAVITY, friction=study.FRICTION, body_next=frame.query_next,
+                  contact_t=frame.contact_t, max_iterations=study.CONVERGED, contact_radius=study.RADIUS,
+                  tolerance=1e-4, **study.TRAINING)
+    x_ref, ref = solver.step(frame.x_t, frame.v_t, **common)
+    x_exact, exact = solver.step(frame.x_t, frame.v_t, exact_below=float("inf"), **common)
+    assert ref["converged"] and exact["converged"]
+    assert ref["gradient_history"] != exact["gradient_history"]
+    e_ref = study.energy(energy, frame, x_ref, dt, study.TRAINING)
+    assert study.energy(energy, frame, x_exact, dt, study.TRAINING) == pytest.approx(e_ref, rel=1e-6, abs=1e-9)
+    held = solver.step(frame.x_t, frame.v_t, requery_iterations=0, **common)[1]
+    assert held["converged"] and held["energy"] >= ref["energy"] - 1e-9
+    with pytest.raises(TypeError):
+        solver.step(frame.x_t, frame.v_t, exact_below="often", **common)
