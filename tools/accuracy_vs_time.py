@@ -108,7 +108,7 @@ def newton_step(solver, frame: Frame, dt: float, iterations: int):
 class GnnMethod:
     def __init__(self, name: str, weights: str, rest, faces, k: int = 0, scaling: str = "", trained: bool = True):
         self.name, self.trained = name, trained
-        self.sim = pb4u_cpp.Simulator(weights, rest, faces, k=k, scaling=scaling, max_stretch=0, max_speed=0)
+        self.sim = pb4u_cpp.Simulator(weights, rest, faces, k=k, scaling=scaling, max_stretch=0, max_speed=0, drift_frames=0)
         self.k = self.sim.k
 
     def step(self, frame: Frame, dt: float):
@@ -361,7 +361,7 @@ def plain_words(rows: list[dict], set_name: str, level: int) -> str:
     if gnn is None or not newtons or conv is None:
         return ""
     matched = next((r for r in newtons if r["relative_gap"] <= gnn["relative_gap"]), None)
-    text = (f"Lv{level} ({here[0]['triangles']} triangles): the shipped GNN takes {gnn['ms_per_frame']:.0f} ms per "
+    text = (f"Lv{level} ({here[0]['triangles']} triangles): the default GNN takes {gnn['ms_per_frame']:.0f} ms per "
             f"frame at a gap of {gnn['relative_gap']:.3g}; converged Newton takes {conv['ms_per_frame']:.0f} ms "
             f"({conv['ms_per_frame'] / gnn['ms_per_frame']:.1f}× the GNN's time). ")
     if matched is None:
@@ -445,7 +445,7 @@ def write_document(result: dict, conv: dict | None, meta: dict, path: Path) -> N
                     lines.append(f"- {set_name}: {words}")
         lines += ["", "Reading the gaps: a gap above 1 is worse than the inertial prediction alone. The energy's "
                   "collision term (weight 5e5 on the depth inside a 2 mm band around the body) dominates such "
-                  "results: the shipped GNN and the peer leave vertices inside or close to the body, which the "
+                  "results: the default GNN and the peer leave vertices inside or close to the body, which the "
                   "potential prices heavily (probe on the first MakeHuman Lv1 frame start: the 10×10 VBD result has "
                   "52 vertices inside the body and 2,797 within 2 mm, a collision term of 0.91 J against 8e-5 J at "
                   "E*). The HOOD total loss weighs collisions by 1 instead and ranks the same results differently. "

@@ -55,7 +55,7 @@ def engine_rollout(weights: str, scene: SceneState, frames: int, radius: float) 
     C++ engine; its energies come from the torch terms, by the same code."""
     rest = np.ascontiguousarray(scene.graph.rest.numpy(), np.float32)
     sim = pb4u_cpp.Simulator(weights, rest, np.ascontiguousarray(scene.graph.faces.numpy(), np.int32),
-                             max_stretch=0, max_speed=0)
+                             max_stretch=0, max_speed=0, drift_frames=0)
     material = pb4u_cpp.Material()
     material.mu, material.lambda_ = scene.material.mu, scene.material.lam
     material.bending, material.density = scene.material.bending, scene.material.density

@@ -130,7 +130,7 @@ def test_pins_hold_and_run_only_when_asked(sim_binary, root, small_garment, tmp_
 def test_interrupt_keeps_a_valid_output(sim_binary, root, small_garment, tmp_path):
     out = tmp_path / "long.pc2"
     proc = subprocess.Popen([str(sim_binary), "--garment", str(small_garment), "--frames", "100000", "--out", str(out),
-                             "--threads", "2", "--max-stretch", "0", "--max-speed", "0"], stderr=subprocess.PIPE, text=True)
+                             "--threads", "2", "--max-stretch", "0", "--max-speed", "0", "--drift-frames", "0"], stderr=subprocess.PIPE, text=True)
     time.sleep(3.0)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)

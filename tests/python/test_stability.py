@@ -125,7 +125,7 @@ def test_cli_stops_a_diverging_run_with_one_line_and_no_output(sim_binary, shirt
     assert not out.exists() and not stats.exists() and not list(tmp_path.iterdir())
     # with the guard off the same run finishes (finite positions are all it then asks for)
     p = subprocess.run([str(sim_binary), "--garment", str(asset_path("shirt.obj")), "--frames", "8", "--quiet",
-                        "--max-stretch", "0", "--max-speed", "0", "--stats-json", str(stats)],
+                        "--max-stretch", "0", "--max-speed", "0", "--drift-frames", "0", "--stats-json", str(stats)],
                        capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
     per_frame = json.loads(stats.read_text())["per_frame"]
