@@ -75,6 +75,11 @@ class DivergenceGuard:
     the drift limit, which counts the steps in a row whose largest stretch is above drift_stretch."""
 
     def __init__(self, graph: GarmentGraph, limits: DivergenceLimits):
+        if min(limits.max_stretch, limits.max_speed, limits.drift_stretch, limits.drift_frames) < 0:
+            raise ValueError("The divergence limits must not be negative (0 turns one off).")
+        if 0 < limits.drift_stretch < 1:
+            raise ValueError("The drift stretch is a ratio of lengths and must be at least 1 (0 turns it off), "
+                             f"not {limits.drift_stretch:g}.")
         self.edges, self.limits, self.streak = guard_edges(graph), limits, 0
 
     def check(self, x_next: torch.Tensor, x_t: torch.Tensor, dt: float) -> dict:

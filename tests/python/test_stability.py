@@ -16,7 +16,8 @@ import torch
 import pb4u_cpp
 from pb4u._paths import asset_path
 from pb4u.graph import GarmentGraph
-from pb4u.simulate import DivergenceError, DivergenceLimits, SceneState, check_step, guard_edges, rollout
+from pb4u.simulate import (DivergenceError, DivergenceGuard, DivergenceLimits, SceneState, check_step, guard_edges,
+                           rollout)
 from pb4u.weights import load_weights
 
 
@@ -109,9 +110,21 @@ def test_torch_guard_measures_like_the_engine(shirt):
     moved[9, 2] = float("nan")
     with pytest.raises(DivergenceError, match="vertex 9 became infinite or NaN"):
         check_step(moved, x, guard, 1 / 30, DivergenceLimits(0, 0))
+    for bad in (DivergenceLimits(drift_stretch=0.5), DivergenceLimits(drift_frames=-1)):
+        with pytest.raises(ValueError):
+            DivergenceGuard(graph, bad)
+        with pytest.raises(pb4u_cpp.Error):
+            pb4u_cpp.Simulator(str(asset_path("pb4u_default.h5")), rest, faces, drift_stretch=bad.drift_stretch,
+                               drift_frames=bad.drift_frames)
     sim = pb4u_cpp.Simulator(str(asset_path("pb4u_default.h5")), rest, faces)
     sim.step(rest, rest)
     assert set(sim.health) == {"max_stretch", "max_speed"}
+    assert sim.drift_streak == 0   # one step from rest stays under 1.5
+    tight = pb4u_cpp.Simulator(str(asset_path("pb4u_default.h5")), rest, faces, drift_stretch=1.0, drift_frames=5)
+    tight.step(rest, rest)
+    assert tight.health["max_stretch"] > 1.0 and tight.drift_streak == 1
+    tight.reset_guard()
+    assert tight.drift_streak == 0
 
 
 def test_cli_stops_a_diverging_run_with_one_line_and_no_output(sim_binary, shirt, tmp_path):
