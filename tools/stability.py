@@ -271,7 +271,7 @@ def render(rows: list[dict], meta: dict) -> str:
         "# Stability",
         "",
         f"Measured {meta['date']} on {meta['machine']} with `{meta['command']}` "
-        f"(weights: {meta['weights']}; {meta['threads']} threads; {meta['wall_minutes']:.1f} min).",
+        f"(weights: {meta['weights']}; {meta['threads']} thread{'s' if meta['threads'] != 1 else ''}; {meta['wall_minutes']:.1f} min).",
         "",
         "Each case runs `pb4u_sim` with the divergence guard at its defaults (an edge past 4× its rest length, "
         "a vertex faster than 50 m/s, or the largest stretch above 1.5 for 10 frames in a row stops the run; "
