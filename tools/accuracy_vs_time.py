@@ -40,6 +40,7 @@ sys.path.insert(0, str(ROOT / "python"))
 import pb4u_cpp  # noqa: E402
 from pb4u._paths import asset_path  # noqa: E402
 from pb4u.data import Dataset  # noqa: E402
+from pb4u.simulate import GUARD_OFF  # noqa: E402
 
 #: garment set -> (garment in the eval data, motion)
 SETS = {"project": ("tshirt", "mannequin_arm_raise_0"),
@@ -108,7 +109,7 @@ def newton_step(solver, frame: Frame, dt: float, iterations: int):
 class GnnMethod:
     def __init__(self, name: str, weights: str, rest, faces, k: int = 0, scaling: str = "", trained: bool = True):
         self.name, self.trained = name, trained
-        self.sim = pb4u_cpp.Simulator(weights, rest, faces, k=k, scaling=scaling, max_stretch=0, max_speed=0, drift_frames=0)
+        self.sim = pb4u_cpp.Simulator(weights, rest, faces, k=k, scaling=scaling, **GUARD_OFF)
         self.k = self.sim.k
 
     def step(self, frame: Frame, dt: float):

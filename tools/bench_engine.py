@@ -56,7 +56,8 @@ def worker_cpp(args) -> dict:
     import pb4u_cpp
     pb4u_cpp.set_num_threads(args.threads)
     rest, faces, body, body_faces = load_scene(args.scene)
-    sim = pb4u_cpp.Simulator(args.weights, rest, faces, max_stretch=0, max_speed=0, drift_frames=0)  # timing, not stability
+    # timing, not stability; the limits of pb4u.simulate.GUARD_OFF, spelt out: this worker stays free of torch
+    sim = pb4u_cpp.Simulator(args.weights, rest, faces, max_stretch=0, max_speed=0, drift_frames=0)
     query = pb4u_cpp.BodyQuery(body, body_faces)   # a still body: one index, built once
     x, prev = rest.copy(), rest.copy()
     nxt = np.empty_like(rest)

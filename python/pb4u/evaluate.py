@@ -30,7 +30,7 @@ import pb4u_cpp
 from pb4u.data import Dataset
 from pb4u.graph import GarmentGraph
 from pb4u.physics import EVALUATION, Material
-from pb4u.simulate import SceneState, rollout, rollout_energy
+from pb4u.simulate import GUARD_OFF, SceneState, rollout, rollout_energy
 from pb4u.weights import load_weights, model_from_checkpoint, save_weights
 
 QUICK_GARMENTS = ("tshirt", "skirt", "dress", "makehuman/female_tshirt", "makehuman/male_pants")
@@ -55,7 +55,7 @@ def engine_rollout(weights: str, scene: SceneState, frames: int, radius: float) 
     C++ engine; its energies come from the torch terms, by the same code."""
     rest = np.ascontiguousarray(scene.graph.rest.numpy(), np.float32)
     sim = pb4u_cpp.Simulator(weights, rest, np.ascontiguousarray(scene.graph.faces.numpy(), np.int32),
-                             max_stretch=0, max_speed=0, drift_frames=0)
+                             **GUARD_OFF)
     material = pb4u_cpp.Material()
     material.mu, material.lambda_ = scene.material.mu, scene.material.lam
     material.bending, material.density = scene.material.bending, scene.material.density

@@ -24,6 +24,11 @@ class DivergenceLimits:
     drift_frames: int = 10      # ... for this many steps in a row (0 in either: off)
 
 
+#: pb4u_cpp.Simulator keyword arguments that turn every divergence limit off (non-finite positions
+#: are still caught): for runs that measure, not guard
+GUARD_OFF = {"max_stretch": 0, "max_speed": 0, "drift_frames": 0}
+
+
 class DivergenceError(RuntimeError):
     """A step's result is not finite or breaks a DivergenceLimits limit; the message is the engine's."""
 

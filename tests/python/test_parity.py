@@ -16,7 +16,7 @@ from pb4u._paths import asset_path
 from pb4u.graph import GarmentGraph
 from pb4u.model import ModelConfig, Pb4uModel, integrate, variant_config
 from pb4u.physics import Material
-from pb4u.simulate import SceneState, rollout, world_edges
+from pb4u.simulate import GUARD_OFF, SceneState, rollout, world_edges
 from pb4u.weights import load_weights, save_weights
 
 STAGE_TOLERANCE = 1e-5      # relative: max |c − t| / max |t|
@@ -125,7 +125,7 @@ def compare(trace_cpp: dict, trace_torch: dict) -> dict[str, float]:
 def one_step(model, weights, rest, faces, body, forced_k, with_body, with_pins):
     x_t, x_prev = start_state(rest)
     graph = GarmentGraph.build(rest, faces)
-    sim = pb4u_cpp.Simulator(weights, rest, faces, k=forced_k, max_stretch=0, max_speed=0, drift_frames=0)  # numbers, not stability
+    sim = pb4u_cpp.Simulator(weights, rest, faces, k=forced_k, **GUARD_OFF)  # numbers, not stability
     assert sim.k == (forced_k or model.steps_for(graph))
     pinned = pin_mask(rest) if with_pins else np.zeros(len(rest), bool)
     targets = (rest + np.float32(0.001)).astype(np.float32)
@@ -205,7 +205,7 @@ def test_fifty_frames_match_torch(level, variant, models, garments, body):
     scene = SceneState(graph=GarmentGraph.build(rest, faces), body_frames=body_frames, body_faces=body[1],
                        pinned=None if pinned is None else torch.as_tensor(pinned))
     expected = rollout(model, scene, frames, losses=None, limits=None)["positions"].numpy()
-    sim = pb4u_cpp.Simulator(weights, rest, faces, max_stretch=0, max_speed=0, drift_frames=0)
+    sim = pb4u_cpp.Simulator(weights, rest, faces, **GUARD_OFF)
     if with_pins:
         sim.set_pins(pinned, rest)
     got = sim.rollout(rest, frames, body_frames=body_frames, body_faces=body[1])
