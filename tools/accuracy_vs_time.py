@@ -22,6 +22,7 @@ Writes docs/ACCURACY_VS_TIME.md, docs/accuracy_vs_time.json and docs/accuracy_vs
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import platform
@@ -124,21 +125,22 @@ class GnnMethod:
 
 def make_weights(folder: Path) -> dict[str, tuple[str, bool]]:
     """Weight files of every GNN variant: name -> (path, trained). Trained: the shipped default and
-    the ablation checkpoints under runs/ (exported here); untrained, for their cost only: the
+    the ablation checkpoints under runs/ at the default's training iteration (exported here), so
+    that every trained variant has had the same training; untrained, for their cost only: the
     per-edge message propagation and the paper's size (latent 128, 15 MeshGraphNet layers)."""
     import torch
     from pb4u.model import ModelConfig, Pb4uModel
     from pb4u.weights import load_weights, model_from_checkpoint, save_weights
     default = str(asset_path("pb4u_default.h5"))
     out = {"gnn": (default, True)}
+    base, training = load_weights(default)
     for variant in ("no_propagation_control", "no_update_scaling", "mgn"):
-        checkpoint = ROOT / "runs" / variant / "latest.pt"
+        checkpoint = ROOT / "runs" / variant / f"step_{training.get('steps', 0)}.pt"
         if checkpoint.exists():
             model, state = model_from_checkpoint(checkpoint)
             path = folder / f"{variant}.h5"
             save_weights(model, path, {"checkpoint": str(checkpoint), "steps": state["step"]})
             out[f"gnn {variant}"] = (str(path), True)
-    base, _ = load_weights(default)
     for name, change in (("gnn edge_mlp propagation", {"propagation": "edge_mlp"}),
                          ("gnn paper size (128, 15 layers)", {"latent": 128, "mgn_layers": 15})):
         torch.manual_seed(0)
@@ -179,23 +181,46 @@ def reference_frames(data: Dataset, garment: str, motion: str, level: int, warmu
     for t in range(warmup + frames):
         frame = Frame(x, prev, body_frames[t], body_frames[t + 1], faces_b)
         x_next, ms, report = newton_step(solver, frame, 1.0 / data.fps, CONVERGED)
+        print(f"   {garment} Lv{level} Newton frame {t}{'' if t >= warmup else ' (warm-up)'}: "
+              f"{report['iterations']} iterations, {'converged' if report['converged'] else 'NOT converged'}, "
+              f"{ms / 1000:.1f} s", flush=True)
         if t >= warmup:
             kept.append((frame, np.asarray(x_next), ms, report))
         prev, x = x, np.asarray(x_next)
     return v, f, solver, kept
 
 
+def resume_point(path: Path, key: dict, resume: bool) -> tuple[list, list, list]:
+    """The rows, checks and finished (set, level) pairs of an interrupted study with the same settings
+    (`key`), or empty lists when there is none, it differs or `resume` is off."""
+    if resume and path.exists():
+        saved = json.loads(path.read_text())
+        if saved.get("key") == key:
+            return saved["rows"], saved["checks"], [tuple(d) for d in saved["done"]]
+    return [], [], []
+
+
 def study(args) -> dict:
+    """Every method at every level of both garment sets. After each level the rows so far are saved
+    under runs/accuracy_vs_time/ (`--resume` goes on from there when the settings are the same)."""
     data = Dataset(args.data)
     dt = 1.0 / data.fps
     levels = (1, 2) if args.quick else (1, 2, 3, 4)
     warmup, frames = (2, 2) if args.quick else (args.warmup, args.frames)
-    rows, checks = [], []
+    partial = Path(args.partial)
+    key = {"data": str(Path(args.data).resolve()), "levels": list(levels),
+           "weights": hashlib.sha256(asset_path("pb4u_default.h5").read_bytes()).hexdigest(),
+           "warmup": warmup, "frames": frames, "peer": not args.no_peer, "threads": args.threads}
+    rows, checks, done = resume_point(partial, key, args.resume)
+    if done:
+        print(f"accuracy_vs_time: resuming after {', '.join(f'{s} Lv{l}' for s, l in done)}", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         weights = make_weights(Path(tmp))
         peers = load_peers() if not args.no_peer else []
         for set_name, (garment, motion) in SETS.items():
             for level in levels:
+                if (set_name, level) in done:
+                    continue
                 started = time.time()
                 v, f, solver, kept = reference_frames(data, garment, motion, level, warmup, frames)
                 emodel = pb4u_cpp.Energy(v, f)
@@ -259,6 +284,9 @@ def study(args) -> dict:
                 for row in rows[-len(results):]:
                     print(f"   {row['method']:<34} {row['ms_per_frame']:9.1f} ms  gap {row['relative_gap']:10.3e}  "
                           f"loss {row['total_loss']:10.3e}", flush=True)
+                done.append((set_name, level))
+                partial.parent.mkdir(parents=True, exist_ok=True)
+                write_json({"key": key, "rows": rows, "checks": checks, "done": done}, partial)
     data.close()
     return {"rows": rows, "checks": checks, "warmup": warmup, "frames": frames, "levels": list(levels),
             "peer": None if args.no_peer else peer_note()}
@@ -534,6 +562,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--frames", type=int, default=4, help="frame starts per level")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--no-peer", action="store_true", help="leave out the peer simulator")
+    p.add_argument("--resume", action="store_true",
+                   help="go on from the levels an interrupted run with the same settings finished")
+    p.add_argument("--partial", default=str(ROOT / "runs" / "accuracy_vs_time" / "partial.json"),
+                   help="where the finished levels are kept while the study runs")
     p.add_argument("--convergence", type=int, default=0, metavar="FRAMES",
                    help="instead: Newton on FRAMES frames at Lv4, writing docs/newton_convergence.json")
     p.add_argument("--render", action="store_true", help="only rebuild the document and the plot from the JSON")
@@ -560,9 +592,12 @@ def main(argv: list[str] | None = None) -> int:
         from pb4u.weights import load_weights
         training = load_weights(str(asset_path("pb4u_default.h5")))[1]
         meta["weights"] = (f"assets/pb4u_default.h5 as of {meta['date']}: {training.get('steps', '?')} training "
-                           f"iterations, from {training.get('checkpoint', 'an unnamed checkpoint')}")
+                           f"iterations, from {training.get('checkpoint', 'an unnamed checkpoint')}; the trained "
+                           f"ablations are their runs' checkpoints at the same iteration "
+                           f"(runs/<variant>/step_{training.get('steps', '?')}.pt, the same recipe)")
         result = study(args) | {"meta": meta}
         write_json(result, study_path)
+        Path(args.partial).unlink(missing_ok=True)
         if args.json:
             write_json(result["rows"], Path(args.json))
         plot(result["rows"], docs / "accuracy_vs_time.png")

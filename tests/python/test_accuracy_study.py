@@ -86,3 +86,15 @@ def test_newton_options_change_the_path_not_the_optimum(study, scene):
     assert held["converged"] and held["energy"] >= ref["energy"] - 1e-9
     with pytest.raises(TypeError):
         solver.step(frame.x_t, frame.v_t, exact_below="often", **common)
+
+
+def test_an_interrupted_study_resumes_only_with_the_same_settings(study, tmp_path):
+    partial = tmp_path / "partial.json"
+    key = {"weights": "abc", "levels": [1, 2], "warmup": 2, "frames": 2}
+    assert study.resume_point(partial, key, True) == ([], [], [])           # nothing saved yet
+    study.write_json({"key": key, "rows": [{"method": "gnn"}], "checks": [{"newton_above": 0}],
+                      "done": [["project", 1]]}, partial)
+    assert study.resume_point(partial, key, True) == ([{"method": "gnn"}], [{"newton_above": 0}], [("project", 1)])
+    assert study.resume_point(partial, key, False) == ([], [], [])          # --resume not given
+    assert study.resume_point(partial, key | {"weights": "other"}, True) == ([], [], [])
+    assert not (tmp_path / "partial.json.tmp").exists()
