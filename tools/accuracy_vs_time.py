@@ -472,12 +472,29 @@ def write_document(result: dict, conv: dict | None, meta: dict, path: Path) -> N
                 words = plain_words(rows, set_name, level)
                 if words:
                     lines.append(f"- {set_name}: {words}")
+        lines += ["", "The trained variants side by side (relative gap at " +
+                  ", ".join(f"Lv{level}" for level in result["levels"]) + "):", ""]
+        for set_name in SETS:
+            gaps: dict[str, list[str]] = {}
+            for level in result["levels"]:
+                for r in rows:
+                    if (r["set"], r["level"]) == (set_name, level) and r["method"].startswith("gnn") and r["trained"]:
+                        name = r["method"][4:]
+                        if r["method"].startswith("gnn (formula"):
+                            name = "default (formula K)"
+                        elif name.startswith("K=") and name not in ("K=1", "K=5", "K=15"):
+                            name = "K = 2× formula"
+                        gaps.setdefault(name, []).append(f"{r['relative_gap']:.3g}")
+            lines.append(f"- {set_name}: " + "; ".join(f"{name} {' / '.join(g)}" for name, g in gaps.items()))
         lines += ["", "Reading the gaps: a gap above 1 is worse than the inertial prediction alone. The energy's "
                   "collision term (weight 5e5 on the depth inside a 2 mm band around the body) dominates such "
                   "results: the default GNN and the peer leave vertices inside or close to the body, which the "
-                  "potential prices heavily (probe on the first MakeHuman Lv1 frame start: the 10×10 VBD result has "
-                  "52 vertices inside the body and 2,797 within 2 mm, a collision term of 0.91 J against 8e-5 J at "
-                  "E*). The HOOD total loss weighs collisions by 1 instead and ranks the same results differently. "
+                  "potential prices heavily. Probes on the first MakeHuman Lv1 frame start: the default GNN's "
+                  "result has 66 vertices inside the body, a collision term of 1.45 J and a stretching term of "
+                  "0.041 J, against 0 vertices inside, 8e-5 J and 0.0096 J at E* (the inertial prediction: 0 "
+                  "inside, 0.085 J); the 10×10 VBD result has 52 vertices inside the body and 2,797 within 2 mm, a "
+                  "collision term of 0.91 J. On the project garment, which sits looser on its body, the default "
+                  "GNN is between one and two Newton iterations at every level. The HOOD total loss weighs collisions by 1 instead and ranks the same results differently. "
                   "The peer minimises its own potential (its contact model, bending and damping), not this one.",
                   "", "Garment sets: project = the `tshirt` of the eval data on the mannequin's arm-raise motion; "
                   "makehuman = the MakeHuman `female_tshirt` resampled to each level on the MakeHuman female's "
