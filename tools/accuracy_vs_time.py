@@ -493,8 +493,8 @@ def write_document(result: dict, conv: dict | None, meta: dict, path: Path) -> N
                   "result has 66 vertices inside the body, a collision term of 1.45 J and a stretching term of "
                   "0.041 J, against 0 vertices inside, 8e-5 J and 0.0096 J at E* (the inertial prediction: 0 "
                   "inside, 0.085 J); the 10×10 VBD result has 52 vertices inside the body and 2,797 within 2 mm, a "
-                  "collision term of 0.91 J. On the project garment, which sits looser on its body, the default "
-                  "GNN is between one and two Newton iterations at every level. The HOOD total loss weighs collisions by 1 instead and ranks the same results differently. "
+                  "collision term of 0.91 J. The HOOD total loss weighs collisions by 1 instead and ranks the "
+                  "same results differently. "
                   "The peer minimises its own potential (its contact model, bending and damping), not this one.",
                   "", "Garment sets: project = the `tshirt` of the eval data on the mannequin's arm-raise motion; "
                   "makehuman = the MakeHuman `female_tshirt` resampled to each level on the MakeHuman female's "
