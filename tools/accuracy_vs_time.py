@@ -47,6 +47,7 @@ from pb4u.simulate import GUARD_OFF  # noqa: E402
 SETS = {"project": ("tshirt", "mannequin_arm_raise_0"),
         "makehuman": ("makehuman/female_tshirt", "makehuman_female_arm_raise")}
 NEWTON_ITERATIONS = (1, 2, 5, 20)
+FIXED_K = (1, 5, 15)         # fixed propagation steps tried against the formula's K (and twice it)
 CONVERGED = 1000             # iteration cap of "converged" (it stops at the gradient tolerance)
 TRAINING = {"collision_weight": 5e5, "collision_epsilon": 2e-3}     # the potential Newton minimises
 HOOD = {"collision_weight": 1.0, "collision_epsilon": 1e-3}         # the evaluation convention
@@ -85,13 +86,16 @@ def energies(energy_model, frame: Frame, x: np.ndarray, dt: float, conventions: 
     if not np.isfinite(x).all():
         return [float("inf")] * len(conventions)
     c = frame.query_next.closest(x, RADIUS)
-    contact_next = {"point": c["point"], "normal": c["normal"], "active": c["face"] >= 0}
-    out = []
-    for convention in conventions:
-        terms = energy_model.terms(x, frame.x_t, frame.v_t, dt=dt, acceleration=GRAVITY, friction=FRICTION,
-                                   contact_next=contact_next, contact_t=frame.contact_t, **convention)
-        out.append(float(sum(terms[k] for k in TERMS)))
-    return out
+    return [float(sum(t[k] for k in TERMS)) for t in energy_terms(energy_model, frame, x, dt, c, conventions)]
+
+
+def energy_terms(energy_model, frame: Frame, x: np.ndarray, dt: float, closest: dict,
+                 conventions: tuple[dict, ...]) -> list[dict]:
+    """The six terms at x under each convention, with the contacts at t+1 of `closest` (found at x)."""
+    contact_next = {"point": closest["point"], "normal": closest["normal"], "active": closest["face"] >= 0}
+    return [energy_model.terms(x, frame.x_t, frame.v_t, dt=dt, acceleration=GRAVITY, friction=FRICTION,
+                               contact_next=contact_next, contact_t=frame.contact_t, **convention)
+            for convention in conventions]
 
 
 def energy(energy_model, frame: Frame, x: np.ndarray, dt: float, convention: dict) -> float:
@@ -190,6 +194,28 @@ def reference_frames(data: Dataset, garment: str, motion: str, level: int, warmu
     return v, f, solver, kept
 
 
+def probe(args) -> None:
+    """Where the energy of the default GNN's result goes on the first frame start of one level: the
+    vertices inside the body and within ε of it, and each term, beside E* and the inertial prediction."""
+    set_name, level = args.probe[0], int(args.probe[1])
+    data = Dataset(args.data)
+    garment, motion = SETS[set_name]
+    v, f, _, kept = reference_frames(data, garment, motion, level, args.warmup, 1)
+    frame, x_star, _, _ = kept[0]
+    dt, emodel = 1.0 / data.fps, pb4u_cpp.Energy(v, f)
+    x_gnn, _ = GnnMethod("gnn", str(asset_path("pb4u_default.h5")), v, f).step(frame, dt)
+    for name, x in (("E*", x_star), ("default GNN", x_gnn), ("inertia", frame.x_t + frame.v_t)):
+        x = np.ascontiguousarray(x, np.float32)
+        c = frame.query_next.closest(x, RADIUS)
+        active = c["face"] >= 0
+        depth = np.einsum("ij,ij->i", x - c["point"], c["normal"])
+        terms = energy_terms(emodel, frame, x, dt, c, (TRAINING,))[0]
+        print(f"{set_name} Lv{level} {name:<12} inside {int(np.sum(active & (depth < 0))):5d}  within ε "
+              f"{int(np.sum(active & (depth < TRAINING['collision_epsilon']))):5d}  " +
+              "  ".join(f"{k} {terms[k]:.3g}" for k in TERMS), flush=True)
+    data.close()
+
+
 def resume_point(path: Path, key: dict, resume: bool) -> tuple[list, list, list]:
     """The rows, checks and finished (set, level) pairs of an interrupted study with the same settings
     (`key`), or empty lists when there is none, it differs or `resume` is off."""
@@ -239,7 +265,7 @@ def study(args) -> dict:
                     gnns.append(base)
                     if name == "gnn":
                         base.name = f"gnn (formula K={base.k})"
-                        for k in sorted({1, 5, 15, 2 * base.k} - {base.k}):
+                        for k in sorted({*FIXED_K, 2 * base.k} - {base.k}):
                             gnns.append(GnnMethod(f"gnn K={k}", path, v, f, k=k))
                         gnns.append(GnnMethod("gnn global scaling", path, v, f, scaling="global"))
                         gnns.append(GnnMethod("gnn no scaling", path, v, f, scaling="off"))
@@ -482,14 +508,15 @@ def write_document(result: dict, conv: dict | None, meta: dict, path: Path) -> N
                         name = r["method"][4:]
                         if r["method"].startswith("gnn (formula"):
                             name = "default (formula K)"
-                        elif name.startswith("K=") and name not in ("K=1", "K=5", "K=15"):
+                        elif name.startswith("K=") and r["K"] not in FIXED_K:
                             name = "K = 2× formula"
                         gaps.setdefault(name, []).append(f"{r['relative_gap']:.3g}")
             lines.append(f"- {set_name}: " + "; ".join(f"{name} {' / '.join(g)}" for name, g in gaps.items()))
         lines += ["", "Reading the gaps: a gap above 1 is worse than the inertial prediction alone. The energy's "
                   "collision term (weight 5e5 on the depth inside a 2 mm band around the body) dominates such "
                   "results: the default GNN and the peer leave vertices inside or close to the body, which the "
-                  "potential prices heavily. Probes on the first MakeHuman Lv1 frame start: the default GNN's "
+                  "potential prices heavily. Probes on the first MakeHuman Lv1 frame start (the GNN's: "
+                  "`--probe makehuman 1`): the default GNN's "
                   "result has 66 vertices inside the body, a collision term of 1.45 J and a stretching term of "
                   "0.041 J, against 0 vertices inside, 8e-5 J and 0.0096 J at E* (the inertial prediction: 0 "
                   "inside, 0.085 J); the 10×10 VBD result has 52 vertices inside the body and 2,797 within 2 mm, a "
@@ -585,6 +612,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="where the finished levels are kept while the study runs")
     p.add_argument("--convergence", type=int, default=0, metavar="FRAMES",
                    help="instead: Newton on FRAMES frames at Lv4, writing docs/newton_convergence.json")
+    p.add_argument("--probe", nargs=2, metavar=("SET", "LEVEL"),
+                   help="instead: the default GNN's vertices inside the body and energy terms on one frame start")
     p.add_argument("--render", action="store_true", help="only rebuild the document and the plot from the JSON")
     p.add_argument("--docs", default=str(ROOT / "docs"))
     args = p.parse_args(argv)
@@ -597,6 +626,9 @@ def main(argv: list[str] | None = None) -> int:
     meta = {"date": date.today().isoformat(), "machine": f"{platform.machine()}, {os.cpu_count()} cores",
             "threads": args.threads, "command": "tools/accuracy_vs_time.py " + " ".join(argv or sys.argv[1:])}
     conv_path, study_path = docs / "newton_convergence.json", docs / "accuracy_vs_time.json"
+    if args.probe:
+        probe(args)
+        return 0
     if args.render:
         result = json.loads(study_path.read_text())
         plot(result["rows"], docs / "accuracy_vs_time.png")
