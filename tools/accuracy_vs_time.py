@@ -41,90 +41,14 @@ sys.path.insert(0, str(ROOT / "python"))
 import pb4u_cpp  # noqa: E402
 from pb4u._paths import asset_path  # noqa: E402
 from pb4u.data import Dataset  # noqa: E402
-from pb4u.simulate import GUARD_OFF  # noqa: E402
+from pb4u.gap import (CONVERGED, FRICTION, GRAVITY, HOOD, RADIUS, TERMS, TRAINING, Frame,  # noqa: E402,F401
+                      GnnMethod, energies, energy, energy_terms, newton_step, relative_gap)
 
 #: garment set -> (garment in the eval data, motion)
 SETS = {"project": ("tshirt", "mannequin_arm_raise_0"),
         "makehuman": ("makehuman/female_tshirt", "makehuman_female_arm_raise")}
 NEWTON_ITERATIONS = (1, 2, 5, 20)
 FIXED_K = (1, 5, 15)         # fixed propagation steps tried against the formula's K (and twice it)
-CONVERGED = 1000             # iteration cap of "converged" (it stops at the gradient tolerance)
-TRAINING = {"collision_weight": 5e5, "collision_epsilon": 2e-3}     # the potential Newton minimises
-HOOD = {"collision_weight": 1.0, "collision_epsilon": 1e-3}         # the evaluation convention
-RADIUS = 0.03                # m, contact radius (the shipped model's and Newton's)
-FRICTION = 0.5
-GRAVITY = (0.0, -9.81, 0.0)
-TERMS = ("stretching", "bending", "gravity", "inertia", "collision", "friction")
-
-
-class Frame:
-    """One frame start with everything every method needs: the state, the body at t and t+1."""
-
-    def __init__(self, x_t, x_prev, body_now, body_next, faces):
-        self.x_t = np.ascontiguousarray(x_t, np.float32)
-        self.x_prev = np.ascontiguousarray(x_prev, np.float32)
-        self.v_t = self.x_t - self.x_prev
-        self.body_now = np.ascontiguousarray(body_now, np.float32)
-        self.body_next = np.ascontiguousarray(body_next, np.float32)
-        self.query_now = pb4u_cpp.BodyQuery(self.body_now, faces)
-        self.query_next = pb4u_cpp.BodyQuery(self.body_next, faces)
-        self.query_faces = faces
-        # friction contacts at t, with the body's motion at each contact point
-        c = self.query_now.closest(self.x_t, RADIUS)
-        active = c["face"] >= 0
-        face = np.where(active, c["face"], 0).astype(np.int32)
-        motion = (self.query_now.interpolate(self.body_next, face, c["barycentric"])
-                  - self.query_now.interpolate(self.body_now, face, c["barycentric"]))
-        motion[~active] = 0
-        self.contact_t = {"point": c["point"], "normal": c["normal"], "active": active, "body_motion": motion}
-
-
-def energies(energy_model, frame: Frame, x: np.ndarray, dt: float, conventions: tuple[dict, ...]) -> list[float]:
-    """The total of the six terms at x under each convention, with contacts at t+1 found once, at
-    x itself."""
-    x = np.ascontiguousarray(x, np.float32)
-    if not np.isfinite(x).all():
-        return [float("inf")] * len(conventions)
-    c = frame.query_next.closest(x, RADIUS)
-    return [float(sum(t[k] for k in TERMS)) for t in energy_terms(energy_model, frame, x, dt, c, conventions)]
-
-
-def energy_terms(energy_model, frame: Frame, x: np.ndarray, dt: float, closest: dict,
-                 conventions: tuple[dict, ...]) -> list[dict]:
-    """The six terms at x under each convention, with the contacts at t+1 of `closest` (found at x)."""
-    contact_next = {"point": closest["point"], "normal": closest["normal"], "active": closest["face"] >= 0}
-    return [energy_model.terms(x, frame.x_t, frame.v_t, dt=dt, acceleration=GRAVITY, friction=FRICTION,
-                               contact_next=contact_next, contact_t=frame.contact_t, **convention)
-            for convention in conventions]
-
-
-def energy(energy_model, frame: Frame, x: np.ndarray, dt: float, convention: dict) -> float:
-    """The total of the six terms at x under one convention."""
-    return energies(energy_model, frame, x, dt, (convention,))[0]
-
-
-def newton_step(solver, frame: Frame, dt: float, iterations: int):
-    started = time.perf_counter()
-    x, report = solver.step(frame.x_t, frame.v_t, dt=dt, acceleration=GRAVITY, friction=FRICTION,
-                            body_next=frame.query_next, contact_t=frame.contact_t, max_iterations=iterations,
-                            contact_radius=RADIUS, **TRAINING)
-    return x, 1000.0 * (time.perf_counter() - started), report
-
-
-class GnnMethod:
-    def __init__(self, name: str, weights: str, rest, faces, k: int = 0, scaling: str = "", trained: bool = True):
-        self.name, self.trained = name, trained
-        self.sim = pb4u_cpp.Simulator(weights, rest, faces, k=k, scaling=scaling, **GUARD_OFF)
-        self.k = self.sim.k
-
-    def step(self, frame: Frame, dt: float):
-        times = []
-        for _ in range(2):   # the first call of a frame pays for nothing the second does not; keep the faster
-            started = time.perf_counter()
-            x = self.sim.step(frame.x_t, frame.x_prev, dt=dt, acceleration=GRAVITY, friction=FRICTION,
-                              body=frame.query_now, body_next=frame.body_next)
-            times.append(1000.0 * (time.perf_counter() - started))
-        return np.array(x), min(times)
 
 
 def make_weights(folder: Path) -> dict[str, tuple[str, bool]]:
@@ -292,8 +216,7 @@ def study(args) -> dict:
                         checks.append({"set": set_name, "level": level, "method": name, "frames": len(above),
                                        "newton_above": int(sum(above))})
                 for name, r in results.items():
-                    gaps = [(e - s) / (z - s) if np.isfinite(e) and z - s > 0 else float("inf")
-                            for e, s, z in zip(r["E"], star, zero)]
+                    gaps = [relative_gap(e, s, z) for e, s, z in zip(r["E"], star, zero)]
                     row = {"set": set_name, "level": level, "triangles": int(len(f)), "vertices": int(len(v)),
                            "method": name, "ms_per_frame": statistics.median(r["ms"]),
                            "total_loss": float(np.mean(r["hood"])), "energy": float(np.mean(r["E"])),

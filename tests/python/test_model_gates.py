@@ -1,0 +1,194 @@
+"""tools/model_gates.py on a tiny model: the fast gates are measured, every gate is in the JSON
+with a target and a value or "not measured", and each pass flag follows from its checks (a gate
+not measured never passes)."""
+from __future__ import annotations
+
+import json
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from pb4u.data import BuildConfig, build
+from pb4u.model import ModelConfig, Pb4uModel
+
+FAST = ("free_fall_gap", "falling_gap", "stretch_gap", "shirt_fall_distance", "shirt_fall_stretch")
+
+
+@pytest.fixture(scope="module")
+def gates(root):
+    sys.path.insert(0, str(root / "tools"))
+    import model_gates
+    return model_gates
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """A tiny model's checkpoint (a moving decoder, identity normalisers) and a training set whose
+    t-shirt is at 400 triangles (the gates' lv0 for this test)."""
+    folder = tmp_path_factory.mktemp("gates")
+    torch.manual_seed(0)
+    model = Pb4uModel(ModelConfig(latent=16, mgn_layers=1, k_max=8))
+    for parameter in model.decoder[-1].parameters():
+        torch.nn.init.normal_(parameter, std=0.05)
+    with torch.no_grad():
+        for n in (model.node_normalizer, model.edge_normalizer, model.world_normalizer):
+            n.set_statistics(torch.zeros_like(n.mean), torch.ones_like(n.std))
+    checkpoint = folder / "tiny.pt"
+    torch.save({"model": model.state_dict(), "model_config": model.config.to_json(), "step": 1, "log": []}, checkpoint)
+    train = folder / "train.h5"
+    build(BuildConfig(kind="train", train_triangles=400, motions_per_kind=1, garment_types=("tshirt",), max_frames=2),
+          train)
+    return checkpoint, train, folder
+
+
+def study_json(path, project, makehuman):
+    rows = [{"set": s, "level": lv, "method": "gnn (formula K=9)", "relative_gap": g}
+            for s, gaps in (("project", project), ("makehuman", makehuman)) for lv, g in zip((1, 2, 3, 4), gaps)]
+    rows.append({"set": "project", "level": 1, "method": "newton converged", "relative_gap": 0.0})
+    path.write_text(json.dumps({"rows": rows, "meta": {"weights": "a test study"}}))
+    return path
+
+
+def results_json(path, full_lv4):
+    rows = [{"level": lv, "variant": v, "garments": "project", "total_loss": loss, "nonfinite": 0}
+            for lv in (3, 4) for v, loss in (("full", 1.0 if lv == 3 else full_lv4), ("no_propagation_control", 2.0),
+                                             ("no_update_scaling", 3.0), ("mgn", 4.0))]
+    path.write_text(json.dumps(rows))
+    return path
+
+
+@pytest.fixture(scope="module")
+def measured(gates, tiny, sim_binary):
+    checkpoint, train, folder = tiny
+    out, md = folder / "gates.json", folder / "GATES.md"
+    argv = ["--weights", str(checkpoint), "--json", str(out), "--md", str(md), "--threads", "1",
+            "--only", ",".join(FAST + ("accuracy", "ablations")), "--binary", str(sim_binary),
+            "--train-data", str(train), "--work", str(folder / "work"),
+            "--study-json", str(study_json(folder / "study.json", [0.05, 0.06, 0.07, 0.08], [0.1, 0.2, 0.3, 0.6])),
+            "--results-json", str(results_json(folder / "results.json", full_lv4=1.5))]
+    assert gates.main(argv) == 0
+    return json.loads(out.read_text()), md.read_text()
+
+
+def test_every_gate_has_a_target_a_value_and_a_pass_that_follows(gates, measured):
+    result, _ = measured
+    by_name = {g["name"]: g for g in result["gates"]}
+    assert list(by_name) == [g.name for g in gates.GATES]     # every gate, in order, once
+    for name, g in by_name.items():
+        assert g["target"] == gates.BY_NAME[name].target and g["target"]
+        if g["measured"] == gates.NOT_MEASURED:
+            assert g["pass"] is None and g["note"], name     # never a pass, and says why
+            assert g["value"] == gates.NOT_MEASURED
+        else:
+            assert isinstance(g["measured"], dict)
+            expected = all(gates.check_holds(g["measured"][part], op, bound) for part, op, bound in g["checks"])
+            assert g["pass"] is expected, name
+    for name in FAST + ("accuracy", "ablations"):
+        assert by_name[name]["measured"] != gates.NOT_MEASURED, name
+    for name in ("drape_drop", "drape_shape", "demo_levels", "stability", "speed"):
+        assert by_name[name]["pass"] is None
+    assert result["passed"] + result["failed"] + result["not_measured"] == len(gates.GATES)
+    assert result["passed"] == sum(g["pass"] is True for g in result["gates"])
+
+
+def test_the_single_frame_gaps_are_gaps_against_the_optimum(measured):
+    result, _ = measured
+    by_name = {g["name"]: g for g in result["gates"]}
+    assert result["lv0"].startswith("tshirt/lv0 of ")
+    for name, bound in (("free_fall_gap", 0.01), ("falling_gap", 0.01), ("stretch_gap", 0.3)):
+        m = by_name[name]["measured"]
+        assert m["newton_converged"], name
+        assert m["E_star"] < m["E_zero"], name                       # the frame has room to improve
+        assert m["E"] >= m["E_star"] - 1e-9 * max(1.0, abs(m["E_star"])), name   # nothing beats the optimum
+        assert m["gap"] == pytest.approx((m["E"] - m["E_star"]) / (m["E_zero"] - m["E_star"]), rel=1e-9)
+        assert by_name[name]["pass"] is (m["gap"] <= bound)
+    # a random tiny model is nowhere near the optimum of a free fall
+    assert by_name["free_fall_gap"]["pass"] is False
+
+
+def test_the_free_fall_of_the_shirt(measured):
+    result, _ = measured
+    by_name = {g["name"]: g for g in result["gates"]}
+    m = by_name["shirt_fall_distance"]["measured"]
+    assert m["exact_m"] == pytest.approx(30 * 31 / 2 * 9.81 / 900)      # 5.07 m
+    assert m["error"] == pytest.approx(abs(m["fallen_m"] - m["exact_m"]) / m["exact_m"])
+    assert by_name["shirt_fall_distance"]["pass"] is (m["error"] <= 0.02)
+    s = by_name["shirt_fall_stretch"]["measured"]
+    assert 0 < s["p99"] <= s["max"] and np.isfinite(s["max"])
+    assert "build/bin/pb4u_sim --garment assets/shirt.obj --frames 30" in by_name["shirt_fall_stretch"]["commands"][0]
+
+
+def test_the_read_gates_follow_their_files(gates, measured, tiny):
+    result, _ = measured
+    by_name = {g["name"]: g for g in result["gates"]}
+    acc = by_name["accuracy"]
+    assert acc["measured"]["project"] == pytest.approx(0.08) and acc["measured"]["makehuman"] == pytest.approx(0.6)
+    assert acc["pass"] is False                                        # MakeHuman Lv4 0.6 > 0.5
+    abl = by_name["ablations"]
+    assert abl["measured"]["compared"] == 6 and abl["measured"]["lost"] == 0 and abl["pass"] is True
+    # the same files, changed to the other side of their bounds
+    _, _, folder = tiny
+    args = type("Args", (), {"study_json": str(study_json(folder / "s2.json", [0.05] * 4, [0.4] * 4)),
+                             "results_json": str(results_json(folder / "r2.json", full_lv4=2.5))})()
+    m = gates.Measure("unused.h5", None, None, args)
+    assert gates.judge("accuracy", gates.jsonable(m.accuracy())) is True
+    lost = m.ablations()
+    assert lost["lost"] == 1 and gates.judge("ablations", lost) is False   # Lv4: no_propagation_control 2.0 < 2.5
+    partial = study_json(folder / "s3.json", [0.05] * 4, [0.4] * 4)
+    rows = json.loads(partial.read_text())
+    rows["rows"] = [r for r in rows["rows"] if r["set"] != "makehuman"]
+    partial.write_text(json.dumps(rows))
+    args.study_json = str(partial)
+    value, why = m.accuracy()
+    assert value == gates.NOT_MEASURED and "makehuman" in why
+
+
+def test_judging_a_measurement(gates):
+    assert gates.judge("drape_shape", gates.NOT_MEASURED) is None
+    assert gates.judge("drape_shape", {"p99": 1.1, "max": 1.2, "inside": 0.005}) is True
+    assert gates.judge("drape_shape", {"p99": 1.1, "max": 1.2, "inside": 0.02}) is False
+    assert gates.judge("drape_shape", {"p99": 1.1, "max": 1.2}) is False          # a part not measured fails
+    assert gates.judge("free_fall_gap", {"gap": "inf"}) is False
+    assert gates.judge("free_fall_gap", {"gap": "nan"}) is False
+    assert gates.judge("stability", {"passed": 20}) is True
+    assert gates.judge("stability", {"passed": 19}) is False
+    assert gates.judge("demo_levels", {"stopped": 1, "p99": 1.0}) is False
+    assert gates.judge("demo_levels", {"stopped": 0, "p99": None}) is False
+    assert gates.jsonable({"a": float("inf"), "b": np.float32(2.0)}) == {"a": "inf", "b": 2.0}
+
+
+def test_the_document_names_the_weights_and_every_gate(gates, measured, tiny):
+    result, md = measured
+    checkpoint, _, _ = tiny
+    import hashlib
+    assert result["sha256"] == hashlib.sha256(checkpoint.read_bytes()).hexdigest()
+    assert result["sha256"] in md and result["machine"]["cpu"] in md
+    for g in gates.GATES:
+        assert f"| {g.name} |" in md
+    assert "## Not measured" in md and "not selected (--only)" in md
+
+
+def test_compare_counts_the_passes(gates, measured, tiny, capsys):
+    result, _ = measured
+    _, _, folder = tiny
+    old = json.loads(json.dumps(result))
+    for g in old["gates"]:
+        if g["pass"] is True:
+            g["pass"] = False
+    (folder / "old.json").write_text(json.dumps(old))
+    new_passes = sum(g["pass"] is True for g in result["gates"])
+    assert gates.main(["--json", str(folder / "gates.json"), "--compare", str(folder / "old.json")]) == 0
+    text = capsys.readouterr().out
+    assert f"old passes 0 of {len(gates.GATES)} gates, new passes {new_passes}" in text
+    assert ("may replace" in text) is (new_passes > 0)
+    assert gates.main(["--json", str(folder / "old.json"), "--compare", str(folder / "gates.json")]) == 0
+    assert "may not replace" in capsys.readouterr().out
+
+
+def test_unknown_gates_are_refused(gates, tiny):
+    checkpoint, _, folder = tiny
+    with pytest.raises(SystemExit):
+        gates.main(["--weights", str(checkpoint), "--json", str(folder / "x.json"), "--only", "no_such_gate"])
+    assert not (folder / "x.json").exists()
