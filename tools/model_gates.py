@@ -160,7 +160,7 @@ def describe(name: str, m) -> str:
     if name == "stability":
         return f"{m['passed']} of {m['cases']} pass ({m['detected']} detected, {m['failed']} fail)"
     if name == "accuracy":
-        return ("/".join(fmt(g) for g in m["project_levels"]) + "; MakeHuman " +
+        return ("project " + "/".join(fmt(g) for g in m["project_levels"]) + "; MakeHuman " +
                 "/".join(fmt(g) for g in m["makehuman_levels"]))
     if name == "ablations":
         return ("yes" if m["lost"] == 0 and m["compared"] else "no") + f" ({m['compared'] - m['lost']} of " \
@@ -228,13 +228,26 @@ def training_of(weights: str) -> dict:
 
 
 class Inputs:
-    """The garments the gates run on, built into `work` (git-ignored data/) when missing; `built`
-    lists what was built in this run."""
+    """The garments the gates run on, built into `work` (git-ignored data/) when missing. `used`
+    says where each input came from (kept beside them in work/inputs.json), `built` what was
+    built in this run."""
 
     def __init__(self, work: Path, train_data: Path, eval_data: Path):
         self.work, self.train_data, self.eval_data = work, train_data, eval_data
         self.built: list[str] = []
+        self.used: dict[str, str] = {}
         self._lv0 = None
+        self._record = work / "inputs.json"
+        self._how = json.loads(self._record.read_text()) if self._record.exists() else {}
+
+    def _made(self, path: Path, how: str) -> None:
+        self.built.append(rel(path))
+        self._how[path.name] = how
+        write_atomic(self._record, json.dumps(self._how, indent=1) + "\n")
+
+    def _use(self, path: Path, default: str) -> None:
+        self.used[rel(path)] = self._how.get(path.name, default) + (" (built in this run)" if rel(path) in self.built
+                                                                  else "")
 
     def lv0(self) -> tuple[np.ndarray, np.ndarray, str]:
         """The training t-shirt at the training level (lv0) from the training data builder."""
@@ -248,9 +261,10 @@ class Inputs:
                     print(f"model_gates: building the training t-shirt into {source} (pb4u.data)", file=sys.stderr)
                     build(BuildConfig(kind="train", garment_types=("tshirt",), motions_per_kind=1, max_frames=2),
                           source)
-                    self.built.append(f"{rel(source)}: `pb4u.data.build(BuildConfig(kind='train', "
-                                      "garment_types=('tshirt',), motions_per_kind=1, max_frames=2))`, "
-                                      "the training level's t-shirt of the training data")
+                    self._made(source, "`pb4u.data.build(BuildConfig(kind='train', garment_types=('tshirt',), "
+                                       "motions_per_kind=1, max_frames=2))`: the training data's t-shirt at the "
+                                       "training level")
+            self._use(source, "the training data set")
             with Dataset(source) as data:
                 v, f, attrs = data.garment("tshirt/lv0")
             self._lv0 = (np.ascontiguousarray(v, np.float32), np.ascontiguousarray(f, np.int32),
@@ -262,6 +276,7 @@ class Inputs:
         same generator (pb4u.assets.garments.make_garment at the level's triangle count)."""
         path = self.work / f"tshirt_lv{level}.obj"
         if path.exists():
+            self._use(path, f"the t-shirt at Lv{level}")
             return path
         import pb4u_cpp
         self.work.mkdir(parents=True, exist_ok=True)
@@ -278,7 +293,8 @@ class Inputs:
         tmp = path.with_name(path.stem + ".tmp.obj")
         pb4u_cpp.save_obj(str(tmp), np.ascontiguousarray(v, np.float32), np.ascontiguousarray(f, np.int32))
         os.replace(tmp, path)
-        self.built.append(f"{rel(path)}: {how}")
+        self._made(path, how)
+        self._use(path, how)
         return path
 
 
@@ -533,8 +549,10 @@ class Measure:
             out[f"lv{level}_ms"] = r["cpp_ms"]
             out[f"lv{level}_K"] = r["K"]
         self.commands["speed"] = [f"tools/bench_engine.py --worker cpp --threads {self.sim.threads} --frames "
-                                  f"{SPEED_FRAMES} --warmup {SPEED_WARMUP} --weights {self.sim.shown_weights} "
-                                  "on the t-shirt at Lv1 and Lv4 on the still assets/body.obj (median ms per frame)"]
+                                  f"{SPEED_FRAMES} --warmup {SPEED_WARMUP} --scene SCENE.npz --weights "
+                                  f"{self.sim.shown_weights}",
+                                  "SCENE: the t-shirt at Lv1, then at Lv4, on the still assets/body.obj; the gate "
+                                  "takes the median ms per frame"]
         return out
 
 
@@ -549,6 +567,7 @@ def measure_all(args, selected: set[str]) -> dict:
     if not weights_path.exists():
         raise SystemExit(f"model_gates: no weight file at {weights_path}")
     started = datetime.now(timezone.utc)
+    load = [round(x, 2) for x in os.getloadavg()]
     with tempfile.TemporaryDirectory(prefix="pb4u_gates_") as tmp:
         scratch = Path(tmp)
         weights, how = weight_file(weights_path, scratch)
@@ -564,7 +583,7 @@ def measure_all(args, selected: set[str]) -> dict:
             if gate.name not in selected:
                 reason = "not selected (--only)"
             elif gate.cost == "slow" and not args.slow:
-                reason = "slow (about 12 minutes): run with --slow"
+                reason = "slow (the stability suite, about 12 minutes): run with --slow"
             elif gate.cost == "minutes" and args.skip_slow:
                 reason = "skipped (--skip-slow)"
             elif gate.cost == "study" and not args.study_json:
@@ -588,11 +607,21 @@ def measure_all(args, selected: set[str]) -> dict:
             gates.append(entry)
             print(f"   {gate.name}: {entry['value']} -> {verdict(entry['pass'])}", file=sys.stderr, flush=True)
         lv0 = inputs._lv0[2] if inputs._lv0 else None
-    command = "tools/model_gates.py " + " ".join(args.argv)
+    shown, skip = [], False
+    for a in args.argv:      # the notes are the document's words, not part of the measurement
+        if skip or a.startswith("--note="):
+            skip = False
+            continue
+        if a == "--note":
+            skip = True
+            continue
+        shown.append(a)
+    command = "tools/model_gates.py " + " ".join(shown)
     return {"weights": rel(weights_path), "sha256": sha256(weights_path), "weights_used": how,
             "training": training_of(str(weights_path)) if weights_path.suffix == ".h5" else {},
             "date": started.strftime("%Y-%m-%d %H:%M UTC"), "machine": machine(), "threads": args.threads,
-            "command": command, "source": source_version(), "lv0": lv0, "built": inputs.built, "gates": gates,
+            "command": command, "source": source_version(), "lv0": lv0, "inputs": inputs.used, "built": inputs.built,
+            "load_average": load, "notes": args.note, "gates": gates,
             "passed": sum(g["pass"] is True for g in gates), "failed": sum(g["pass"] is False for g in gates),
             "not_measured": sum(g["pass"] is None for g in gates)}
 
@@ -623,7 +652,9 @@ def document(result: dict) -> str:
     lines = [
         "# Model gates", "",
         f"Measured {result['date']} on {mach['cpu']}, {mach['cores']} cores ({mach['system']}), "
-        f"{result['threads']} thread(s), with `{result['command']}` (source {result.get('source', 'unknown')}).", "",
+        f"{result['threads']} thread{'' if result['threads'] == 1 else 's'}, with `{result['command']}` (source {result.get('source', 'unknown')}).", "",
+        *([f"Load average at the start: {result['load_average'][0]:g} over the last minute on {mach['cores']} cores "
+           "(the speed gate's timings depend on what else runs).", ""] if result.get("load_average") else []),
         f"Weights: `{result['weights']}`{trained}, SHA-256 `{result['sha256']}` ({result['weights_used']}).", "",
         f"Result: **{result['passed']} of {len(result['gates'])} gates pass**, {result['failed']} fail, "
         f"{result['not_measured']} not measured. A gate not measured never counts as a pass. A new default "
@@ -647,10 +678,14 @@ def document(result: dict) -> str:
               "pb4u_sim measures (those at least 1% of the mean edge); \"p99 over the run\" is the largest per-frame "
               "99th percentile. The share inside the body is pb4u_sim's per-frame penetration. Runs have the "
               "divergence guard off except the demo scene's.", ""]
+    grouped: dict[tuple, list[str]] = {}
     for g in result["gates"]:
         if g["commands"]:
-            lines.append(f"- `{g['name']}`: " + "; ".join(f"`{c}`" if c.startswith(("build/", "tools/")) else c
-                                                          for c in g["commands"]))
+            grouped.setdefault(tuple(g["commands"]), []).append(g["name"])
+    for commands, names in grouped.items():
+        lines.append(", ".join(f"`{n}`" for n in names) + ": " + "; ".join(
+            f"`{c}`" if c.startswith(("build/", "tools/")) else c for c in commands))
+        lines[-1] = "- " + lines[-1]
     missing = [g for g in result["gates"] if g["pass"] is None]
     if missing:
         lines += ["", "## Not measured", ""] + [f"- `{g['name']}`: {g.get('note', '')}" for g in missing]
@@ -659,11 +694,20 @@ def document(result: dict) -> str:
         lines += ["", "## The demo scene per level", "", "| level | result | p99 stretch | max stretch |",
                   "|---|---|---|---|"]
         for r in demo["measured"]["levels"]:
-            lines.append(f"| Lv{r['level']} | " + (r["message"].replace("|", "/") if r["stopped_at"] else "200 frames")
+            lines.append(f"| Lv{r['level']} | " + (stop_reason(r["message"]) if r["stopped_at"] else "200 frames")
                          + f" | {fmt(r['p99'])} | {fmt(r['max'])} |")
-    if result["built"]:
-        lines += ["", "## Data built for this run (git-ignored)", ""] + [f"- {b}" for b in result["built"]]
+    if result.get("notes"):
+        lines += ["", "## Notes", ""] + [f"- {n}" for n in result["notes"]]
+    if result.get("inputs"):
+        lines += ["", "## Inputs (git-ignored, built when missing)", ""] + [
+            f"- `{path}`: {how}" for path, how in result["inputs"].items()]
     return "\n".join(lines) + "\n"
+
+
+def stop_reason(message: str) -> str:
+    """pb4u_sim's divergence error in short: "stopped at frame N: what happened"."""
+    text = message.split("diverged at ", 1)[-1].split(". Nothing was written")[0]
+    return ("stopped at " + text).replace("|", "/")
 
 
 def compare(old: dict, new: dict) -> int:
@@ -705,6 +749,9 @@ def main(argv: list[str] | None = None) -> int:
                                                     "default's); without it the accuracy gate is not measured")
     p.add_argument("--results-json", default=str(ROOT / "docs" / "results.json"), help="pb4u.evaluate's rows")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--note", action="append", default=[], help="a paragraph for the document's notes")
+    p.add_argument("--render", action="store_true",
+                   help="only rewrite --md from --json (with --note: replacing the notes in both)")
     p.add_argument("--binary", default=str(ROOT / "build" / "bin" / "pb4u_sim"))
     p.add_argument("--work", default=str(ROOT / "data" / "model_gates"), help="where the built garments are kept")
     p.add_argument("--train-data", default=str(ROOT / "data" / "train.h5"))
@@ -713,6 +760,14 @@ def main(argv: list[str] | None = None) -> int:
     args.argv = list(argv if argv is not None else sys.argv[1:])
     if args.slow and args.skip_slow:
         p.error("--slow and --skip-slow contradict each other")
+    if args.render:
+        result = json.loads(Path(args.json).read_text())
+        if args.note:
+            result["notes"] = args.note
+            write_atomic(Path(args.json), json.dumps(result, indent=1) + "\n")
+        write_atomic(Path(args.md), document(result))
+        print(f"wrote {args.md}")
+        return 0
     if not args.weights:
         if not args.compare:
             p.error("--weights is required (or --compare OLD.json with an existing --json)")

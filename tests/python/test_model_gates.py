@@ -192,3 +192,24 @@ def test_unknown_gates_are_refused(gates, tiny):
     with pytest.raises(SystemExit):
         gates.main(["--weights", str(checkpoint), "--json", str(folder / "x.json"), "--only", "no_such_gate"])
     assert not (folder / "x.json").exists()
+
+
+def test_stretch_and_fall_measures(gates):
+    from test_mesh import grid
+    v, f = grid(6, 0.3)
+    v, f = np.asarray(v, np.float32), np.asarray(f, np.int32)
+    stretch = gates.edge_stretch(v, f)
+    assert np.allclose(stretch(v), 1.0)
+    moved = np.stack([v + [0.0, -1.0, 0.0], 1.1 * v])                  # a rigid drop, then a 10% scale
+    s = stretch(moved)
+    assert s.shape[0] == 2 and np.allclose(s[0], 1.0) and np.allclose(s[1], 1.1)
+    assert gates.discrete_fall(1) == pytest.approx(9.81 / 900)
+    assert gates.discrete_fall(30) == pytest.approx(5.0685)
+
+
+def test_render_rewrites_the_document_from_the_json(gates, measured, tiny):
+    result, md = measured
+    _, _, folder = tiny
+    out = folder / "again.md"
+    assert gates.main(["--json", str(folder / "gates.json"), "--md", str(out), "--render"]) == 0
+    assert out.read_text() == md == gates.document(result)
