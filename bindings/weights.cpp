@@ -20,7 +20,8 @@ void bind_weights(py::module_& m) {
         .def_readonly("fixed_k", &ModelConfig::fixed_k)
         .def_readonly("k_max", &ModelConfig::k_max)
         .def_readonly("contact_radius", &ModelConfig::contact_radius)
-        .def_readonly("output_scale", &ModelConfig::output_scale);
+        .def_readonly("output_scale", &ModelConfig::output_scale)
+        .def_readonly("parametrisation", &ModelConfig::parametrisation);
     py::class_<Weights>(m, "Weights", "A validated weight file.")
         .def_readonly("config", &Weights::config)
         .def_readonly("format_version", &Weights::format_version)

@@ -77,6 +77,8 @@ struct Simulator::Impl {
     int k = 0;
     Index V = 0, E2 = 0, F = 0, C = 0;
     VecX scale;                              // (V) update scale S_i
+    int parametrisation = 1;                 // of the weights (ModelConfig::parametrisation)
+    VecX log_scale, log_area;                // (V) log S_i and log of the vertex area (parametrisation 2)
     VecXi vertex_face_offsets, vertex_faces; // faces of each vertex, increasing
     MatX3 rest_direction;                    // (2E×3) X_sr / |X_sr|
     VecX rest_length;                        // (2E) max(|X_sr|, 1e-12)
@@ -189,6 +191,18 @@ struct Simulator::Impl {
                                                  static_cast<Scalar>(mat[3]),
                                                  static_cast<Scalar>(p.friction)};
         const Vec3 acc = p.acceleration.cast<Scalar>();
+        const bool invariant = parametrisation == 2;
+        // parametrisation 2: velocities relative to the garment's mean velocity (summed in double,
+        // as the reference does), so that a uniform motion changes no input
+        Vec3 mean_velocity = Vec3::Zero();
+        if (invariant) {
+            Vec3d sum = Vec3d::Zero();
+            for (Index i = 0; i < V; ++i) {
+                for (int c = 0; c < 3; ++c) sum[c] += static_cast<double>(x(i, c) - x_prev(i, c));
+            }
+            mean_velocity = (sum / static_cast<double>(V)).cast<Scalar>();
+        }
+        const double log_density = invariant ? std::log(p.material.density) : 0.0;
         parallel_for(row_blocks(V), [&](Index b, int) {
             const Index v1 = std::min(V, (b + 1) * kBlockRows);
             for (Index i = b * kBlockRows; i < v1; ++i) {
@@ -200,11 +214,15 @@ struct Simulator::Impl {
                 n = len > 0 ? Vec3(n / std::max(len, Scalar(1e-30f))) : Vec3::Zero();
                 normals.row(i) = n.transpose();
                 Scalar* r = node_raw.row(i).data();
-                for (int c = 0; c < 3; ++c) r[c] = x(i, c) - x_prev(i, c);
+                for (int c = 0; c < 3; ++c) r[c] = (x(i, c) - x_prev(i, c)) - mean_velocity[c];
                 for (int c = 0; c < 3; ++c) r[3 + c] = n[c];
                 for (int c = 0; c < 3; ++c) r[6 + c] = acc[c];
                 for (int c = 0; c < 6; ++c) r[9 + c] = constants[static_cast<size_t>(c)];
                 r[15] = pinned[static_cast<size_t>(i)] ? Scalar(1) : Scalar(0);
+                if (invariant) {
+                    r[16] = log_scale[i];
+                    r[17] = static_cast<Scalar>(log_density + static_cast<double>(log_area[i]));
+                }
             }
         });
         parallel_for(row_blocks(E2), [&](Index b, int) {
@@ -219,6 +237,11 @@ struct Simulator::Impl {
                 for (int c = 0; c < 3; ++c) o[3 + c] = rest_direction(j, c);
                 o[6] = len / rest_length[j];
                 for (int c = 0; c < 4; ++c) o[7 + c] = constants[static_cast<size_t>(c)];
+                if (invariant) {
+                    for (int c = 0; c < 3; ++c) {
+                        o[11 + c] = ((x(s, c) - x_prev(s, c)) - (x(r, c) - x_prev(r, c))) / rest_length[j];
+                    }
+                }
             }
         });
         for (Index q = 0; q < W; ++q) {
@@ -226,7 +249,9 @@ struct Simulator::Impl {
             Scalar* o = world_raw.row(q).data();
             const Vec3 xi = x.row(i).transpose();
             const Vec3 now = xi - world_point.row(q).transpose();
-            const Vec3 nxt = xi - world_next.row(q).transpose();
+            // parametrisation 2: where coasting would take the vertex, against the body point at t+1
+            const Vec3 ahead = invariant ? Vec3(xi + (xi - x_prev.row(i).transpose())) : xi;
+            const Vec3 nxt = ahead - world_next.row(q).transpose();
             for (int c = 0; c < 3; ++c) o[c] = now[c];
             o[3] = std::sqrt(now[0] * now[0] + now[1] * now[1] + now[2] * now[2]);
             for (int c = 0; c < 3; ++c) o[4 + c] = nxt[c];
@@ -460,9 +485,19 @@ struct Simulator::Impl {
             kernels::dense(d.layers[0], h.middleRows(r0, n), z);
             kernels::mlp_tail(d, z, s.t.topLeftCorner(n, d.hidden()), decoded.middleRows(r0, n));
         });
-        const Scalar factor = static_cast<Scalar>(net.config.output_scale * p.dt * p.dt);
-        for (Index i = 0; i < V; ++i) {
-            for (int c = 0; c < 3; ++c) update(i, c) = decoded(i, c) * factor * scale[i];
+        if (parametrisation == 2) {
+            // the residual to the external acceleration, in metres per frame
+            const Scalar out_scale = static_cast<Scalar>(net.config.output_scale);
+            const Scalar dt2 = static_cast<Scalar>(p.dt * p.dt);
+            const Vec3 external = p.acceleration.cast<Scalar>() * dt2;
+            for (Index i = 0; i < V; ++i) {
+                for (int c = 0; c < 3; ++c) update(i, c) = external[c] + (decoded(i, c) * out_scale) * scale[i];
+            }
+        } else {
+            const Scalar factor = static_cast<Scalar>(net.config.output_scale * p.dt * p.dt);
+            for (Index i = 0; i < V; ++i) {
+                for (int c = 0; c < 3; ++c) update(i, c) = decoded(i, c) * factor * scale[i];
+            }
         }
         if (tracing) {
             record("decoded", decoded);
@@ -501,15 +536,21 @@ Simulator::Simulator(const Weights& weights, ConstRef<MatX3> rest, ConstRef<MatX
     } else {
         s.k = std::max(1, static_cast<int>(std::floor(cfg.k_base * cfg.l_base / s.geo.mean_edge_length + 1e-9)));
     }
+    s.parametrisation = cfg.parametrisation;
     s.scale.resize(s.V);
+    s.log_scale.resize(s.V);
+    s.log_area.resize(s.V);
     for (Index i = 0; i < s.V; ++i) {
+        double factor = 1.0;
         if (s.scaling == "vertex") {
-            s.scale[i] = static_cast<Scalar>(static_cast<double>(s.geo.vertex_edge_lengths[i]) / cfg.l_base);
+            factor = static_cast<double>(s.geo.vertex_edge_lengths[i]) / cfg.l_base;
         } else if (s.scaling == "global") {
-            s.scale[i] = static_cast<Scalar>(s.geo.mean_edge_length / cfg.l_base);
-        } else {
-            s.scale[i] = 1;
+            factor = s.geo.mean_edge_length / cfg.l_base;
         }
+        s.scale[i] = static_cast<Scalar>(factor);
+        s.log_scale[i] = static_cast<Scalar>(std::log(std::max(factor, 1e-30)));
+        // rest_geometry with density 1 gives each vertex its area (mass = density · area)
+        s.log_area[i] = static_cast<Scalar>(std::log(std::max(static_cast<double>(s.geo.vertex_masses[i]), 1e-30)));
     }
     // faces of each vertex in increasing order
     s.vertex_face_offsets = VecXi::Zero(s.V + 1);
@@ -547,9 +588,10 @@ Simulator::Simulator(const Weights& weights, ConstRef<MatX3> rest, ConstRef<MatX
     s.edge_chunks.push_back(s.V);
 
     const Index C = s.C;
-    s.node_raw.resize(s.V, kNodeFeatures);
-    s.edge_raw.resize(s.E2, kEdgeFeatures);
-    s.world_raw.resize(s.V, kWorldFeatures);
+    const FeatureWidths widths = feature_widths(cfg);
+    s.node_raw.resize(s.V, widths.node);
+    s.edge_raw.resize(s.E2, widths.edge);
+    s.world_raw.resize(s.V, widths.world);
     for (MatR* m : {&s.h0, &s.h, &s.a, &s.a_next, &s.w, &s.agg_e, &s.wproj}) m->resize(s.V, C);
     s.e.resize(s.E2, C);
     if (cfg.propagation == "gated") s.gates.resize(s.E2, C);

@@ -168,13 +168,21 @@ const Tensor& Weights::tensor(const std::string& name) const {
     return it->second;
 }
 
+FeatureWidths feature_widths(const ModelConfig& c) {
+    PB4U_CHECK(c.parametrisation == 1 || c.parametrisation == 2, "Unknown model parametrisation ", c.parametrisation,
+               "; this pb4u knows 1 and 2.");
+    if (c.parametrisation == 1) return {kNodeFeatures, kEdgeFeatures, kWorldFeatures};
+    return {kNodeFeatures2, kEdgeFeatures2, kWorldFeatures2};
+}
+
 std::map<std::string, std::vector<Index>> expected_tensors(const ModelConfig& c) {
     std::map<std::string, std::vector<Index>> out;
     const Index C = c.latent;
     const int H = c.hidden_layers;
-    add_mlp(out, "node_encoder", kNodeFeatures, C, H, C, true);
-    add_mlp(out, "edge_encoder", kEdgeFeatures, C, H, C, true);
-    add_mlp(out, "world_encoder", kWorldFeatures, C, H, C, true);
+    const FeatureWidths widths = feature_widths(c);
+    add_mlp(out, "node_encoder", widths.node, C, H, C, true);
+    add_mlp(out, "edge_encoder", widths.edge, C, H, C, true);
+    add_mlp(out, "world_encoder", widths.world, C, H, C, true);
     if (c.propagation == "gated") {
         out["gate.weight"] = {C, C};
         out["gate.bias"] = {C};
@@ -272,6 +280,13 @@ Weights load_weights(const std::filesystem::path& path) {
     c.k_max = read_number_attribute<int>(root, "config.k_max", file);
     c.contact_radius = read_number_attribute<double>(root, "config.contact_radius", file);
     c.output_scale = read_number_attribute<double>(root, "config.output_scale", file);
+    // files of format 1 were written before parametrisation 2 existed
+    c.parametrisation = has_attribute(root, "config.parametrisation")
+                            ? read_number_attribute<int>(root, "config.parametrisation", file)
+                            : 1;
+    PB4U_CHECK(c.parametrisation == w.format_version, "'", file, "' is inconsistent: weight format version ",
+               w.format_version, " holds a model of parametrisation ", c.parametrisation, ".");
+    PB4U_CHECK(std::isfinite(c.output_scale), "'", file, "' has a non-finite output scale.");
     PB4U_CHECK(c.latent > 0 && c.latent <= 4096 && c.hidden_layers >= 0 && c.hidden_layers <= 16 && c.mgn_layers >= 0 &&
                    c.mgn_layers <= 256 && c.k_base > 0 && c.l_base > 0 && std::isfinite(c.l_base),
                "'", file, "' has an impossible configuration (latent ", c.latent, ", hidden layers ", c.hidden_layers,
@@ -281,9 +296,10 @@ Weights load_weights(const std::filesystem::path& path) {
     PB4U_CHECK(c.scaling == "vertex" || c.scaling == "global" || c.scaling == "off", "'", file,
                "' names an unknown update scaling '", c.scaling, "'.");
     if (has_attribute(root, "training")) w.training = read_string_attribute(root, "training", file);
-    w.node = read_normalizer(root, "node", kNodeFeatures, file);
-    w.edge = read_normalizer(root, "edge", kEdgeFeatures, file);
-    w.world = read_normalizer(root, "world", kWorldFeatures, file);
+    const FeatureWidths widths = feature_widths(c);
+    w.node = read_normalizer(root, "node", widths.node, file);
+    w.edge = read_normalizer(root, "edge", widths.edge, file);
+    w.world = read_normalizer(root, "world", widths.world, file);
     for (const auto& [name, shape] : expected_tensors(c)) {
         const std::string key = "tensors/" + name;
         PB4U_CHECK(H5Lexists(root, "tensors", H5P_DEFAULT) > 0 && H5Lexists(root, key.c_str(), H5P_DEFAULT) > 0,

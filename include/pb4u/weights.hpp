@@ -11,7 +11,8 @@
 namespace pb4u {
 
 /// Newest weight format this library reads.
-inline constexpr int kWeightFormatVersion = 1;
+/// Version 2 holds a model of parametrisation 2; version 1 files hold parametrisation 1.
+inline constexpr int kWeightFormatVersion = 2;
 
 /// The model's hyper-parameters (ModelConfig of the torch reference).
 struct ModelConfig {
@@ -26,7 +27,10 @@ struct ModelConfig {
     int fixed_k = 0;                ///< > 0: always this K
     int k_max = 96;                 ///< largest K seen in training
     double contact_radius = 0.03;   ///< m
-    double output_scale = 9.81;     ///< m/s² per unit of decoder output
+    double output_scale = 0.01;     ///< per unit of decoder output: m per frame (parametrisation 2), m/s² (1)
+    /// 2: the update is the residual to the external acceleration, the inputs are invariant to a
+    /// uniform velocity and carry log S_i and log m_i; 1: the original (docs/WEIGHTS.md).
+    int parametrisation = 2;
 };
 
 /// A float32 tensor as stored: its shape and row-major values.
@@ -53,10 +57,19 @@ struct Weights {
     const Tensor& tensor(const std::string& name) const;
 };
 
-/// Feature widths, in the order of the torch reference's features.py.
+/// Feature widths of parametrisation 1 and 2, in the order of the torch reference's features.py.
 inline constexpr Index kNodeFeatures = 16;
 inline constexpr Index kEdgeFeatures = 11;
 inline constexpr Index kWorldFeatures = 12;
+inline constexpr Index kNodeFeatures2 = 18;
+inline constexpr Index kEdgeFeatures2 = 14;
+inline constexpr Index kWorldFeatures2 = 12;
+
+/// The input widths (node, edge, world) of a configuration's parametrisation.
+struct FeatureWidths {
+    Index node, edge, world;
+};
+FeatureWidths feature_widths(const ModelConfig& config);
 
 /// Every parameter the architecture of `config` needs, with its shape, named as in torch.
 std::map<std::string, std::vector<Index>> expected_tensors(const ModelConfig& config);

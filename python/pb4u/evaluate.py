@@ -56,11 +56,8 @@ def engine_rollout(weights: str, scene: SceneState, frames: int, radius: float) 
     rest = np.ascontiguousarray(scene.graph.rest.numpy(), np.float32)
     sim = pb4u_cpp.Simulator(weights, rest, np.ascontiguousarray(scene.graph.faces.numpy(), np.int32),
                              **GUARD_OFF)
-    material = pb4u_cpp.Material()
-    material.mu, material.lambda_ = scene.material.mu, scene.material.lam
-    material.bending, material.density = scene.material.bending, scene.material.density
     run = sim.rollout(rest, frames, dt=scene.dt,
-                      acceleration=tuple(float(a) for a in scene.acceleration), material=material,
+                      acceleration=tuple(float(a) for a in scene.acceleration), material=scene.material.to_cpp(),
                       friction=scene.friction, body_frames=np.ascontiguousarray(scene.body_frames, np.float32),
                       body_faces=np.asarray(scene.body_faces, np.int32))
     positions = torch.as_tensor(run["positions"])

@@ -1,6 +1,15 @@
 """Input features of the network, defined once (the C++ engine computes the same, in the same
 order). Shapes: V vertices, 2E directed mesh edges (sender → receiver), W world edges (garment
-vertex → its nearest body point)."""
+vertex → its nearest body point).
+
+Two parametrisations (ModelConfig.parametrisation):
+  1  the original inputs: each vertex's absolute velocity x_t − x_{t−1}, and the body point's
+     offset one frame on.
+  2  Galilean-invariant inputs: velocities only relative to the garment's mean velocity, along the
+     edges and relative to the body, so that a garment in uniform motion (30 frames of free fall
+     reach 9.8 m/s) sees the same inputs as one at rest; plus log S_i and log m_i, so that the
+     update scale and the vertex mass are observable.
+"""
 from __future__ import annotations
 
 import math
@@ -11,7 +20,7 @@ import torch
 from pb4u.graph import GarmentGraph
 from pb4u.physics import Material
 
-#: (name, width, z-scored) in order
+#: (name, width, z-scored) in order, parametrisation 1
 NODE_FEATURES = (("velocity", 3, True),      # x_t − x_{t−1}, m per frame
                  ("normal", 3, True),        # unit vertex normal at x_t
                  ("acceleration", 3, True),  # gravity + wind, m/s²
@@ -32,8 +41,45 @@ WORLD_FEATURES = (("offset", 3, True),       # x_i − b_t, m
                   ("normal", 3, True))       # the body's outward normal at b_t
 
 
+#: parametrisation 2: invariant to a uniform velocity of the whole scene
+NODE_FEATURES_2 = (("relative_velocity", 3, True),  # v_i − v̄, v = x_t − x_{t−1}, v̄ its mean: m per frame
+                   ("normal", 3, True),
+                   ("acceleration", 3, True),
+                   ("dt", 1, True),
+                   ("material", 4, False),
+                   ("friction", 1, False),
+                   ("pinned", 1, False),
+                   ("log_scale", 1, True),          # log S_i, the update scale in use
+                   ("log_mass", 1, True))           # log m_i, kg
+EDGE_FEATURES_2 = EDGE_FEATURES + (("strain_rate", 3, True),)  # (v_s − v_r) / |X_sr|, per frame
+WORLD_FEATURES_2 = (("offset", 3, True),            # x_i − b_t
+                    ("distance", 1, True),
+                    ("offset_coast", 3, True),      # (x_i + v_i) − b_{t+1}: where coasting would put it
+                    ("distance_coast", 1, True),
+                    ("dt", 1, True),
+                    ("normal", 3, True))
+
+FEATURES = {1: (NODE_FEATURES, EDGE_FEATURES, WORLD_FEATURES), 2: (NODE_FEATURES_2, EDGE_FEATURES_2, WORLD_FEATURES_2)}
+
+
+def feature_specs(parametrisation: int):
+    """(node, edge, world) feature specifications of a parametrisation."""
+    if parametrisation not in FEATURES:
+        raise ValueError(f"unknown parametrisation {parametrisation}; choose 1 or 2")
+    return FEATURES[parametrisation]
+
+
 def width(spec) -> int:
     return sum(w for _, w, _ in spec)
+
+
+#: the smallest std of a z-scored column in parametrisation 2, by name: columns that training may
+#: hold constant (dt, gravity, one garment's scale) still map other values to a few units
+STD_FLOORS = {"dt": 1e-2, "acceleration": 1.0, "log_scale": 0.1, "log_mass": 0.1}
+
+
+def std_floors(spec) -> torch.Tensor:
+    return torch.cat([torch.full((w,), STD_FLOORS.get(name, 1e-8), dtype=torch.float64) for name, w, _ in spec])
 
 
 def normalized_mask(spec) -> torch.Tensor:
@@ -77,25 +123,42 @@ def vertex_normals(x: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
 
 
 def node_features(graph: GarmentGraph, x_t, x_prev, dt: float, acceleration, material: Material, friction: float,
-                  pinned: torch.Tensor) -> torch.Tensor:
+                  pinned: torch.Tensor, parametrisation: int = 1, scale: torch.Tensor | None = None) -> torch.Tensor:
+    """`scale` (V×1): the update scale in use, needed by parametrisation 2."""
     v = x_t.shape[0]
     const = torch.tensor([dt, *material_values(material), friction], dtype=x_t.dtype).expand(v, 6)
-    return torch.cat([x_t - x_prev, vertex_normals(x_t, graph.faces), acceleration.to(x_t.dtype).expand(v, 3),
-                      const[:, :1], const[:, 1:5], const[:, 5:6], pinned.to(x_t.dtype)[:, None]], 1)
+    velocity = x_t - x_prev
+    if parametrisation == 2:
+        velocity = velocity - velocity.double().mean(0, keepdim=True).to(x_t.dtype)  # mean summed in double
+    columns = [velocity, vertex_normals(x_t, graph.faces), acceleration.to(x_t.dtype).expand(v, 3),
+               const[:, :1], const[:, 1:5], const[:, 5:6], pinned.to(x_t.dtype)[:, None]]
+    if parametrisation == 2:
+        mass = (material.density * graph.vertex_area).clamp_min(1e-30)
+        columns += [scale.double().clamp_min(1e-30).log().to(x_t.dtype), mass.log().to(x_t.dtype)[:, None]]
+    return torch.cat(columns, 1)
 
 
-def edge_features(graph: GarmentGraph, x_t, dt: float, material: Material) -> torch.Tensor:
+def edge_features(graph: GarmentGraph, x_t, dt: float, material: Material, x_prev=None,
+                  parametrisation: int = 1) -> torch.Tensor:
     s, r = graph.senders, graph.receivers
     d = x_t[s] - x_t[r]
     rest = graph.rest[s] - graph.rest[r]
     length, rest_length = d.norm(dim=-1, keepdim=True), rest.norm(dim=-1, keepdim=True)
     safe_rest = rest_length.clamp_min(1e-12)
     mat = torch.tensor([dt, *material_values(material)[:3]], dtype=x_t.dtype).expand(d.shape[0], 4)
-    return torch.cat([d / length.clamp_min(1e-12), rest / safe_rest, length / safe_rest, mat], 1)
+    columns = [d / length.clamp_min(1e-12), rest / safe_rest, length / safe_rest, mat]
+    if parametrisation == 2:
+        velocity = x_t - x_prev
+        columns.append((velocity[s] - velocity[r]) / safe_rest.to(x_t.dtype))
+    return torch.cat(columns, 1)
 
 
-def world_features(x_t, world: WorldEdges, dt: float) -> torch.Tensor:
+def world_features(x_t, world: WorldEdges, dt: float, x_prev=None, parametrisation: int = 1) -> torch.Tensor:
     xi = x_t[world.vertex]
-    now, nxt = xi - world.point, xi - world.point_next
+    now = xi - world.point
+    if parametrisation == 2:
+        nxt = (xi + (xi - x_prev[world.vertex])) - world.point_next
+    else:
+        nxt = xi - world.point_next
     dt_col = torch.full((xi.shape[0], 1), dt, dtype=x_t.dtype)
     return torch.cat([now, now.norm(dim=-1, keepdim=True), nxt, nxt.norm(dim=-1, keepdim=True), dt_col, world.normal], 1)

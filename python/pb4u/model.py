@@ -1,6 +1,14 @@
 """The Pb4U-GNet model (REFERENCE §1–§2): encoders, K-step propagation before one update, N
 MeshGraphNet layers, decoder, resolution-aware update scaling, and Euler integration with pins.
 
+Parametrisations of the inputs and the output (`parametrisation`):
+  1  the original: absolute velocities in, update = decoded · output_scale · dt² · S_i (output_scale in
+     m/s²), so that a zero output is flight without gravity.
+  2  the residual to the external acceleration: update = a_ext dt² + decoded · output_scale · S_i with
+     output_scale in metres per frame (independent of dt), Galilean-invariant inputs and log S_i,
+     log m_i among them (features.py). The decoder starts at zero, so an untrained model is an exact
+     free fall, at any speed.
+
 Propagation variants:
   "gated"    the engine's fast path. Per-channel gates g_ij = sigmoid(W e_ij + b) come from the
              edge latents once per frame; each step aggregates s_i = Σ_j g_ij ⊙ a_j over the mesh
@@ -17,8 +25,8 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from pb4u.features import (EDGE_FEATURES, NODE_FEATURES, WORLD_FEATURES, WorldEdges, edge_features, node_features,
-                           normalized_mask, width, world_features)
+from pb4u.features import (WorldEdges, edge_features, feature_specs, node_features, normalized_mask, std_floors,
+                           width, world_features)
 from pb4u.graph import GarmentGraph, propagation_steps
 from pb4u.normalizer import Normalizer
 from pb4u.physics import Material
@@ -39,14 +47,17 @@ class ModelConfig:
     fixed_k: int = 0                 # > 0: always this K ("without propagation control")
     k_max: int = 96                  # training draws K from 1..k_max; covers the finest level run (89)
     contact_radius: float = 0.03     # m, body points farther away make no world edge
-    output_scale: float = 9.81       # m/s² per unit of decoder output
+    output_scale: float = 0.01       # per unit of decoder output: m per frame (parametrisation 2), m/s² (1)
+    parametrisation: int = 2         # 2: residual output, invariant inputs; 1: the original (module docstring)
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), sort_keys=True)
 
     @staticmethod
     def from_json(text: str) -> "ModelConfig":
-        return ModelConfig(**json.loads(text))
+        values = json.loads(text)
+        values.setdefault("parametrisation", 1)  # written before parametrisation 2 existed
+        return ModelConfig(**values)
 
 
 #: the full model and the paper's three ablations, as changes to a configuration
@@ -107,12 +118,14 @@ class Pb4uModel(nn.Module):
         super().__init__()
         self.config = config
         c, hidden = config.latent, config.hidden_layers
-        self.node_normalizer = Normalizer(normalized_mask(NODE_FEATURES))
-        self.edge_normalizer = Normalizer(normalized_mask(EDGE_FEATURES))
-        self.world_normalizer = Normalizer(normalized_mask(WORLD_FEATURES))
-        self.node_encoder = mlp(width(NODE_FEATURES), c, hidden)
-        self.edge_encoder = mlp(width(EDGE_FEATURES), c, hidden)
-        self.world_encoder = mlp(width(WORLD_FEATURES), c, hidden)
+        node_spec, edge_spec, world_spec = feature_specs(config.parametrisation)
+        floors = (lambda spec: std_floors(spec)) if config.parametrisation == 2 else (lambda spec: None)
+        self.node_normalizer = Normalizer(normalized_mask(node_spec), floors=floors(node_spec))
+        self.edge_normalizer = Normalizer(normalized_mask(edge_spec), floors=floors(edge_spec))
+        self.world_normalizer = Normalizer(normalized_mask(world_spec), floors=floors(world_spec))
+        self.node_encoder = mlp(width(node_spec), c, hidden)
+        self.edge_encoder = mlp(width(edge_spec), c, hidden)
+        self.world_encoder = mlp(width(world_spec), c, hidden)
         if config.propagation == "gated":
             self.gate = nn.Linear(c, c)
         elif config.propagation == "edge_mlp":
@@ -126,7 +139,8 @@ class Pb4uModel(nn.Module):
             raise ValueError(f"unknown update scaling '{config.scaling}'")
         self.layers = nn.ModuleList(MeshGraphLayer(c, hidden) for _ in range(config.mgn_layers))
         self.decoder = mlp(c, c, hidden, outputs=3, layer_norm=False)
-        # An untrained model predicts no update: training starts from free flight, not from noise.
+        # An untrained model predicts no update: training starts from free flight (parametrisation 2:
+        # an exact free fall), not from noise.
         nn.init.zeros_(self.decoder[-1].weight)
         nn.init.zeros_(self.decoder[-1].bias)
 
@@ -173,9 +187,11 @@ class Pb4uModel(nn.Module):
         """(V×3) per-frame update a: v_{t+1} = (x_t − x_{t−1}) + a. With `trace`, each stage's result
         is recorded into it under the names the C++ engine's trace uses."""
         steps = self.steps_for(graph) if steps is None else steps
-        nf = node_features(graph, x_t, x_prev, dt, acceleration, material, friction, pinned)
-        ef = edge_features(graph, x_t, dt, material)
-        wf = world_features(x_t, world, dt)
+        p = self.config.parametrisation
+        scale = self.update_scale(graph)
+        nf = node_features(graph, x_t, x_prev, dt, acceleration, material, friction, pinned, p, scale)
+        ef = edge_features(graph, x_t, dt, material, x_prev, p)
+        wf = world_features(x_t, world, dt, x_prev, p)
         h = self.node_encoder(self.node_normalizer(nf))
         e = self.edge_encoder(self.edge_normalizer(ef))
         w = self.world_encoder(self.world_normalizer(wf))
@@ -191,7 +207,11 @@ class Pb4uModel(nn.Module):
             if trace is not None:
                 trace.update({f"mgn.{i}.node": h, f"mgn.{i}.edge": e, f"mgn.{i}.world": w})
         decoded = self.decoder(h)
-        update = decoded * (self.config.output_scale * dt * dt) * self.update_scale(graph)
+        if p == 2:
+            external = (acceleration.to(x_t.dtype) * (dt * dt)).expand(x_t.shape[0], 3)
+            update = external + (decoded * self.config.output_scale) * scale.to(x_t.dtype)
+        else:
+            update = decoded * (self.config.output_scale * dt * dt) * scale
         if trace is not None:
             trace.update(decoded=decoded, update=update)
         return update

@@ -10,9 +10,13 @@ from torch import nn
 
 
 class Normalizer(nn.Module):
-    def __init__(self, mask: torch.Tensor, max_accumulations: float = float("inf"), std_epsilon: float = 1e-8):
+    def __init__(self, mask: torch.Tensor, max_accumulations: float = float("inf"), std_epsilon: float = 1e-8,
+                 floors: torch.Tensor | None = None):
+        """`floors` (optional, one per column): the smallest std a column gets, so that a column that
+        was constant in training (dt, gravity) does not scale a different value at inference by 1e8."""
         super().__init__()
         n = mask.shape[0]
+        self.floors = None if floors is None else floors.double()
         self.register_buffer("mask", mask.clone())
         self.register_buffer("count", torch.zeros((), dtype=torch.float64))
         self.register_buffer("total", torch.zeros(n, dtype=torch.float64))
@@ -35,6 +39,8 @@ class Normalizer(nn.Module):
         self.total_squares += x.detach().double().pow(2).sum(0)
         mean = self.total / self.count
         std = torch.sqrt((self.total_squares / self.count - mean.pow(2)).clamp_min(0.0)).clamp_min(self.std_epsilon)
+        if self.floors is not None:
+            std = torch.maximum(std, self.floors)
         self.mean.copy_(torch.where(self.mask, mean, torch.zeros_like(mean)).float())
         self.std.copy_(torch.where(self.mask, std, torch.ones_like(std)).float())
 

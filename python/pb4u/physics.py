@@ -31,6 +31,13 @@ class Material:
     bending: float = 3.96e-5   # N·m
     density: float = 0.20022   # kg/m²
 
+    def to_cpp(self):
+        """The same material as a pb4u_cpp.Material."""
+        import pb4u_cpp
+        out = pb4u_cpp.Material()
+        out.mu, out.lambda_, out.bending, out.density = self.mu, self.lam, self.bending, self.density
+        return out
+
 
 @dataclass
 class Contact:

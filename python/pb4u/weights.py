@@ -28,7 +28,7 @@ import torch
 from pb4u.model import ARCHITECTURE, ModelConfig, Pb4uModel
 
 FORMAT = "pb4u-weights"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2   # 2: parametrisation 2 (model.py); a parametrisation-1 model is written as version 1
 NORMALIZERS = {"node": "node_normalizer", "edge": "edge_normalizer", "world": "world_normalizer"}
 
 
@@ -89,7 +89,7 @@ def save_weights(model: Pb4uModel, path: str | Path, training: dict | None = Non
     tmp = target.with_name(target.name + ".tmp")
     with h5py.File(tmp, "w", userblock_size=SEAL_SIZE) as h5:
         h5.attrs["format"] = FORMAT
-        h5.attrs["format_version"] = FORMAT_VERSION
+        h5.attrs["format_version"] = model.config.parametrisation
         h5.attrs["architecture"] = ARCHITECTURE
         h5.attrs["config"] = model.config.to_json()
         for key, value in json.loads(model.config.to_json()).items():
@@ -145,6 +145,9 @@ def _load_open(h5: h5py.File, path: Path) -> tuple[Pb4uModel, dict]:
         if h5.attrs.get("architecture") != ARCHITECTURE:
             raise WeightFileError(f"'{path}' holds a '{h5.attrs.get('architecture')}' model, not {ARCHITECTURE}.")
         model = Pb4uModel(ModelConfig.from_json(h5.attrs["config"]))
+        if model.config.parametrisation != version:
+            raise WeightFileError(f"'{path}' is inconsistent: weight format version {version} holds a model of "
+                                  f"parametrisation {model.config.parametrisation}.")
         state = model.state_dict()
         for name, p in model.named_parameters():
             key = f"tensors/{name}"

@@ -69,12 +69,49 @@ def test_variants_and_propagation_depth(shirt_graph):
         assert out.shape == (shirt_graph.num_vertices, 3) and torch.isfinite(out).all()
 
 
-def test_an_untrained_model_is_in_free_flight(shirt_graph):
+def test_an_untrained_model_is_an_exact_free_fall(shirt_graph):
+    """Parametrisation 2: the zero-initialised decoder leaves the external acceleration alone, at any
+    speed and with wind; parametrisation 1's untrained model flies without gravity."""
     x, prev, world = inputs(shirt_graph)
-    model = Pb4uModel(TINY)
-    update = run(model, shirt_graph)
-    assert torch.count_nonzero(update) == 0
-    torch.testing.assert_close(integrate(x, prev, update), x + (x - prev))
+    pinned = torch.zeros(shirt_graph.num_vertices, dtype=torch.bool)
+    for acceleration in (torch.tensor([0.0, -9.81, 0.0]), torch.tensor([1.5, -9.81, -0.5])):
+        for dt in (1 / 30, 1 / 60):
+            update = Pb4uModel(TINY)(shirt_graph, x, prev, dt, acceleration, Material(), 0.5, pinned, world)
+            torch.testing.assert_close(update, (acceleration * (dt * dt)).expand_as(update), rtol=0, atol=0)
+    old = Pb4uModel(dataclasses.replace(TINY, parametrisation=1, output_scale=9.81))
+    assert torch.count_nonzero(run(old, shirt_graph)) == 0
+
+
+def moved_inputs(graph, velocity, offset):
+    """inputs() with every position moved by `offset` and a uniform `velocity` (m per frame) added."""
+    x, prev, world = inputs(graph)
+    x, prev = x + offset, prev + offset - velocity
+    return x, prev, WorldEdges(world.vertex, world.point + offset, world.point_next + offset + velocity, world.normal)
+
+
+@pytest.mark.parametrize("config", [TINY, dataclasses.replace(TINY, propagation="edge_mlp", scaling="global")])
+def test_uniform_motion_and_translation_change_no_input(shirt_graph, config):
+    """Parametrisation 2's inputs are Galilean invariant: a trained-looking (random) model gives the
+    same residual for a scene moved anywhere and moving at any uniform velocity (free fall at
+    9.8 m/s included), so that its free fall stays exact however fast it falls. Parametrisation 1
+    sees the velocity and answers differently."""
+    pinned = torch.zeros(shirt_graph.num_vertices, dtype=torch.bool)
+    g = torch.tensor([0.0, -9.81, 0.0])
+    velocity = torch.tensor([0.0, -9.81 / 30, 0.0])   # 9.81 m/s, in metres per frame
+    offset = torch.tensor([0.3, -2.0, 0.5])
+    for parametrisation, invariant in ((2, True), (1, False)):
+        scale = 0.01 if parametrisation == 2 else 9.81
+        model = randomise(Pb4uModel(dataclasses.replace(config, parametrisation=parametrisation,
+                                                        output_scale=scale)), 4).eval()
+        x, prev, world = inputs(shirt_graph)
+        base = model(shirt_graph, x, prev, 1 / 30, g, Material(), 0.5, pinned, world)
+        x, prev, world = moved_inputs(shirt_graph, velocity, offset)
+        moved = model(shirt_graph, x, prev, 1 / 30, g, Material(), 0.5, pinned, world)
+        assert moved.shape == base.shape
+        if invariant:
+            torch.testing.assert_close(moved, base, rtol=0, atol=1e-6)
+        else:
+            assert (moved - base).abs().max() > 0.01 * base.abs().max()
 
 
 def test_gated_propagation_is_a_gated_sparse_product(shirt_graph):

@@ -1,7 +1,7 @@
 """The C++ engine against the torch reference, same weights and inputs: every stage of a step within
 1e-5 relative, positions after one step within 1e-5 m at Lv1–Lv4, after 50 frames within 1e-3 m;
 both propagation variants, K from the formula and forced, per-vertex / global / no scaling, with
-and without a body, with pins."""
+and without a body, with pins; both parametrisations (model.py)."""
 from __future__ import annotations
 
 import dataclasses
@@ -77,6 +77,10 @@ VARIANTS = {
     "edge_mlp_off_forced_k_pins": ({"propagation": "edge_mlp", "scaling": "off"}, 5, False, True),
     "fixed_k_body": ({"fixed_k": 15}, 0, True, False),
     "mgn_body": ({"propagation": "none", "scaling": "off"}, 0, True, False),
+    # the original parametrisation (absolute velocities in, acceleration units out), still read
+    "p1_gated_vertex_body_pins": ({"parametrisation": 1, "output_scale": 9.81}, 0, True, True),
+    "p1_edge_mlp_global": ({"parametrisation": 1, "output_scale": 9.81, "propagation": "edge_mlp",
+                            "scaling": "global"}, 0, False, False),
 }
 #: gentle models for 50-frame rollouts (decoder scaled by 0.01, so that rounding differences are not
 #: amplified by the dynamics): (configuration changes, with pins)
