@@ -1,22 +1,32 @@
-"""Self-supervised training of the torch reference on a training data set (one resolution level).
+"""Training of the torch reference on a training data set (one resolution level).
 
-    python -m pb4u.train --data data/train.h5 --out runs/full [--variant full] [--steps 50000]
-    python -m pb4u.train --smoke --out /tmp/smoke        # a tiny model on a tiny mesh, seconds
+    python -m pb4u.train --data data/train.h5 --out runs/full [--variant full] [--steps 50000] [--loss teacher]
+    python -m pb4u.train --overfit --out runs/overfit        # one scene until its own rollout drapes (minutes)
+    python -m pb4u.train --smoke --out /tmp/smoke            # a tiny model on a tiny mesh, seconds
 
-The recipe follows the official one (REFERENCE §4), adapted to a CPU: Adam, lr × (0.5^(step/decay) +
-0.01), gradient-norm clip 1.0, warm-up iterations that only gather the normalisers' statistics
-(which go on gathering over the first normalizer_steps steps, so that they see moving garments and
-not only garments at rest), rollouts of 1 + step/rollout_period frames (at most 5) with gradients
-detached between frames, K drawn from 1..k_max at every step, the collision weight ramped from 5e3
-to 5e5. Changes for a short CPU run: a tenth (not half) of the sequence starts settle with dt = 1/3
-s on a still body, since one-step drapes were the largest source of early blow-ups; position noise
-(σ = 3 mm) on x_t at the start of each rollout as in the official recipe, and on top of it each
-sample keeps the state its last rollout left (the model trains on its own rollouts) and restarts
-from rest when that state has gone bad (vertices inside the body, edges stretched 1.5×, non-finite)
-or now and then at random. Materials, friction and wind (any direction) are drawn at random per
-sequence; a share of the sequences hang from pins at the top of the garment on a still body, so that
-the pinned input is trained. Checkpoints (latest.pt, and step_<N>.pt with --keep-every) make a run
-resumable; the same seed and data give the same run.
+The model learns on its *own* rollout states: each (garment, motion) sample keeps the state its
+last frames left, so the network meets, and learns to correct, its own drift. Every frame is one
+optimizer step (Adam, lr × (0.5^(step/decay) + 0.01), gradient-norm clip). Three losses:
+
+  teacher      (default) x_target = `teacher_iterations` projected Newton iterations of
+               pb4u_cpp.Newton on the same incremental potential from the same state; loss
+               Σ m_i |x_pred − x_target|² / (Σ m_i σ²) with σ = 1 mm, plus the squared error of each
+               edge's strain (σ = 1%); no gradient through the target. On a share of the frames
+               (`teacher_advance`) the stored state advances with the teacher's result, so states
+               stay physical.
+  newton_step  the Newton-preconditioned variant: the target is one Newton iteration started at
+               x_pred itself (its gradient is M H⁻¹ ∇E).
+  hood         the paper's self-supervised loss: the incremental potential of x_pred (physics.py),
+               with the collision weight held at 5e3 until `collision_hold` steps (the official
+               schedule), then ramped.
+
+Inputs get 1 mm Gaussian noise, the same offset on x_t and x_{t−1} (the velocity stays clean), on
+the network's input only: the integration and the loss use the clean state. A frame whose result
+is not finite or breaks the divergence guard's limits is not backpropagated. K is drawn from
+1..k_common, with a share `k_tail` from the rest up to k_max. Materials, friction and wind (any
+direction) are drawn per sequence; a share of the sequences hang from pins on a still body.
+Checkpoints (latest.pt, and step_<N>.pt with --keep-every) make a run resumable; the same seed and
+data give the same run.
 """
 from __future__ import annotations
 
@@ -38,37 +48,48 @@ from pb4u.data import BuildConfig, Dataset, build
 from pb4u.features import MATERIAL_RANGES
 from pb4u.graph import GarmentGraph
 from pb4u.model import ModelConfig, Pb4uModel, integrate, variant_config
-from pb4u.physics import TERMS, LossConfig, Material, energy_terms, signed_distance, total
-from pb4u.simulate import contact_next, world_edges
+from pb4u.physics import TERMS, LossConfig, Material, energy_terms, masses, total
+from pb4u.simulate import SceneState, contact_next, rollout, world_edges
 
 
 @dataclass
 class TrainConfig:
-    steps: int = 50000
-    warmup: int = 100
+    steps: int = 50000                # optimizer steps, one per frame
+    loss: str = "teacher"             # "teacher", "newton_step" or "hood" (the module docstring)
+    warmup: int = 100                 # steps that only gather the normalisers' statistics
     normalizer_steps: int = 1000      # the normalisers gather statistics over the first steps (warm-up included)
     lr: float = 5e-5
     lr_decay_steps: int = 10000
     clip: float = 1.0
-    rollout_period: int = 5000
-    rollout_max: int = 5
-    settle_probability: float = 0.1
+    horizon_start: int = 10           # a sequence restarts after this many frames of its own ...
+    horizon_end: int = 120            # ... growing to this many over `horizon_steps`
+    horizon_steps: int = 20000
+    settle_probability: float = 0.0   # a share of the resets start with one settle step of settle_dt on a still body
     settle_dt: float = 1.0 / 3.0
     wind_probability: float = 0.3
     wind_max: float = 4.0             # m/s²
     friction_max: float = 0.8
-    collision_start: float = 5e3
-    collision_end: float = 5e5
-    collision_ramp: int = 25000
+    collision_start: float = 5e3      # the hood loss's collision weight, held ...
+    collision_hold: int = 50000       # ... for this many steps (the official schedule), then ramped ...
+    collision_end: float = 5e5        # ... to this ...
+    collision_ramp: int = 25000       # ... over this many steps
+    teacher_iterations: int = 3       # Newton iterations of the teacher's target
+    teacher_advance: float = 0.5      # share of frames whose stored state advances with the teacher's result
+    teacher_collision: float = 5e5    # the teacher's collision weight (the accuracy reference's)
+    strain_weight: float = 1.0        # weight of the teacher loss's edge-strain term
+    k_common: int = 32                # K drawn from 1..k_common ...
+    k_tail: float = 0.1               # ... and with this probability from k_common+1..k_max
     checkpoint_every: int = 500
     keep_every: int = 0               # > 0: also keep step_<N>.pt every this many steps (equal-step comparisons)
     log_every: int = 50
-    reset_probability: float = 0.02   # a sequence restarts from rest now and then
+    reset_probability: float = 0.01   # a sequence restarts from rest now and then
     pin_probability: float = 0.15     # a sequence hangs from pins (the top of the garment) on a still body
     pin_share_max: float = 0.08       # ... pinning up to this share of its vertices
-    reset_inside_share: float = 0.1   # ... and whenever this share of its vertices ends inside the body
-    reset_stretch: float = 1.5        # ... or an edge ends stretched beyond this ratio to its rest length
-    noise: float = 3e-3               # m, Gaussian noise on the positions x_t at the start of each rollout
+    guard_stretch: float = 4.0        # a frame past these limits (the divergence guard's) is not backpropagated
+    guard_speed: float = 50.0         # m/s
+    reset_stretch: float = 1.5        # a stored state stretched beyond this restarts its sequence (hood loss)
+    noise: float = 1e-3               # m, Gaussian noise on the input positions (the same on x_t and x_{t-1})
+    gate_every: int = 0               # > 0: the overfit scene's rollout gates every this many steps
     seed: int = 0
 
 
@@ -83,31 +104,40 @@ class Sequence:
     """The persistent state of one (garment, motion) sample."""
 
     def __init__(self, graph: GarmentGraph, frames: np.ndarray, faces: np.ndarray,
-                 queries: tuple[pb4u_cpp.BodyQuery, pb4u_cpp.BodyQuery]):
+                 queries: tuple[pb4u_cpp.BodyQuery, pb4u_cpp.BodyQuery], fixed: bool = False):
         """`queries`: BVHs for the body now and next, shared by the sequences of one motion (each
-        step moves them to its own frames before use)."""
+        step moves them to its own frames before use). `fixed`: one scene, always the same (the
+        overfit test): the default material, no wind, no pins, friction 0.5, the body still."""
         self.graph, self.frames, self.faces = graph, frames, faces
         self.now, self.next = queries
+        self.fixed = fixed
         self.frame = -1
+        self.age = 0
+        self.teacher = None
 
     def reset(self, rng: np.random.Generator, config: TrainConfig) -> None:
-        self.frame = 0
+        self.frame, self.age = 0, 0
         self.x = self.graph.rest.clone()
         query = pb4u_cpp.BodyQuery(self.frames[0], self.faces)
         moved, _ = pb4u_cpp.push_out(query, np.ascontiguousarray(self.x.numpy(), np.float32), 2e-3)
         self.x = torch.as_tensor(moved)
         self.prev = self.x.clone()
-        self.settling = rng.random() < config.settle_probability
-        # now and then the garment hangs from its top on a still body: the pinned input is trained
         n = self.graph.num_vertices
         self.pinned = torch.zeros(n, dtype=torch.bool)
+        self.targets = self.x.clone()
+        if self.fixed:
+            self.settling, self.still = False, True
+            self.material, self.friction = Material(), 0.5
+            self.acceleration = torch.tensor([0.0, -9.81, 0.0])
+            return
+        self.settling = rng.random() < config.settle_probability
+        # now and then the garment hangs from its top on a still body: the pinned input is trained
         self.still = False
         if rng.random() < config.pin_probability:
             share = float(rng.uniform(0.01, config.pin_share_max))
             y = self.x[:, 1]
             self.pinned = y >= torch.quantile(y, 1.0 - share)
             self.still = True
-        self.targets = self.x.clone()
         self.material = draw_material(rng)
         self.friction = float(rng.uniform(0.0, config.friction_max))
         wind = np.zeros(3)
@@ -125,8 +155,8 @@ class Sequence:
         last = len(self.frames) - 1
         return self.frames[min(self.frame, last)], self.frames[min(self.frame + 1, last)], 1.0 / 30.0
 
-    def done(self) -> bool:
-        return self.frame >= len(self.frames) - 1
+    def done(self, horizon: int) -> bool:
+        return self.age >= horizon or (not self.still and self.frame >= len(self.frames) - 1)
 
 
 def edge_stretch(x: torch.Tensor, graph: GarmentGraph) -> torch.Tensor:
@@ -136,13 +166,28 @@ def edge_stretch(x: torch.Tensor, graph: GarmentGraph) -> torch.Tensor:
     return (x[e[:, 1]] - x[e[:, 0]]).norm(dim=-1) / rest
 
 
-def training_k(model: Pb4uModel, rng: np.random.Generator) -> int:
+def training_k(model: Pb4uModel, rng: np.random.Generator, config: TrainConfig) -> int:
     c = model.config
     if c.propagation == "none":
         return 0
     if c.fixed_k > 0:
         return c.fixed_k
-    return int(rng.integers(1, c.k_max + 1))
+    common = min(config.k_common, c.k_max)
+    if common < c.k_max and rng.random() < config.k_tail:
+        return int(rng.integers(common + 1, c.k_max + 1))
+    return int(rng.integers(1, common + 1))
+
+
+def horizon(config: TrainConfig, step: int) -> int:
+    share = min(1.0, step / max(1, config.horizon_steps))
+    return int(round(config.horizon_start + share * (config.horizon_end - config.horizon_start)))
+
+
+def collision_weight(config: TrainConfig, step: int) -> float:
+    if step < config.collision_hold:
+        return config.collision_start
+    progress = min(1.0, (step - config.collision_hold) / max(1, config.collision_ramp))
+    return config.collision_start * (config.collision_end / config.collision_start) ** progress
 
 
 def save_atomic(obj, path: Path) -> None:
@@ -151,126 +196,244 @@ def save_atomic(obj, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainConfig, quiet: bool = False) -> dict:
-    out.mkdir(parents=True, exist_ok=True)
-    checkpoint = out / "latest.pt"
-    torch.manual_seed(config.seed)
-    rng = np.random.default_rng(config.seed)
+def contact_dict(contact) -> dict:
+    """A physics.Contact as the dict pb4u_cpp's Energy and Newton take."""
+    out = {"point": np.ascontiguousarray(contact.point.numpy(), np.float32),
+           "normal": np.ascontiguousarray(contact.normal.numpy(), np.float32),
+           "active": np.ascontiguousarray(contact.active.numpy())}
+    if contact.body_motion is not None:
+        out["body_motion"] = np.ascontiguousarray(contact.body_motion.numpy(), np.float32)
+    return out
+
+
+class Teacher:
+    """Targets from pb4u_cpp.Newton on the training's incremental potential, one solver per garment
+    (its factorisation's analysis is kept across frames)."""
+
+    def __init__(self, config: TrainConfig):
+        self.config = config
+        self.solvers: dict[int, pb4u_cpp.Newton] = {}
+        self.seconds = 0.0
+        self.calls = 0
+
+    def target(self, seq: Sequence, dt: float, contact_t, start: torch.Tensor | None = None,
+               iterations: int | None = None) -> tuple[torch.Tensor, dict]:
+        key = id(seq.graph)
+        if key not in self.solvers:
+            self.solvers[key] = pb4u_cpp.Newton(np.ascontiguousarray(seq.graph.rest.numpy(), np.float32),
+                                                np.ascontiguousarray(seq.graph.faces.numpy(), np.int32))
+        solver = self.solvers[key]
+        t0 = time.perf_counter()
+        x_t = np.ascontiguousarray(seq.x.numpy(), np.float32)
+        v_t = np.ascontiguousarray((seq.x - seq.prev).numpy(), np.float32)
+        kwargs = dict(material=seq.material.to_cpp(), dt=dt, acceleration=[float(a) for a in seq.acceleration],
+                      collision_weight=self.config.teacher_collision, friction=seq.friction, body_next=seq.next,
+                      contact_t=contact_dict(contact_t) if contact_t is not None else None,
+                      max_iterations=iterations or self.config.teacher_iterations)
+        if bool(seq.pinned.any()):
+            kwargs.update(pinned=seq.pinned.numpy(), pin_targets=np.ascontiguousarray(seq.targets.numpy(), np.float32))
+        if start is not None:
+            kwargs["start"] = np.ascontiguousarray(start.detach().numpy(), np.float32)
+        x, report = solver.step(x_t, v_t, **kwargs)
+        self.seconds += time.perf_counter() - t0
+        self.calls += 1
+        return torch.as_tensor(x), report
+
+
+def teacher_loss(x_pred: torch.Tensor, x_target: torch.Tensor, graph: GarmentGraph, material: Material,
+                 strain_weight: float) -> tuple[torch.Tensor, dict]:
+    """Σ m |x_pred − x_target|² / (Σ m (1 mm)²) + w · mean((strain_pred − strain_target)²) / (1 %)²."""
+    m = masses(graph, material).to(x_pred.dtype)
+    position = (m[:, None] * (x_pred - x_target).pow(2)).sum() / (m.sum() * 1e-6)
+    strain = (edge_stretch(x_pred, graph) - edge_stretch(x_target, graph)).pow(2).mean() / 1e-4
+    return position + strain_weight * strain, {"position": float(position.detach()), "strain": float(strain.detach())}
+
+
+def load_sequences(data_path: Path, overfit: bool) -> tuple[list[Sequence], Dataset]:
     data = Dataset(data_path)
-    graphs = {}
-    for g, _ in data.samples:
+    graphs, bodies, sequences = {}, {}, []
+    samples = data.samples[:1] if overfit else data.samples
+    for g, m in samples:
         if g not in graphs:
             v, f, _ = data.garment(g)
             graphs[g] = GarmentGraph.build(v, f)
-    bodies = {}
-    sequences = []
-    for g, m in data.samples:
         if m not in bodies:
             body_name = data.motion(m)["body"]
             frames, faces = np.ascontiguousarray(data.body_frames(m), np.float32), data.body(body_name)["faces"]
             bodies[m] = (frames, faces, (pb4u_cpp.BodyQuery(frames[0], faces), pb4u_cpp.BodyQuery(frames[0], faces)))
-        sequences.append(Sequence(graphs[g], *bodies[m]))
+        sequences.append(Sequence(graphs[g], *bodies[m], fixed=overfit))
+    return sequences, data
+
+
+def overfit_gates(model: Pb4uModel, seq: Sequence, frames: int = 100) -> dict:
+    """The drape gates of the overfit scene, on the model's own rollout of it (torch, guard off):
+    mean height drop from frame 30 to the last, p99 and largest edge stretch at the last frame,
+    share of vertices inside the body there."""
+    scene = SceneState(graph=seq.graph, body_frames=seq.frames[:1].repeat(frames + 2, axis=0), body_faces=seq.faces)
+    was = model.training
+    model.eval()
+    out = rollout(model, scene, frames, losses=None, limits=None)
+    model.train(was)
+    x = out["positions"]
+    last = x[-1]
+    finite = bool(torch.isfinite(last).all())
+    stretch = edge_stretch(last, seq.graph) if finite else torch.tensor([float("inf")])
+    query = pb4u_cpp.BodyQuery(seq.frames[0], seq.faces)
+    if finite:
+        near = query.closest(np.ascontiguousarray(last.numpy(), np.float32), 0.05)
+        active = near["face"] >= 0
+        depth = ((last.numpy() - near["point"]) * near["normal"]).sum(-1)
+        inside = float(((depth < 0) & active).mean())
+    else:
+        inside = 1.0
+    drop = float(x[30, :, 1].mean() - last[:, 1].mean()) if finite and frames > 30 else float("inf")
+    row = {"frames": frames, "drop_m": drop, "p99_stretch": float(torch.quantile(stretch, 0.99)),
+           "max_stretch": float(stretch.max()), "inside_share": inside}
+    row["pass"] = bool(finite and abs(drop) <= 0.03 and row["p99_stretch"] <= 1.15 and row["max_stretch"] <= 1.3
+                       and inside <= 0.01)
+    return row
+
+
+def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainConfig, quiet: bool = False,
+          overfit: bool = False) -> dict:
+    if config.loss not in ("teacher", "newton_step", "hood"):
+        raise ValueError(f"unknown loss '{config.loss}'; choose teacher, newton_step or hood")
+    out.mkdir(parents=True, exist_ok=True)
+    checkpoint = out / "latest.pt"
+    torch.manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    sequences, data = load_sequences(data_path, overfit)
     if model_config.l_base <= 0:
-        model_config = dataclasses.replace(model_config, l_base=float(np.mean([g.mean_edge_length for g in graphs.values()])))
+        model_config = dataclasses.replace(
+            model_config, l_base=float(np.mean([s.graph.mean_edge_length for s in sequences])))
     model = Pb4uModel(model_config)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
-    step, log = 0, []
+    step, log, gates = 0, [], []
     if checkpoint.exists():
         state = torch.load(checkpoint, weights_only=False)
         model = Pb4uModel(ModelConfig.from_json(state["model_config"]))
         model.load_state_dict(state["model"])
         optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
         optimizer.load_state_dict(state["optimizer"])
-        step, log = state["step"], state["log"]
+        step, log, gates = state["step"], state["log"], state.get("gates", [])
         rng = np.random.default_rng(config.seed + 7919 * step)
         torch.manual_seed(config.seed + 7919 * step)
+    teacher = Teacher(config)
     try:
         from tqdm import tqdm
         bar = tqdm(total=config.steps, initial=step, disable=quiet, file=sys.stderr, dynamic_ncols=True)
     except ImportError:  # pragma: no cover
         bar = None
     started = time.time()
-    sums = {k: 0.0 for k in TERMS}
-    count = 0
+    names = TERMS if config.loss == "hood" else ("position", "strain")
+    sums = {k: 0.0 for k in names}
+    count = skipped = 0
+    seq = None
     while step < config.steps:
         warm = step < config.warmup
-        # Statistics come from the model's own rollouts of moving bodies, not only from warm-up states at
-        # rest: those have zero velocity, and a zero std would scale every later velocity by 1/epsilon.
         model.set_accumulating(step < max(config.warmup, config.normalizer_steps))
-        progress = min(1.0, step / max(1, config.collision_ramp))
-        losses = LossConfig(collision_weight=config.collision_start * (config.collision_end / config.collision_start) ** progress)
         for g in optimizer.param_groups:
             g["lr"] = config.lr * (0.5 ** (step / config.lr_decay_steps) + 0.01)
-        seq = sequences[int(rng.integers(len(sequences)))]
-        if seq.frame < 0 or seq.done() or warm or rng.random() < config.reset_probability:
+        # one sequence carries on for a few frames before another is drawn
+        if seq is None or rng.random() < 0.2:
+            seq = sequences[int(rng.integers(len(sequences)))]
+        if seq.frame < 0 or seq.done(horizon(config, step)) or warm or rng.random() < config.reset_probability:
             seq.reset(rng, config)
-        length = min(config.rollout_max, 1 + step // config.rollout_period)
-        optimizer.zero_grad()
+        body_now, body_next, dt = seq.bodies()
+        seq.now.update(body_now)
+        seq.next.update(body_next)
+        radius = model.config.contact_radius
+        world, contact_t = world_edges(seq.now, seq.faces, body_now, body_next, seq.x, radius)
+        noise = torch.zeros_like(seq.x)
         if config.noise > 0 and not warm:
-            # the official position noise: x_t (and so v_t) perturbed, pins kept; the model learns to undo
-            # stretched, bent and shaken states that its own rollouts would otherwise only meet at inference
             noise = torch.as_tensor(rng.normal(0.0, config.noise, size=tuple(seq.x.shape)), dtype=seq.x.dtype)
-            seq.x = torch.where(seq.pinned[:, None], seq.x, seq.x + noise)
-        for _ in range(length):
-            body_now, body_next, dt = seq.bodies()
-            seq.now.update(body_now)
-            seq.next.update(body_next)
-            world, contact_t = world_edges(seq.now, seq.faces, body_now, body_next, seq.x, model.config.contact_radius)
-            update = model(seq.graph, seq.x, seq.prev, dt, seq.acceleration, seq.material, seq.friction, seq.pinned,
-                           world, training_k(model, rng))
-            x_next = integrate(seq.x, seq.prev, update, seq.pinned, seq.targets)
-            after = contact_next(seq.next, x_next, model.config.contact_radius)
-            terms = energy_terms(x_next, seq.x, seq.x - seq.prev, seq.graph, seq.material, dt, seq.acceleration,
-                                 dataclasses.replace(losses, friction=seq.friction), after, contact_t)
+            noise = torch.where(seq.pinned[:, None], torch.zeros_like(noise), noise)
+        optimizer.zero_grad()
+        update = model(seq.graph, seq.x + noise, seq.prev + noise, dt, seq.acceleration, seq.material, seq.friction,
+                       seq.pinned, world, training_k(model, rng, config))
+        x_pred = integrate(seq.x, seq.prev, update, seq.pinned, seq.targets)
+        detached = x_pred.detach()
+        stretch = float(edge_stretch(detached, seq.graph).max()) if torch.isfinite(detached).all() else float("inf")
+        speed = float((detached - seq.x).norm(dim=1).max()) / dt if math.isfinite(stretch) else float("inf")
+        healthy = stretch <= config.guard_stretch and speed <= config.guard_speed
+        target = None
+        if config.loss == "hood":
+            after = contact_next(seq.next, x_pred, radius)
+            losses = LossConfig(collision_weight=collision_weight(config, step), friction=seq.friction)
+            terms = energy_terms(x_pred, seq.x, seq.x - seq.prev, seq.graph, seq.material, dt, seq.acceleration,
+                                 losses, after, contact_t)
             loss = total(terms)
-            if not warm:
-                loss.backward()
-            for k, v in terms.items():
-                sums[k] += float(v.detach())
+            parts = {k: float(v.detach()) for k, v in terms.items()}
+        else:
+            start = detached if config.loss == "newton_step" and healthy else None
+            target, _ = teacher.target(seq, dt, contact_t, start=start,
+                                       iterations=1 if start is not None else None)
+            loss, parts = teacher_loss(x_pred, target, seq.graph, seq.material, config.strain_weight)
+        if not warm and healthy and torch.isfinite(loss):
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), config.clip)
+            optimizer.step()
+            for k in names:
+                sums[k] += parts[k]
             count += 1
-            inside = float(((signed_distance(x_next.detach(), after) < 0) & after.active).float().mean())
-            stretch = float(edge_stretch(x_next.detach(), seq.graph).max())
-            if not torch.isfinite(x_next).all() or inside > config.reset_inside_share or stretch > config.reset_stretch:
-                seq.frame = -1  # a state the model could not recover from: start this sequence again
-                break
-            seq.prev, seq.x = seq.x.detach(), x_next.detach()
+        elif not warm:
+            skipped += 1  # a frame that broke the guard's limits teaches nothing but its own blow-up
+        # advance the stored state: the model's own result, or on a share of frames the teacher's
+        use_teacher = target is not None and (not healthy or rng.random() < config.teacher_advance)
+        nxt = target if use_teacher else detached
+        bad = not torch.isfinite(nxt).all() or (config.loss == "hood" and stretch > config.reset_stretch)
+        if bad or (target is None and not healthy):
+            seq.frame = -1
+        else:
+            seq.prev, seq.x = seq.x, nxt
             if seq.settling:
                 seq.settling = False
                 seq.prev = seq.x.clone()  # the settled shape starts at rest
             else:
                 seq.frame += 1
-            if seq.done():
-                break
-        if not warm:
-            torch.nn.utils.clip_grad_norm_(model.parameters(), config.clip)
-            optimizer.step()
+                seq.age += 1
         step += 1
         if step == config.warmup:
-            for s in sequences:
-                s.frame = -1  # states made by the untrained model are dropped
+            for q in sequences:
+                q.frame = -1  # states made during the warm-up are dropped
         if step % config.log_every == 0 or step == config.steps:
-            row = {"step": step, "seconds": round(time.time() - started, 1),
-                   **{k: v / max(count, 1) for k, v in sums.items()}}
-            row["total"] = sum(row[k] for k in TERMS)
+            row = {"step": step, "seconds": round(time.time() - started, 1), "skipped": skipped,
+                   "horizon": horizon(config, step), **{k: v / max(count, 1) for k, v in sums.items()}}
+            if config.loss == "hood":
+                row["total"] = sum(row[k] for k in TERMS)
+            else:
+                row["total"] = row["position"] + config.strain_weight * row["strain"]
+                row["teacher_ms"] = round(1000 * teacher.seconds / max(1, teacher.calls), 1)
             log.append(row)
             if bar is not None:
-                bar.set_postfix({k[:5]: f"{row[k]:.2e}" for k in ("total", *TERMS)})
-            sums, count = {k: 0.0 for k in TERMS}, 0
+                bar.set_postfix({k[:5]: f"{row[k]:.2e}" for k in ("total", *names)})
+            sums, count, skipped = {k: 0.0 for k in names}, 0, 0
         if bar is not None:
             bar.update(1)
+        if overfit and config.gate_every > 0 and step % config.gate_every == 0:
+            row = {"step": step, **overfit_gates(model, sequences[0])}
+            gates.append(row)
+            if not quiet:
+                print(json.dumps(row), file=sys.stderr, flush=True)
         keep = config.keep_every > 0 and step % config.keep_every == 0
         if step % config.checkpoint_every == 0 or step == config.steps or keep:
             state = {"model": model.state_dict(), "model_config": model.config.to_json(),
-                     "optimizer": optimizer.state_dict(), "step": step, "log": log,
-                     "train_config": json.dumps(dataclasses.asdict(config)), "data": str(data_path)}
+                     "optimizer": optimizer.state_dict(), "step": step, "log": log, "gates": gates,
+                     "train_config": json.dumps(dataclasses.asdict(config)), "data": str(data_path),
+                     "overfit": overfit}
             save_atomic(state, checkpoint)
             if keep:
                 save_atomic(state, out / f"step_{step}.pt")
+        if overfit and gates and gates[-1]["step"] == step and gates[-1]["pass"]:
+            break
     if bar is not None:
         bar.close()
     data.close()
     (out / "log.json").write_text(json.dumps(log, indent=1))
-    return {"steps": step, "checkpoint": str(checkpoint), "last": log[-1] if log else {}}
+    result = {"steps": step, "checkpoint": str(checkpoint), "last": log[-1] if log else {}}
+    if gates:
+        result["gates"] = gates[-1]
+    return result
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -280,11 +443,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", required=True, help="run folder: latest.pt, log.json")
     p.add_argument("--variant", default="full", choices=["full", "no_propagation_control", "no_update_scaling", "mgn"])
     p.add_argument("--smoke", action="store_true", help="tiny model, tiny mesh, a few seconds (CI)")
+    p.add_argument("--overfit", action="store_true",
+                   help="one scene (the training t-shirt on the still mannequin, one material) until the model's own "
+                        "100-frame rollout of it passes the drape gates; builds its scene when --data is not given")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: leave a core free)")
     for f in dataclasses.fields(TrainConfig):
         p.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=None)
     for f in dataclasses.fields(ModelConfig):
-        if f.name not in ("propagation", "scaling", "fixed_k", "l_base"):
+        if f.name not in ("propagation", "scaling", "fixed_k", "l_base", "parametrisation"):
             p.add_argument("--model-" + f.name.replace("_", "-"), type=type(f.default), default=None)
     p.add_argument("--model-l-base", type=float, default=0.0, help="reference edge length (default: the data's)")
     p.add_argument("--quiet", action="store_true")
@@ -305,11 +471,19 @@ def main(argv: list[str] | None = None) -> int:
                               max_frames=6), data)
         model_config = dataclasses.replace(model_config, latent=16, hidden_layers=1, mgn_layers=1, k_max=8)
         train_config = dataclasses.replace(train_config, steps=args.steps or 30, warmup=5, normalizer_steps=15,
-                                           checkpoint_every=10,
-                                           log_every=5, rollout_period=10)
+                                           checkpoint_every=10, log_every=5, horizon_start=3, horizon_end=5,
+                                           horizon_steps=20)
+    if args.overfit:
+        out.mkdir(parents=True, exist_ok=True)
+        if data is None:
+            data = out / "overfit.h5"
+            if not data.exists():
+                build(BuildConfig(kind="train", motions_per_kind=1, garment_types=("tshirt",), max_frames=2), data)
+        if args.gate_every is None:
+            train_config = dataclasses.replace(train_config, gate_every=250)
     if data is None:
-        p.error("--data is required unless --smoke")
-    result = train(data, out, model_config, train_config, quiet=args.quiet)
+        p.error("--data is required unless --smoke or --overfit")
+    result = train(data, out, model_config, train_config, quiet=args.quiet, overfit=args.overfit)
     print(json.dumps(result))
     return 0
 
