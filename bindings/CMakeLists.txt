@@ -8,6 +8,7 @@ pybind11_add_module(pb4u_cpp
   scene.cpp
   weights.cpp
   engine.cpp
+  block_descent.cpp
   mesh.cpp
   topology.cpp
 )

@@ -30,5 +30,6 @@ void bind_body(py::module_& m);
 void bind_scene(py::module_& m);
 void bind_weights(py::module_& m);
 void bind_engine(py::module_& m);
+void bind_block_descent(py::module_& m);
 
 }  // namespace pb4u::py_bind

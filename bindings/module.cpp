@@ -46,4 +46,5 @@ PYBIND11_MODULE(pb4u_cpp, m) {
     pb4u::py_bind::bind_scene(m);
     pb4u::py_bind::bind_weights(m);
     pb4u::py_bind::bind_engine(m);
+    pb4u::py_bind::bind_block_descent(m);
 }

@@ -19,8 +19,10 @@ target_sources(pb4u PRIVATE
   physics/energy.cpp
   physics/cholesky.cpp
   physics/newton.cpp
+  physics/block_descent.cpp
   engine/network.cpp
   sim/runner.cpp
+  sim/stepper.cpp
   engine/simulator.cpp
   engine/weights.cpp
   io/atomic_file.cpp

@@ -7,6 +7,7 @@ add_executable(pb4u_tests
   cpp/engine_test.cpp
   cpp/energy_test.cpp
   cpp/newton_test.cpp
+  cpp/block_descent_test.cpp
   cpp/mesh_test.cpp
   cpp/scene_test.cpp
   cpp/skeleton_test.cpp

@@ -40,8 +40,9 @@ struct Options {
     std::string garment, body, scene, weights, body_motion, material, stats_json, scaling;
     std::vector<std::string> pins, out;
     std::optional<int> frames, k;
-    std::string solver = "gnn";
+    std::string solver;
     int newton_iterations = 50;
+    std::optional<int> vbd_iterations, refine;
     std::optional<double> fps, friction, scale, max_stretch, max_speed, drift_stretch;
     std::optional<int> drift_frames;
     std::string gravity, wind;
@@ -176,8 +177,14 @@ int run(const Options& o, const char* argv0) {
 
     pb4u::RunSettings settings = pb4u::settings_from_scene(scene, default_weights(argv0));
     if (o.k) settings.options.k = *o.k;
-    settings.solver = o.solver;
+    if (!o.solver.empty()) settings.solver = pb4u::parse_solver(o.solver);
     settings.newton_iterations = o.newton_iterations;
+    if (o.vbd_iterations) settings.vbd_iterations = *o.vbd_iterations;
+    if (o.refine) settings.refine = *o.refine;
+    PB4U_CHECK(!o.vbd_iterations || settings.solver == pb4u::SolverKind::BlockDescent,
+               "--vbd-iters sets the iterations of --solver vbd; use --refine N to refine the network's steps.");
+    PB4U_CHECK(settings.refine == 0 || settings.solver == pb4u::SolverKind::Network, "--refine refines the network's "
+               "steps; it cannot be combined with --solver ", pb4u::solver_name(settings.solver), ".");
     settings.options.scaling = o.scaling;
     if (o.max_stretch) settings.options.divergence.max_stretch = *o.max_stretch;
     if (o.max_speed) settings.options.divergence.max_speed = *o.max_speed;
@@ -262,11 +269,17 @@ int main(int argc, char** argv) {
     app.add_option("--scaling", o.scaling, "update scaling: vertex, global or off (default: the weights')")
         ->check(CLI::IsMember({"vertex", "global", "off"}));
     app.add_option("--solver", o.solver,
-                   "gnn (the network, default) or newton (each frame's optimum of the same energy, by Newton's "
-                   "method with CHOLMOD)")
-        ->check(CLI::IsMember({"gnn", "newton"}));
+                   "gnn (the network, default), newton (each frame's optimum of the same energy, by Newton's "
+                   "method with CHOLMOD) or vbd (vertex block descent on that energy from the inertial prediction); "
+                   "default: the scene file's, else gnn")
+        ->check(CLI::IsMember({"gnn", "newton", "vbd"}));
     app.add_option("--newton-iters", o.newton_iterations, "cap on Newton iterations per frame (default 50)")
         ->check(CLI::PositiveNumber);
+    app.add_option("--vbd-iters", o.vbd_iterations, "block descent iterations per frame with --solver vbd (default 20)")
+        ->check(CLI::PositiveNumber);
+    app.add_option("--refine", o.refine,
+                   "block descent iterations on the energy after each network step (default 0: the network alone)")
+        ->check(CLI::NonNegativeNumber);
     app.add_option("--max-stretch", o.max_stretch,
                    "stop with an error when an edge stretches past this many times its rest length (default 4; 0: off)")
         ->check(CLI::NonNegativeNumber);

@@ -4,66 +4,28 @@
 #include <cmath>
 
 #include <Eigen/Eigenvalues>
-#include <unsupported/Eigen/AutoDiff>
 
 #include "pb4u/error.hpp"
 #include "pb4u/threads.hpp"
 #include "../core/parallel.hpp"
+#include "elements.hpp"
 
 namespace pb4u {
 namespace {
 
+using detail::V3;
+using detail::bend_element;
+using detail::dihedral;
+using detail::dihedral_gradient;
+using detail::hinge_has_area;
+using detail::stretch_element;
+using detail::stvk_state;
+using detail::stvk_stress_derivative;
+using detail::corner_vectors;
+
 Vec3d at(const MatX3& x, Index i) { return x.row(i).transpose().cast<double>(); }
 Vec3d at(ConstRef<MatX3> x, Index i) { return x.row(i).transpose().cast<double>(); }
 Vec3d at(const MatX3d& x, Index i) { return x.row(i).transpose(); }
-
-template <class T>
-using V3 = Eigen::Matrix<T, 3, 1>;
-
-double value_of(double v) { return v; }
-template <class D>
-double value_of(const Eigen::AutoDiffScalar<D>& v) { return value_of(v.value()); }   // nested: the innermost value
-
-/// StVK membrane energy of one face: A·h·(μ‖G‖² + ½λ tr(G)²), G = ½(FᵀF − I), F = Ds·Dm⁻¹.
-template <class T>
-T stretch_element(const V3<T>& a, const V3<T>& b, const V3<T>& c, const Eigen::Matrix2d& dm_inverse, double mu,
-                  double lambda, double area) {
-    Eigen::Matrix<T, 3, 2> ds;
-    ds.col(0) = b - a;
-    ds.col(1) = c - a;
-    const Eigen::Matrix<T, 3, 2> F = ds * dm_inverse.cast<T>();
-    const Eigen::Matrix<T, 2, 2> G = T(0.5) * (F.transpose() * F - Eigen::Matrix<T, 2, 2>::Identity());
-    const T tr = G(0, 0) + G(1, 1);
-    const T g2 = G(0, 0) * G(0, 0) + G(0, 1) * G(0, 1) + G(1, 0) * G(1, 0) + G(1, 1) * G(1, 1);
-    return T(area * kThickness) * (T(mu) * g2 + T(0.5 * lambda) * tr * tr);
-}
-
-/// The signed dihedral angle of a hinge, for any scalar type (see dihedral_angle).
-template <class T>
-T dihedral(const V3<T>& x0, const V3<T>& x1, const V3<T>& x2, const V3<T>& x3) {
-    const V3<T> e = x1 - x0;
-    const V3<T> n0 = e.cross(x2 - x0);
-    const V3<T> n1 = (x3 - x0).cross(e);
-    T len = e.norm();
-    if (value_of(len) < 1e-30) len = T(1e-30);
-    const T s = n0.cross(n1).dot(e) / len;
-    const T c = n0.dot(n1);
-    if (value_of(s) * value_of(s) + value_of(c) * value_of(c) <= 1e-40) return T(0.0);
-    using std::atan2;
-    return atan2(s, c);
-}
-
-/// Bending energy of one hinge: k_b·w·½·δ², δ = θ − θ₀ wrapped to (−π, π].
-template <class T>
-T bend_element(const V3<T>& x0, const V3<T>& x1, const V3<T>& x2, const V3<T>& x3, double rest_angle, double weight,
-               double kb) {
-    using std::atan2;
-    using std::cos;
-    using std::sin;
-    T d = dihedral(x0, x1, x2, x3) - T(rest_angle);
-    d = atan2(sin(d), cos(d));
-    return T(kb * weight * 0.5) * d * d;
-}
 
 }  // namespace
 
@@ -285,32 +247,12 @@ Eigen::Matrix<double, N, N> project_psd(const Eigen::Matrix<double, N, N>& h) {
 }
 
 
-/// ∇θ of the dihedral angle (12, vertex-major) in closed form: the wings move along their face
-/// normals, ∇θ_2 = −|e| n0/|n0|², ∇θ_3 = −|e| n1/|n1|², the edge vertices share the rest by
-/// where the wings project onto the edge, and the four sum to zero.
-template <class T>
-Eigen::Matrix<T, 12, 1> dihedral_gradient(const V3<T>& x0, const V3<T>& x1, const V3<T>& x2, const V3<T>& x3) {
-    const V3<T> e = x1 - x0;
-    const T len2 = e.squaredNorm();
-    using std::sqrt;
-    const T len = sqrt(len2);
-    const V3<T> n0 = e.cross(x2 - x0), n1 = (x3 - x0).cross(e);
-    const V3<T> g2 = -len * n0 / n0.squaredNorm(), g3 = -len * n1 / n1.squaredNorm();
-    const V3<T> g0 = ((x2 - x1).dot(e) / len2) * g2 + ((x3 - x1).dot(e) / len2) * g3;
-    Eigen::Matrix<T, 12, 1> g;
-    g << g0, -g0 - g2 - g3, g2, g3;
-    return g;
-}
-
 /// The bending Hessian of one hinge (12×12): E = ½ k w δ², so ∇²E = k w (∇θ ∇θᵀ + δ ∇²θ), with ∇²θ
 /// the forward-mode derivative of the closed-form ∇θ. Degenerate hinges (a face of zero area) give 0.
 Eigen::Matrix<double, 12, 12> bend_hessian(const Eigen::Matrix<double, 12, 1>& q, double rest_angle, double weight,
                                            double kb) {
     const Vec3d x0 = q.segment<3>(0), x1 = q.segment<3>(3), x2 = q.segment<3>(6), x3 = q.segment<3>(9);
-    const Vec3d e = x1 - x0;
-    const double a0 = e.cross(x2 - x0).squaredNorm(), a1 = (x3 - x0).cross(e).squaredNorm();
-    const double scale = std::max(e.squaredNorm(), 1e-30);
-    if (!(a0 > 1e-24 * scale * scale) || !(a1 > 1e-24 * scale * scale)) return Eigen::Matrix<double, 12, 12>::Zero();
+    if (!hinge_has_area(x0, x1, x2, x3)) return Eigen::Matrix<double, 12, 12>::Zero();
     using Ad = Eigen::AutoDiffScalar<Eigen::Matrix<double, 12, 1>>;
     std::array<V3<Ad>, 4> p;
     for (int c = 0; c < 4; ++c) {
@@ -334,31 +276,12 @@ Eigen::Matrix<double, 12, 12> bend_hessian(const Eigen::Matrix<double, 12, 1>& q
 Eigen::Matrix<double, 9, 9> stretch_hessian(const Vec3d& x0, const Vec3d& x1, const Vec3d& x2,
                                             const Eigen::Matrix2d& dmi, double mu, double lambda, double area,
                                             bool project) {
-    Eigen::Matrix<double, 3, 2> ds;
-    ds.col(0) = x1 - x0;
-    ds.col(1) = x2 - x0;
-    const Eigen::Matrix<double, 3, 2> F = ds * dmi;
-    const Eigen::Matrix2d G = 0.5 * (F.transpose() * F - Eigen::Matrix2d::Identity());
-    const Eigen::Matrix2d S = 2.0 * mu * G + lambda * G.trace() * Eigen::Matrix2d::Identity();
-    const Eigen::Matrix3d FFt = F * F.transpose();
-    Eigen::Matrix<double, 6, 6> K;
-    for (int i = 0; i < 2; ++i) {
-        for (int j = 0; j < 2; ++j) {
-            Eigen::Matrix3d k = S(j, i) * Eigen::Matrix3d::Identity() + mu * F.col(j) * F.col(i).transpose() +
-                                lambda * F.col(i) * F.col(j).transpose();
-            if (i == j) k += mu * FFt;
-            K.block<3, 3>(3 * i, 3 * j) = k;
-        }
-    }
+    Eigen::Matrix<double, 6, 6> K = stvk_stress_derivative(stvk_state(x0, x1, x2, dmi, mu, lambda), mu, lambda);
     if (project) {
         const Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 6, 6>> eig(0.5 * (K + K.transpose()));
         K = eig.eigenvectors() * eig.eigenvalues().cwiseMax(0.0).asDiagonal() * eig.eigenvectors().transpose();
     }
-    // d_c: F = x0 d0ᵀ + x1 d1ᵀ + x2 d2ᵀ
-    Eigen::Matrix<double, 2, 3> d;
-    d.col(1) = dmi.row(0).transpose();
-    d.col(2) = dmi.row(1).transpose();
-    d.col(0) = -d.col(1) - d.col(2);
+    const Eigen::Matrix<double, 2, 3> d = corner_vectors(dmi);
     Eigen::Matrix<double, 9, 9> h;
     const double scale = area * kThickness;
     for (int a = 0; a < 3; ++a) {

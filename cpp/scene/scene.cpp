@@ -240,6 +240,22 @@ BodySpecification read_body(TableReader& t) {
 
 }  // namespace
 
+SolverKind parse_solver(const std::string& name) {
+    if (name == "gnn") return SolverKind::Network;
+    if (name == "newton") return SolverKind::Newton;
+    if (name == "vbd") return SolverKind::BlockDescent;
+    fail("Unknown solver '", name, "'; choose gnn, newton or vbd.");
+}
+
+const char* solver_name(SolverKind kind) {
+    switch (kind) {
+        case SolverKind::Network: return "gnn";
+        case SolverKind::Newton: return "newton";
+        case SolverKind::BlockDescent: return "vbd";
+    }
+    return "gnn";
+}
+
 SceneSpecification load_scene(const fs::path& path) {
     std::error_code ec;
     PB4U_CHECK(fs::is_regular_file(path, ec), "The scene file '", path.string(), "' does not exist.");
@@ -263,6 +279,21 @@ SceneSpecification load_scene(const fs::path& path) {
         scene.fps = sim->number("fps", scene.fps);
         if (!(scene.fps > 0.0)) sim->fail_at("fps", "must be positive.");
         scene.weights = sim->path("weights", true, false);
+        const std::string solver = sim->string("solver", solver_name(scene.solver));
+        try {
+            scene.solver = parse_solver(solver);
+        } catch (const Error&) {
+            sim->fail_at("solver", "must be \"gnn\", \"newton\" or \"vbd\", not \"", solver, "\".");
+        }
+        const std::int64_t refine = sim->integer("refine", scene.refine);
+        if (refine < 0 || refine > 100000) sim->fail_at("refine", "must be between 0 and 100000.");
+        scene.refine = static_cast<int>(refine);
+        if (scene.refine > 0 && scene.solver != SolverKind::Network) {
+            sim->fail_at("refine", "refines the network's steps; it needs solver = \"gnn\".");
+        }
+        const std::int64_t vbd = sim->integer("vbd_iterations", scene.vbd_iterations);
+        if (vbd < 1 || vbd > 100000) sim->fail_at("vbd_iterations", "must be between 1 and 100000.");
+        scene.vbd_iterations = static_cast<int>(vbd);
         sim->finish();
     }
     if (auto env = top.table("environment")) {

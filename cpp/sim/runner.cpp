@@ -11,8 +11,8 @@
 
 #include "pb4u/atomic_file.hpp"
 #include "../io/h5_handle.hpp"
+#include "stepper.hpp"
 #include "pb4u/error.hpp"
-#include "pb4u/newton.hpp"
 #include "pb4u/skeleton.hpp"
 #include "pb4u/topology.hpp"
 #include "pb4u/version.hpp"
@@ -240,6 +240,9 @@ RunSettings settings_from_scene(const SceneSpecification& scene, const fs::path&
     s.friction = scene.friction;
     s.frames = scene.frames;
     s.fps = scene.fps;
+    s.solver = scene.solver;
+    s.refine = scene.refine;
+    s.vbd_iterations = scene.vbd_iterations;
     return s;
 }
 
@@ -256,16 +259,11 @@ RunResult run_simulation(const RunSettings& s, const std::function<bool(const Fr
                        s.motion->num_vertices(), " vertices; the body has ", s.body->num_vertices(), ".");
         }
     }
-    PB4U_CHECK(s.solver == "gnn" || s.solver == "newton", "Unknown solver '", s.solver, "'; choose gnn or newton.");
-    PB4U_CHECK(s.newton_iterations >= 1, "Newton needs at least one iteration per frame.");
     RunResult r;
-    r.solver = s.solver;
-    const bool newton = s.solver == "newton";
+    r.solver = solver_name(s.solver);
+    r.refine = s.refine;
+    r.vbd_iterations = s.solver == SolverKind::BlockDescent ? s.vbd_iterations : 0;
     Simulator sim(s.weights, s.garment.vertices, s.garment.faces, s.options);
-    std::unique_ptr<NewtonSolver> newton_solver;
-    if (newton) newton_solver = std::make_unique<NewtonSolver>(s.garment.vertices, s.garment.faces);
-    EnergyConfig newton_config;   // the training's incremental potential
-    newton_config.collision_weight = 5e5;
 
     const Index V = sim.num_vertices();
     r.k = sim.steps();
@@ -276,7 +274,6 @@ RunResult run_simulation(const RunSettings& s, const std::function<bool(const Fr
     const bool moving = has_body && s.motion && !s.motion->is_static();
     const bool gravity = s.gravity.squaredNorm() > 0, wind = s.wind.squaredNorm() > 0;
     const bool friction = has_body && s.friction > 0;
-    newton_config.friction = friction ? s.friction : 0.0;
     if (gravity) r.effects.emplace_back("gravity");
     if (wind) r.effects.emplace_back("wind");
     if (has_body) r.effects.emplace_back("collision");
@@ -330,27 +327,23 @@ RunResult run_simulation(const RunSettings& s, const std::function<bool(const Fr
     }
     const bool has_pins = !pins_fixed.empty() || !pins_body.empty();
     MatX3 targets = x;
+    std::vector<std::uint8_t> mask;
     if (has_pins) {
         r.effects.emplace_back("pins");
-        std::vector<std::uint8_t> mask(static_cast<size_t>(V), 0);
+        mask.assign(static_cast<size_t>(V), 0);
         for (const Index i : space_pins) mask[static_cast<size_t>(i)] = 1;
         for (const Index i : body_pins) mask[static_cast<size_t>(i)] = 1;
         sim.set_pins(mask, targets);
     }
     Energy energy(s.garment.vertices, s.garment.faces);
-    // the network's steps measure themselves (Simulator::last_health); Newton's are measured here
-    std::optional<GuardEdges> guard;
-    if (newton) guard = GuardEdges::of(s.garment.vertices, topo);
-    DivergenceGuard newton_guard(s.options.divergence);
+    const std::unique_ptr<detail::Stepper> stepper = detail::make_stepper(s, sim, mask, friction, radius);
 
     MatX3 prev = x, next(V, 3);
     std::vector<SurfacePoint> after;
     r.garment.push_back(x);
     auto add_time = [&](const std::string& stage, double ms) { r.timing[stage].push_back(ms); };
-    std::vector<SurfacePoint> start_contacts;
     for (int t = 0; t < s.frames; ++t) {
         const auto t_frame = Clock::now();
-        std::optional<VertexContacts> now_contacts;   // friction contacts at t (Newton)
         if (moving) {
             const auto t0 = Clock::now();
             if (t > 0) {
@@ -368,82 +361,37 @@ RunResult run_simulation(const RunSettings& s, const std::function<bool(const Fr
             sim.set_pin_targets(targets);
             add_time("pins", ms_since(t0));
         }
-        const BodyFrame frame = has_body ? BodyFrame(query_now.get(), body_next.data(), static_cast<Index>(body_next.rows()))
-                                         : BodyFrame();
-        if (newton) {
-            const auto t0 = Clock::now();
-            const MatX3d xd = x.cast<double>(), vd = (x - prev).cast<double>();
-            if (friction) {
-                query_now->closest(x, radius, start_contacts);
-                now_contacts = vertex_contacts(start_contacts, V);
-                for (Index i = 0; i < V; ++i) {
-                    const SurfacePoint& p = start_contacts[static_cast<size_t>(i)];
-                    if (p.found()) {
-                        now_contacts->body_motion.row(i) =
-                            (query_now->interpolate(body_next, p) - query_now->interpolate(body_now, p)).transpose();
-                    }
-                }
-            }
-            std::vector<std::uint8_t> mask;
-            MatX3d pin_d;
-            if (has_pins) {
-                mask.assign(static_cast<size_t>(V), 0);
-                for (const Index i : space_pins) mask[static_cast<size_t>(i)] = 1;
-                for (const Index i : body_pins) mask[static_cast<size_t>(i)] = 1;
-                pin_d = targets.cast<double>();
-            }
-            NewtonOptions nopt;
-            nopt.max_iterations = s.newton_iterations;
-            nopt.contact_radius = s.weights.config.contact_radius;
-            MatX3d out;
-            const NewtonReport rep = newton_solver->step(xd, vd, s.material, params.dt, params.acceleration, newton_config,
-                                                         has_body ? next_query : nullptr, now_contacts ? &*now_contacts : nullptr,
-                                                         mask, has_pins ? &pin_d : nullptr, nopt, out);
-            next = out.cast<Scalar>();
-            r.newton_iterations.push_back(rep.iterations);
-            if (!rep.converged) ++r.newton_unconverged;
-            add_time("newton", ms_since(t0));
-        } else {
-            try {
-                sim.step(x, prev, params, frame, next);
-            } catch (const DivergenceError& e) {
-                diverged(t + 1, e);
-            }
-            const StageTimes& st = sim.last_timings();
-            for (int k = 0; k < kStageCount; ++k) {
-                if (st.ms[static_cast<size_t>(k)] >= 0) add_time(stage_name(static_cast<Stage>(k)), st.ms[static_cast<size_t>(k)]);
-            }
+        detail::FrameInput in;
+        in.x = &x;
+        in.prev = &prev;
+        in.params = params;
+        if (has_body) {
+            in.body = BodyFrame(query_now.get(), body_next.data(), static_cast<Index>(body_next.rows()));
+            in.query_now = query_now.get();
+            in.query_next = next_query;
+            in.body_now = &body_now;
+            in.body_next = moving ? &body_next : &body_now;
         }
-        const StepHealth health = newton ? measure_step(*guard, next, x, params.dt) : sim.last_health();
-        if (newton) {
-            try {
-                newton_guard.check(health);
-            } catch (const DivergenceError& e) {
-                diverged(t + 1, e);
-            }
+        if (has_pins) in.pin_targets = &targets;
+        try {
+            stepper->step(in, next, add_time);
+        } catch (const DivergenceError& e) {
+            diverged(t + 1, e);
         }
+        stepper->record(r);
+        const StepHealth& health = stepper->health();
         // the frame's energy, penetration and stretch
         const auto t0 = Clock::now();
         const MatX3 v_t = x - prev;
         double inside = 0;
-        std::optional<VertexContacts> c_next, c_now = now_contacts;
+        std::optional<VertexContacts> c_next;
         if (has_body) {
             next_query->closest(next, radius, after);
             c_next = vertex_contacts(after, V);
             for (const SurfacePoint& p : after) inside += p.found() && p.distance < 0 ? 1.0 : 0.0;
-            if (friction && !newton) {   // Newton's contacts at t were found above
-                c_now = vertex_contacts(sim.last_contacts(), V);
-                for (Index i = 0; i < V; ++i) {
-                    const SurfacePoint& p = sim.last_contacts()[static_cast<size_t>(i)];
-                    if (p.found()) {
-                        c_now->body_motion.row(i) =
-                            (query_now->interpolate(body_next, p) - query_now->interpolate(body_now, p)).transpose();
-                    }
-                }
-            }
         }
         const EnergyTerms e = energy.terms(next, x, v_t, s.material, params.dt, params.acceleration, econfig,
-                                           c_next ? &*c_next : nullptr, c_now ? &*c_now : nullptr);
+                                           c_next ? &*c_next : nullptr, stepper->contacts_now());
         for (size_t k = 0; k < kEnergyTerms.size(); ++k) {
             const std::string term = kEnergyTerms[k];
             if (term == "gravity" && !gravity && !wind) continue;
@@ -544,6 +492,8 @@ std::string stats_json(const RunResult& r) {
     for (size_t i = 0; i < r.effects.size(); ++i) j << (i ? ", " : "") << json_string(r.effects[i]);
     j << "],\n";
     j << "  \"interrupted\": " << (r.interrupted ? "true" : "false") << ",\n";
+    if (r.refine > 0) j << "  \"refine\": " << r.refine << ",\n";
+    if (r.vbd_iterations > 0) j << "  \"vbd_iterations\": " << r.vbd_iterations << ",\n";
     if (r.solver == "newton") {
         std::vector<double> it(r.newton_iterations.begin(), r.newton_iterations.end());
         j << "  \"newton_iterations\": {\"median\": " << json_number(median(it)) << ", \"max\": "

@@ -94,6 +94,13 @@ public:
 
     Index num_vertices() const { return static_cast<Index>(vertex_area_.size()); }
     const VecXd& vertex_area() const { return vertex_area_; }
+    /// The rest-state constants, for solvers that evaluate the terms element by element.
+    const MatX3i& faces() const { return faces_; }
+    const MatX4i& hinges() const { return hinges_; }                  ///< (H×4) edge v0 v1, wings v2 v3
+    const VecXd& face_area() const { return face_area_; }             ///< (F) m², 0 for degenerate faces
+    const std::vector<Eigen::Matrix2d>& dm_inverse() const { return dm_inverse_; }   ///< (F)
+    const VecXd& hinge_rest_angle() const { return hinge_rest_angle_; }              ///< (H) radians
+    const VecXd& hinge_weight() const { return hinge_weight_; }       ///< (H) |e|²/(4(A₀+A₁)), 0 if degenerate
 
 private:
     MatX3i faces_;

@@ -34,10 +34,13 @@ struct RunSettings {
     double friction = 0.5;
     int frames = 100;
     double fps = 30.0;
-    /// "gnn" (the network) or "newton" (the minimum of each frame's incremental potential, with
-    /// the training's collision penalty: weight 5e5, ε = 2 mm)
-    std::string solver = "gnn";
+    /// The network; Newton (the minimum of each frame's incremental potential, with the training's
+    /// collision penalty: weight 5e5, ε = 2 mm); or vertex block descent on that potential from
+    /// the inertial prediction.
+    SolverKind solver = SolverKind::Network;
     int newton_iterations = 50;   ///< the cap on Newton iterations per frame
+    int vbd_iterations = 20;      ///< block descent sweeps per frame (SolverKind::BlockDescent)
+    int refine = 0;               ///< block descent sweeps after each network step (0: the network alone)
 };
 
 /// What one frame measured, handed to the progress callback.
@@ -61,7 +64,9 @@ struct RunResult {
     std::vector<std::string> effects;                    ///< of gravity, wind, collision, friction, pins
     int k = 0;
     Index vertices = 0, triangles = 0;
-    std::string solver = "gnn";
+    std::string solver = "gnn";                          ///< solver_name() of the solver
+    int refine = 0;                                      ///< block descent sweeps after each network step
+    int vbd_iterations = 0;                              ///< block descent sweeps per frame (solver vbd)
     std::vector<int> newton_iterations;                  ///< per frame, with the Newton solver
     int newton_unconverged = 0;                          ///< frames that hit the cap
     bool interrupted = false;                            ///< stopped early by the callback

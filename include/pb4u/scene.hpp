@@ -41,6 +41,15 @@ struct BodySpecification {
     bool loop = false;
 };
 
+/// How each frame is computed: the network, each frame's optimum by Newton's method, or vertex
+/// block descent from the inertial prediction.
+enum class SolverKind { Network, Newton, BlockDescent };
+
+/// "gnn", "newton" or "vbd"; throws pb4u::Error naming the choices.
+SolverKind parse_solver(const std::string& name);
+/// The name parse_solver reads.
+const char* solver_name(SolverKind kind);
+
 struct SceneSpecification {
     std::vector<GarmentSpecification> garments;
     std::optional<BodySpecification> body;
@@ -49,6 +58,9 @@ struct SceneSpecification {
     double friction = 0.5;                      ///< Coulomb coefficient, 0 turns friction off
     int frames = 100;
     double fps = 30.0;
+    SolverKind solver = SolverKind::Network;
+    int refine = 0;                             ///< block descent iterations after each network step
+    int vbd_iterations = 20;                    ///< block descent iterations per frame (solver "vbd")
     std::filesystem::path weights;              ///< empty: the shipped default
     std::filesystem::path output;               ///< empty: no output file
     std::filesystem::path stats_json;

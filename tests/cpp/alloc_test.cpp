@@ -1,11 +1,13 @@
-// After its first step, a simulator step allocates no memory: every malloc of this executable is
-// counted while a step runs (the allocator's own symbols are interposed here, nowhere else).
+// After its first step, a simulator step and a block descent step allocate no memory: every malloc
+// of this executable is counted while a step runs (the allocator's own symbols are interposed here,
+// nowhere else).
 #include <atomic>
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
 
 #include "fixtures.hpp"
+#include "pb4u/block_descent.hpp"
 #include "pb4u/body_query.hpp"
 #include "pb4u/simulator.hpp"
 #include "pb4u/threads.hpp"
@@ -89,6 +91,36 @@ int main() {
                         sim.steps(), sim.last_world_edges(), during);
             if (during != 0 || sim.last_world_edges() == 0 || !x.allFinite()) ++failures;
         }
+    }
+    // block descent on the same sheet and sphere, falling, with a pin and Chebyshev acceleration
+    for (const int threads : {1, 2}) {
+        set_num_threads(threads);
+        BlockDescent vbd(v, f);
+        std::vector<std::uint8_t> mask(static_cast<size_t>(v.rows()), 0);
+        mask[0] = 1;
+        const MatX3d targets = v.cast<double>();
+        MatX3d x_t = v.cast<double>(), v_t = MatX3d::Zero(v.rows(), 3), x;
+        v_t.col(1).array() = -0.005;
+        EnergyConfig config;
+        config.collision_weight = 5e5;
+        BlockDescentOptions options;
+        options.iterations = 12;
+        long during = 0;
+        int accelerated = 0;
+        for (int t = 0; t < 4; ++t) {
+            allocations = 0;
+            counting = t >= 1;
+            const BlockDescentReport r = vbd.step(x_t, v_t, Material{}, 1.0 / 30.0, Vec3d(0, -9.81, 0), config, &body,
+                                                  nullptr, mask, &targets, options, x);
+            counting = false;
+            if (t >= 1) during += allocations.load();
+            accelerated += r.accelerated;
+            v_t = x - x_t;
+            x_t = x;
+        }
+        std::printf("block descent, threads %d, %d colours: %ld allocations in 3 steps (%d accelerated sweeps)\n",
+                    threads, vbd.num_colours(), during, accelerated);
+        if (during != 0 || accelerated == 0 || !x.allFinite()) ++failures;
     }
     return failures == 0 ? 0 : 1;
 }

@@ -1,0 +1,129 @@
+// Vertex block descent: numpy float32 (V, 3) in and out, the GIL released while it runs.
+#include <pybind11/stl.h>
+
+#include <string>
+
+#include "arrays.hpp"
+#include "pb4u/block_descent.hpp"
+
+namespace pb4u::py_bind {
+namespace {
+
+/// Rows of a checked (V, 3) float array in double precision; `name` names it in the error.
+MatX3d points_of(const py::object& obj, const char* name, Index rows) {
+    const FloatArray a = float_matrix(obj, name, 3);
+    if (a.shape(0) != rows) {
+        throw py::value_error(std::string(name) + " must have shape (" + std::to_string(rows) + ", 3); got " +
+                              std::to_string(a.shape(0)) + " rows.");
+    }
+    return as_points(a).cast<double>();
+}
+
+/// A friction contact dict (point, normal, active, body_motion) of V entries.
+VertexContacts friction_contacts(const py::dict& d, Index n) {
+    VertexContacts c;
+    c.point = as_points(float_matrix(d["point"], "contact_t point", 3));
+    c.normal = as_points(float_matrix(d["normal"], "contact_t normal", 3));
+    const auto active = py::array_t<bool, py::array::c_style | py::array::forcecast>::ensure(d["active"]);
+    if (c.point.rows() != n || c.normal.rows() != n || !active || active.ndim() != 1 || active.shape(0) != n) {
+        throw py::value_error("contact_t needs point (V, 3), normal (V, 3) and active (V,) for all " + std::to_string(n) +
+                              " vertices.");
+    }
+    c.active.assign(active.data(), active.data() + n);
+    if (d.contains("body_motion") && !d["body_motion"].is_none()) {
+        c.body_motion = as_points(float_matrix(d["body_motion"], "contact_t body_motion", 3));
+        if (c.body_motion.rows() != n) throw py::value_error("contact_t body_motion must have one row per vertex.");
+    } else {
+        c.body_motion = MatX3::Zero(n, 3);
+    }
+    return c;
+}
+
+py::dict report_dict(const BlockDescentReport& r) {
+    py::dict d;
+    d["iterations"] = r.iterations;
+    d["energy_history"] = r.energy_history;
+    d["rejected"] = r.rejected;
+    d["accelerated"] = r.accelerated;
+    d["largest_move"] = r.largest_move;
+    return d;
+}
+
+}  // namespace
+
+void bind_block_descent(py::module_& m) {
+    py::class_<BlockDescent>(m, "BlockDescent",
+                             "Vertex block descent on the incremental potential: BlockDescent(rest, faces). step()\n"
+                             "starts from the inertial prediction x_t + v_t, refine() from a guess (e.g. the network's\n"
+                             "step); both run `iterations` colour-parallel sweeps of per-vertex Newton steps.")
+        .def(py::init([](const py::object& rest, const py::object& faces) {
+                 const FloatArray r = float_matrix(rest, "rest", 3);
+                 const IndexArray f = index_matrix(faces, "faces", 3);
+                 return std::make_unique<BlockDescent>(as_points(r), as_triangles(f));
+             }),
+             py::arg("rest"), py::arg("faces"))
+        .def_property_readonly("num_colours", &BlockDescent::num_colours, "Number of vertex colours.")
+        .def_property_readonly("colours", &BlockDescent::colours, "The colour of each vertex (V,).")
+        .def("step",
+             [](BlockDescent& b, const py::object& x_t, const py::object& v_t, const py::object& x0,
+                const Material& material, double dt, const std::array<double, 3>& acceleration, double collision_weight,
+                double collision_epsilon, double friction, const BodyQuery* body_next, const py::object& contact_t,
+                const py::object& pinned, const py::object& pin_targets, int iterations, double chebyshev_rho,
+                int requery_iterations, double contact_radius, bool record_energy) {
+                 const Index V = b.energy().num_vertices();
+                 const MatX3d xt = points_of(x_t, "x_t", V), vt = points_of(v_t, "v_t", V);
+                 EnergyConfig config;
+                 config.collision_weight = collision_weight;
+                 config.collision_epsilon = collision_epsilon;
+                 config.friction = friction;
+                 VertexContacts now;
+                 const bool has_now = !contact_t.is_none();
+                 if (has_now) now = friction_contacts(contact_t.cast<py::dict>(), V);
+                 std::vector<std::uint8_t> mask;
+                 MatX3d targets;
+                 if (!pinned.is_none()) {
+                     const auto flags = py::array_t<bool, py::array::c_style | py::array::forcecast>::ensure(pinned);
+                     if (!flags || flags.ndim() != 1 || flags.shape(0) != V) {
+                         throw py::value_error("pinned must be a boolean array of shape (" + std::to_string(V) + ",).");
+                     }
+                     mask.assign(flags.data(), flags.data() + V);
+                     if (pin_targets.is_none()) throw py::value_error("pinned needs pin_targets (V, 3).");
+                     targets = points_of(pin_targets, "pin_targets", V);
+                 }
+                 BlockDescentOptions o;
+                 o.iterations = iterations;
+                 o.chebyshev_rho = chebyshev_rho;
+                 o.requery_iterations = requery_iterations;
+                 o.contact_radius = contact_radius;
+                 o.record_energy = record_energy;
+                 MatX3d x;
+                 const bool from_guess = !x0.is_none();
+                 if (from_guess) x = points_of(x0, "x0", V);
+                 BlockDescentReport r;
+                 {
+                     py::gil_scoped_release release;
+                     const Vec3d a(acceleration[0], acceleration[1], acceleration[2]);
+                     const MatX3d* t = mask.empty() ? nullptr : &targets;
+                     const VertexContacts* c = has_now ? &now : nullptr;
+                     r = from_guess ? b.refine(xt, vt, material, dt, a, config, body_next, c, mask, t, o, x)
+                                    : b.step(xt, vt, material, dt, a, config, body_next, c, mask, t, o, x);
+                 }
+                 return py::make_tuple(MatX3(x.cast<Scalar>()), report_dict(r));
+             },
+             py::arg("x_t"), py::arg("v_t"), py::kw_only(), py::arg("x0") = py::none(), py::arg("material") = Material(),
+             py::arg("dt") = 1.0 / 30.0, py::arg("acceleration") = std::array<double, 3>{0.0, -9.81, 0.0},
+             py::arg("collision_weight") = 5e5, py::arg("collision_epsilon") = 2e-3, py::arg("friction") = 0.5,
+             py::arg("body_next") = nullptr, py::arg("contact_t") = py::none(), py::arg("pinned") = py::none(),
+             py::arg("pin_targets") = py::none(), py::arg("iterations") = BlockDescentOptions{}.iterations,
+             py::arg("chebyshev_rho") = BlockDescentOptions{}.chebyshev_rho,
+             py::arg("requery_iterations") = BlockDescentOptions{}.requery_iterations,
+             py::arg("contact_radius") = BlockDescentOptions{}.contact_radius, py::arg("record_energy") = false,
+             "One frame from x_t with per-frame velocity v_t (V, 3 float32): returns (x_next, report). Starts from\n"
+             "x0 when given (refinement of a guess), else from x_t + v_t. body_next is the body's BodyQuery at t+1;\n"
+             "contact_t the friction contacts at t (dict of point, normal, active, body_motion as for Energy.terms);\n"
+             "pinned / pin_targets hold vertices; chebyshev_rho 0 turns the acceleration off. report: iterations,\n"
+             "energy_history (with record_energy: the potential at the start and after each sweep), rejected,\n"
+             "accelerated, largest_move.");
+}
+
+}  // namespace pb4u::py_bind

@@ -1,0 +1,461 @@
+#include "pb4u/block_descent.hpp"
+
+#include <algorithm>
+#include <cmath>
+
+#include <Eigen/Cholesky>
+#include <Eigen/Eigenvalues>
+
+#include "pb4u/error.hpp"
+#include "pb4u/threads.hpp"
+#include "../core/parallel.hpp"
+#include "elements.hpp"
+
+namespace pb4u {
+
+/// One frame's inputs, read by every per-vertex solve of a step.
+struct BlockDescent::Frame {
+    const MatX3d* x_t = nullptr;
+    const MatX3d* v_t = nullptr;
+    Material material;
+    double dt = 0.0, inv_dt2 = 0.0;
+    Vec3d acceleration = Vec3d::Zero();
+    EnergyConfig config;
+    const BodyQuery* body = nullptr;
+    const VertexContacts* now = nullptr;   ///< friction contacts at t, null without friction
+    const std::vector<std::uint8_t>* pinned = nullptr;
+    BlockDescentOptions options;
+};
+
+namespace {
+
+Vec3d row_of(const MatX3d& x, Index i) { return x.row(i).transpose(); }
+Vec3d row_of(const MatX3& x, Index i) { return x.row(i).transpose().cast<double>(); }
+
+/// Position of vertex v with vertex i moved to xi.
+Vec3d corner_at(const MatX3d& x, Index v, Index i, const Vec3d& xi) { return v == i ? xi : row_of(x, v); }
+
+/// The friction contact of vertex i at t, when it is close enough to the body to rub on it.
+bool rubbing(const BlockDescent::Frame& f, Index i) {
+    if (f.now == nullptr || !f.now->active[static_cast<size_t>(i)]) return false;
+    const Vec3d n = row_of(f.now->normal, i);
+    return (row_of(*f.x_t, i) - row_of(f.now->point, i)).dot(n) < f.config.friction_radius;
+}
+
+/// Projects a symmetric 3×3 matrix to positive semi-definite (negative eigenvalues to zero).
+Eigen::Matrix3d project_psd(const Eigen::Matrix3d& h) {
+    Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig;
+    eig.computeDirect(h);
+    return eig.eigenvectors() * eig.eigenvalues().cwiseMax(0.0).asDiagonal() * eig.eigenvectors().transpose();
+}
+
+}  // namespace
+
+std::vector<int> colour_vertices(Index num_vertices, ConstRef<MatX3i> faces, ConstRef<MatX4i> hinges) {
+    PB4U_CHECK(num_vertices >= 0, "The number of vertices must not be negative.");
+    std::vector<std::vector<Index>> adjacent(static_cast<size_t>(num_vertices));
+    auto connect = [&](const Index* v, int n) {
+        for (int a = 0; a < n; ++a) {
+            PB4U_CHECK(v[a] >= 0 && v[a] < num_vertices, "Element vertex ", v[a], " is not a vertex of the garment.");
+            for (int b = 0; b < n; ++b) {
+                if (a != b) adjacent[static_cast<size_t>(v[a])].push_back(v[b]);
+            }
+        }
+    };
+    for (Eigen::Index f = 0; f < faces.rows(); ++f) {
+        const Index v[3] = {faces(f, 0), faces(f, 1), faces(f, 2)};
+        connect(v, 3);
+    }
+    for (Eigen::Index h = 0; h < hinges.rows(); ++h) {
+        const Index v[4] = {hinges(h, 0), hinges(h, 1), hinges(h, 2), hinges(h, 3)};
+        connect(v, 4);
+    }
+    // greedy, most-connected first: the smallest colour no coloured neighbour has
+    std::vector<Index> order(static_cast<size_t>(num_vertices));
+    for (Index i = 0; i < num_vertices; ++i) order[static_cast<size_t>(i)] = i;
+    for (std::vector<Index>& a : adjacent) {
+        std::sort(a.begin(), a.end());
+        a.erase(std::unique(a.begin(), a.end()), a.end());
+    }
+    std::stable_sort(order.begin(), order.end(), [&](Index a, Index b) {
+        return adjacent[static_cast<size_t>(a)].size() > adjacent[static_cast<size_t>(b)].size();
+    });
+    std::vector<int> colour(static_cast<size_t>(num_vertices), -1);
+    std::vector<Index> taken;   // taken[c] == i: colour c is used by a neighbour of i
+    for (const Index i : order) {
+        for (const Index j : adjacent[static_cast<size_t>(i)]) {
+            const int c = colour[static_cast<size_t>(j)];
+            if (c < 0) continue;
+            if (static_cast<size_t>(c) >= taken.size()) taken.resize(static_cast<size_t>(c) + 1, -1);
+            taken[static_cast<size_t>(c)] = i;
+        }
+        int c = 0;
+        while (static_cast<size_t>(c) < taken.size() && taken[static_cast<size_t>(c)] == i) ++c;
+        colour[static_cast<size_t>(i)] = c;
+    }
+    return colour;
+}
+
+BlockDescent::BlockDescent(ConstRef<MatX3> rest, ConstRef<MatX3i> faces) : energy_(rest, faces) {
+    const Index V = energy_.num_vertices();
+    const MatX3i& F = energy_.faces();
+    const MatX4i& H = energy_.hinges();
+    // each vertex's incident elements, as element·corners + corner (CSR)
+    auto incidence = [V](const auto& elements, int corners, std::vector<Index>& start, std::vector<Index>& items) {
+        start.assign(static_cast<size_t>(V) + 1, 0);
+        for (Eigen::Index e = 0; e < elements.rows(); ++e)
+            for (int c = 0; c < corners; ++c) ++start[static_cast<size_t>(elements(e, c)) + 1];
+        for (Index i = 0; i < V; ++i) start[static_cast<size_t>(i) + 1] += start[static_cast<size_t>(i)];
+        items.assign(static_cast<size_t>(start.back()), 0);
+        std::vector<Index> fill(start.begin(), start.end() - 1);
+        for (Eigen::Index e = 0; e < elements.rows(); ++e)
+            for (int c = 0; c < corners; ++c)
+                items[static_cast<size_t>(fill[static_cast<size_t>(elements(e, c))]++)] =
+                    static_cast<Index>(corners * e + c);
+    };
+    incidence(F, 3, face_start_, face_corner_);
+    incidence(H, 4, hinge_start_, hinge_corner_);
+    colour_ = colour_vertices(V, F, H);
+    const int colours = V == 0 ? 0 : *std::max_element(colour_.begin(), colour_.end()) + 1;
+    colour_start_.assign(static_cast<size_t>(colours) + 1, 0);
+    for (const int c : colour_) ++colour_start_[static_cast<size_t>(c) + 1];
+    for (int c = 0; c < colours; ++c) colour_start_[static_cast<size_t>(c) + 1] += colour_start_[static_cast<size_t>(c)];
+    colour_vertices_.assign(static_cast<size_t>(V), 0);
+    std::vector<Index> fill(colour_start_.begin(), colour_start_.end() - 1);
+    for (Index i = 0; i < V; ++i) colour_vertices_[static_cast<size_t>(fill[static_cast<size_t>(colour_[static_cast<size_t>(i)])]++)] = i;
+    query_points_.resize(V, 3);
+}
+
+double BlockDescent::vertex_energy(const Frame& f, Index i, const Vec3d& xi) const {
+    const double mass = f.material.density * energy_.vertex_area()[i];
+    const Vec3d xt = row_of(*f.x_t, i);
+    double e = 0.5 * mass * f.inv_dt2 * (xi - xt - row_of(*f.v_t, i)).squaredNorm() - mass * (xi - xt).dot(f.acceleration);
+    if (f.body != nullptr) {
+        const SurfacePoint& c = contacts_[static_cast<size_t>(i)];
+        if (c.found()) {
+            const double depth = std::max(f.config.collision_epsilon - (xi - c.point.cast<double>()).dot(c.normal.cast<double>()), 0.0);
+            e += f.config.collision_weight * depth * depth * depth;
+        }
+    }
+    if (rubbing(f, i)) {
+        const Vec3d n = row_of(f.now->normal, i);
+        const Vec3d slip = xi - (xt + row_of(f.now->body_motion, i));
+        const Vec3d tangential = slip - slip.dot(n) * n;
+        const double s = f.config.slip_smoothing;
+        e += f.config.friction * kGravity * mass * (std::sqrt(tangential.squaredNorm() + s * s) - s);
+    }
+    return e;
+}
+
+double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, const Vec3d& xi) const {
+    const Material& m = f.material;
+    double e = vertex_energy(f, i, xi);
+    const MatX3i& F = energy_.faces();
+    for (Index k = face_start_[static_cast<size_t>(i)]; k < face_start_[static_cast<size_t>(i) + 1]; ++k) {
+        const Index face = face_corner_[static_cast<size_t>(k)] / 3;
+        const double area = energy_.face_area()[face];
+        if (area == 0.0) continue;
+        const detail::StvkState st =
+            detail::stvk_state(corner_at(x, F(face, 0), i, xi), corner_at(x, F(face, 1), i, xi),
+                               corner_at(x, F(face, 2), i, xi), energy_.dm_inverse()[static_cast<size_t>(face)], m.mu, m.lambda);
+        e += detail::stvk_energy(st, m.mu, m.lambda, area);
+    }
+    if (m.bending == 0.0) return e;
+    const MatX4i& H = energy_.hinges();
+    for (Index k = hinge_start_[static_cast<size_t>(i)]; k < hinge_start_[static_cast<size_t>(i) + 1]; ++k) {
+        const Index h = hinge_corner_[static_cast<size_t>(k)] / 4;
+        const double d = detail::bend_delta(corner_at(x, H(h, 0), i, xi), corner_at(x, H(h, 1), i, xi),
+                                            corner_at(x, H(h, 2), i, xi), corner_at(x, H(h, 3), i, xi),
+                                            energy_.hinge_rest_angle()[h]);
+        e += 0.5 * m.bending * energy_.hinge_weight()[h] * d * d;
+    }
+    return e;
+}
+
+double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i, Vec3d& g, Eigen::Matrix3d& hess) const {
+    const Material& m = f.material;
+    const double mass = m.density * energy_.vertex_area()[i];
+    const Vec3d xi = row_of(x, i), xt = row_of(*f.x_t, i);
+    const Vec3d predicted = xt + row_of(*f.v_t, i);
+    // the energy is summed in local_energy's order, so that the two agree to the last bit
+    double e = vertex_energy(f, i, xi);
+    g = mass * f.inv_dt2 * (xi - predicted) - mass * f.acceleration;
+    hess.setZero();   // all but the inertia's m/dt² I
+    if (f.body != nullptr) {
+        const SurfacePoint& c = contacts_[static_cast<size_t>(i)];
+        if (c.found()) {
+            const Vec3d n = c.normal.cast<double>();
+            const double depth = std::max(f.config.collision_epsilon - (xi - c.point.cast<double>()).dot(n), 0.0);
+            const double w = f.config.collision_weight;
+            g -= 3.0 * w * depth * depth * n;
+            hess += 6.0 * w * depth * n * n.transpose();
+        }
+    }
+    if (rubbing(f, i)) {
+        const Vec3d n = row_of(f.now->normal, i);
+        const Vec3d slip = xi - (xt + row_of(f.now->body_motion, i));
+        const Eigen::Matrix3d P = Eigen::Matrix3d::Identity() - n * n.transpose();
+        const Vec3d tangential = slip - slip.dot(n) * n;
+        const double s = f.config.slip_smoothing;
+        const double smooth = std::sqrt(tangential.squaredNorm() + s * s);
+        const double k = f.config.friction * kGravity * mass;
+        g += k * tangential / smooth;
+        hess += k * (P / smooth - tangential * tangential.transpose() / (smooth * smooth * smooth));
+    }
+    const MatX3i& F = energy_.faces();
+    for (Index k = face_start_[static_cast<size_t>(i)]; k < face_start_[static_cast<size_t>(i) + 1]; ++k) {
+        const Index face = face_corner_[static_cast<size_t>(k)] / 3;
+        const int corner = face_corner_[static_cast<size_t>(k)] % 3;
+        const double area = energy_.face_area()[face];
+        if (area == 0.0) continue;
+        const Eigen::Matrix2d& dmi = energy_.dm_inverse()[static_cast<size_t>(face)];
+        const Vec3d p0 = row_of(x, F(face, 0)), p1 = row_of(x, F(face, 1)), p2 = row_of(x, F(face, 2));
+        const detail::StvkState st = detail::stvk_state(p0, p1, p2, dmi, m.mu, m.lambda);
+        e += detail::stvk_energy(st, m.mu, m.lambda, area);
+        // ∂E/∂x_c = A·h·F·S·d_c and the corner's diagonal block of the face's Hessian
+        const Eigen::Vector2d d = detail::corner_vectors(dmi).col(corner);
+        g += (area * kThickness) * (st.F * (st.S * d));
+        hess += detail::stvk_corner_hessian(st, d, m.mu, m.lambda, area);
+    }
+    if (m.bending == 0.0) return e;
+    const MatX4i& H = energy_.hinges();
+    for (Index k = hinge_start_[static_cast<size_t>(i)]; k < hinge_start_[static_cast<size_t>(i) + 1]; ++k) {
+        const Index h = hinge_corner_[static_cast<size_t>(k)] / 4;
+        const int corner = hinge_corner_[static_cast<size_t>(k)] % 4;
+        const Vec3d q0 = row_of(x, H(h, 0)), q1 = row_of(x, H(h, 1)), q2 = row_of(x, H(h, 2)), q3 = row_of(x, H(h, 3));
+        const double weight = energy_.hinge_weight()[h];
+        const double delta = detail::bend_delta(q0, q1, q2, q3, energy_.hinge_rest_angle()[h]);
+        e += 0.5 * m.bending * weight * delta * delta;
+        if (weight == 0.0 || !detail::hinge_has_area(q0, q1, q2, q3)) continue;
+        // E = ½ k w δ²: ∇E = k w δ ∇θ; the Hessian's Gauss–Newton part k w ∇θ ∇θᵀ (its δ ∇²θ
+        // part, indefinite, is what a projection would mostly remove)
+        const Vec3d gc = detail::dihedral_gradient<double>(q0, q1, q2, q3).segment<3>(3 * corner);
+        const double kw = m.bending * weight;
+        g += kw * delta * gc;
+        hess += kw * gc * gc.transpose();
+    }
+    return e;
+}
+
+void BlockDescent::query_contacts(const Frame& f, const MatX3d& x) {
+    query_points_ = x.cast<Scalar>();
+    f.body->closest(query_points_, static_cast<Scalar>(f.options.contact_radius), contacts_);
+}
+
+double BlockDescent::total_energy(const Frame& f, const MatX3d& x) const {
+    VertexContacts next;
+    if (f.body != nullptr) next = vertex_contacts(contacts_, energy_.num_vertices());
+    return energy_
+        .terms(x, *f.x_t, *f.v_t, f.material, f.dt, f.acceleration, f.config, f.body != nullptr ? &next : nullptr,
+               f.now, nullptr)
+        .total();
+}
+
+double BlockDescent::potential(const Frame& f, const MatX3d& x) {
+    // summed in fixed chunks, so that the total is the same on any number of threads
+    constexpr Index kChunks = 32;
+    partial_.assign(static_cast<size_t>(3 * kChunks), 0.0);
+    const Material& m = f.material;
+    const MatX3i& F = energy_.faces();
+    const MatX4i& H = energy_.hinges();
+    const Index nf = static_cast<Index>(F.rows()), nh = m.bending == 0.0 ? 0 : static_cast<Index>(H.rows());
+    const Index nv = energy_.num_vertices();
+    detail::parallel_for(3 * kChunks, [&](Index chunk, int) {
+        const Index part = chunk / kChunks, c = chunk % kChunks;
+        double sum = 0.0;
+        if (part == 0) {
+            for (Index face = nf * c / kChunks; face < nf * (c + 1) / kChunks; ++face) {
+                const double area = energy_.face_area()[face];
+                if (area == 0.0) continue;
+                const detail::StvkState st = detail::stvk_state(row_of(x, F(face, 0)), row_of(x, F(face, 1)),
+                                                                row_of(x, F(face, 2)),
+                                                                energy_.dm_inverse()[static_cast<size_t>(face)], m.mu, m.lambda);
+                sum += detail::stvk_energy(st, m.mu, m.lambda, area);
+            }
+        } else if (part == 1) {
+            for (Index h = nh * c / kChunks; h < nh * (c + 1) / kChunks; ++h) {
+                const double d = detail::bend_delta(row_of(x, H(h, 0)), row_of(x, H(h, 1)), row_of(x, H(h, 2)),
+                                                    row_of(x, H(h, 3)), energy_.hinge_rest_angle()[h]);
+                sum += 0.5 * m.bending * energy_.hinge_weight()[h] * d * d;
+            }
+        } else {
+            for (Index i = nv * c / kChunks; i < nv * (c + 1) / kChunks; ++i) sum += vertex_energy(f, i, row_of(x, i));
+        }
+        partial_[static_cast<size_t>(chunk)] = sum;
+    });
+    double total = 0.0;
+    for (const double p : partial_) total += p;
+    return total;
+}
+
+bool BlockDescent::within_contact_bound(const Frame& f, Index i, const Vec3d& from, const Vec3d& to) const {
+    if (f.body == nullptr) return true;
+    const SurfacePoint& s = contacts_[static_cast<size_t>(i)];
+    if (!s.found()) return (to - row_of(query_points_, i)).norm() <= 0.9 * f.options.contact_radius;
+    const Vec3d n = s.normal.cast<double>(), p = s.point.cast<double>();
+    const double d = (from - p).dot(n);
+    return d < 0.0 || (to - p).dot(n) >= 0.1 * d;
+}
+
+bool BlockDescent::accelerate(const Frame& f, double omega, MatX3d& x) {
+    const Index V = energy_.num_vertices();
+    for (Index i = 0; i < V; ++i) {
+        const bool pinned = !f.pinned->empty() && (*f.pinned)[static_cast<size_t>(i)];
+        const Vec3d swept = row_of(x, i);
+        const Vec3d jump = row_of(before_previous_, i) + omega * (swept - row_of(before_previous_, i));
+        extrapolated_.row(i) = (!pinned && within_contact_bound(f, i, swept, jump) ? jump : swept).transpose();
+    }
+    if (!(potential(f, extrapolated_) < potential(f, x))) return false;
+    x.swap(extrapolated_);
+    return true;
+}
+
+void BlockDescent::sweep(const Frame& f, MatX3d& x, BlockDescentReport& report) {
+    const int threads = std::max(1, num_threads());
+    rejected_.assign(static_cast<size_t>(threads), 0);
+    largest_move_.assign(static_cast<size_t>(threads), 0.0);
+    const double radius = f.options.contact_radius;
+    for (int c = 0; c < num_colours(); ++c) {
+        const Index first = colour_start_[static_cast<size_t>(c)];
+        const Index count = colour_start_[static_cast<size_t>(c) + 1] - first;
+        detail::parallel_for(count, [&](Index k, int tid) {
+            const Index i = colour_vertices_[static_cast<size_t>(first + k)];
+            if (!f.pinned->empty() && (*f.pinned)[static_cast<size_t>(i)]) return;
+            Vec3d g;
+            Eigen::Matrix3d h;
+            const double e0 = local_derivatives(f, x, i, g, h);
+            if (!(g.squaredNorm() > 0.0) || !g.allFinite()) return;
+            const double mass = f.material.density * energy_.vertex_area()[i];
+            const Eigen::Matrix3d inertia = (mass * f.inv_dt2) * Eigen::Matrix3d::Identity();
+            Eigen::LLT<Eigen::Matrix3d> llt(h + inertia);
+            if (llt.info() != Eigen::Success) llt.compute(project_psd(h) + inertia);
+            const Vec3d dx = -llt.solve(g);
+            if (!dx.allFinite()) return;
+            const Vec3d xi = row_of(x, i);
+            // a vertex outside the body stays outside: it covers at most 90% of its distance to
+            // the tangent plane at its body point, or, with no body point within the contact
+            // radius, stays within 90% of that radius of where it was queried
+            double alpha = 1.0;
+            if (f.body != nullptr) {
+                const SurfacePoint& s = contacts_[static_cast<size_t>(i)];
+                if (s.found()) {
+                    const Vec3d n = s.normal.cast<double>();
+                    const double d = (xi - s.point.cast<double>()).dot(n), toward = -n.dot(dx);
+                    if (d >= 0.0 && toward > 0.9 * d) alpha = 0.9 * d / toward;
+                } else {
+                    const double room = 0.9 * radius - (xi - row_of(query_points_, i)).norm();
+                    const double step = dx.norm();
+                    if (step > room) alpha = std::max(room, 0.0) / step;
+                }
+            }
+            for (int ls = 0; ls < f.options.line_search_steps; ++ls, alpha *= 0.5) {
+                const Vec3d trial = xi + alpha * dx;
+                if (local_energy(f, x, i, trial) <= e0) {
+                    x.row(i) = trial.transpose();
+                    double& largest = largest_move_[static_cast<size_t>(tid)];
+                    largest = std::max(largest, alpha * dx.norm());
+                    return;
+                }
+            }
+            ++rejected_[static_cast<size_t>(tid)];
+        });
+    }
+    report.rejected = 0;
+    report.largest_move = 0.0;
+    for (int t = 0; t < threads; ++t) {
+        report.rejected += rejected_[static_cast<size_t>(t)];
+        report.largest_move = std::max(report.largest_move, largest_move_[static_cast<size_t>(t)]);
+    }
+}
+
+BlockDescentReport BlockDescent::step(const MatX3d& x_t, const MatX3d& v_t, const Material& material, double dt,
+                                      const Vec3d& acceleration, const EnergyConfig& config, const BodyQuery* body_next,
+                                      const VertexContacts* contact_now, const std::vector<std::uint8_t>& pinned,
+                                      const MatX3d* pin_targets, const BlockDescentOptions& options, MatX3d& x) {
+    const Index V = energy_.num_vertices();
+    PB4U_CHECK(x_t.rows() == V && v_t.rows() == V, "Block descent needs positions and velocities of ", V,
+               " vertices; got ", x_t.rows(), " and ", v_t.rows(), " rows.");
+    x = x_t + v_t;   // the inertial prediction
+    if (!pinned.empty() && pin_targets != nullptr && pin_targets->rows() == V && static_cast<Index>(pinned.size()) == V) {
+        for (Index i = 0; i < V; ++i) {
+            if (pinned[static_cast<size_t>(i)]) x.row(i) = pin_targets->row(i);
+        }
+    }
+    return refine(x_t, v_t, material, dt, acceleration, config, body_next, contact_now, pinned, pin_targets, options, x);
+}
+
+BlockDescentReport BlockDescent::refine(const MatX3d& x_t, const MatX3d& v_t, const Material& material, double dt,
+                                        const Vec3d& acceleration, const EnergyConfig& config,
+                                        const BodyQuery* body_next, const VertexContacts* contact_now,
+                                        const std::vector<std::uint8_t>& pinned, const MatX3d* pin_targets,
+                                        const BlockDescentOptions& options, MatX3d& x) {
+    const Index V = energy_.num_vertices();
+    PB4U_CHECK(x.rows() == V && x_t.rows() == V && v_t.rows() == V, "Block descent needs positions of ", V,
+               " vertices; got ", x.rows(), ", ", x_t.rows(), " and ", v_t.rows(), " rows.");
+    PB4U_CHECK(dt > 0 && std::isfinite(dt), "The time step must be positive.");
+    PB4U_CHECK(options.iterations >= 0, "The number of block descent iterations must not be negative, not ",
+               options.iterations, ".");
+    PB4U_CHECK(options.requery_iterations >= 0, "Block descent's requery_iterations must not be negative.");
+    PB4U_CHECK(options.line_search_steps >= 1, "Block descent needs at least one line search step.");
+    PB4U_CHECK(options.contact_radius > 0, "Block descent's contact radius must be positive.");
+    PB4U_CHECK(options.chebyshev_rho >= 0 && options.chebyshev_rho < 1,
+               "Block descent's Chebyshev spectral radius must lie in [0, 1), not ", options.chebyshev_rho, ".");
+    const bool has_pins = !pinned.empty();
+    PB4U_CHECK(!has_pins || (static_cast<Index>(pinned.size()) == V && pin_targets != nullptr && pin_targets->rows() == V),
+               "Pinned vertices need a mask of ", V, " entries and their targets.");
+    PB4U_CHECK(contact_now == nullptr ||
+                   (static_cast<Index>(contact_now->active.size()) == V && contact_now->normal.rows() == V &&
+                    contact_now->point.rows() == V && contact_now->body_motion.rows() == V),
+               "The friction contacts must have one entry per garment vertex (", V, ").");
+    BlockDescentReport report;
+    if (options.iterations == 0) return report;
+    Frame f;
+    f.x_t = &x_t;
+    f.v_t = &v_t;
+    f.material = material;
+    f.dt = dt;
+    f.inv_dt2 = 1.0 / (dt * dt);
+    f.acceleration = acceleration;
+    f.config = config;
+    f.body = body_next;
+    f.now = config.friction > 0 ? contact_now : nullptr;
+    f.pinned = &pinned;
+    f.options = options;
+    if (has_pins) {
+        for (Index i = 0; i < V; ++i) {
+            if (pinned[static_cast<size_t>(i)]) x.row(i) = pin_targets->row(i);
+        }
+    }
+    if (body_next != nullptr) query_contacts(f, x);
+    if (options.record_energy) report.energy_history.push_back(total_energy(f, x));
+    const double rho = options.chebyshev_rho;
+    if (rho > 0) {
+        previous_.resize(V, 3);
+        before_previous_.resize(V, 3);
+        extrapolated_.resize(V, 3);
+    }
+    int order = 0;   // of the Chebyshev sequence: 1 after a restart
+    double omega = 1.0;
+    for (int k = 0; k < options.iterations; ++k) {
+        if (k > 0 && k < options.requery_iterations && body_next != nullptr) query_contacts(f, x);
+        if (rho > 0) previous_ = x;
+        sweep(f, x, report);
+        ++report.iterations;
+        if (rho > 0) {
+            ++order;
+            omega = order == 1 ? 1.0 : order == 2 ? 2.0 / (2.0 - rho * rho) : 4.0 / (4.0 - rho * rho * omega);
+            if (order > 1) {
+                if (accelerate(f, omega, x)) {
+                    ++report.accelerated;
+                } else {
+                    order = 0;
+                }
+            }
+            before_previous_.swap(previous_);
+        }
+        if (options.record_energy) report.energy_history.push_back(total_energy(f, x));
+    }
+    return report;
+}
+
+}  // namespace pb4u

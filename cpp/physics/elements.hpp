@@ -1,0 +1,159 @@
+#pragma once
+// Per-element formulas of the incremental potential (internal), shared by the energy with its
+// global gradient and Hessian (energy.cpp) and the per-vertex solves of block descent
+// (block_descent.cpp): StVK membrane and dihedral bending, values and derivatives.
+#include <cmath>
+
+#include <unsupported/Eigen/AutoDiff>
+
+#include "pb4u/energy.hpp"
+
+namespace pb4u::detail {
+
+template <class T>
+using V3 = Eigen::Matrix<T, 3, 1>;
+
+inline double value_of(double v) { return v; }
+template <class D>
+double value_of(const Eigen::AutoDiffScalar<D>& v) { return value_of(v.value()); }   // nested: the innermost value
+
+/// StVK membrane energy of one face: A·h·(μ‖G‖² + ½λ tr(G)²), G = ½(FᵀF − I), F = Ds·Dm⁻¹.
+template <class T>
+T stretch_element(const V3<T>& a, const V3<T>& b, const V3<T>& c, const Eigen::Matrix2d& dm_inverse, double mu,
+                  double lambda, double area) {
+    Eigen::Matrix<T, 3, 2> ds;
+    ds.col(0) = b - a;
+    ds.col(1) = c - a;
+    const Eigen::Matrix<T, 3, 2> F = ds * dm_inverse.cast<T>();
+    const Eigen::Matrix<T, 2, 2> G = T(0.5) * (F.transpose() * F - Eigen::Matrix<T, 2, 2>::Identity());
+    const T tr = G(0, 0) + G(1, 1);
+    const T g2 = G(0, 0) * G(0, 0) + G(0, 1) * G(0, 1) + G(1, 0) * G(1, 0) + G(1, 1) * G(1, 1);
+    return T(area * kThickness) * (T(mu) * g2 + T(0.5 * lambda) * tr * tr);
+}
+
+/// The signed dihedral angle of a hinge, for any scalar type (see dihedral_angle).
+template <class T>
+T dihedral(const V3<T>& x0, const V3<T>& x1, const V3<T>& x2, const V3<T>& x3) {
+    const V3<T> e = x1 - x0;
+    const V3<T> n0 = e.cross(x2 - x0);
+    const V3<T> n1 = (x3 - x0).cross(e);
+    T len = e.norm();
+    if (value_of(len) < 1e-30) len = T(1e-30);
+    const T s = n0.cross(n1).dot(e) / len;
+    const T c = n0.dot(n1);
+    if (value_of(s) * value_of(s) + value_of(c) * value_of(c) <= 1e-40) return T(0.0);
+    using std::atan2;
+    return atan2(s, c);
+}
+
+/// Bending energy of one hinge: k_b·w·½·δ², δ = θ − θ₀ wrapped to (−π, π].
+template <class T>
+T bend_element(const V3<T>& x0, const V3<T>& x1, const V3<T>& x2, const V3<T>& x3, double rest_angle, double weight,
+               double kb) {
+    using std::atan2;
+    using std::cos;
+    using std::sin;
+    T d = dihedral(x0, x1, x2, x3) - T(rest_angle);
+    d = atan2(sin(d), cos(d));
+    return T(kb * weight * 0.5) * d * d;
+}
+
+/// ∇θ of the dihedral angle (12, vertex-major) in closed form: the wings move along their face
+/// normals, ∇θ_2 = −|e| n0/|n0|², ∇θ_3 = −|e| n1/|n1|², the edge vertices share the rest by
+/// where the wings project onto the edge, and the four sum to zero.
+template <class T>
+Eigen::Matrix<T, 12, 1> dihedral_gradient(const V3<T>& x0, const V3<T>& x1, const V3<T>& x2, const V3<T>& x3) {
+    const V3<T> e = x1 - x0;
+    const T len2 = e.squaredNorm();
+    using std::sqrt;
+    const T len = sqrt(len2);
+    const V3<T> n0 = e.cross(x2 - x0), n1 = (x3 - x0).cross(e);
+    const V3<T> g2 = -len * n0 / n0.squaredNorm(), g3 = -len * n1 / n1.squaredNorm();
+    const V3<T> g0 = ((x2 - x1).dot(e) / len2) * g2 + ((x3 - x1).dot(e) / len2) * g3;
+    Eigen::Matrix<T, 12, 1> g;
+    g << g0, -g0 - g2 - g3, g2, g3;
+    return g;
+}
+
+/// True when both faces of the hinge have area (relative to the edge): only then are the
+/// dihedral angle's derivatives defined.
+inline bool hinge_has_area(const Vec3d& x0, const Vec3d& x1, const Vec3d& x2, const Vec3d& x3) {
+    const Vec3d e = x1 - x0;
+    const double a0 = e.cross(x2 - x0).squaredNorm(), a1 = (x3 - x0).cross(e).squaredNorm();
+    const double scale = std::max(e.squaredNorm(), 1e-30);
+    return a0 > 1e-24 * scale * scale && a1 > 1e-24 * scale * scale;
+}
+
+/// The deformation of one face: F = Ds·Dm⁻¹ (3×2), G = ½(FᵀF − I) and the second Piola–Kirchhoff
+/// stress S = 2μG + λ tr(G) I, so that ∂ψ/∂F = F·S.
+struct StvkState {
+    Eigen::Matrix<double, 3, 2> F;
+    Eigen::Matrix2d G, S;
+};
+
+inline StvkState stvk_state(const Vec3d& x0, const Vec3d& x1, const Vec3d& x2, const Eigen::Matrix2d& dmi,
+                            double mu, double lambda) {
+    Eigen::Matrix<double, 3, 2> ds;
+    ds.col(0) = x1 - x0;
+    ds.col(1) = x2 - x0;
+    StvkState s;
+    s.F = ds * dmi;
+    s.G = 0.5 * (s.F.transpose() * s.F - Eigen::Matrix2d::Identity());
+    s.S = 2.0 * mu * s.G + lambda * s.G.trace() * Eigen::Matrix2d::Identity();
+    return s;
+}
+
+/// ∂P/∂F of the StVK membrane (6×6, blocks K_ij, i, j the columns of F): K_ij = S_ji I +
+/// μ(f_j f_iᵀ + δ_ij F Fᵀ) + λ f_i f_jᵀ (f_i the columns of F).
+inline Eigen::Matrix<double, 6, 6> stvk_stress_derivative(const StvkState& s, double mu, double lambda) {
+    const Eigen::Matrix<double, 3, 2>& F = s.F;
+    const Eigen::Matrix3d FFt = F * F.transpose();
+    Eigen::Matrix<double, 6, 6> K;
+    for (int i = 0; i < 2; ++i) {
+        for (int j = 0; j < 2; ++j) {
+            Eigen::Matrix3d k = s.S(j, i) * Eigen::Matrix3d::Identity() + mu * F.col(j) * F.col(i).transpose() +
+                                lambda * F.col(i) * F.col(j).transpose();
+            if (i == j) k += mu * FFt;
+            K.block<3, 3>(3 * i, 3 * j) = k;
+        }
+    }
+    return K;
+}
+
+/// The membrane energy A·h·(μ‖G‖² + ½λ tr(G)²) of a face in its deformation state.
+inline double stvk_energy(const StvkState& s, double mu, double lambda, double area) {
+    const double tr = s.G(0, 0) + s.G(1, 1);
+    return area * kThickness * (mu * s.G.squaredNorm() + 0.5 * lambda * tr * tr);
+}
+
+/// The diagonal block of one corner in a face's StVK Hessian (3×3): the contraction
+/// A·h·Σ_ij d[i] d[j] K_ij of stvk_stress_derivative with the corner's vector d, which is
+/// A·h·((dᵀSd) I + (μ + λ)(Fd)(Fd)ᵀ + μ|d|² FFᵀ).
+inline Eigen::Matrix3d stvk_corner_hessian(const StvkState& s, const Eigen::Vector2d& d, double mu, double lambda,
+                                           double area) {
+    const Vec3d fd = s.F * d;
+    const Eigen::Matrix3d h = d.dot(s.S * d) * Eigen::Matrix3d::Identity() + (mu + lambda) * fd * fd.transpose() +
+                              (mu * d.squaredNorm()) * (s.F * s.F.transpose());
+    return (area * kThickness) * h;
+}
+
+/// δ = θ − θ₀ of a hinge wrapped to (−π, π] by whole turns: the δ that bend_element wraps through
+/// atan2(sin δ, cos δ), equal to rounding, without its three extra transcendental calls.
+inline double bend_delta(const Vec3d& x0, const Vec3d& x1, const Vec3d& x2, const Vec3d& x3, double rest_angle) {
+    constexpr double pi = 3.14159265358979323846;
+    double d = dihedral<double>(x0, x1, x2, x3) - rest_angle;
+    if (d > pi) d -= 2.0 * pi;
+    else if (d <= -pi) d += 2.0 * pi;
+    return d;
+}
+
+/// The vectors d_c (2×3, one column per corner) with F = x0 d0ᵀ + x1 d1ᵀ + x2 d2ᵀ.
+inline Eigen::Matrix<double, 2, 3> corner_vectors(const Eigen::Matrix2d& dmi) {
+    Eigen::Matrix<double, 2, 3> d;
+    d.col(1) = dmi.row(0).transpose();
+    d.col(2) = dmi.row(1).transpose();
+    d.col(0) = -d.col(1) - d.col(2);
+    return d;
+}
+
+}  // namespace pb4u::detail

@@ -1,0 +1,101 @@
+#pragma once
+/// Vertex block descent (Chen et al., "Vertex Block Descent", SIGGRAPH 2024) on the incremental
+/// potential of pb4u::Energy: Gauss–Seidel over vertices, each vertex moved by one 3×3 Newton step
+/// on its own energy (its inertia, gravity and wind, incident faces and hinges, body contact and
+/// friction) with a backtracking check that its local energy never rises. Vertices are coloured
+/// once per garment so that no two of a colour share a face or a hinge; one colour is updated in
+/// parallel. Pins are hard constraints. A step allocates nothing after the first.
+#include <cstdint>
+#include <vector>
+
+#include "pb4u/body_query.hpp"
+#include "pb4u/energy.hpp"
+
+namespace pb4u {
+
+struct BlockDescentOptions {
+    int iterations = 20;              ///< sweeps over every colour
+    double contact_radius = 0.03;     ///< m, body points within it enter the collision term
+    /// Body contacts (nearest point and normal per vertex) are queried before each of the first
+    /// this many sweeps (at least the first), then held: a contact moved by a re-query changes the
+    /// potential by its float rounding, more than the last sweeps gain.
+    int requery_iterations = 8;
+    int line_search_steps = 8;        ///< halvings of a vertex's step before it stays put
+    /// Chebyshev acceleration (VBD §3.8) with this estimate of the sweeps' spectral radius, in
+    /// [0, 1); 0 turns it off. x⁽ⁿ⁾ = x⁽ⁿ⁻²⁾ + ωₙ(x̄⁽ⁿ⁾ − x⁽ⁿ⁻²⁾), ω₁ = 1, ω₂ = 2/(2 − ρ²),
+    /// ωₙ = 4/(4 − ρ²ωₙ₋₁). An accelerated iterate is kept only where it lowers the potential
+    /// below the sweep's (the sequence restarts at ω₁ otherwise), and a vertex is not extrapolated
+    /// past its contact bound, so the potential still falls every sweep and no vertex enters the body.
+    /// 0.99 took a hanging 21×21 sheet from 3e-3 to 3e-6 of its initial gap to the optimum in 200 sweeps.
+    double chebyshev_rho = 0.99;
+    /// Evaluate the whole potential after every sweep (a full evaluation each, with allocations):
+    /// fills BlockDescentReport::energy_history.
+    bool record_energy = false;
+};
+
+struct BlockDescentReport {
+    int iterations = 0;                   ///< sweeps done
+    std::vector<double> energy_history;   ///< with record_energy: total at the start, then after each sweep
+    Index rejected = 0;                   ///< vertex steps of the last sweep the energy check refused
+    int accelerated = 0;                  ///< sweeps whose Chebyshev extrapolation was kept
+    double largest_move = 0.0;            ///< m, the largest vertex displacement of the last sweep
+};
+
+class BlockDescent {
+public:
+    /// Builds the energy's rest constants, each vertex's incident faces and hinges, and the colouring.
+    BlockDescent(ConstRef<MatX3> rest, ConstRef<MatX3i> faces);
+
+    /// One frame from the inertial prediction x_t + v_t (v_t per frame): `options.iterations` sweeps.
+    /// `body_next` (the BVH at t+1) gives the collision contacts, `contact_now` the friction contacts
+    /// at t (either may be null). `pinned` (V, may be empty) marks vertices held at `pin_targets`.
+    /// Writes x_{t+1} into x (V×3).
+    BlockDescentReport step(const MatX3d& x_t, const MatX3d& v_t, const Material& material, double dt,
+                            const Vec3d& acceleration, const EnergyConfig& config, const BodyQuery* body_next,
+                            const VertexContacts* contact_now, const std::vector<std::uint8_t>& pinned,
+                            const MatX3d* pin_targets, const BlockDescentOptions& options, MatX3d& x);
+
+    /// The same sweeps from the guess already in x (V×3), e.g. the network's step; pinned vertices
+    /// are set to their targets first. With zero iterations x is left as it is.
+    BlockDescentReport refine(const MatX3d& x_t, const MatX3d& v_t, const Material& material, double dt,
+                              const Vec3d& acceleration, const EnergyConfig& config, const BodyQuery* body_next,
+                              const VertexContacts* contact_now, const std::vector<std::uint8_t>& pinned,
+                              const MatX3d* pin_targets, const BlockDescentOptions& options, MatX3d& x);
+
+    const Energy& energy() const { return energy_; }
+    int num_colours() const { return static_cast<int>(colour_start_.size()) - 1; }
+    /// (V) the colour of each vertex, in [0, num_colours()).
+    const std::vector<int>& colours() const { return colour_; }
+
+    struct Frame;   ///< one frame's inputs, shared by the per-vertex solves
+
+private:
+    void sweep(const Frame& frame, MatX3d& x, BlockDescentReport& report);
+    double vertex_energy(const Frame& frame, Index i, const Vec3d& xi) const;
+    double local_energy(const Frame& frame, const MatX3d& x, Index i, const Vec3d& xi) const;
+    double local_derivatives(const Frame& frame, const MatX3d& x, Index i, Vec3d& gradient,
+                             Eigen::Matrix3d& hessian) const;
+    void query_contacts(const Frame& frame, const MatX3d& x);
+    double total_energy(const Frame& frame, const MatX3d& x) const;
+    double potential(const Frame& frame, const MatX3d& x);
+    bool within_contact_bound(const Frame& frame, Index i, const Vec3d& from, const Vec3d& to) const;
+    bool accelerate(const Frame& frame, double omega, MatX3d& x);
+
+    Energy energy_;
+    std::vector<Index> face_start_, face_corner_;     ///< CSR per vertex: incident faces as 3·face + corner
+    std::vector<Index> hinge_start_, hinge_corner_;   ///< CSR per vertex: incident hinges as 4·hinge + corner
+    std::vector<int> colour_;                         ///< (V)
+    std::vector<Index> colour_start_, colour_vertices_;   ///< CSR per colour: its vertices, ascending
+    MatX3 query_points_;                              ///< (V×3) float positions for the body queries
+    std::vector<SurfacePoint> contacts_;              ///< (V) nearest body point at t+1 of each vertex
+    std::vector<Index> rejected_;                     ///< per thread, of the current sweep
+    std::vector<double> largest_move_;                ///< per thread
+    std::vector<double> partial_;                     ///< per chunk of the potential's sum
+    MatX3d previous_, before_previous_, extrapolated_;   ///< (V×3) Chebyshev's iterates
+};
+
+/// Colours of a greedy colouring (V) of the graph in which two vertices are adjacent when they
+/// share a face or a hinge (H×4): no two vertices of one colour appear in the same element.
+std::vector<int> colour_vertices(Index num_vertices, ConstRef<MatX3i> faces, ConstRef<MatX4i> hinges);
+
+}  // namespace pb4u

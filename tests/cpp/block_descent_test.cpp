@@ -1,0 +1,302 @@
+// Vertex block descent: a valid colouring, an energy that falls every sweep, convergence to
+// Newton's optimum, pins held exactly, no vertex pushed into the body, zero sweeps doing nothing,
+// the same result on any number of threads.
+#include <catch2/catch.hpp>
+
+#include <array>
+#include <cmath>
+
+#include "fixtures.hpp"
+#include "pb4u/block_descent.hpp"
+#include "pb4u/error.hpp"
+#include "pb4u/newton.hpp"
+#include "pb4u/threads.hpp"
+#include "pb4u/topology.hpp"
+#include "../../cpp/physics/elements.hpp"
+
+using namespace pb4u;
+
+namespace {
+
+/// A 20×20 sheet, 0.6 m wide, one edge pinned, falling onto a sphere 5 mm below it.
+struct PinnedSheet {
+    MatX3 rest, sphere_v;
+    MatX3i faces, sphere_f;
+    std::vector<std::uint8_t> pinned;
+    MatX3d targets;
+    EnergyConfig config;
+    Material cotton;
+    double dt = 1.0 / 30.0;
+    Vec3d gravity{0.0, -9.81, 0.0};
+
+    PinnedSheet() {
+        test::grid(20, 0.6, rest, faces);
+        test::sphere_under_sheet(0.25, 0.005, 16, 32, sphere_v, sphere_f);
+        pinned.assign(static_cast<size_t>(rest.rows()), 0);
+        for (Index i = 0; i <= 20; ++i) pinned[static_cast<size_t>(i)] = 1;
+        targets = rest.cast<double>();
+        config.collision_weight = 5e5;   // the training's penalty
+    }
+};
+
+/// The incremental potential at x with the body contacts found at x (as both solvers see them).
+double potential(const Energy& energy, const BodyQuery* body, const PinnedSheet& s, const MatX3d& x,
+                 const MatX3d& x_t, const MatX3d& v_t) {
+    std::vector<SurfacePoint> points;
+    if (body != nullptr) body->closest(x.cast<Scalar>(), 0.03f, points);
+    const VertexContacts next = vertex_contacts(points, static_cast<Index>(x.rows()));
+    return energy.terms(x, x_t, v_t, s.cotton, s.dt, s.gravity, s.config, body != nullptr ? &next : nullptr, nullptr,
+                        nullptr)
+        .total();
+}
+
+}  // namespace
+
+TEST_CASE("Block descent colours vertices so that no face or hinge has a colour twice", "[block-descent][colouring]") {
+    MatX3 rest;
+    MatX3i faces;
+    test::grid(12, 0.5, rest, faces);
+    const Topology topo = build_topology(static_cast<Index>(rest.rows()), faces);
+    const BlockDescent vbd(rest, faces);
+    const std::vector<int>& colour = vbd.colours();
+    REQUIRE(colour.size() == static_cast<size_t>(rest.rows()));
+    auto distinct = [&](const Index* v, int n) {
+        for (int a = 0; a < n; ++a)
+            for (int b = a + 1; b < n; ++b)
+                if (colour[static_cast<size_t>(v[a])] == colour[static_cast<size_t>(v[b])]) return false;
+        return true;
+    };
+    for (Index f = 0; f < faces.rows(); ++f) {
+        const Index v[3] = {faces(f, 0), faces(f, 1), faces(f, 2)};
+        CHECK(distinct(v, 3));
+    }
+    for (Index h = 0; h < topo.num_hinges(); ++h) {
+        const Index v[4] = {topo.hinges(h, 0), topo.hinges(h, 1), topo.hinges(h, 2), topo.hinges(h, 3)};
+        CHECK(distinct(v, 4));
+    }
+    // a hinge's four vertices need four colours; a regular grid needs no more
+    CHECK(vbd.num_colours() == 4);
+}
+
+TEST_CASE("Block descent lowers the potential every sweep and reaches Newton's optimum", "[block-descent][newton]") {
+    const PinnedSheet s;
+    const BodyQuery sphere(s.sphere_v, s.sphere_f);
+    // on the sphere, the penetrating prediction makes E0 large; hanging in free space, E0 − E* is
+    // all gravity, stretching and bending
+    const bool on_sphere = GENERATE(true, false);
+    const BodyQuery* body = on_sphere ? &sphere : nullptr;
+    NewtonSolver newton(s.rest, s.faces);
+    BlockDescent vbd(s.rest, s.faces);
+    MatX3d x_t = s.rest.cast<double>(), v_t = MatX3d::Zero(s.rest.rows(), 3), x_newton, x_vbd;
+    v_t.col(1).array() = -0.01;
+    NewtonOptions nopt;
+    nopt.tolerance = 1e-3;
+    nopt.max_iterations = 200;
+    // plain Gauss–Seidel sweeps are monotone but slow on the hanging sheet's long modes;
+    // Chebyshev acceleration (the default) reaches the optimum
+    const double rho = GENERATE(0.0, BlockDescentOptions{}.chebyshev_rho);
+    BlockDescentOptions options;
+    options.iterations = 200;
+    options.record_energy = true;
+    options.chebyshev_rho = rho;
+    for (int frame = 0; frame < 3; ++frame) {
+        const NewtonReport rn = newton.step(x_t, v_t, s.cotton, s.dt, s.gravity, s.config, body, nullptr, s.pinned,
+                                            &s.targets, nopt, x_newton);
+        REQUIRE(rn.converged);
+        const BlockDescentReport rv = vbd.step(x_t, v_t, s.cotton, s.dt, s.gravity, s.config, body, nullptr, s.pinned,
+                                               &s.targets, options, x_vbd);
+        REQUIRE(rv.iterations == 200);
+        REQUIRE(rv.energy_history.size() == 201);
+        for (size_t k = 1; k < rv.energy_history.size(); ++k) {
+            INFO("frame " << frame << ", sweep " << k);
+            CHECK(rv.energy_history[k] <= rv.energy_history[k - 1]);
+        }
+        const Energy& e = vbd.energy();
+        const double e0 = potential(e, body, s, x_t + v_t, x_t, v_t);
+        const double e_opt = potential(e, body, s, x_newton, x_t, v_t);
+        const double e_vbd = potential(e, body, s, x_vbd, x_t, v_t);
+        const double gap = (e_vbd - e_opt) / (e0 - e_opt);
+        INFO((on_sphere ? "on the sphere" : "in free space") << ", Chebyshev rho " << rho << ", frame " << frame
+                                                              << ": E0 " << e0 << ", E* " << e_opt << ", VBD " << e_vbd
+                                                              << ", relative gap " << gap);
+        CHECK(e0 > e_opt);
+        CHECK(gap <= (rho > 0 ? 1e-3 : 5e-2));
+        CHECK(gap >= -1e-6);   // not below the optimum beyond the optimum's own tolerance
+        v_t = x_newton - x_t;
+        x_t = x_newton;
+    }
+}
+
+TEST_CASE("Block descent holds pins exactly and moves the free vertices", "[block-descent][pins]") {
+    PinnedSheet s;
+    for (Index i = 0; i <= 20; ++i) s.targets(i, 1) += 0.003;   // lifted pins, so that holding them is not staying put
+    BlockDescent vbd(s.rest, s.faces);
+    const MatX3d x_t = s.rest.cast<double>(), v_t = MatX3d::Zero(s.rest.rows(), 3);
+    BlockDescentOptions options;
+    options.iterations = 10;
+    MatX3d x;
+    vbd.step(x_t, v_t, s.cotton, s.dt, s.gravity, s.config, nullptr, nullptr, s.pinned, &s.targets, options, x);
+    for (Index i = 0; i < x.rows(); ++i) {
+        if (s.pinned[static_cast<size_t>(i)]) {
+            CHECK(x(i, 0) == s.targets(i, 0));
+            CHECK(x(i, 1) == s.targets(i, 1));
+            CHECK(x(i, 2) == s.targets(i, 2));
+        }
+    }
+    CHECK(x.col(1).minCoeff() < -1e-3);   // the rest fell
+}
+
+TEST_CASE("Block descent never moves a vertex from outside the body to inside", "[block-descent][collision]") {
+    const PinnedSheet s;
+    const BodyQuery body(s.sphere_v, s.sphere_f);
+    BlockDescent vbd(s.rest, s.faces);
+    // fast enough that the inertial prediction lies 1.5 cm inside the sphere
+    const MatX3d x_t = s.rest.cast<double>();
+    MatX3d v_t = MatX3d::Zero(s.rest.rows(), 3);
+    v_t.col(1).array() = -0.02;
+    MatX3d x = x_t + v_t;
+    BlockDescentOptions one;
+    one.iterations = 1;
+    auto signed_distances = [&](const MatX3d& p) {
+        std::vector<SurfacePoint> out;
+        body.closest(p.cast<Scalar>(), 1.0f, out);
+        return out;
+    };
+    int inside_at_start = 0;
+    for (const SurfacePoint& p : signed_distances(x)) inside_at_start += p.distance < 0 ? 1 : 0;
+    REQUIRE(inside_at_start > 0);
+    for (int sweep = 0; sweep < 30; ++sweep) {
+        const std::vector<SurfacePoint> before = signed_distances(x);
+        vbd.refine(x_t, v_t, s.cotton, s.dt, s.gravity, s.config, &body, nullptr, s.pinned, &s.targets, one, x);
+        const std::vector<SurfacePoint> after = signed_distances(x);
+        for (size_t i = 0; i < after.size(); ++i) {
+            if (before[i].distance >= 0) {
+                INFO("sweep " << sweep << ", vertex " << i);
+                CHECK(after[i].distance >= 0);
+            }
+        }
+    }
+    int inside_at_end = 0;
+    for (const SurfacePoint& p : signed_distances(x)) inside_at_end += p.distance < 0 ? 1 : 0;
+    CHECK(inside_at_end == 0);   // the penalty pushed the predicted penetrations out
+    // whole steps with Chebyshev's extrapolation: what starts outside ends outside
+    const MatX3d start = x_t + v_t;
+    const std::vector<SurfacePoint> at_start = signed_distances(start);
+    for (const int sweeps : {2, 3, 5, 8, 13, 21}) {
+        BlockDescentOptions options;
+        options.iterations = sweeps;
+        MatX3d y = start;
+        const BlockDescentReport r =
+            vbd.refine(x_t, v_t, s.cotton, s.dt, s.gravity, s.config, &body, nullptr, s.pinned, &s.targets, options, y);
+        const std::vector<SurfacePoint> at_end = signed_distances(y);
+        for (size_t i = 0; i < at_end.size(); ++i) {
+            if (at_start[i].distance >= 0) {
+                INFO(sweeps << " sweeps (" << r.accelerated << " accelerated), vertex " << i);
+                CHECK(at_end[i].distance >= 0);
+            }
+        }
+    }
+}
+
+TEST_CASE("Zero block descent sweeps change nothing", "[block-descent]") {
+    const PinnedSheet s;
+    const BodyQuery body(s.sphere_v, s.sphere_f);
+    BlockDescent vbd(s.rest, s.faces);
+    const MatX3d x_t = s.rest.cast<double>();
+    MatX3d v_t = MatX3d::Random(s.rest.rows(), 3) * 0.01;
+    for (Index i = 0; i <= 20; ++i) v_t.row(i).setZero();   // pinned vertices do not move
+    BlockDescentOptions none;
+    none.iterations = 0;
+    MatX3d guess = x_t + 2.0 * v_t, x = guess;
+    const BlockDescentReport r =
+        vbd.refine(x_t, v_t, s.cotton, s.dt, s.gravity, s.config, &body, nullptr, s.pinned, &s.targets, none, x);
+    CHECK(r.iterations == 0);
+    CHECK((x.array() == guess.array()).all());
+    vbd.step(x_t, v_t, s.cotton, s.dt, s.gravity, s.config, &body, nullptr, {}, nullptr, none, x);
+    const MatX3d predicted = x_t + v_t;
+    CHECK((x.array() == predicted.array()).all());
+}
+
+TEST_CASE("Block descent gives the same result on one and two threads", "[block-descent][threads]") {
+    const PinnedSheet s;
+    const BodyQuery body(s.sphere_v, s.sphere_f);
+    BlockDescent vbd(s.rest, s.faces);
+    const MatX3d x_t = s.rest.cast<double>();
+    MatX3d v_t = MatX3d::Zero(s.rest.rows(), 3);
+    v_t.col(1).array() = -0.01;
+    BlockDescentOptions options;
+    options.iterations = 15;
+    const int before = num_threads();
+    MatX3d one, two;
+    set_num_threads(1);
+    vbd.step(x_t, v_t, s.cotton, s.dt, s.gravity, s.config, &body, nullptr, s.pinned, &s.targets, options, one);
+    set_num_threads(2);
+    vbd.step(x_t, v_t, s.cotton, s.dt, s.gravity, s.config, &body, nullptr, s.pinned, &s.targets, options, two);
+    set_num_threads(before);
+    CHECK((one.array() == two.array()).all());
+}
+
+TEST_CASE("Block descent refuses bad arguments with a sentence", "[block-descent][errors]") {
+    const PinnedSheet s;
+    BlockDescent vbd(s.rest, s.faces);
+    const MatX3d x_t = s.rest.cast<double>(), v_t = MatX3d::Zero(s.rest.rows(), 3);
+    MatX3d x;
+    BlockDescentOptions bad;
+    bad.iterations = -1;
+    CHECK_THROWS_AS(vbd.step(x_t, v_t, s.cotton, s.dt, s.gravity, s.config, nullptr, nullptr, {}, nullptr, bad, x),
+                    Error);
+    const MatX3d short_x = MatX3d::Zero(3, 3);
+    CHECK_THROWS_WITH(vbd.step(short_x, short_x, s.cotton, s.dt, s.gravity, s.config, nullptr, nullptr, {}, nullptr,
+                               BlockDescentOptions{}, x),
+                      Catch::Contains("441 vertices"));
+    const std::vector<std::uint8_t> wrong_mask(5, 1);
+    CHECK_THROWS_AS(vbd.step(x_t, v_t, s.cotton, s.dt, s.gravity, s.config, nullptr, nullptr, wrong_mask, nullptr,
+                             BlockDescentOptions{}, x),
+                    Error);
+}
+
+TEST_CASE("A corner's StVK block is the contraction of the face's stress derivative", "[block-descent][elements]") {
+    const Vec3d x0(0.01, 0.002, -0.003), x1(1.3, 0.1, 0.05), x2(0.2, 0.9, 0.3);
+    Eigen::Matrix2d dm;
+    dm << 1.0, 0.3, 0.0, 0.8;
+    const Eigen::Matrix2d dmi = dm.inverse();
+    const double mu = 23600, lambda = 44400, area = 0.4;
+    const detail::StvkState st = detail::stvk_state(x0, x1, x2, dmi, mu, lambda);
+    const Eigen::Matrix<double, 6, 6> K = detail::stvk_stress_derivative(st, mu, lambda);
+    const Eigen::Matrix<double, 2, 3> d = detail::corner_vectors(dmi);
+    const std::array<Vec3d, 3> x = {x0, x1, x2};
+    for (int c = 0; c < 3; ++c) {
+        Eigen::Matrix3d contracted = Eigen::Matrix3d::Zero();
+        for (int a = 0; a < 2; ++a)
+            for (int b = 0; b < 2; ++b) contracted += (area * kThickness * d(a, c) * d(b, c)) * K.block<3, 3>(3 * a, 3 * b);
+        const Eigen::Matrix3d block = detail::stvk_corner_hessian(st, d.col(c), mu, lambda, area);
+        CHECK((block - contracted).norm() <= 1e-12 * contracted.norm());
+        // and the corner's gradient A·h·F·S·d_c against central differences of the energy
+        const Vec3d g = area * kThickness * (st.F * (st.S * d.col(c)));
+        for (int k = 0; k < 3; ++k) {
+            std::array<Vec3d, 3> plus = x, minus = x;
+            plus[static_cast<size_t>(c)][k] += 1e-7;
+            minus[static_cast<size_t>(c)][k] -= 1e-7;
+            const double ep = detail::stvk_energy(detail::stvk_state(plus[0], plus[1], plus[2], dmi, mu, lambda), mu, lambda, area);
+            const double em = detail::stvk_energy(detail::stvk_state(minus[0], minus[1], minus[2], dmi, mu, lambda), mu, lambda, area);
+            CHECK((ep - em) / 2e-7 == Approx(g[k]).epsilon(1e-5));
+        }
+    }
+    // the energy of the state is the energy's own per-face formula
+    CHECK(detail::stvk_energy(st, mu, lambda, area) ==
+          Approx(detail::stretch_element<double>(x0, x1, x2, dmi, mu, lambda, area)).epsilon(1e-14));
+}
+
+TEST_CASE("The bending angle wrapped by turns is the energy's atan2-wrapped one", "[block-descent][elements]") {
+    const Vec3d x0(0, 0, 0), x1(1, 0, 0), x2(0.3, 1, 0);
+    for (const double angle : {-3.1, -2.0, -0.5, 0.0, 0.4, 1.7, 3.1}) {
+        const Vec3d x3(0.6, -std::cos(angle), std::sin(angle));
+        for (const double rest : {-3.0, -1.0, 0.0, 2.5, 3.1}) {
+            const double delta = detail::bend_delta(x0, x1, x2, x3, rest);
+            const double e = detail::bend_element<double>(x0, x1, x2, x3, rest, 0.7, 2e-5);
+            CHECK(0.5 * 2e-5 * 0.7 * delta * delta == Approx(e).epsilon(1e-12).margin(1e-30));
+            CHECK(delta > -3.14159265358979323846);
+            CHECK(delta <= 3.14159265358979323846);
+        }
+    }
+}
