@@ -1,4 +1,5 @@
 // Vertex block descent: numpy float32 (V, 3) in and out, the GIL released while it runs.
+#include <pybind11/eigen.h>
 #include <pybind11/stl.h>
 
 #include <string>

@@ -1,0 +1,101 @@
+"""pb4u_cpp.BlockDescent: numpy in and out, a potential that falls every sweep, convergence to
+Newton's optimum, pins held exactly, zero iterations doing nothing, and ValueError on bad shapes."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import pb4u_cpp
+
+
+def sheet(n: int = 16, size: float = 0.5):
+    """(n+1)² vertices on a square in the xz-plane and its 2n² triangles, facing +y."""
+    i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+    v = np.stack([size * j / n, np.zeros_like(i, float), size * i / n], -1).reshape(-1, 3).astype(np.float32)
+    faces = []
+    for a in range(n):
+        for b in range(n):
+            p = a * (n + 1) + b
+            faces += [(p, p + n + 1, p + 1), (p + 1, p + n + 1, p + n + 2)]
+    return v, np.asarray(faces, np.int32)
+
+
+@pytest.fixture(scope="module")
+def hanging():
+    """The sheet with one edge pinned, starting at rest: it swings down under gravity."""
+    v, f = sheet()
+    pinned = np.zeros(len(v), bool)
+    pinned[:17] = True
+    return v, f, pinned
+
+
+def potential(v, f, x, x_t, v_t):
+    terms = pb4u_cpp.Energy(v, f).terms(x, x_t, v_t, collision_weight=5e5, friction=0.0)
+    return sum(terms.values())
+
+
+def test_step_returns_float32_positions_and_a_report(hanging):
+    v, f, pinned = hanging
+    vbd = pb4u_cpp.BlockDescent(v, f)
+    assert vbd.num_colours == 4 and len(vbd.colours) == len(v)
+    x, report = vbd.step(v, np.zeros_like(v), pinned=pinned, pin_targets=v, iterations=5, record_energy=True)
+    assert x.dtype == np.float32 and x.shape == v.shape and np.isfinite(x).all()
+    assert report["iterations"] == 5 and len(report["energy_history"]) == 6
+    assert np.all(np.diff(report["energy_history"]) <= 0)
+    assert np.array_equal(x[pinned], v[pinned])
+    assert x[~pinned, 1].min() < 0   # the free part falls
+
+
+def test_converges_to_newtons_optimum(hanging):
+    v, f, pinned = hanging
+    v_t = np.zeros_like(v)
+    newton = pb4u_cpp.Newton(v, f)
+    x_opt, rep = newton.step(v, v_t, friction=0.0, pinned=pinned, pin_targets=v, tolerance=1e-3, max_iterations=100)
+    assert rep["converged"]
+    vbd = pb4u_cpp.BlockDescent(v, f)
+    x, _ = vbd.step(v, v_t, friction=0.0, pinned=pinned, pin_targets=v, iterations=200)
+    e0, e_opt, e = (potential(v, f, p, v, v_t) for p in (v + v_t, x_opt, x))
+    assert e0 > e_opt
+    assert (e - e_opt) / (e0 - e_opt) <= 1e-3
+
+
+def test_refine_from_a_guess_and_zero_iterations(hanging):
+    v, f, pinned = hanging
+    rng = np.random.default_rng(1)
+    guess = (v + rng.normal(0, 1e-3, v.shape)).astype(np.float32)
+    vbd = pb4u_cpp.BlockDescent(v, f)
+    same, report = vbd.step(v, np.zeros_like(v), x0=guess, iterations=0)
+    assert report["iterations"] == 0 and np.array_equal(same, guess)
+    better, report = vbd.step(v, np.zeros_like(v), x0=guess, iterations=10, record_energy=True)
+    history = report["energy_history"]
+    assert history[-1] < history[0]
+    assert potential(v, f, better, v, np.zeros_like(v)) < potential(v, f, guess, v, np.zeros_like(v))
+
+
+def test_body_contact_keeps_the_sheet_outside(hanging, body):
+    bv, bf = body
+    v, f, _ = hanging
+    # the sheet 2 cm above the top of the head, falling 3 cm per frame: the prediction penetrates
+    top = bv[np.argmax(bv[:, 1])]
+    x_t = (v - v.mean(0) + top + np.array([0, 0.02, 0], np.float32)).astype(np.float32)
+    v_t = np.tile(np.array([0, -0.03, 0], np.float32), (len(v), 1))
+    query = pb4u_cpp.BodyQuery(bv, bf)
+    x, _ = pb4u_cpp.BlockDescent(v, f).step(x_t, v_t, body_next=query, iterations=20)
+    inside_before = query.closest(x_t + v_t, 1.0)["distance"] < 0
+    assert inside_before.any()
+    assert (query.closest(x, 1.0)["distance"] >= 0).all()
+
+
+def test_bad_arguments_raise_value_error(hanging):
+    v, f, pinned = hanging
+    vbd = pb4u_cpp.BlockDescent(v, f)
+    with pytest.raises(ValueError, match="x_t"):
+        vbd.step(v[:5], np.zeros_like(v))
+    with pytest.raises(ValueError, match="pinned"):
+        vbd.step(v, np.zeros_like(v), pinned=pinned[:3], pin_targets=v)
+    with pytest.raises(ValueError, match="pin_targets"):
+        vbd.step(v, np.zeros_like(v), pinned=pinned)
+    with pytest.raises(pb4u_cpp.Error, match="iterations"):
+        vbd.step(v, np.zeros_like(v), iterations=-1)
+    with pytest.raises(pb4u_cpp.Error, match="Chebyshev"):
+        vbd.step(v, np.zeros_like(v), chebyshev_rho=1.5)
