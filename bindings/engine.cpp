@@ -3,6 +3,8 @@
 #include <pybind11/stl.h>
 #include <pybind11/stl/filesystem.h>
 
+#include <algorithm>
+#include <chrono>
 #include <filesystem>
 #include <sstream>
 
@@ -22,6 +24,25 @@ std::string describe(const py::array& a) {
     for (py::ssize_t d = 0; d < a.ndim(); ++d) out << (d ? ", " : "") << a.shape(d);
     out << (a.ndim() == 1 ? ",)" : ")");
     return out.str();
+}
+
+/// A real (rows×3) array of any float type as double positions; ValueError naming its shape otherwise.
+MatX3d double_points(const py::handle& obj, const char* name, Index rows) {
+    const std::string want = std::string(name) + " must be a real array of shape (" + std::to_string(rows) + ", 3)";
+    if (!py::isinstance<py::array>(obj)) throw py::value_error(want + ".");
+    const py::array a = py::reinterpret_borrow<py::array>(obj);
+    const char kind = a.dtype().kind();
+    if ((kind != 'f' && kind != 'i' && kind != 'u') || a.ndim() != 2 || a.shape(0) != rows || a.shape(1) != 3) {
+        throw py::value_error(want + "; got " + describe(a) + ".");
+    }
+    const auto d = py::array_t<double, py::array::c_style | py::array::forcecast>::ensure(a);
+    return Eigen::Map<const MatX3d>(d.data(), rows, 3);
+}
+
+BendingProjection bending_projection_of(const std::string& name) {
+    if (name == "eigen") return BendingProjection::Eigen;
+    if (name == "gauss_newton") return BendingProjection::GaussNewton;
+    throw py::value_error("bending_projection must be 'eigen' or 'gauss_newton', not '" + name + "'.");
 }
 
 /// A float32 C-contiguous (rows×3) array, checked and viewed without a copy.
@@ -143,7 +164,8 @@ void bind_engine(py::module_& m) {
                 const std::array<double, 3>& acceleration, double collision_weight, double collision_epsilon,
                 double friction, const BodyQuery* body_next, const py::object& contact_t, const py::object& pinned,
                 const py::object& pin_targets, int max_iterations, double tolerance, double contact_radius,
-                double exact_below, int requery_iterations) {
+                double exact_below, int requery_iterations, const py::object& start, const std::string& bending) {
+                 const auto called = std::chrono::steady_clock::now();
                  const Index V = n.energy().num_vertices();
                  const FloatArray xt = float_matrix(x_t, "x_t", 3), vt = float_matrix(v_t, "v_t", 3);
                  if (xt.shape(0) != V || vt.shape(0) != V) {
@@ -174,13 +196,17 @@ void bind_engine(py::module_& m) {
                  o.contact_radius = contact_radius;
                  o.exact_below = exact_below;
                  o.requery_iterations = requery_iterations;
+                 o.bending_projection = bending_projection_of(bending);
                  const MatX3d xd = as_points(xt).cast<double>(), vd = as_points(vt).cast<double>();
+                 MatX3d start_point;
+                 if (!start.is_none()) start_point = double_points(start, "start", V);
                  MatX3d out;
                  NewtonReport r;
                  {
                      py::gil_scoped_release release;
                      r = n.step(xd, vd, material, dt, Vec3d(acceleration[0], acceleration[1], acceleration[2]), config,
-                                body_next, has_now ? &now : nullptr, mask, mask.empty() ? nullptr : &targets, o, out);
+                                body_next, has_now ? &now : nullptr, mask, mask.empty() ? nullptr : &targets, o, out,
+                                start.is_none() ? nullptr : &start_point);
                  }
                  py::dict rep;
                  rep["iterations"] = r.iterations;
@@ -196,7 +222,20 @@ void bind_engine(py::module_& m) {
                  py::dict terms;
                  for (size_t i = 0; i < kEnergyTerms.size(); ++i) terms[kEnergyTerms[i]] = r.terms.value[i];
                  rep["terms"] = terms;
-                 return py::make_tuple(MatX3(out.cast<Scalar>()), rep);
+                 MatX3 result = out.cast<Scalar>();
+                 py::dict timings;
+                 timings["contacts"] = r.timings.contacts;
+                 timings["gradient"] = r.timings.gradient;
+                 timings["hessian"] = r.timings.hessian;
+                 timings["factorize"] = r.timings.factorize;
+                 timings["solve"] = r.timings.solve;
+                 timings["line_search"] = r.timings.line_search;
+                 timings["step"] = r.timings.total;
+                 const double whole =
+                     std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - called).count();
+                 timings["conversion"] = std::max(0.0, whole - r.timings.total);
+                 rep["timings_ms"] = timings;
+                 return py::make_tuple(std::move(result), rep);
              },
              py::arg("x_t"), py::arg("v_t"), py::kw_only(), py::arg("material") = Material(), py::arg("dt") = 1.0 / 30.0,
              py::arg("acceleration") = std::array<double, 3>{0.0, -9.81, 0.0}, py::arg("collision_weight") = 5e5,
@@ -204,14 +243,21 @@ void bind_engine(py::module_& m) {
              py::arg("contact_t") = py::none(), py::arg("pinned") = py::none(), py::arg("pin_targets") = py::none(),
              py::arg("max_iterations") = 50, py::arg("tolerance") = 1e-2, py::arg("contact_radius") = 0.03,
              py::arg("exact_below") = NewtonOptions{}.exact_below,
-             py::arg("requery_iterations") = NewtonOptions{}.requery_iterations,
-             "One frame from x_t with per-frame velocity v_t (V, 3 float32): returns (x_next, report). body_next is\n"
+             py::arg("requery_iterations") = NewtonOptions{}.requery_iterations, py::arg("start") = py::none(),
+             py::arg("bending_projection") = "eigen",
+             "One frame from x_t with per-frame velocity v_t (V, 3 float32): returns (x_next, report). start (V, 3,\n"
+             "float32 or float64): where the iterations begin (default the inertial prediction x_t + v_t; pinned\n"
+             "vertices start at their targets). bending_projection: 'eigen' (clamp each hinge's eigenvalues) or\n"
+             "'gauss_newton' (k w grad(theta) grad(theta)^T, far cheaper) while Hessians are projected. body_next is\n"
              "the body's BodyQuery at t+1 (contacts re-queried at each of the first requery_iterations iterates,\n"
              "then held); contact_t the friction contacts at t (dict as for Energy.terms); pinned / pin_targets\n"
              "hold vertices; element Hessians are projected to PSD while the residual is above exact_below\n"
              "tolerances. report: iterations, converged,\n"
              "energy, start_energy, gradient_norm, tolerance, largest_shift, energy_history, gradient_history,\n"
-             "line_search_failed, terms.");
+             "line_search_failed, terms, timings_ms (contacts, gradient, hessian, factorize, solve, line_search,\n"
+             "step: the C++ step; conversion: the rest of the call).")
+        .def_property_readonly("analyses", &NewtonSolver::analyses,
+                               "CHOLMOD symbolic analyses done so far (1 once the first iteration ran).");
 
     py::class_<Simulator>(m, "Simulator",
                           "The inference engine on one garment: Simulator(weights, rest, faces, k=0, scaling='',\n"

@@ -1,56 +1,513 @@
 #include "pb4u/newton.hpp"
 
 #include <algorithm>
+#include <array>
+#include <chrono>
 #include <cmath>
 
+#include <Eigen/Cholesky>
+#include <Eigen/Eigenvalues>
+#include <unsupported/Eigen/AutoDiff>
+
 #include "pb4u/error.hpp"
+#include "pb4u/threads.hpp"
+#include "../core/parallel.hpp"
 
 namespace pb4u {
 namespace {
 
-VertexContacts contacts_at(const BodyQuery& body, const MatX3d& x, Scalar radius, std::vector<SurfacePoint>& scratch) {
-    body.closest(x.cast<Scalar>(), radius, scratch);
-    return vertex_contacts(scratch, static_cast<Index>(x.rows()));
+using Clock = std::chrono::steady_clock;
+
+double ms_since(Clock::time_point start) {
+    return std::chrono::duration<double, std::milli>(Clock::now() - start).count();
 }
+
+template <class T>
+using V3 = Eigen::Matrix<T, 3, 1>;
+
+double value_of(double v) { return v; }
+template <class D>
+double value_of(const Eigen::AutoDiffScalar<D>& v) { return value_of(v.value()); }   // nested: the innermost value
+
+// The element formulas below are those of energy.cpp (the tests check gradient and Hessian against
+// Energy entry by entry); here they write into buffers kept by the solver.
+
+/// The signed dihedral angle θ = atan2((n0×n1)·ê, n0·n1) of a hinge, for any scalar type.
+template <class T>
+T dihedral(const V3<T>& x0, const V3<T>& x1, const V3<T>& x2, const V3<T>& x3) {
+    const V3<T> e = x1 - x0;
+    const V3<T> n0 = e.cross(x2 - x0);
+    const V3<T> n1 = (x3 - x0).cross(e);
+    T len = e.norm();
+    if (value_of(len) < 1e-30) len = T(1e-30);
+    const T s = n0.cross(n1).dot(e) / len;
+    const T c = n0.dot(n1);
+    if (value_of(s) * value_of(s) + value_of(c) * value_of(c) <= 1e-40) return T(0.0);
+    using std::atan2;
+    return atan2(s, c);
+}
+
+/// ∇θ (12, vertex-major) in closed form: the wings move along their face normals, the edge
+/// vertices share the rest by where the wings project onto the edge.
+template <class T>
+Eigen::Matrix<T, 12, 1> dihedral_gradient(const V3<T>& x0, const V3<T>& x1, const V3<T>& x2, const V3<T>& x3) {
+    const V3<T> e = x1 - x0;
+    const T len2 = e.squaredNorm();
+    using std::sqrt;
+    const T len = sqrt(len2);
+    const V3<T> n0 = e.cross(x2 - x0), n1 = (x3 - x0).cross(e);
+    const V3<T> g2 = -len * n0 / n0.squaredNorm(), g3 = -len * n1 / n1.squaredNorm();
+    const V3<T> g0 = ((x2 - x1).dot(e) / len2) * g2 + ((x3 - x1).dot(e) / len2) * g3;
+    Eigen::Matrix<T, 12, 1> g;
+    g << g0, -g0 - g2 - g3, g2, g3;
+    return g;
+}
+
+/// False when a face of the hinge has (nearly) no area: its angle has no derivative there.
+bool hinge_has_area(const Vec3d& x0, const Vec3d& x1, const Vec3d& x2, const Vec3d& x3) {
+    const Vec3d e = x1 - x0;
+    const double a0 = e.cross(x2 - x0).squaredNorm(), a1 = (x3 - x0).cross(e).squaredNorm();
+    const double scale = std::max(e.squaredNorm(), 1e-30);
+    return a0 > 1e-24 * scale * scale && a1 > 1e-24 * scale * scale;
+}
+
+/// δ = θ − θ₀ wrapped to (−π, π].
+double bend_delta(const Vec3d& x0, const Vec3d& x1, const Vec3d& x2, const Vec3d& x3, double rest_angle) {
+    const double d = dihedral<double>(x0, x1, x2, x3) - rest_angle;
+    return std::atan2(std::sin(d), std::cos(d));
+}
+
+/// The exact bending Hessian of one hinge (12×12): k w (∇θ∇θᵀ + δ∇²θ), ∇²θ by forward-mode AD of ∇θ.
+Eigen::Matrix<double, 12, 12> bend_hessian(const std::array<Vec3d, 4>& p, double rest_angle, double kw) {
+    using Ad = Eigen::AutoDiffScalar<Eigen::Matrix<double, 12, 1>>;
+    std::array<V3<Ad>, 4> q;
+    for (int c = 0; c < 4; ++c) {
+        for (int k = 0; k < 3; ++k) q[static_cast<size_t>(c)][k] = Ad(p[static_cast<size_t>(c)][k], 12, 3 * c + k);
+    }
+    const Eigen::Matrix<Ad, 12, 1> g = dihedral_gradient<Ad>(q[0], q[1], q[2], q[3]);
+    Eigen::Matrix<double, 12, 1> gv;
+    Eigen::Matrix<double, 12, 12> J;
+    for (int i = 0; i < 12; ++i) {
+        gv[i] = g[i].value();
+        J.row(i) = g[i].derivatives().transpose();
+    }
+    const double d = bend_delta(p[0], p[1], p[2], p[3], rest_angle);
+    return kw * (gv * gv.transpose() + d * 0.5 * (J + J.transpose()));
+}
+
+template <int N>
+Eigen::Matrix<double, N, N> project_psd(const Eigen::Matrix<double, N, N>& h) {
+    const Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, N, N>> eig(h);
+    const Eigen::Matrix<double, N, 1> clamped = eig.eigenvalues().cwiseMax(0.0);
+    return eig.eigenvectors() * clamped.asDiagonal() * eig.eigenvectors().transpose();
+}
+
+/// F = Ds·Dm⁻¹ (3×2) of a face and its corner vectors d_c (F = Σ_c x_c d_cᵀ).
+struct FaceDeformation {
+    Eigen::Matrix<double, 3, 2> F;
+    Eigen::Matrix<double, 2, 3> d;
+
+    FaceDeformation(const Vec3d& x0, const Vec3d& x1, const Vec3d& x2, const Eigen::Matrix2d& dmi) {
+        Eigen::Matrix<double, 3, 2> ds;
+        ds.col(0) = x1 - x0;
+        ds.col(1) = x2 - x0;
+        F = ds * dmi;
+        d.col(1) = dmi.row(0).transpose();
+        d.col(2) = dmi.row(1).transpose();
+        d.col(0) = -d.col(1) - d.col(2);
+    }
+    Eigen::Matrix2d green() const { return 0.5 * (F.transpose() * F - Eigen::Matrix2d::Identity()); }
+};
+
+/// The StVK gradient of one face (9, vertex-major): A·h·F·S·d_c, S = 2μG + λ tr(G) I.
+Eigen::Matrix<double, 9, 1> stretch_gradient(const FaceDeformation& def, double mu, double lambda, double scale) {
+    const Eigen::Matrix2d G = def.green();
+    const Eigen::Matrix2d S = 2.0 * mu * G + lambda * G.trace() * Eigen::Matrix2d::Identity();
+    const Eigen::Matrix<double, 3, 2> P = scale * (def.F * S);
+    Eigen::Matrix<double, 9, 1> g;
+    for (int c = 0; c < 3; ++c) g.segment<3>(3 * c) = P * def.d.col(c);
+    return g;
+}
+
+/// The StVK Hessian of one face (9×9, vertex-major): H_ab = A·h Σ_ij d_a[i] d_b[j] K_ij with
+/// K = ∂P/∂F (6×6), projected to PSD when asked and not already positive definite.
+Eigen::Matrix<double, 9, 9> stretch_hessian(const FaceDeformation& def, double mu, double lambda, double scale,
+                                            bool project) {
+    const Eigen::Matrix<double, 3, 2>& F = def.F;
+    const Eigen::Matrix2d G = def.green();
+    const Eigen::Matrix2d S = 2.0 * mu * G + lambda * G.trace() * Eigen::Matrix2d::Identity();
+    const Eigen::Matrix3d FFt = F * F.transpose();
+    Eigen::Matrix<double, 6, 6> K;
+    for (int i = 0; i < 2; ++i) {
+        for (int j = 0; j < 2; ++j) {
+            Eigen::Matrix3d k = S(j, i) * Eigen::Matrix3d::Identity() + mu * F.col(j) * F.col(i).transpose() +
+                                lambda * F.col(i) * F.col(j).transpose();
+            if (i == j) k += mu * FFt;
+            K.block<3, 3>(3 * i, 3 * j) = k;
+        }
+    }
+    if (project) {
+        const Eigen::Matrix<double, 6, 6> sym = 0.5 * (K + K.transpose());
+        // a positive definite K is its own projection: a 6×6 Cholesky decides it for a tenth of an eigensolve
+        if (Eigen::LLT<Eigen::Matrix<double, 6, 6>>(sym).info() == Eigen::Success) {
+            K = sym;
+        } else {
+            K = project_psd<6>(sym);
+        }
+    }
+    Eigen::Matrix<double, 9, 9> h;
+    for (int a = 0; a < 3; ++a) {
+        for (int b = 0; b < 3; ++b) {
+            Eigen::Matrix3d blk = Eigen::Matrix3d::Zero();
+            for (int i = 0; i < 2; ++i) {
+                for (int j = 0; j < 2; ++j) blk += (def.d(i, a) * def.d(j, b)) * K.block<3, 3>(3 * i, 3 * j);
+            }
+            h.block<3, 3>(3 * a, 3 * b) = scale * blk;
+        }
+    }
+    return h;
+}
+
+/// Adds an element Hessian (vertex-major) into `values` at its slots; slot −1 (above the diagonal) is skipped.
+template <int N>
+void accumulate(double* values, const int* slot, const Eigen::Matrix<double, N, N>& h) {
+    int k = 0;
+    for (int a = 0; a < N / 3; ++a)
+        for (int b = 0; b < N / 3; ++b)
+            for (int i = 0; i < 3; ++i)
+                for (int j = 0; j < 3; ++j, ++k) {
+                    if (slot[k] >= 0) values[slot[k]] += h(3 * a + i, 3 * b + j);
+                }
+}
+
+Vec3d row(const MatX3d& x, Index i) { return x.row(i).transpose(); }
+Vec3d row(const MatX3& x, Index i) { return x.row(i).transpose().cast<double>(); }
 
 }  // namespace
 
-NewtonSolver::NewtonSolver(ConstRef<MatX3> rest, ConstRef<MatX3i> faces) : energy_(rest, faces) {}
+/// The rest constants of the garment (as Energy computes them), the lower triangle of the
+/// Hessian's pattern with each element entry's slot in it, and the buffers of one step.
+struct NewtonSolver::Workspace {
+    MatX3i faces;
+    MatX4i hinges;
+    VecXd face_area, hinge_rest_angle, hinge_weight;
+    std::vector<Eigen::Matrix2d> dm_inverse;
+    Eigen::SparseMatrix<double> H;               ///< lower triangle, values overwritten each iteration
+    std::vector<int> face_slots, hinge_slots, vertex_slots;   ///< 81, 144, 9 per element; −1 above the diagonal
+    std::vector<std::vector<double>> partial;    ///< per-thread value arrays when assembling on several threads
+    std::vector<SurfacePoint> surface;
+    MatX3 query;                                 ///< float32 positions for the body query
+    VertexContacts next;
+    MatX3d g, trial, dx;
+    Eigen::VectorXd rhs;
+
+    Workspace(ConstRef<MatX3> rest, ConstRef<MatX3i> f);
+    void gradient(const MatX3d& x, const MatX3d& x_t, const MatX3d& v_t, const Material& m, double dt,
+                  const Vec3d& acceleration, const EnergyConfig& config, const VertexContacts* next_contacts,
+                  const VertexContacts* now, const VecXd& vertex_area, MatX3d& out) const;
+    void hessian(const MatX3d& x, const MatX3d& x_t, const Material& m, double dt, const EnergyConfig& config,
+                 const VertexContacts* next_contacts, const VertexContacts* now, const VecXd& vertex_area,
+                 bool project, BendingProjection bending);
+    void contacts(const BodyQuery& body, const MatX3d& x, Scalar radius);
+};
+
+NewtonSolver::Workspace::Workspace(ConstRef<MatX3> rest, ConstRef<MatX3i> f) : faces(f) {
+    const Index V = static_cast<Index>(rest.rows()), F = static_cast<Index>(f.rows());
+    const Topology topo = build_topology(V, f);
+    hinges = topo.hinges;
+    face_area = VecXd::Zero(F);
+    dm_inverse.assign(static_cast<size_t>(F), Eigen::Matrix2d::Zero());
+    for (Index i = 0; i < F; ++i) {
+        const Vec3d a = rest.row(f(i, 0)).transpose().cast<double>();
+        const Vec3d u = rest.row(f(i, 1)).transpose().cast<double>() - a;
+        const Vec3d w = rest.row(f(i, 2)).transpose().cast<double>() - a;
+        const Vec3d cross = u.cross(w);
+        const double double_area = cross.norm(), lu = u.norm();
+        if (!(double_area > 1e-12 * std::max(lu * lu, 1e-30)) || !(lu > 0)) continue;   // degenerate: no energy
+        const Vec3d e1 = u / lu, n = cross / double_area, e2 = n.cross(e1);
+        Eigen::Matrix2d dm;
+        dm << lu, w.dot(e1), 0.0, w.dot(e2);
+        dm_inverse[static_cast<size_t>(i)] = dm.inverse();
+        face_area[i] = 0.5 * double_area;
+    }
+    const Index Hn = topo.num_hinges();
+    hinge_rest_angle.resize(Hn);
+    hinge_weight.resize(Hn);
+    for (Index h = 0; h < Hn; ++h) {
+        const Vec3d x0 = rest.row(hinges(h, 0)).transpose().cast<double>();
+        const Vec3d x1 = rest.row(hinges(h, 1)).transpose().cast<double>();
+        hinge_rest_angle[h] = dihedral_angle(x0, x1, rest.row(hinges(h, 2)).transpose().cast<double>(),
+                                             rest.row(hinges(h, 3)).transpose().cast<double>());
+        const double pair = face_area[topo.hinge_faces(h, 0)] + face_area[topo.hinge_faces(h, 1)];
+        hinge_weight[h] = pair > 0 ? (x1 - x0).squaredNorm() / (4.0 * pair) : 0.0;
+    }
+    // the lower triangle of the pattern: every face couples its 3 vertices, every hinge its 4
+    std::vector<Eigen::Triplet<double>> t;
+    t.reserve(static_cast<size_t>(45 * F + 78 * Hn + 6 * V));
+    auto block = [&t](const Index* v, int n) {
+        for (int a = 0; a < n; ++a)
+            for (int b = 0; b < n; ++b)
+                for (int i = 0; i < 3; ++i)
+                    for (int j = 0; j < 3; ++j) {
+                        if (3 * v[a] + i >= 3 * v[b] + j) t.emplace_back(3 * v[a] + i, 3 * v[b] + j, 0.0);
+                    }
+    };
+    for (Index i = 0; i < F; ++i) {
+        const Index v[3] = {f(i, 0), f(i, 1), f(i, 2)};
+        block(v, 3);
+    }
+    for (Index h = 0; h < Hn; ++h) {
+        const Index v[4] = {hinges(h, 0), hinges(h, 1), hinges(h, 2), hinges(h, 3)};
+        block(v, 4);
+    }
+    for (Index i = 0; i < V; ++i) block(&i, 1);
+    H.resize(3 * V, 3 * V);
+    H.setFromTriplets(t.begin(), t.end());
+    H.makeCompressed();
+    const int* outer = H.outerIndexPtr();
+    const int* inner = H.innerIndexPtr();
+    auto slots = [&](std::vector<int>& out, const Index* v, int n) {
+        for (int a = 0; a < n; ++a)
+            for (int b = 0; b < n; ++b)
+                for (int i = 0; i < 3; ++i)
+                    for (int j = 0; j < 3; ++j) {
+                        const Index r = 3 * v[a] + i, c = 3 * v[b] + j;
+                        if (r < c) {
+                            out.push_back(-1);
+                            continue;
+                        }
+                        const int* first = inner + outer[c];
+                        out.push_back(static_cast<int>(std::lower_bound(first, inner + outer[c + 1], r) - inner));
+                    }
+    };
+    face_slots.reserve(static_cast<size_t>(81 * F));
+    for (Index i = 0; i < F; ++i) {
+        const Index v[3] = {f(i, 0), f(i, 1), f(i, 2)};
+        slots(face_slots, v, 3);
+    }
+    hinge_slots.reserve(static_cast<size_t>(144 * Hn));
+    for (Index h = 0; h < Hn; ++h) {
+        const Index v[4] = {hinges(h, 0), hinges(h, 1), hinges(h, 2), hinges(h, 3)};
+        slots(hinge_slots, v, 4);
+    }
+    vertex_slots.reserve(static_cast<size_t>(9 * V));
+    for (Index i = 0; i < V; ++i) slots(vertex_slots, &i, 1);
+    g.resize(V, 3);
+    trial.resize(V, 3);
+    dx.resize(V, 3);
+    rhs.resize(3 * V);
+}
+
+void NewtonSolver::Workspace::gradient(const MatX3d& x, const MatX3d& x_t, const MatX3d& v_t, const Material& m,
+                                       double dt, const Vec3d& acceleration, const EnergyConfig& config,
+                                       const VertexContacts* next_contacts, const VertexContacts* now,
+                                       const VecXd& vertex_area, MatX3d& out) const {
+    const Index V = static_cast<Index>(x.rows());
+    out.setZero(V, 3);
+    for (Index f = 0; f < static_cast<Index>(faces.rows()); ++f) {
+        if (face_area[f] == 0.0) continue;
+        const FaceDeformation def(row(x, faces(f, 0)), row(x, faces(f, 1)), row(x, faces(f, 2)),
+                                  dm_inverse[static_cast<size_t>(f)]);
+        const Eigen::Matrix<double, 9, 1> ge = stretch_gradient(def, m.mu, m.lambda, face_area[f] * kThickness);
+        for (int c = 0; c < 3; ++c) out.row(faces(f, c)) += ge.segment<3>(3 * c).transpose();
+    }
+    for (Index h = 0; h < static_cast<Index>(hinges.rows()) && m.bending != 0.0; ++h) {
+        if (hinge_weight[h] == 0.0) continue;
+        const Vec3d x0 = row(x, hinges(h, 0)), x1 = row(x, hinges(h, 1)), x2 = row(x, hinges(h, 2)),
+                    x3 = row(x, hinges(h, 3));
+        if (!hinge_has_area(x0, x1, x2, x3)) continue;
+        // E = ½ k w δ², so ∇E = k w δ ∇θ
+        const double kwd = m.bending * hinge_weight[h] * bend_delta(x0, x1, x2, x3, hinge_rest_angle[h]);
+        const Eigen::Matrix<double, 12, 1> ge = kwd * dihedral_gradient<double>(x0, x1, x2, x3);
+        for (int c = 0; c < 4; ++c) out.row(hinges(h, c)) += ge.segment<3>(3 * c).transpose();
+    }
+    const double inv_dt2 = 1.0 / (dt * dt);
+    const bool friction_on = now != nullptr && config.friction > 0;
+    for (Index i = 0; i < V; ++i) {
+        const double mass = m.density * vertex_area[i];
+        const Vec3d xi = row(x, i), xt = row(x_t, i);
+        Vec3d gi = -mass * acceleration + mass * inv_dt2 * (xi - (xt + row(v_t, i)));
+        if (next_contacts != nullptr && next_contacts->active[static_cast<size_t>(i)]) {
+            const Vec3d n = row(next_contacts->normal, i);
+            const double depth = std::max(config.collision_epsilon - (xi - row(next_contacts->point, i)).dot(n), 0.0);
+            gi -= 3.0 * config.collision_weight * depth * depth * n;
+        }
+        if (friction_on && now->active[static_cast<size_t>(i)]) {
+            const Vec3d n = row(now->normal, i);
+            if ((xt - row(now->point, i)).dot(n) < config.friction_radius) {
+                const Vec3d slip = xi - (xt + row(now->body_motion, i));
+                const Vec3d tangential = slip - slip.dot(n) * n;
+                const double s = config.slip_smoothing;
+                gi += config.friction * kGravity * mass * tangential / std::sqrt(tangential.squaredNorm() + s * s);
+            }
+        }
+        out.row(i) += gi.transpose();
+    }
+}
+
+void NewtonSolver::Workspace::hessian(const MatX3d& x, const MatX3d& x_t, const Material& m, double dt,
+                                      const EnergyConfig& config, const VertexContacts* next_contacts,
+                                      const VertexContacts* now, const VecXd& vertex_area, bool project,
+                                      BendingProjection bending) {
+    const Index nnz = static_cast<Index>(H.nonZeros());
+    double* values = H.valuePtr();
+    std::fill(values, values + nnz, 0.0);
+    const Index F = static_cast<Index>(faces.rows()), Hn = static_cast<Index>(hinges.rows());
+    const int threads = std::max(1, num_threads());
+    const Index chunks = std::max<Index>(1, std::min<Index>(threads, (F + Hn) / 256 + 1));
+    if (chunks > 1 && partial.size() < static_cast<size_t>(threads)) partial.resize(static_cast<size_t>(threads));
+    // one thread writes straight into H; several each into their own array, summed after
+    detail::parallel_for(chunks, [&](Index chunk, int tid) {
+        double* out = values;
+        if (chunks > 1) {
+            std::vector<double>& p = partial[static_cast<size_t>(tid)];
+            p.assign(static_cast<size_t>(nnz), 0.0);
+            out = p.data();
+        }
+        for (Index f = F * chunk / chunks; f < F * (chunk + 1) / chunks; ++f) {
+            if (face_area[f] == 0.0) continue;
+            const FaceDeformation def(row(x, faces(f, 0)), row(x, faces(f, 1)), row(x, faces(f, 2)),
+                                      dm_inverse[static_cast<size_t>(f)]);
+            accumulate<9>(out, &face_slots[static_cast<size_t>(81 * f)],
+                          stretch_hessian(def, m.mu, m.lambda, face_area[f] * kThickness, project));
+        }
+        if (m.bending == 0.0) return;
+        for (Index e = Hn * chunk / chunks; e < Hn * (chunk + 1) / chunks; ++e) {
+            if (hinge_weight[e] == 0.0) continue;
+            const std::array<Vec3d, 4> p = {row(x, hinges(e, 0)), row(x, hinges(e, 1)), row(x, hinges(e, 2)),
+                                            row(x, hinges(e, 3))};
+            if (!hinge_has_area(p[0], p[1], p[2], p[3])) continue;
+            const double kw = m.bending * hinge_weight[e];
+            Eigen::Matrix<double, 12, 12> h;
+            if (project && bending == BendingProjection::GaussNewton) {
+                const Eigen::Matrix<double, 12, 1> gt = dihedral_gradient<double>(p[0], p[1], p[2], p[3]);
+                h = kw * gt * gt.transpose();
+            } else {
+                h = bend_hessian(p, hinge_rest_angle[e], kw);
+                if (project) h = project_psd<12>(h);
+            }
+            accumulate<12>(out, &hinge_slots[static_cast<size_t>(144 * e)], h);
+        }
+    });
+    if (chunks > 1) {
+        for (Index c = 0; c < chunks && c < static_cast<Index>(partial.size()); ++c) {
+            const std::vector<double>& p = partial[static_cast<size_t>(c)];
+            if (p.empty()) continue;
+            for (Index k = 0; k < nnz; ++k) values[k] += p[static_cast<size_t>(k)];
+        }
+    }
+    const bool friction_on = now != nullptr && config.friction > 0;
+    for (Index i = 0; i < static_cast<Index>(vertex_area.size()); ++i) {
+        const double mass = m.density * vertex_area[i];
+        Eigen::Matrix3d h = (mass / (dt * dt)) * Eigen::Matrix3d::Identity();
+        const Vec3d xi = row(x, i), xt = row(x_t, i);
+        if (next_contacts != nullptr && next_contacts->active[static_cast<size_t>(i)]) {
+            const Vec3d n = row(next_contacts->normal, i);
+            const double depth = std::max(config.collision_epsilon - (xi - row(next_contacts->point, i)).dot(n), 0.0);
+            h += 6.0 * config.collision_weight * depth * n * n.transpose();
+        }
+        if (friction_on && now->active[static_cast<size_t>(i)]) {
+            const Vec3d n = row(now->normal, i);
+            if ((xt - row(now->point, i)).dot(n) < config.friction_radius) {
+                const Vec3d slip = xi - (xt + row(now->body_motion, i));
+                const Eigen::Matrix3d P = Eigen::Matrix3d::Identity() - n * n.transpose();
+                const Vec3d tangential = P * slip;
+                const double s = config.slip_smoothing;
+                const double smooth = std::sqrt(tangential.squaredNorm() + s * s);
+                h += config.friction * kGravity * mass *
+                     (P / smooth - tangential * tangential.transpose() / (smooth * smooth * smooth));
+            }
+        }
+        accumulate<3>(values, &vertex_slots[static_cast<size_t>(9 * i)], h);
+    }
+}
+
+void NewtonSolver::Workspace::contacts(const BodyQuery& body, const MatX3d& x, Scalar radius) {
+    const Index V = static_cast<Index>(x.rows());
+    query = x.cast<Scalar>();
+    body.closest(query, radius, surface);
+    if (next.point.rows() != V) {
+        next.point.setZero(V, 3);
+        next.normal.setZero(V, 3);
+        next.body_motion.setZero(V, 3);
+    }
+    next.active.assign(static_cast<size_t>(V), 0);
+    for (Index i = 0; i < V; ++i) {
+        const SurfacePoint& p = surface[static_cast<size_t>(i)];
+        if (!p.found()) {
+            next.point.row(i).setZero();
+            next.normal.row(i).setZero();
+            continue;
+        }
+        next.active[static_cast<size_t>(i)] = 1;
+        next.point.row(i) = p.point.transpose();
+        next.normal.row(i) = p.normal.transpose();
+    }
+}
+
+NewtonSolver::NewtonSolver(ConstRef<MatX3> rest, ConstRef<MatX3i> faces)
+    : energy_(rest, faces), work_(std::make_unique<Workspace>(rest, faces)) {}
+
+NewtonSolver::~NewtonSolver() = default;
 
 NewtonReport NewtonSolver::step(const MatX3d& x_t, const MatX3d& v_t, const Material& m, double dt,
                                 const Vec3d& acceleration, const EnergyConfig& config, const BodyQuery* body_next,
                                 const VertexContacts* contact_now, const std::vector<std::uint8_t>& pinned,
-                                const MatX3d* pin_targets, const NewtonOptions& options, MatX3d& x) {
+                                const MatX3d* pin_targets, const NewtonOptions& options, MatX3d& x,
+                                const MatX3d* start) {
+    const Clock::time_point step_start = Clock::now();
+    Workspace& w = *work_;
     const Index V = energy_.num_vertices();
     PB4U_CHECK(x_t.rows() == V && v_t.rows() == V, "Newton needs positions and velocities of ", V, " vertices.");
     const bool has_pins = !pinned.empty();
     PB4U_CHECK(!has_pins || (static_cast<Index>(pinned.size()) == V && pin_targets != nullptr),
                "Pinned vertices need a mask of ", V, " entries and their targets.");
+    PB4U_CHECK(!has_pins || pin_targets->rows() == V, "Pin targets need one row for each of the ", V, " vertices.");
+    PB4U_CHECK(start == nullptr || start->rows() == V, "The start point needs positions of ", V, " vertices; got ",
+               start == nullptr ? 0 : start->rows(), ".");
+    PB4U_CHECK(start == nullptr || start->allFinite(), "The start point has coordinates that are not finite.");
     NewtonReport r;
+    NewtonTimings& time = r.timings;
     double heaviest = 0;
     for (Index i = 0; i < V; ++i) heaviest = std::max(heaviest, m.density * energy_.vertex_area()[i]);
     r.tolerance = options.tolerance * heaviest * kGravity;
-    x = x_t + v_t;   // the inertial prediction
+    if (start != nullptr) {
+        if (start != &x) x = *start;
+    } else {
+        x = x_t + v_t;   // the inertial prediction
+    }
     if (has_pins) {
         for (Index i = 0; i < V; ++i) {
             if (pinned[static_cast<size_t>(i)]) x.row(i) = pin_targets->row(i);
         }
     }
-    auto free_gradient = [&](MatX3d& g) {
+    MatX3d& g = w.g;
+    auto free_gradient = [&]() {
         if (!has_pins) return;
         for (Index i = 0; i < V; ++i) {
             if (pinned[static_cast<size_t>(i)]) g.row(i).setZero();
         }
     };
-    MatX3d g;
     const Scalar radius = static_cast<Scalar>(options.contact_radius);
-    VertexContacts next;
-    if (body_next != nullptr) next = contacts_at(*body_next, x, radius, contacts_);
-    const VertexContacts* next_ptr = body_next != nullptr ? &next : nullptr;
-    EnergyTerms terms = energy_.terms(x, x_t, v_t, m, dt, acceleration, config, next_ptr, contact_now, &g);
+    auto query = [&]() {
+        const Clock::time_point t0 = Clock::now();
+        w.contacts(*body_next, x, radius);
+        time.contacts += ms_since(t0);
+    };
+    auto evaluate = [&]() {
+        const Clock::time_point t0 = Clock::now();
+        const VertexContacts* next = body_next != nullptr ? &w.next : nullptr;
+        EnergyTerms terms = energy_.terms(x, x_t, v_t, m, dt, acceleration, config, next, contact_now, nullptr);
+        w.gradient(x, x_t, v_t, m, dt, acceleration, config, next, contact_now, energy_.vertex_area(), g);
+        time.gradient += ms_since(t0);
+        return terms;
+    };
+    if (body_next != nullptr) query();
+    const VertexContacts* next_ptr = body_next != nullptr ? &w.next : nullptr;
+    EnergyTerms terms = evaluate();
     r.start_energy = terms.total();
     for (r.iterations = 0; r.iterations <= options.max_iterations; ++r.iterations) {
-        free_gradient(g);
+        free_gradient();
         r.gradient_norm = g.cwiseAbs().maxCoeff();
         r.energy_history.push_back(terms.total());
         r.gradient_history.push_back(r.gradient_norm);
@@ -60,47 +517,57 @@ NewtonReport NewtonSolver::step(const MatX3d& x_t, const MatX3d& v_t, const Mate
         }
         if (r.iterations == options.max_iterations) break;
         const bool project = r.gradient_norm > options.exact_below * r.tolerance;
-        Eigen::SparseMatrix<double> H = energy_.hessian(x, x_t, v_t, m, dt, config, next_ptr, contact_now, project);
+        Clock::time_point t0 = Clock::now();
+        w.hessian(x, x_t, m, dt, config, next_ptr, contact_now, energy_.vertex_area(), project,
+                  options.bending_projection);
         if (has_pins) {
             // eliminate pinned coordinates: identity rows and columns
+            Eigen::SparseMatrix<double>& H = w.H;
             for (int k = 0; k < H.outerSize(); ++k) {
+                const bool col_pinned = pinned[static_cast<size_t>(k / 3)] != 0;
                 for (Eigen::SparseMatrix<double>::InnerIterator it(H, k); it; ++it) {
-                    const bool row_pinned = pinned[static_cast<size_t>(it.row() / 3)] != 0;
-                    const bool col_pinned = pinned[static_cast<size_t>(it.col() / 3)] != 0;
-                    if (row_pinned || col_pinned) it.valueRef() = it.row() == it.col() ? 1.0 : 0.0;
+                    if (col_pinned || pinned[static_cast<size_t>(it.row() / 3)] != 0) {
+                        it.valueRef() = it.row() == it.col() ? 1.0 : 0.0;
+                    }
                 }
             }
         }
-        H.makeCompressed();
-        r.largest_shift = std::max(r.largest_shift, cholesky_.factorize(H));
-        const Eigen::VectorXd gv = Eigen::Map<const Eigen::VectorXd>(g.data(), g.size());
-        const Eigen::VectorXd dv = -cholesky_.solve(gv);
-        const MatX3d dx = Eigen::Map<const MatX3d>(dv.data(), V, 3);
-        const double slope = gv.dot(dv);
+        time.hessian += ms_since(t0);
+        t0 = Clock::now();
+        r.largest_shift = std::max(r.largest_shift, cholesky_.factorize(w.H));
+        time.factorize += ms_since(t0);
+        t0 = Clock::now();
+        w.rhs = Eigen::Map<const Eigen::VectorXd>(g.data(), g.size());
+        const Eigen::VectorXd dv = -cholesky_.solve(w.rhs);
+        Eigen::Map<Eigen::VectorXd>(w.dx.data(), w.dx.size()) = dv;
+        const double slope = w.rhs.dot(dv);
+        time.solve += ms_since(t0);
+        t0 = Clock::now();
         const double e0 = terms.total();
         double alpha = 1.0;
-        MatX3d trial;
-        EnergyTerms trial_terms;
         bool accepted = false;
         for (int ls = 0; ls < options.line_search_steps; ++ls, alpha *= 0.5) {
-            trial = x + alpha * dx;
+            w.trial = x + alpha * w.dx;
             // the current contacts, linearised: re-queried once the step is taken
-            trial_terms = energy_.terms(trial, x_t, v_t, m, dt, acceleration, config, next_ptr, contact_now, nullptr);
+            const EnergyTerms trial_terms =
+                energy_.terms(w.trial, x_t, v_t, m, dt, acceleration, config, next_ptr, contact_now, nullptr);
             if (trial_terms.total() <= e0 + 1e-4 * alpha * slope) {
                 accepted = true;
                 break;
             }
         }
+        time.line_search += ms_since(t0);
         if (!accepted) {   // no descent left at this precision: report as not converged
             r.line_search_failures = 1;
             break;
         }
-        x = trial;
-        if (body_next != nullptr && r.iterations < options.requery_iterations) next = contacts_at(*body_next, x, radius, contacts_);
-        terms = energy_.terms(x, x_t, v_t, m, dt, acceleration, config, next_ptr, contact_now, &g);
+        x.swap(w.trial);
+        if (body_next != nullptr && r.iterations < options.requery_iterations) query();
+        terms = evaluate();
     }
     r.terms = terms;
     r.energy = terms.total();
+    time.total = ms_since(step_start);
     return r;
 }
 
