@@ -297,7 +297,7 @@ bool BlockDescent::within_contact_bound(const Frame& f, Index i, const Vec3d& fr
     return d < 0.0 || (to - p).dot(n) >= 0.1 * d;
 }
 
-bool BlockDescent::accelerate(const Frame& f, double omega, MatX3d& x) {
+bool BlockDescent::accelerate(const Frame& f, double omega, double swept_energy, MatX3d& x, double& energy) {
     const Index V = energy_.num_vertices();
     for (Index i = 0; i < V; ++i) {
         const bool pinned = !f.pinned->empty() && (*f.pinned)[static_cast<size_t>(i)];
@@ -305,7 +305,12 @@ bool BlockDescent::accelerate(const Frame& f, double omega, MatX3d& x) {
         const Vec3d jump = row_of(before_previous_, i) + omega * (swept - row_of(before_previous_, i));
         extrapolated_.row(i) = (!pinned && within_contact_bound(f, i, swept, jump) ? jump : swept).transpose();
     }
-    if (!(potential(f, extrapolated_) < potential(f, x))) return false;
+    const double jumped = potential(f, extrapolated_);
+    if (!(jumped < swept_energy)) {
+        energy = swept_energy;
+        return false;
+    }
+    energy = jumped;
     x.swap(extrapolated_);
     return true;
 }
@@ -313,6 +318,7 @@ bool BlockDescent::accelerate(const Frame& f, double omega, MatX3d& x) {
 void BlockDescent::sweep(const Frame& f, MatX3d& x, BlockDescentReport& report) {
     const int threads = std::max(1, num_threads());
     rejected_.assign(static_cast<size_t>(threads), 0);
+    gain_.assign(static_cast<size_t>(energy_.num_vertices()), 0.0);
     largest_move_.assign(static_cast<size_t>(threads), 0.0);
     const double radius = f.options.contact_radius;
     for (int c = 0; c < num_colours(); ++c) {
@@ -350,8 +356,10 @@ void BlockDescent::sweep(const Frame& f, MatX3d& x, BlockDescentReport& report) 
             }
             for (int ls = 0; ls < f.options.line_search_steps; ++ls, alpha *= 0.5) {
                 const Vec3d trial = xi + alpha * dx;
-                if (local_energy(f, x, i, trial) <= e0) {
+                const double e = local_energy(f, x, i, trial);
+                if (e <= e0) {
                     x.row(i) = trial.transpose();
+                    gain_[static_cast<size_t>(i)] = e - e0;
                     double& largest = largest_move_[static_cast<size_t>(tid)];
                     largest = std::max(largest, alpha * dx.norm());
                     return;
@@ -436,21 +444,34 @@ BlockDescentReport BlockDescent::refine(const MatX3d& x_t, const MatX3d& v_t, co
     }
     int order = 0;   // of the Chebyshev sequence: 1 after a restart
     double omega = 1.0;
+    // the potential at x, kept across sweeps: a sweep changes it by the sum of its vertices' gains
+    double energy = 0.0;
+    bool energy_known = false;
     for (int k = 0; k < options.iterations; ++k) {
-        if (k > 0 && k < options.requery_iterations && body_next != nullptr) query_contacts(f, x);
-        if (rho > 0) previous_ = x;
+        if (k > 0 && k < options.requery_iterations && body_next != nullptr) {
+            query_contacts(f, x);
+            energy_known = false;
+        }
+        if (rho > 0) {
+            previous_ = x;
+            if (!energy_known) energy = potential(f, x);
+        }
         sweep(f, x, report);
         ++report.iterations;
         if (rho > 0) {
+            double swept = energy;
+            for (const double g : gain_) swept += g;   // in vertex order: the same on any number of threads
             ++order;
             omega = order == 1 ? 1.0 : order == 2 ? 2.0 / (2.0 - rho * rho) : 4.0 / (4.0 - rho * rho * omega);
+            energy = swept;
             if (order > 1) {
-                if (accelerate(f, omega, x)) {
+                if (accelerate(f, omega, swept, x, energy)) {
                     ++report.accelerated;
                 } else {
                     order = 0;
                 }
             }
+            energy_known = true;
             before_previous_.swap(previous_);
         }
         if (options.record_energy) report.energy_history.push_back(total_energy(f, x));

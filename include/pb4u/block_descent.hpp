@@ -79,7 +79,7 @@ private:
     double total_energy(const Frame& frame, const MatX3d& x) const;
     double potential(const Frame& frame, const MatX3d& x);
     bool within_contact_bound(const Frame& frame, Index i, const Vec3d& from, const Vec3d& to) const;
-    bool accelerate(const Frame& frame, double omega, MatX3d& x);
+    bool accelerate(const Frame& frame, double omega, double swept_energy, MatX3d& x, double& energy);
 
     Energy energy_;
     std::vector<Index> face_start_, face_corner_;     ///< CSR per vertex: incident faces as 3·face + corner
@@ -91,6 +91,7 @@ private:
     std::vector<Index> rejected_;                     ///< per thread, of the current sweep
     std::vector<double> largest_move_;                ///< per thread
     std::vector<double> partial_;                     ///< per chunk of the potential's sum
+    std::vector<double> gain_;                        ///< (V) each vertex's energy change in the current sweep
     MatX3d previous_, before_previous_, extrapolated_;   ///< (V×3) Chebyshev's iterates
 };
 
