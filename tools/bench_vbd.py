@@ -1,0 +1,190 @@
+#!/usr/bin/env python3
+"""Vertex block descent (pb4u_cpp.BlockDescent): time per sweep and distance to each frame's optimum.
+
+    .venv/bin/python tools/bench_vbd.py --levels 1,2,3,4 --threads 1,2 --json docs/block_descent.json
+
+For each level (the t-shirt at Lv1–Lv4 on the still sample body, 30 fps, gravity, cotton, the
+training's collision penalty, no friction) it takes the frame after one converged Newton frame from
+rest, solves that frame by Newton's method to convergence (E*), and runs block descent from its
+inertial prediction (E0): the relative gap (E − E*)/(E0 − E*) after 1 to 200 sweeps, with and
+without Chebyshev acceleration. The time of one sweep is the median difference between steps of
+`--sweeps` and 2×`--sweeps` sweeps (so it leaves out the conversions and the contact queries of the
+first sweeps); the time of a whole step of `--sweeps` sweeps is given beside it. Writes
+docs/BLOCK_DESCENT.md and, with --json, one row per level and thread count.
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+TARGET_MS = {1: 1.5, 4: 6.0}      # one sweep on 2 cores
+GAP_SWEEPS = (1, 10, 20, 50, 100, 200)
+RHO = 0.99                        # BlockDescentOptions' default
+
+
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{cpu}, {os.cpu_count()} cores, {platform.system()} {platform.release()}"
+
+
+def load_average() -> str:
+    try:
+        return " ".join(Path("/proc/loadavg").read_text().split()[:3])
+    except OSError:
+        return "unknown"
+
+
+def make_frame(level: int, body, newton_iterations: int):
+    """The t-shirt at `level` one converged Newton frame after rest: (rest, faces, x_t, v_t)."""
+    import pb4u_cpp
+    from pb4u.assets.garments import LEVELS, make_garment
+    v, f, _ = make_garment("tshirt", LEVELS[level])
+    rest, faces = np.ascontiguousarray(v, np.float32), np.ascontiguousarray(f, np.int32)
+    query = pb4u_cpp.BodyQuery(*body)
+    x0, _ = pb4u_cpp.push_out(query, rest)   # as the runner starts
+    x0 = np.ascontiguousarray(x0, np.float32)
+    newton = pb4u_cpp.Newton(rest, faces)
+    x1, rep = newton.step(x0, np.zeros_like(x0), friction=0.0, body_next=query, max_iterations=newton_iterations)
+    return rest, faces, x0, x1, rep
+
+
+def gaps(history, e0: float, e_opt: float) -> dict[int, float]:
+    return {k: (history[k] - e_opt) / (e0 - e_opt) for k in GAP_SWEEPS if k < len(history)}
+
+
+def time_step(vbd, x_t, v_t, query, sweeps: int, rho: float, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        vbd.step(x_t, v_t, friction=0.0, body_next=query, iterations=sweeps, chebyshev_rho=rho)
+        times.append(1e3 * (time.perf_counter() - t0))
+    return float(np.median(times))
+
+
+def bench_level(level: int, threads: list[int], body, args) -> list[dict]:
+    import pb4u_cpp
+    print(f"bench_vbd: Lv{level}: making the t-shirt and its first frame ...", file=sys.stderr)
+    rest, faces, x0, x1, rep1 = make_frame(level, body, args.newton_iters)
+    query = pb4u_cpp.BodyQuery(*body)
+    x_t, v_t = x1, np.ascontiguousarray(x1 - x0, np.float32)
+    newton = pb4u_cpp.Newton(rest, faces)
+    t0 = time.perf_counter()
+    _, rep = newton.step(x_t, v_t, friction=0.0, body_next=query, max_iterations=args.newton_iters)
+    newton_ms = 1e3 * (time.perf_counter() - t0)
+    vbd = pb4u_cpp.BlockDescent(rest, faces)
+    accuracy = {}
+    for name, rho in (("plain", 0.0), ("chebyshev", RHO)):
+        _, r = vbd.step(x_t, v_t, friction=0.0, body_next=query, iterations=max(GAP_SWEEPS), chebyshev_rho=rho,
+                        record_energy=True)
+        accuracy[name] = gaps(r["energy_history"], r["energy_history"][0], rep["energy"])
+    rows = []
+    for n in threads:
+        pb4u_cpp.set_num_threads(n)
+        row = {"level": level, "vertices": len(rest), "triangles": len(faces), "colours": vbd.num_colours,
+               "threads": n, "sweeps": args.sweeps, "newton_converged": bool(rep["converged"]),
+               "newton_iterations": int(rep["iterations"]), "newton_ms": newton_ms, "gap": accuracy}
+        for name, rho in (("plain", 0.0), ("chebyshev", RHO)):
+            time_step(vbd, x_t, v_t, query, args.sweeps, rho, 1)   # warm-up: buffers and thread team
+            short = time_step(vbd, x_t, v_t, query, args.sweeps, rho, args.repeats)
+            long = time_step(vbd, x_t, v_t, query, 2 * args.sweeps, rho, args.repeats)
+            row[f"{name}_sweep_ms"] = (long - short) / args.sweeps
+            row[f"{name}_step_ms"] = short
+        rows.append(row)
+        print(f"Lv{level} V {row['vertices']:6d} colours {row['colours']:2d} threads {n}: sweep "
+              f"{row['plain_sweep_ms']:.2f} ms (Chebyshev {row['chebyshev_sweep_ms']:.2f}), step of {args.sweeps} "
+              f"{row['chebyshev_step_ms']:.1f} ms; gap after 20/100/200 sweeps "
+              + " / ".join(f"{accuracy['chebyshev'].get(k, float('nan')):.1e}" for k in (20, 100, 200))
+              + " (plain " + " / ".join(f"{accuracy['plain'].get(k, float('nan')):.1e}" for k in (20, 100, 200))
+              + f"); Newton {rep['iterations']} iterations, {newton_ms:.0f} ms", file=sys.stderr)
+    return rows
+
+
+def write_markdown(rows, args, path: Path, command: str, load: tuple[str, str]) -> None:
+    lines = [
+        "# Vertex block descent: time per sweep and distance to the optimum", "",
+        f"Measured {datetime.date.today().isoformat()} on {machine()}, with `{command}`; load average "
+        f"{load[0]} before and {load[1]} after (the machine was shared: timings are upper bounds).", "",
+        "The t-shirt at each level on the still sample body, 30 fps, gravity, cotton, the training's collision "
+        "penalty (5e5, ε = 2 mm), no friction; the frame after one converged Newton frame from rest. "
+        f"*Sweep* is the median over {args.repeats} runs of (time of {2 * args.sweeps} sweeps − time of "
+        f"{args.sweeps}) / {args.sweeps}; *step* is a whole step of {args.sweeps} sweeps (conversions, body queries "
+        f"before each of the first 8 sweeps, the sweeps). Chebyshev: ρ = {RHO}, each extrapolation checked "
+        "against a full evaluation of the potential.", "",
+        "| level | vertices | colours | threads | sweep ms | sweep ms, Chebyshev | step ms, Chebyshev | target ms/sweep (2 cores) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        target = TARGET_MS.get(r["level"])
+        lines.append(f"| Lv{r['level']} | {r['vertices']} | {r['colours']} | {r['threads']} | {r['plain_sweep_ms']:.2f} | "
+                     f"{r['chebyshev_sweep_ms']:.2f} | {r['chebyshev_step_ms']:.1f} | "
+                     + (f"{target:.1f}" if target else "–") + " |")
+    lines += ["", "Relative gap (E − E*)/(E0 − E*) after so many sweeps, E* from Newton's method (converged), E0 at "
+              "the inertial prediction; plain sweeps / with Chebyshev acceleration:", "",
+              "| level | Newton iterations, ms | " + " | ".join(f"{k} sweeps" for k in GAP_SWEEPS) + " |",
+              "|---|---|" + "---|" * len(GAP_SWEEPS)]
+    seen = set()
+    for r in rows:
+        if r["level"] in seen:
+            continue
+        seen.add(r["level"])
+        g = r["gap"]
+        cells = [f"{g['plain'].get(k, float('nan')):.1e} / {g['chebyshev'].get(k, float('nan')):.1e}" for k in GAP_SWEEPS]
+        conv = "" if r["newton_converged"] else " (not converged)"
+        lines.append(f"| Lv{r['level']} | {r['newton_iterations']}{conv}, {r['newton_ms']:.0f} | " + " | ".join(cells) + " |")
+    lines.append("")
+    write_whole(path, "\n".join(lines))
+
+
+def write_whole(path: Path, text: str) -> None:
+    """Writes the file under a temporary name and renames it: whole or not at all."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.NamedTemporaryFile("w", dir=path.parent, delete=False, suffix=".tmp") as f:
+        f.write(text)
+    os.replace(f.name, path)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--levels", default="1,2,3,4", help="comma-separated resolution levels (1-4)")
+    p.add_argument("--threads", default="1,2", help="comma-separated thread counts")
+    p.add_argument("--sweeps", type=int, default=20, help="sweeps of the shorter timed step")
+    p.add_argument("--repeats", type=int, default=5, help="timed runs per measurement (median)")
+    p.add_argument("--newton-iters", type=int, default=200, help="cap on Newton's iterations for E*")
+    p.add_argument("--json", help="write one row per level and thread count")
+    p.add_argument("--out", default=str(ROOT / "docs" / "BLOCK_DESCENT.md"))
+    args = p.parse_args(argv)
+    import pb4u_cpp
+    from pb4u._paths import asset_path
+    mesh = pb4u_cpp.load_mesh(str(asset_path("body.obj")))
+    body = (np.ascontiguousarray(mesh.vertices, np.float32), np.ascontiguousarray(mesh.faces, np.int32))
+    levels = [int(x) for x in args.levels.split(",") if x]
+    threads = [int(x) for x in args.threads.split(",") if x]
+    command = "tools/bench_vbd.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    load_before = load_average()
+    rows = [row for level in levels for row in bench_level(level, threads, body, args)]
+    write_markdown(rows, args, Path(args.out), command, (load_before, load_average()))
+    if args.json:
+        write_whole(Path(args.json), json.dumps(rows, indent=1) + "\n")
+    print(f"wrote {args.out}" + (f" and {args.json}" if args.json else ""))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
