@@ -102,6 +102,28 @@ Eigen::Matrix<double, N, N> project_psd(const Eigen::Matrix<double, N, N>& h) {
     return eig.eigenvectors() * clamped.asDiagonal() * eig.eigenvectors().transpose();
 }
 
+/// The closest PSD matrix to a hinge Hessian (12×12). A hinge's energy does not change when its
+/// four vertices translate together, so its Hessian maps those 3 directions to zero and lives on
+/// their 9-dimensional complement: with Q (12×9) an orthonormal basis of it, proj(H) = Q·proj(QᵀHQ)·Qᵀ,
+/// a 9×9 eigenproblem instead of a 12×12 one (half the time, measured).
+Eigen::Matrix<double, 12, 12> project_hinge_psd(const Eigen::Matrix<double, 12, 12>& h) {
+    static const Eigen::Matrix<double, 12, 9> Q = [] {
+        // Helmert contrasts of the 4 vertices, each times I₃
+        Eigen::Matrix<double, 4, 3> c;
+        c << 1, 1, 1, -1, 1, 1, 0, -2, 1, 0, 0, -3;
+        c.col(0) /= std::sqrt(2.0);
+        c.col(1) /= std::sqrt(6.0);
+        c.col(2) /= std::sqrt(12.0);
+        Eigen::Matrix<double, 12, 9> q = Eigen::Matrix<double, 12, 9>::Zero();
+        for (int v = 0; v < 4; ++v)
+            for (int k = 0; k < 3; ++k)
+                for (int i = 0; i < 3; ++i) q(3 * v + i, 3 * k + i) = c(v, k);
+        return q;
+    }();
+    const Eigen::Matrix<double, 9, 9> reduced = Q.transpose() * h * Q;
+    return Q * project_psd<9>(0.5 * (reduced + reduced.transpose())) * Q.transpose();
+}
+
 /// F = Ds·Dm⁻¹ (3×2) of a face and its corner vectors d_c (F = Σ_c x_c d_cᵀ).
 struct FaceDeformation {
     Eigen::Matrix<double, 3, 2> F;
@@ -202,9 +224,10 @@ struct NewtonSolver::Workspace {
     Eigen::VectorXd rhs;
 
     Workspace(ConstRef<MatX3> rest, ConstRef<MatX3i> f);
-    void gradient(const MatX3d& x, const MatX3d& x_t, const MatX3d& v_t, const Material& m, double dt,
-                  const Vec3d& acceleration, const EnergyConfig& config, const VertexContacts* next_contacts,
-                  const VertexContacts* now, const VecXd& vertex_area, MatX3d& out) const;
+    /// The six terms at x (as Energy::terms computes them) and, with `out`, their gradient in one pass.
+    EnergyTerms evaluate(const MatX3d& x, const MatX3d& x_t, const MatX3d& v_t, const Material& m, double dt,
+                         const Vec3d& acceleration, const EnergyConfig& config, const VertexContacts* next_contacts,
+                         const VertexContacts* now, const VecXd& vertex_area, MatX3d* out) const;
     void hessian(const MatX3d& x, const MatX3d& x_t, const Material& m, double dt, const EnergyConfig& config,
                  const VertexContacts* next_contacts, const VertexContacts* now, const VecXd& vertex_area,
                  bool project, BendingProjection bending);
@@ -298,38 +321,51 @@ NewtonSolver::Workspace::Workspace(ConstRef<MatX3> rest, ConstRef<MatX3i> f) : f
     rhs.resize(3 * V);
 }
 
-void NewtonSolver::Workspace::gradient(const MatX3d& x, const MatX3d& x_t, const MatX3d& v_t, const Material& m,
-                                       double dt, const Vec3d& acceleration, const EnergyConfig& config,
-                                       const VertexContacts* next_contacts, const VertexContacts* now,
-                                       const VecXd& vertex_area, MatX3d& out) const {
+EnergyTerms NewtonSolver::Workspace::evaluate(const MatX3d& x, const MatX3d& x_t, const MatX3d& v_t,
+                                             const Material& m, double dt, const Vec3d& acceleration,
+                                             const EnergyConfig& config, const VertexContacts* next_contacts,
+                                             const VertexContacts* now, const VecXd& vertex_area, MatX3d* out) const {
     const Index V = static_cast<Index>(x.rows());
-    out.setZero(V, 3);
+    if (out != nullptr) out->setZero(V, 3);
+    double stretching = 0;
     for (Index f = 0; f < static_cast<Index>(faces.rows()); ++f) {
         if (face_area[f] == 0.0) continue;
         const FaceDeformation def(row(x, faces(f, 0)), row(x, faces(f, 1)), row(x, faces(f, 2)),
                                   dm_inverse[static_cast<size_t>(f)]);
-        const Eigen::Matrix<double, 9, 1> ge = stretch_gradient(def, m.mu, m.lambda, face_area[f] * kThickness);
-        for (int c = 0; c < 3; ++c) out.row(faces(f, c)) += ge.segment<3>(3 * c).transpose();
+        const Eigen::Matrix2d G = def.green();
+        const double tr = G.trace(), scale = face_area[f] * kThickness;
+        stretching += scale * (m.mu * G.squaredNorm() + 0.5 * m.lambda * tr * tr);
+        if (out == nullptr) continue;
+        const Eigen::Matrix<double, 9, 1> ge = stretch_gradient(def, m.mu, m.lambda, scale);
+        for (int c = 0; c < 3; ++c) out->row(faces(f, c)) += ge.segment<3>(3 * c).transpose();
     }
-    for (Index h = 0; h < static_cast<Index>(hinges.rows()) && m.bending != 0.0; ++h) {
-        if (hinge_weight[h] == 0.0) continue;
+    double bending = 0;
+    for (Index h = 0; h < static_cast<Index>(hinges.rows()); ++h) {
+        if (hinge_weight[h] == 0.0 || m.bending == 0.0) continue;
         const Vec3d x0 = row(x, hinges(h, 0)), x1 = row(x, hinges(h, 1)), x2 = row(x, hinges(h, 2)),
                     x3 = row(x, hinges(h, 3));
-        if (!hinge_has_area(x0, x1, x2, x3)) continue;
+        const double d = bend_delta(x0, x1, x2, x3, hinge_rest_angle[h]);
+        const double kw = m.bending * hinge_weight[h];
+        bending += 0.5 * kw * d * d;
+        if (out == nullptr || !hinge_has_area(x0, x1, x2, x3)) continue;
         // E = ½ k w δ², so ∇E = k w δ ∇θ
-        const double kwd = m.bending * hinge_weight[h] * bend_delta(x0, x1, x2, x3, hinge_rest_angle[h]);
-        const Eigen::Matrix<double, 12, 1> ge = kwd * dihedral_gradient<double>(x0, x1, x2, x3);
-        for (int c = 0; c < 4; ++c) out.row(hinges(h, c)) += ge.segment<3>(3 * c).transpose();
+        const Eigen::Matrix<double, 12, 1> ge = (kw * d) * dihedral_gradient<double>(x0, x1, x2, x3);
+        for (int c = 0; c < 4; ++c) out->row(hinges(h, c)) += ge.segment<3>(3 * c).transpose();
     }
     const double inv_dt2 = 1.0 / (dt * dt);
     const bool friction_on = now != nullptr && config.friction > 0;
+    double gravity = 0, inertia = 0, collision = 0, friction = 0;
     for (Index i = 0; i < V; ++i) {
         const double mass = m.density * vertex_area[i];
         const Vec3d xi = row(x, i), xt = row(x_t, i);
-        Vec3d gi = -mass * acceleration + mass * inv_dt2 * (xi - (xt + row(v_t, i)));
+        const Vec3d predicted = xt + row(v_t, i);
+        gravity -= mass * (xi - xt).dot(acceleration);
+        inertia += mass * (xi - predicted).squaredNorm();
+        Vec3d gi = -mass * acceleration + mass * inv_dt2 * (xi - predicted);
         if (next_contacts != nullptr && next_contacts->active[static_cast<size_t>(i)]) {
             const Vec3d n = row(next_contacts->normal, i);
             const double depth = std::max(config.collision_epsilon - (xi - row(next_contacts->point, i)).dot(n), 0.0);
+            collision += depth * depth * depth;
             gi -= 3.0 * config.collision_weight * depth * depth * n;
         }
         if (friction_on && now->active[static_cast<size_t>(i)]) {
@@ -338,11 +374,17 @@ void NewtonSolver::Workspace::gradient(const MatX3d& x, const MatX3d& x_t, const
                 const Vec3d slip = xi - (xt + row(now->body_motion, i));
                 const Vec3d tangential = slip - slip.dot(n) * n;
                 const double s = config.slip_smoothing;
-                gi += config.friction * kGravity * mass * tangential / std::sqrt(tangential.squaredNorm() + s * s);
+                const double smooth = std::sqrt(tangential.squaredNorm() + s * s);
+                friction += mass * (smooth - s);
+                gi += config.friction * kGravity * mass * tangential / smooth;
             }
         }
-        out.row(i) += gi.transpose();
+        if (out != nullptr) out->row(i) += gi.transpose();
     }
+    EnergyTerms terms;
+    terms.value = {stretching, bending, gravity, inertia * 0.5 * inv_dt2, config.collision_weight * collision,
+                   friction_on ? config.friction * kGravity * friction : 0.0};
+    return terms;
 }
 
 void NewtonSolver::Workspace::hessian(const MatX3d& x, const MatX3d& x_t, const Material& m, double dt,
@@ -384,7 +426,7 @@ void NewtonSolver::Workspace::hessian(const MatX3d& x, const MatX3d& x_t, const 
                 h = kw * gt * gt.transpose();
             } else {
                 h = bend_hessian(p, hinge_rest_angle[e], kw);
-                if (project) h = project_psd<12>(h);
+                if (project) h = project_hinge_psd(h);
             }
             accumulate<12>(out, &hinge_slots[static_cast<size_t>(144 * e)], h);
         }
@@ -497,8 +539,8 @@ NewtonReport NewtonSolver::step(const MatX3d& x_t, const MatX3d& v_t, const Mate
     auto evaluate = [&]() {
         const Clock::time_point t0 = Clock::now();
         const VertexContacts* next = body_next != nullptr ? &w.next : nullptr;
-        EnergyTerms terms = energy_.terms(x, x_t, v_t, m, dt, acceleration, config, next, contact_now, nullptr);
-        w.gradient(x, x_t, v_t, m, dt, acceleration, config, next, contact_now, energy_.vertex_area(), g);
+        const EnergyTerms terms =
+            w.evaluate(x, x_t, v_t, m, dt, acceleration, config, next, contact_now, energy_.vertex_area(), &g);
         time.gradient += ms_since(t0);
         return terms;
     };
@@ -549,8 +591,8 @@ NewtonReport NewtonSolver::step(const MatX3d& x_t, const MatX3d& v_t, const Mate
         for (int ls = 0; ls < options.line_search_steps; ++ls, alpha *= 0.5) {
             w.trial = x + alpha * w.dx;
             // the current contacts, linearised: re-queried once the step is taken
-            const EnergyTerms trial_terms =
-                energy_.terms(w.trial, x_t, v_t, m, dt, acceleration, config, next_ptr, contact_now, nullptr);
+            const EnergyTerms trial_terms = w.evaluate(w.trial, x_t, v_t, m, dt, acceleration, config, next_ptr,
+                                                       contact_now, energy_.vertex_area(), nullptr);
             if (trial_terms.total() <= e0 + 1e-4 * alpha * slope) {
                 accepted = true;
                 break;

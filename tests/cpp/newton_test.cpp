@@ -206,6 +206,13 @@ TEST_CASE("Newton's step solves the system of the energy's Hessian and gradient"
         MatX3d g;
         newton.energy().terms(start, s.x_t, s.v_t, s.cotton, s.dt, s.gravity, s.config, nullptr, nullptr, &g);
         CHECK(r.gradient_history[0] == Approx(g.cwiseAbs().maxCoeff()).epsilon(1e-10));
+        const auto total = [&](const MatX3d& at) {
+            return newton.energy().terms(at, s.x_t, s.v_t, s.cotton, s.dt, s.gravity, s.config, nullptr, nullptr, nullptr);
+        };
+        CHECK(r.start_energy == Approx(total(start).total()).epsilon(1e-12));
+        for (size_t k = 0; k < kEnergyTerms.size(); ++k) {
+            CHECK(r.terms.value[k] == Approx(total(x).value[k]).epsilon(1e-12).margin(1e-15));
+        }
         Eigen::SparseMatrix<double> H =
             newton.energy().hessian(start, s.x_t, s.v_t, s.cotton, s.dt, s.config, nullptr, nullptr, project);
         H.makeCompressed();
