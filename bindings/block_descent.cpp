@@ -53,11 +53,12 @@ py::dict report_dict(const BlockDescentReport& r) {
 }  // namespace
 
 void bind_block_descent(py::module_& m) {
-    py::class_<BlockDescent>(m, "BlockDescent",
-                             "Vertex block descent on the incremental potential: BlockDescent(rest, faces). step()\n"
-                             "starts from the inertial prediction x_t + v_t, refine() from a guess (e.g. the network's\n"
-                             "step); both run `iterations` colour-parallel sweeps of per-vertex Newton steps.")
-        .def(py::init([](const py::object& rest, const py::object& faces) {
+    py::class_<BlockDescent> cls(m, "BlockDescent",
+                                 "Vertex block descent on the incremental potential: BlockDescent(rest, faces). step()\n"
+                                 "starts from the inertial prediction x_t + v_t, or from a guess x0 (e.g. the network's\n"
+                                 "step), and runs `iterations` colour-parallel sweeps of per-vertex Newton steps.");
+    cls.attr("default_chebyshev_rho") = BlockDescentOptions{}.chebyshev_rho;
+    cls.def(py::init([](const py::object& rest, const py::object& faces) {
                  const FloatArray r = float_matrix(rest, "rest", 3);
                  const IndexArray f = index_matrix(faces, "faces", 3);
                  return std::make_unique<BlockDescent>(as_points(r), as_triangles(f));

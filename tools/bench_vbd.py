@@ -29,7 +29,6 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 TARGET_MS = {1: 1.5, 4: 6.0}      # one sweep on 2 cores
 GAP_SWEEPS = (1, 10, 20, 50, 100, 200)
-RHO = 0.99                        # BlockDescentOptions' default
 
 
 def machine() -> str:
@@ -80,6 +79,7 @@ def time_step(vbd, x_t, v_t, query, sweeps: int, rho: float, repeats: int) -> fl
 
 def bench_level(level: int, threads: list[int], body, args) -> list[dict]:
     import pb4u_cpp
+    rho_default = pb4u_cpp.BlockDescent.default_chebyshev_rho
     print(f"bench_vbd: Lv{level}: making the t-shirt and its first frame ...", file=sys.stderr)
     rest, faces, x0, x1, rep1 = make_frame(level, body, args.newton_iters)
     query = pb4u_cpp.BodyQuery(*body)
@@ -90,7 +90,7 @@ def bench_level(level: int, threads: list[int], body, args) -> list[dict]:
     newton_ms = 1e3 * (time.perf_counter() - t0)
     vbd = pb4u_cpp.BlockDescent(rest, faces)
     accuracy = {}
-    for name, rho in (("plain", 0.0), ("chebyshev", RHO)):
+    for name, rho in (("plain", 0.0), ("chebyshev", rho_default)):
         _, r = vbd.step(x_t, v_t, friction=0.0, body_next=query, iterations=max(GAP_SWEEPS), chebyshev_rho=rho,
                         record_energy=True)
         accuracy[name] = gaps(r["energy_history"], r["energy_history"][0], rep["energy"])
@@ -98,9 +98,9 @@ def bench_level(level: int, threads: list[int], body, args) -> list[dict]:
     for n in threads:
         pb4u_cpp.set_num_threads(n)
         row = {"level": level, "vertices": len(rest), "triangles": len(faces), "colours": vbd.num_colours,
-               "threads": n, "sweeps": args.sweeps, "newton_converged": bool(rep["converged"]),
+               "threads": n, "sweeps": args.sweeps, "rho": rho_default, "newton_converged": bool(rep["converged"]),
                "newton_iterations": int(rep["iterations"]), "newton_ms": newton_ms, "gap": accuracy}
-        for name, rho in (("plain", 0.0), ("chebyshev", RHO)):
+        for name, rho in (("plain", 0.0), ("chebyshev", rho_default)):
             time_step(vbd, x_t, v_t, query, args.sweeps, rho, 1)   # warm-up: buffers and thread team
             short = time_step(vbd, x_t, v_t, query, args.sweeps, rho, args.repeats)
             long = time_step(vbd, x_t, v_t, query, 2 * args.sweeps, rho, args.repeats)
@@ -125,7 +125,7 @@ def write_markdown(rows, args, path: Path, command: str, load: tuple[str, str]) 
         "penalty (5e5, ε = 2 mm), no friction; the frame after one converged Newton frame from rest. "
         f"*Sweep* is the median over {args.repeats} runs of (time of {2 * args.sweeps} sweeps − time of "
         f"{args.sweeps}) / {args.sweeps}; *step* is a whole step of {args.sweeps} sweeps (conversions, body queries "
-        f"before each of the first 8 sweeps, the sweeps). Chebyshev: ρ = {RHO}, each extrapolation checked "
+        f"before each of the first 8 sweeps, the sweeps). Chebyshev: ρ = {rows[0]['rho']}, each extrapolation checked "
         "against a full evaluation of the potential.", "",
         "| level | vertices | colours | threads | sweep ms | sweep ms, Chebyshev | step ms, Chebyshev | target ms/sweep (2 cores) |",
         "|---|---|---|---|---|---|---|---|",

@@ -26,8 +26,9 @@ struct BlockDescentOptions {
     /// ωₙ = 4/(4 − ρ²ωₙ₋₁). An accelerated iterate is kept only where it lowers the potential
     /// below the sweep's (the sequence restarts at ω₁ otherwise), and a vertex is not extrapolated
     /// past its contact bound, so the potential still falls every sweep and no vertex enters the body.
-    /// 0.99 took a hanging 21×21 sheet from 3e-3 to 3e-6 of its initial gap to the optimum in 200 sweeps.
-    double chebyshev_rho = 0.99;
+    /// In 200 sweeps 0.999 took a hanging 21×21 sheet to 5e-12 of its initial gap to the optimum and
+    /// the Lv1 t-shirt on the body to 7e-4 (0.99: 4e-7 and 3e-3; plain sweeps: 3e-3 and 1e-2).
+    double chebyshev_rho = 0.999;
     /// Evaluate the whole potential after every sweep (a full evaluation each, with allocations):
     /// fills BlockDescentReport::energy_history.
     bool record_energy = false;
