@@ -10,6 +10,8 @@ Everything runs on one thread, through the Python binding.
 
     OMP_NUM_THREADS=1 .venv/bin/python tools/bench_newton.py            # writes docs/NEWTON_SPEED.md, docs/newton_speed.json
     OMP_NUM_THREADS=1 .venv/bin/python tools/bench_newton.py --repeats 3 --no-write
+    OMP_NUM_THREADS=1 .venv/bin/python tools/bench_newton.py --baseline OLD_BUILD/python --baseline-name "commit X"
+    .venv/bin/python tools/bench_newton.py --render                      # the document again from the JSON
 
 Per iteration: a call capped at 3 iterations with a tolerance nothing reaches, its stage times
 divided by 3 (the start's contacts and gradient included), median over the repeats; wall time and
@@ -94,15 +96,62 @@ def measure(solver, x_t, v_t, x_pred, query, projection: str, iterations: int, r
     return med
 
 
-def bench(repeats: int) -> dict:
+WORKER = r"""
+import json, statistics, sys, time
+import numpy as np
+import pb4u_cpp
+pb4u_cpp.set_num_threads(1)
+d = np.load(sys.argv[1])
+solver = pb4u_cpp.Newton(d["rest"], d["faces"])
+query = pb4u_cpp.BodyQuery(d["body_v"], d["body_f"]) if d["body"] else None
+out = {}
+for k in (1, 3):
+    walls, cpus = [], []
+    for _ in range(int(sys.argv[2])):
+        t, c = time.perf_counter(), time.thread_time()
+        _, r = solver.step(d["x_t"], d["v_t"], body_next=query, max_iterations=k, tolerance=1e-12,
+                           collision_weight=5e5, collision_epsilon=2e-3, friction=0.0)
+        walls.append(1000 * (time.perf_counter() - t)); cpus.append(1000 * (time.thread_time() - c))
+        assert r["iterations"] == k, r["iterations"]
+    out[k] = {"wall": statistics.median(walls), "cpu": statistics.median(cpus)}
+print(json.dumps(out))
+"""
+
+
+def default_start_cost(module_dir: str, scene: dict, repeats: int) -> dict:
+    """ms of 1 and 3 iterations from the default start (x_t + v_t, eigenvalue projection) with the
+    pb4u_cpp found in `module_dir`, in a fresh process: the same call an earlier build can answer."""
+    import subprocess
+    import tempfile
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "scene.npz"
+        np.savez(path, **scene)
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join([module_dir, str(ROOT / "python")]),
+               "OMP_NUM_THREADS": "1"}
+        done = subprocess.run([sys.executable, "-c", WORKER, str(path), str(repeats)], env=env, check=True,
+                              capture_output=True, text=True)
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    return {"one_iteration_call_ms": result["1"]["wall"], "ms_per_iteration": result["3"]["wall"] / 3,
+            "cpu_ms_per_iteration": result["3"]["cpu"] / 3}
+
+
+def bench(repeats: int, baseline: str | None = None) -> dict:
     pb4u_cpp.set_num_threads(1)
     body = pb4u_cpp.load_mesh(str(asset_path("body.obj")))
     body_v, body_f = np.ascontiguousarray(body.vertices, np.float32), np.asarray(body.faces, np.int32)
     query = pb4u_cpp.BodyQuery(body_v, body_f)
-    results = []
+    results, comparisons = [], []
     for name, rest, faces in garments():
         solver = pb4u_cpp.Newton(rest, faces)
         x_t, v_t, x_pred = frame_start(solver, rest, faces, body_v, body_f, query)
+        if baseline and not comparisons:   # the training t-shirt on the body, this build against an earlier one
+            scene = {"rest": rest, "faces": faces, "x_t": x_t, "v_t": v_t, "body_v": body_v, "body_f": body_f,
+                     "body": True}
+            comparisons.append({"garment": name, "body": "still body", "start": "x_t + v_t",
+                                "bending_projection": "eigen",
+                                "this build": default_start_cost(str(Path(pb4u_cpp.__file__).parent), scene, repeats),
+                                "baseline": default_start_cost(baseline, scene, repeats), "baseline_dir": baseline})
+            print("default start, eigen:", json.dumps(comparisons[-1]), flush=True)
         for body_name, q in (("still body", query), ("no body", None)):
             _, star = solver.step(x_t, v_t, start=x_pred, body_next=q, max_iterations=1000,
                                   bending_projection="gauss_newton", **TRAINING)
@@ -123,7 +172,7 @@ def bench(repeats: int) -> dict:
                       f"per it {row['ms_per_iteration']:6.1f} ms (CPU {row['cpu_ms_per_iteration']:6.1f})  "
                       + " ".join(f"{s} {v:.1f}" for s, v in row["stages_ms_per_iteration"].items()), flush=True)
         del solver
-    return {"results": results, "repeats": repeats}
+    return {"results": results, "comparisons": comparisons, "repeats": repeats}
 
 
 def markdown(info: dict, data: dict) -> str:
@@ -146,6 +195,46 @@ def markdown(info: dict, data: dict) -> str:
         lines.append(f"| {r['garment']} | {r['unknowns']:,} | {r['body']} | {r['bending_projection']} | "
                      f"{r['ms_one_iteration_call']:.1f} | {r['ms_per_iteration']:.1f} | {r['cpu_ms_per_iteration']:.1f} | "
                      + " | ".join(f"{s[k]:.2f}" for k in STAGES) + f" | {gap} |")
+    def row(garment_prefix, body, projection):
+        return next((r for r in data["results"] if r["garment"].startswith(garment_prefix) and r["body"] == body
+                     and r["bending_projection"] == projection), None)
+
+    gn, eig = row("training", "still body", "gauss_newton"), row("training", "still body", "eigen")
+    gn_free, eig_free = row("training", "no body", "gauss_newton"), row("training", "no body", "eigen")
+    if gn and eig:
+        s, e = gn["stages_ms_per_iteration"], eig["stages_ms_per_iteration"]
+        lines += ["", "## Reading", "",
+                  f"On the training t-shirt on the still body, an iteration with `bending_projection='gauss_newton'` "
+                  f"costs {gn['ms_per_iteration']:.1f} ms ({gn['cpu_ms_per_iteration']:.1f} ms of CPU): the "
+                  f"factorisation {s['factorize']:.1f}, the Hessian {s['hessian']:.1f}, the contact queries "
+                  f"{s['contacts']:.1f}, energy and gradient {s['gradient']:.1f}, the solve {s['solve']:.1f}, the "
+                  f"line search {s['line_search']:.1f} and the binding's conversions {s['conversion']:.2f}. With the "
+                  f"eigenvalue projection (the default) the Hessian alone takes {e['hessian']:.1f} ms: a 9×9 "
+                  "eigenproblem per hinge. After 1 and 3 iterations the two close "
+                  f"{gn['gap_closed_1']:.3f} / {gn['gap_closed_3']:.3f} (Gauss–Newton) and "
+                  f"{eig['gap_closed_1']:.3f} / {eig['gap_closed_3']:.3f} (eigen) of the gap to the optimum"
+                  + (f"; without the body {gn_free['gap_closed_1']:.3f} / {gn_free['gap_closed_3']:.3f} and "
+                     f"{eig_free['gap_closed_1']:.3f} / {eig_free['gap_closed_3']:.3f}, where the eigenvalue "
+                     "projection gains more in the first iteration" if gn_free and eig_free else "")
+                  + ". On a shared machine the wall time includes waiting for a core; the CPU time does not.", "",
+                  "What is kept from frame to frame: the garment's rest constants, the lower triangle of the "
+                  "Hessian's pattern with every element entry's slot in it, the gradient, trial, step and contact "
+                  "buffers, and CHOLMOD's symbolic analysis (`Newton.analyses` stays 1); the body's BVH is the "
+                  "caller's `BodyQuery`, built once for a still body. What each iteration still pays for is the "
+                  "numeric factorisation: the bending stencil couples every vertex to the far vertices of its "
+                  "hinges, and the factor of the 6,294-unknown system has about 0.8 M non-zeros and costs about "
+                  "150 MFlop (CHOLMOD's analysis with the METIS ordering, which it keeps over AMD's 0.82 M and "
+                  "180 MFlop)."]
+    for c in data.get("comparisons", []):
+        a, b = c["this build"], c["baseline"]
+        lines += ["", f"**Against {data.get('baseline_name') or 'the baseline build'}**, the same call both can "
+                  f"answer ({c['garment']}, {c['body']}, start {c['start']}, {c['bending_projection']} projection, "
+                  "measured in the same run, one after the other):", "",
+                  "| build | 1-iteration call, ms | per iteration, ms | per iteration, CPU ms |", "|---|---:|---:|---:|",
+                  f"| baseline | {b['one_iteration_call_ms']:.1f} | {b['ms_per_iteration']:.1f} | "
+                  f"{b['cpu_ms_per_iteration']:.1f} |",
+                  f"| this build | {a['one_iteration_call_ms']:.1f} | {a['ms_per_iteration']:.1f} | "
+                  f"{a['cpu_ms_per_iteration']:.1f} |"]
     return "\n".join(lines) + "\n"
 
 
@@ -153,9 +242,18 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--no-write", action="store_true", help="print the table only")
+    parser.add_argument("--baseline", metavar="DIR", help="folder holding an earlier build's pb4u_cpp module, "
+                        "timed on the same frame from the default start (its revision: --baseline-name)")
+    parser.add_argument("--baseline-name", default="", help="what the baseline build is, for the document")
+    parser.add_argument("--render", action="store_true", help="rewrite docs/NEWTON_SPEED.md from docs/newton_speed.json")
     args = parser.parse_args(argv)
+    if args.render:
+        saved = json.loads((ROOT / "docs" / "newton_speed.json").read_text())
+        (ROOT / "docs" / "NEWTON_SPEED.md").write_text(markdown(saved.pop("machine"), saved))
+        return 0
     info = machine()
-    data = bench(args.repeats)
+    data = bench(args.repeats, args.baseline)
+    data["baseline_name"] = args.baseline_name
     info["load_average_at_end"] = os.getloadavg()[0]
     text = markdown(info, data)
     print(text)
