@@ -315,64 +315,64 @@ bool BlockDescent::accelerate(const Frame& f, double omega, double swept_energy,
     return true;
 }
 
+void BlockDescent::update_vertex(const Frame& f, MatX3d& x, Index i) {
+    Vec3d g;
+    Eigen::Matrix3d h;
+    const double e0 = local_derivatives(f, x, i, g, h);
+    if (!(g.squaredNorm() > 0.0) || !g.allFinite()) return;
+    const double mass = f.material.density * energy_.vertex_area()[i];
+    const Eigen::Matrix3d inertia = (mass * f.inv_dt2) * Eigen::Matrix3d::Identity();
+    Eigen::LLT<Eigen::Matrix3d> llt(h + inertia);
+    if (llt.info() != Eigen::Success) llt.compute(project_psd(h) + inertia);
+    const Vec3d dx = -llt.solve(g);
+    if (!dx.allFinite()) return;
+    const Vec3d xi = row_of(x, i);
+    // a vertex outside the body stays outside: it covers at most 90% of its distance to the
+    // tangent plane at its body point, or, with no body point within the contact radius, stays
+    // within 90% of that radius of where it was queried
+    double alpha = 1.0;
+    if (f.body != nullptr) {
+        const SurfacePoint& s = contacts_[static_cast<size_t>(i)];
+        if (s.found()) {
+            const Vec3d n = s.normal.cast<double>();
+            const double d = (xi - s.point.cast<double>()).dot(n), toward = -n.dot(dx);
+            if (d >= 0.0 && toward > 0.9 * d) alpha = 0.9 * d / toward;
+        } else {
+            const double room = 0.9 * f.options.contact_radius - (xi - row_of(query_points_, i)).norm();
+            const double step = dx.norm();
+            if (step > room) alpha = std::max(room, 0.0) / step;
+        }
+    }
+    for (int ls = 0; ls < f.options.line_search_steps; ++ls, alpha *= 0.5) {
+        const Vec3d trial = xi + alpha * dx;
+        const double e = local_energy(f, x, i, trial);
+        if (e <= e0) {
+            x.row(i) = trial.transpose();
+            gain_[static_cast<size_t>(i)] = e - e0;
+            move_[static_cast<size_t>(i)] = alpha * dx.norm();
+            return;
+        }
+    }
+    move_[static_cast<size_t>(i)] = -1.0;   // refused
+}
+
 void BlockDescent::sweep(const Frame& f, MatX3d& x, BlockDescentReport& report) {
-    const int threads = std::max(1, num_threads());
-    rejected_.assign(static_cast<size_t>(threads), 0);
+    // per-vertex results (no two threads write one cache line but at their ranges' ends)
     gain_.assign(static_cast<size_t>(energy_.num_vertices()), 0.0);
-    largest_move_.assign(static_cast<size_t>(threads), 0.0);
-    const double radius = f.options.contact_radius;
+    move_.assign(static_cast<size_t>(energy_.num_vertices()), 0.0);
     for (int c = 0; c < num_colours(); ++c) {
         const Index first = colour_start_[static_cast<size_t>(c)];
         const Index count = colour_start_[static_cast<size_t>(c) + 1] - first;
-        detail::parallel_for(count, [&](Index k, int tid) {
+        detail::parallel_for(count, [&](Index k, int) {
             const Index i = colour_vertices_[static_cast<size_t>(first + k)];
-            if (!f.pinned->empty() && (*f.pinned)[static_cast<size_t>(i)]) return;
-            Vec3d g;
-            Eigen::Matrix3d h;
-            const double e0 = local_derivatives(f, x, i, g, h);
-            if (!(g.squaredNorm() > 0.0) || !g.allFinite()) return;
-            const double mass = f.material.density * energy_.vertex_area()[i];
-            const Eigen::Matrix3d inertia = (mass * f.inv_dt2) * Eigen::Matrix3d::Identity();
-            Eigen::LLT<Eigen::Matrix3d> llt(h + inertia);
-            if (llt.info() != Eigen::Success) llt.compute(project_psd(h) + inertia);
-            const Vec3d dx = -llt.solve(g);
-            if (!dx.allFinite()) return;
-            const Vec3d xi = row_of(x, i);
-            // a vertex outside the body stays outside: it covers at most 90% of its distance to
-            // the tangent plane at its body point, or, with no body point within the contact
-            // radius, stays within 90% of that radius of where it was queried
-            double alpha = 1.0;
-            if (f.body != nullptr) {
-                const SurfacePoint& s = contacts_[static_cast<size_t>(i)];
-                if (s.found()) {
-                    const Vec3d n = s.normal.cast<double>();
-                    const double d = (xi - s.point.cast<double>()).dot(n), toward = -n.dot(dx);
-                    if (d >= 0.0 && toward > 0.9 * d) alpha = 0.9 * d / toward;
-                } else {
-                    const double room = 0.9 * radius - (xi - row_of(query_points_, i)).norm();
-                    const double step = dx.norm();
-                    if (step > room) alpha = std::max(room, 0.0) / step;
-                }
-            }
-            for (int ls = 0; ls < f.options.line_search_steps; ++ls, alpha *= 0.5) {
-                const Vec3d trial = xi + alpha * dx;
-                const double e = local_energy(f, x, i, trial);
-                if (e <= e0) {
-                    x.row(i) = trial.transpose();
-                    gain_[static_cast<size_t>(i)] = e - e0;
-                    double& largest = largest_move_[static_cast<size_t>(tid)];
-                    largest = std::max(largest, alpha * dx.norm());
-                    return;
-                }
-            }
-            ++rejected_[static_cast<size_t>(tid)];
+            if (f.pinned->empty() || !(*f.pinned)[static_cast<size_t>(i)]) update_vertex(f, x, i);
         });
     }
     report.rejected = 0;
     report.largest_move = 0.0;
-    for (int t = 0; t < threads; ++t) {
-        report.rejected += rejected_[static_cast<size_t>(t)];
-        report.largest_move = std::max(report.largest_move, largest_move_[static_cast<size_t>(t)]);
+    for (const double m : move_) {
+        if (m < 0) ++report.rejected;
+        report.largest_move = std::max(report.largest_move, m);
     }
 }
 

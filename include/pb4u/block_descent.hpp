@@ -72,6 +72,7 @@ public:
 
 private:
     void sweep(const Frame& frame, MatX3d& x, BlockDescentReport& report);
+    void update_vertex(const Frame& frame, MatX3d& x, Index i);
     double vertex_energy(const Frame& frame, Index i, const Vec3d& xi) const;
     double local_energy(const Frame& frame, const MatX3d& x, Index i, const Vec3d& xi) const;
     double local_derivatives(const Frame& frame, const MatX3d& x, Index i, Vec3d& gradient,
@@ -89,8 +90,7 @@ private:
     std::vector<Index> colour_start_, colour_vertices_;   ///< CSR per colour: its vertices, ascending
     MatX3 query_points_;                              ///< (V×3) float positions for the body queries
     std::vector<SurfacePoint> contacts_;              ///< (V) nearest body point at t+1 of each vertex
-    std::vector<Index> rejected_;                     ///< per thread, of the current sweep
-    std::vector<double> largest_move_;                ///< per thread
+    std::vector<double> move_;                        ///< (V) each vertex's move in the current sweep, −1: refused
     std::vector<double> partial_;                     ///< per chunk of the potential's sum
     std::vector<double> gain_;                        ///< (V) each vertex's energy change in the current sweep
     MatX3d previous_, before_previous_, extrapolated_;   ///< (V×3) Chebyshev's iterates
