@@ -30,6 +30,9 @@ class Normalizer(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.accumulating and self.count < self.max_accumulations and x.shape[0] > 0:
             self.accumulate(x)
+            # copies: a later call updates the buffers in place, while a graph through several
+            # frames (an unrolled loss) still needs these values for its backward pass
+            return (x - self.mean.to(x.dtype).clone()) / self.std.to(x.dtype).clone()
         return (x - self.mean.to(x.dtype)) / self.std.to(x.dtype)
 
     @torch.no_grad()

@@ -16,6 +16,11 @@ optimizer step (Adam, lr × (0.5^(step/decay) + 0.01), gradient-norm clip). Thre
                stay physical.
   newton_step  the Newton-preconditioned variant: the target is one Newton iteration started at
                x_pred itself (its gradient is M H⁻¹ ∇E).
+  unroll       for fixed scenes (--overfit): a bank of the scene's converged Newton trajectory;
+               from a bank state the model rolls out `unroll` frames on its own (the gradient
+               through the whole chain), each frame scored like the teacher's loss against the
+               bank's frame, so that the model learns to come back to the physical trajectory from
+               its own errors. No solver runs during training.
   hood         the paper's self-supervised loss: the incremental potential of x_pred (physics.py),
                with the collision weight held at 5e3 until `collision_hold` steps (the official
                schedule), then ramped.
@@ -55,7 +60,7 @@ from pb4u.simulate import SceneState, contact_next, rollout, world_edges
 @dataclass
 class TrainConfig:
     steps: int = 50000                # optimizer steps, one per frame
-    loss: str = "teacher"             # "teacher", "newton_step" or "hood" (the module docstring)
+    loss: str = "teacher"             # "teacher", "newton_step", "unroll" or "hood" (the module docstring)
     warmup: int = 100                 # steps that only gather the normalisers' statistics
     normalizer_steps: int = 1000      # the normalisers gather statistics over the first steps (warm-up included)
     lr: float = 5e-5
@@ -77,6 +82,10 @@ class TrainConfig:
     teacher_advance: float = 0.5      # share of frames whose stored state advances with the teacher's result
     teacher_collision: float = 5e5    # the teacher's collision weight (the accuracy reference's)
     strain_weight: float = 1.0        # weight of the teacher loss's edge-strain term
+    unroll_start: int = 1             # "unroll": frames the model rolls out from a bank state, growing ...
+    unroll_end: int = 5               # ... to this many ...
+    unroll_steps: int = 3000          # ... over this many steps, the gradient through the whole chain
+    bank_frames: int = 150            # "unroll": frames of the converged Newton trajectory of each fixed scene
     k_common: int = 32                # K drawn from 1..k_common ...
     k_tail: float = 0.1               # ... and with this probability from k_common+1..k_max
     checkpoint_every: int = 500
@@ -294,10 +303,86 @@ def overfit_gates(model: Pb4uModel, seq: Sequence, frames: int = 100) -> dict:
     return row
 
 
+def make_bank(seq: Sequence, frames: int, path: Path) -> np.ndarray:
+    """(frames+1 × V × 3) the converged Newton trajectory of a fixed sequence from its start
+    (rest, pushed out of the body), cached in `path` (written whole or not at all)."""
+    if path.exists():
+        with np.load(path) as cached:
+            if cached["positions"].shape[0] >= frames + 1:
+                return cached["positions"][: frames + 1]
+    rng = np.random.default_rng(0)
+    seq.reset(rng, TrainConfig())
+    solver = pb4u_cpp.Newton(np.ascontiguousarray(seq.graph.rest.numpy(), np.float32),
+                             np.ascontiguousarray(seq.graph.faces.numpy(), np.int32))
+    positions = [seq.x.numpy().copy()]
+    for _ in range(frames):
+        body_now, body_next, dt = seq.bodies()
+        seq.now.update(body_now)
+        seq.next.update(body_next)
+        _, contact_t = world_edges(seq.now, seq.faces, body_now, body_next, seq.x, 0.03)
+        x, report = solver.step(np.ascontiguousarray(seq.x.numpy(), np.float32),
+                                np.ascontiguousarray((seq.x - seq.prev).numpy(), np.float32),
+                                material=seq.material.to_cpp(), dt=dt,
+                                acceleration=[float(a) for a in seq.acceleration], friction=seq.friction,
+                                body_next=seq.next, contact_t=contact_dict(contact_t), max_iterations=300)
+        seq.prev, seq.x = seq.x, torch.as_tensor(x)
+        seq.frame += 1
+        positions.append(x.copy())
+    bank = np.stack(positions).astype(np.float32)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, positions=bank)
+    os.replace(tmp, path)
+    seq.frame = -1
+    return bank
+
+
+def unroll_length(config: TrainConfig, step: int) -> int:
+    share = min(1.0, step / max(1, config.unroll_steps))
+    return int(round(config.unroll_start + share * (config.unroll_end - config.unroll_start)))
+
+
+def unroll_step(model: Pb4uModel, seq: Sequence, bank: torch.Tensor, config: TrainConfig, rng: np.random.Generator,
+                step: int, warm: bool) -> tuple[torch.Tensor | None, dict, int]:
+    """The model's own `unroll` frames from a bank state, scored against the bank frame by frame;
+    returns the summed loss (None when the first frame already broke the guard's limits), its
+    parts and the number of frames scored."""
+    length = unroll_length(config, step)
+    t = int(rng.integers(1, bank.shape[0] - length))
+    x, prev = bank[t], bank[t - 1]
+    body_now, body_next, dt = seq.bodies()
+    seq.now.update(body_now)
+    seq.next.update(body_next)
+    radius = model.config.contact_radius
+    loss, parts, scored = None, {"position": 0.0, "strain": 0.0}, 0
+    for k in range(length):
+        world, _ = world_edges(seq.now, seq.faces, body_now, body_next, x, radius)
+        noise = torch.zeros_like(x)
+        if config.noise > 0 and not warm and k == 0:
+            noise = torch.as_tensor(rng.normal(0.0, config.noise, size=tuple(x.shape)), dtype=x.dtype)
+        update = model(seq.graph, x + noise, prev + noise, dt, seq.acceleration, seq.material, seq.friction,
+                       seq.pinned, world, training_k(model, rng, config))
+        x_next = integrate(x, prev, update, seq.pinned, seq.targets)
+        d = x_next.detach()
+        if not torch.isfinite(d).all() or float(edge_stretch(d, seq.graph).max()) > config.guard_stretch:
+            break
+        frame_loss, frame_parts = teacher_loss(x_next, bank[t + k + 1], seq.graph, seq.material, config.strain_weight)
+        loss = frame_loss if loss is None else loss + frame_loss
+        for key in parts:
+            parts[key] += frame_parts[key]
+        scored += 1
+        prev, x = x, x_next
+    if scored:
+        loss = loss / scored
+        parts = {key: value / scored for key, value in parts.items()}
+    return loss, parts, scored
+
+
 def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainConfig, quiet: bool = False,
           overfit: bool = False) -> dict:
-    if config.loss not in ("teacher", "newton_step", "hood"):
-        raise ValueError(f"unknown loss '{config.loss}'; choose teacher, newton_step or hood")
+    if config.loss not in ("teacher", "newton_step", "unroll", "hood"):
+        raise ValueError(f"unknown loss '{config.loss}'; choose teacher, newton_step, unroll or hood")
+    if config.loss == "unroll" and not overfit:
+        raise ValueError("the unroll loss needs a fixed scene's trajectory bank: use it with --overfit")
     out.mkdir(parents=True, exist_ok=True)
     checkpoint = out / "latest.pt"
     torch.manual_seed(config.seed)
@@ -319,6 +404,9 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
         rng = np.random.default_rng(config.seed + 7919 * step)
         torch.manual_seed(config.seed + 7919 * step)
     teacher = Teacher(config)
+    bank = None
+    if config.loss == "unroll":
+        bank = torch.as_tensor(make_bank(sequences[0], config.bank_frames, out / "bank.npz"))
     try:
         from tqdm import tqdm
         bar = tqdm(total=config.steps, initial=step, disable=quiet, file=sys.stderr, dynamic_ncols=True)
@@ -339,60 +427,74 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
             seq = sequences[int(rng.integers(len(sequences)))]
         if seq.frame < 0 or seq.done(horizon(config, step)) or warm or rng.random() < config.reset_probability:
             seq.reset(rng, config)
-        body_now, body_next, dt = seq.bodies()
-        seq.now.update(body_now)
-        seq.next.update(body_next)
-        radius = model.config.contact_radius
-        world, contact_t = world_edges(seq.now, seq.faces, body_now, body_next, seq.x, radius)
-        noise = torch.zeros_like(seq.x)
-        if config.noise > 0 and not warm:
-            noise = torch.as_tensor(rng.normal(0.0, config.noise, size=tuple(seq.x.shape)), dtype=seq.x.dtype)
-            noise = torch.where(seq.pinned[:, None], torch.zeros_like(noise), noise)
-        optimizer.zero_grad()
-        update = model(seq.graph, seq.x + noise, seq.prev + noise, dt, seq.acceleration, seq.material, seq.friction,
-                       seq.pinned, world, training_k(model, rng, config))
-        x_pred = integrate(seq.x, seq.prev, update, seq.pinned, seq.targets)
-        detached = x_pred.detach()
-        stretch = float(edge_stretch(detached, seq.graph).max()) if torch.isfinite(detached).all() else float("inf")
-        speed = float((detached - seq.x).norm(dim=1).max()) / dt if math.isfinite(stretch) else float("inf")
-        healthy = stretch <= config.guard_stretch and speed <= config.guard_speed
-        target = None
-        if config.loss == "hood":
-            after = contact_next(seq.next, x_pred, radius)
-            losses = LossConfig(collision_weight=collision_weight(config, step), friction=seq.friction)
-            terms = energy_terms(x_pred, seq.x, seq.x - seq.prev, seq.graph, seq.material, dt, seq.acceleration,
-                                 losses, after, contact_t)
-            loss = total(terms)
-            parts = {k: float(v.detach()) for k, v in terms.items()}
+        if bank is not None:
+            optimizer.zero_grad()
+            loss, parts, scored = unroll_step(model, seq, bank, config, rng, step, warm)
+            if not warm and loss is not None and torch.isfinite(loss):
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(model.parameters(), config.clip)
+                optimizer.step()
+                for k in names:
+                    sums[k] += parts[k]
+                count += 1
+            elif not warm:
+                skipped += 1
+            step += 1
         else:
-            start = detached if config.loss == "newton_step" and healthy else None
-            target, _ = teacher.target(seq, dt, contact_t, start=start,
-                                       iterations=1 if start is not None else None)
-            loss, parts = teacher_loss(x_pred, target, seq.graph, seq.material, config.strain_weight)
-        if not warm and healthy and torch.isfinite(loss):
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), config.clip)
-            optimizer.step()
-            for k in names:
-                sums[k] += parts[k]
-            count += 1
-        elif not warm:
-            skipped += 1  # a frame that broke the guard's limits teaches nothing but its own blow-up
-        # advance the stored state: the model's own result, or on a share of frames the teacher's
-        use_teacher = target is not None and (not healthy or rng.random() < config.teacher_advance)
-        nxt = target if use_teacher else detached
-        bad = not torch.isfinite(nxt).all() or (config.loss == "hood" and stretch > config.reset_stretch)
-        if bad or (target is None and not healthy):
-            seq.frame = -1
-        else:
-            seq.prev, seq.x = seq.x, nxt
-            if seq.settling:
-                seq.settling = False
-                seq.prev = seq.x.clone()  # the settled shape starts at rest
+            body_now, body_next, dt = seq.bodies()
+            seq.now.update(body_now)
+            seq.next.update(body_next)
+            radius = model.config.contact_radius
+            world, contact_t = world_edges(seq.now, seq.faces, body_now, body_next, seq.x, radius)
+            noise = torch.zeros_like(seq.x)
+            if config.noise > 0 and not warm:
+                noise = torch.as_tensor(rng.normal(0.0, config.noise, size=tuple(seq.x.shape)), dtype=seq.x.dtype)
+                noise = torch.where(seq.pinned[:, None], torch.zeros_like(noise), noise)
+            optimizer.zero_grad()
+            update = model(seq.graph, seq.x + noise, seq.prev + noise, dt, seq.acceleration, seq.material, seq.friction,
+                           seq.pinned, world, training_k(model, rng, config))
+            x_pred = integrate(seq.x, seq.prev, update, seq.pinned, seq.targets)
+            detached = x_pred.detach()
+            stretch = float(edge_stretch(detached, seq.graph).max()) if torch.isfinite(detached).all() else float("inf")
+            speed = float((detached - seq.x).norm(dim=1).max()) / dt if math.isfinite(stretch) else float("inf")
+            healthy = stretch <= config.guard_stretch and speed <= config.guard_speed
+            target = None
+            if config.loss == "hood":
+                after = contact_next(seq.next, x_pred, radius)
+                losses = LossConfig(collision_weight=collision_weight(config, step), friction=seq.friction)
+                terms = energy_terms(x_pred, seq.x, seq.x - seq.prev, seq.graph, seq.material, dt, seq.acceleration,
+                                     losses, after, contact_t)
+                loss = total(terms)
+                parts = {k: float(v.detach()) for k, v in terms.items()}
             else:
-                seq.frame += 1
-                seq.age += 1
-        step += 1
+                start = detached if config.loss == "newton_step" and healthy else None
+                target, _ = teacher.target(seq, dt, contact_t, start=start,
+                                           iterations=1 if start is not None else None)
+                loss, parts = teacher_loss(x_pred, target, seq.graph, seq.material, config.strain_weight)
+            if not warm and healthy and torch.isfinite(loss):
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(model.parameters(), config.clip)
+                optimizer.step()
+                for k in names:
+                    sums[k] += parts[k]
+                count += 1
+            elif not warm:
+                skipped += 1  # a frame that broke the guard's limits teaches nothing but its own blow-up
+            # advance the stored state: the model's own result, or on a share of frames the teacher's
+            use_teacher = target is not None and (not healthy or rng.random() < config.teacher_advance)
+            nxt = target if use_teacher else detached
+            bad = not torch.isfinite(nxt).all() or (config.loss == "hood" and stretch > config.reset_stretch)
+            if bad or (target is None and not healthy):
+                seq.frame = -1
+            else:
+                seq.prev, seq.x = seq.x, nxt
+                if seq.settling:
+                    seq.settling = False
+                    seq.prev = seq.x.clone()  # the settled shape starts at rest
+                else:
+                    seq.frame += 1
+                    seq.age += 1
+            step += 1
         if step == config.warmup:
             for q in sequences:
                 q.frame = -1  # states made during the warm-up are dropped

@@ -26,6 +26,27 @@ TEST_CASE("the shipped tiny weight file loads and matches its architecture", "[w
     CHECK_THROWS_WITH(w.tensor("nope"), Contains("no tensor 'nope'"));
 }
 
+TEST_CASE("a weight file of parametrisation 2 loads with its wider inputs", "[weights]") {
+    // tests/data/tiny_weights_v2.h5: python -m pb4u.export --random --out tests/data/tiny_weights_v2.h5
+    //     --latent 8 --mgn-layers 1 --seed 2
+    const auto data = std::filesystem::path(__FILE__).parent_path().parent_path() / "data";
+    const Weights w = load_weights(data / "tiny_weights_v2.h5");
+    CHECK(w.format_version == 2);
+    CHECK(w.config.parametrisation == 2);
+    CHECK(w.config.output_scale == Approx(0.01));
+    CHECK(w.node.mean.size() == kNodeFeatures2);
+    CHECK(w.edge.mean.size() == kEdgeFeatures2);
+    CHECK(w.world.mean.size() == kWorldFeatures2);
+    CHECK(w.tensor("node_encoder.0.weight").shape == std::vector<Index>{8, kNodeFeatures2});
+    CHECK(w.tensor("edge_encoder.0.weight").shape == std::vector<Index>{8, kEdgeFeatures2});
+    const Weights old = load_weights(data / "tiny_weights.h5");
+    CHECK(old.format_version == 1);
+    CHECK(old.config.parametrisation == 1);
+    ModelConfig unknown;
+    unknown.parametrisation = 3;
+    CHECK_THROWS_WITH(feature_widths(unknown), Contains("Unknown model parametrisation 3"));
+}
+
 TEST_CASE("bad weight files get a sentence", "[weights][errors]") {
     const auto dir = test::temp_dir("weights");
     CHECK_THROWS_WITH(load_weights(dir / "missing.h5"), Contains("does not exist"));

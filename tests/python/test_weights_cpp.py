@@ -63,3 +63,34 @@ def test_cpp_refuses_bad_weight_files(tmp_path):
         pb4u_cpp.load_weights(tmp_path / "other.h5")
     with pytest.raises(pb4u_cpp.Error, match="does not exist"):
         pb4u_cpp.load_weights(tmp_path / "missing.h5")
+
+
+def test_engine_free_fall_of_an_untrained_parametrisation_2_model_is_exact(tmp_path):
+    """The engine's untrained model (decoder at zero) adds exactly g dt² per frame, at any speed:
+    30 frames of the rest shape falling from rest drop every vertex by Σ n g dt² = 5.0685 m."""
+    from pb4u.assets.garments import make_garment
+    v, f, _ = make_garment("tshirt", 600)
+    save_weights(Pb4uModel(ModelConfig(latent=8, mgn_layers=1)), tmp_path / "untrained.h5")
+    rest = np.ascontiguousarray(v, np.float32)
+    sim = pb4u_cpp.Simulator(str(tmp_path / "untrained.h5"), rest, np.asarray(f, np.int32), max_stretch=0,
+                             max_speed=0, drift_frames=0)
+    run = sim.rollout(rest, 30)
+    drop = rest[:, 1] - run["positions"][-1][:, 1]
+    exact = 9.81 * (1 / 30) ** 2 * sum(range(1, 31))
+    assert exact == pytest.approx(5.0685, abs=1e-4)
+    np.testing.assert_allclose(drop, exact, rtol=0, atol=2e-5)   # float32 positions near 5 m
+    np.testing.assert_allclose(run["positions"][-1][:, [0, 2]], rest[:, [0, 2]], rtol=0, atol=0)
+
+
+def test_a_weight_file_whose_version_and_parametrisation_disagree_is_refused(tmp_path):
+    path = tmp_path / "w.h5"
+    save_weights(Pb4uModel(ModelConfig(latent=8, mgn_layers=1)), path)
+    with h5py.File(path, "a") as h5:
+        assert int(h5.attrs["format_version"]) == 2 and int(h5.attrs["config.parametrisation"]) == 2
+        h5.attrs["format_version"] = 1
+    seal(path)
+    with pytest.raises(pb4u_cpp.Error, match="inconsistent"):
+        pb4u_cpp.load_weights(str(path))
+    from pb4u.weights import WeightFileError, load_weights
+    with pytest.raises(WeightFileError, match="inconsistent"):
+        load_weights(path)
