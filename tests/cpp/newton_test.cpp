@@ -9,6 +9,7 @@
 
 #include <cmath>
 #include <limits>
+#include <utility>
 
 using namespace pb4u;
 
@@ -192,14 +193,16 @@ TEST_CASE("Newton's step solves the system of the energy's Hessian and gradient"
     // one full step from the start is x0 − H⁻¹g with Energy's own Hessian and gradient: the solver's
     // kept lower-triangle assembly and closed-form gradient agree with them
     const PinnedSheet s;
-    for (const bool project : {false, true}) {
+    // squeeze 0.97: every triangle compressed, so that its membrane Hessian is indefinite
+    for (const auto& [project, squeeze] : {std::pair{false, 1.0}, {false, 0.97}, {true, 1.0}, {true, 0.97}}) {
         NewtonSolver newton(s.rest, s.faces);
         NewtonOptions o;
         o.max_iterations = 1;
         o.tolerance = 1e-12;
         o.exact_below = project ? 0.0 : 1e300;
         MatX3d x;
-        const MatX3d start = displaced(s.x_t + s.v_t, s.rest, 0.003);
+        MatX3d start = displaced(s.x_t + s.v_t, s.rest, 0.003);
+        start.col(0) *= squeeze;
         const NewtonReport r = newton.step(s.x_t, s.v_t, s.cotton, s.dt, s.gravity, s.config, nullptr, nullptr, {}, nullptr,
                                            o, x, &start);
         REQUIRE(r.iterations == 1);
@@ -220,7 +223,7 @@ TEST_CASE("Newton's step solves the system of the energy's Hessian and gradient"
         chol.factorize(H);
         const Eigen::VectorXd step = chol.solve(Eigen::Map<const Eigen::VectorXd>(g.data(), g.size()));
         const MatX3d expected = start - Eigen::Map<const MatX3d>(step.data(), start.rows(), 3);
-        INFO((project ? "projected" : "exact") << ": step " << step.cwiseAbs().maxCoeff() << ", difference "
+        INFO((project ? "projected" : "exact") << ", squeeze " << squeeze << ": step " << step.cwiseAbs().maxCoeff() << ", difference "
                                               << (x - expected).cwiseAbs().maxCoeff());
         CHECK(r.energy < r.start_energy);
         CHECK((x - expected).cwiseAbs().maxCoeff() <= 1e-9 * step.cwiseAbs().maxCoeff());
