@@ -20,7 +20,8 @@ def test_cpp_reads_what_torch_wrote(tmp_path, config):
     model = Pb4uModel(config)
     save_weights(model, tmp_path / "w.h5", {"note": "test"})
     w = pb4u_cpp.load_weights(tmp_path / "w.h5")
-    assert w.format_version == 1 and w.config.latent == 8 and w.config.propagation == config.propagation
+    assert w.format_version == 2 and w.config.parametrisation == 2
+    assert w.config.latent == 8 and w.config.propagation == config.propagation
     assert sorted(w.tensor_names) == sorted(name for name, _ in model.named_parameters())
     for name, p in model.named_parameters():
         np.testing.assert_array_equal(w.tensor(name), p.detach().numpy())
@@ -33,9 +34,9 @@ def test_cpp_refuses_bad_weight_files(tmp_path):
     path = tmp_path / "w.h5"
     save_weights(Pb4uModel(ModelConfig(latent=8, mgn_layers=1)), path)
     with h5py.File(path, "a") as h5:
-        h5.attrs["format_version"] = 2
+        h5.attrs["format_version"] = 3
     seal(path)  # an edited file needs a new seal
-    with pytest.raises(pb4u_cpp.Error, match="version 2; this pb4u reads versions up to 1"):
+    with pytest.raises(pb4u_cpp.Error, match="version 3; this pb4u reads versions up to 2"):
         pb4u_cpp.load_weights(path)
     save_weights(Pb4uModel(ModelConfig(latent=8, mgn_layers=1)), path)
     with h5py.File(path, "a") as h5:
