@@ -29,7 +29,8 @@ Inputs get 1 mm Gaussian noise, the same offset on x_t and x_{t−1} (the veloci
 the network's input only: the integration and the loss use the clean state. A frame whose result
 is not finite or breaks the divergence guard's limits is not backpropagated. K is drawn from
 1..k_common, with a share `k_tail` from the rest up to k_max. Materials, friction and wind (any
-direction) are drawn per sequence; a share of the sequences hang from pins on a still body.
+direction) are drawn per sequence, and so is the body's shape (the mannequin's girth and height
+scaled by factors from stated ranges); a share of the sequences hang from pins on a still body.
 Checkpoints (latest.pt, and step_<N>.pt with --keep-every) make a run resumable; the same seed and
 data give the same run.
 """
@@ -92,6 +93,10 @@ class TrainConfig:
     keep_every: int = 0               # > 0: also keep step_<N>.pt every this many steps (equal-step comparisons)
     log_every: int = 50
     reset_probability: float = 0.01   # a sequence restarts from rest now and then
+    body_girth_min: float = 0.9       # each sequence's body: the mannequin's girth (x and z about its
+    body_girth_max: float = 1.15      # vertical axis) scaled by a factor drawn from [min, max] ...
+    body_height_min: float = 0.95     # ... and its height (y, feet on the floor) by one from [min, max]
+    body_height_max: float = 1.05
     pin_probability: float = 0.15     # a sequence hangs from pins (the top of the garment) on a still body
     pin_share_max: float = 0.08       # ... pinning up to this share of its vertices
     guard_stretch: float = 4.0        # a frame past these limits (the divergence guard's) is not backpropagated
@@ -120,14 +125,20 @@ class Sequence:
         self.graph, self.frames, self.faces = graph, frames, faces
         self.now, self.next = queries
         self.fixed = fixed
+        self.shape = (1.0, 1.0)   # the body's girth and height factors
+        axis = frames[0].mean(0)
+        self.axis = np.array([axis[0], 0.0, axis[2]], np.float32)  # the vertical axis the girth scales about
         self.frame = -1
         self.age = 0
         self.teacher = None
 
     def reset(self, rng: np.random.Generator, config: TrainConfig) -> None:
         self.frame, self.age = 0, 0
+        if not self.fixed:
+            self.shape = (float(rng.uniform(config.body_girth_min, config.body_girth_max)),
+                          float(rng.uniform(config.body_height_min, config.body_height_max)))
         self.x = self.graph.rest.clone()
-        query = pb4u_cpp.BodyQuery(self.frames[0], self.faces)
+        query = pb4u_cpp.BodyQuery(self.body(0), self.faces)
         moved, _ = pb4u_cpp.push_out(query, np.ascontiguousarray(self.x.numpy(), np.float32), 2e-3)
         self.x = torch.as_tensor(moved)
         self.prev = self.x.clone()
@@ -155,14 +166,23 @@ class Sequence:
             wind = rng.uniform(0, config.wind_max) * direction / np.linalg.norm(direction)
         self.acceleration = torch.tensor([0.0, -9.81, 0.0]) + torch.as_tensor(wind, dtype=torch.float32)
 
+    def body(self, t: int) -> np.ndarray:
+        """The body at frame t in this sequence's shape: girth scaled about the vertical axis through
+        the first frame's centre, height scaled with the feet kept at y = 0."""
+        frame = self.frames[min(t, len(self.frames) - 1)]
+        girth, height = self.shape
+        if girth == 1.0 and height == 1.0:
+            return frame
+        scale = np.array([girth, height, girth], np.float32)
+        return np.ascontiguousarray((frame - self.axis) * scale + self.axis, np.float32)
+
     def bodies(self) -> tuple[np.ndarray, np.ndarray, float]:
         """Body now, body next, and dt of the coming step (a settling step keeps the body still)."""
         if self.settling:
-            return self.frames[0], self.frames[0], 1.0 / 3.0
+            return self.body(0), self.body(0), 1.0 / 3.0
         if self.still:
-            return self.frames[0], self.frames[0], 1.0 / 30.0
-        last = len(self.frames) - 1
-        return self.frames[min(self.frame, last)], self.frames[min(self.frame + 1, last)], 1.0 / 30.0
+            return self.body(0), self.body(0), 1.0 / 30.0
+        return self.body(self.frame), self.body(self.frame + 1), 1.0 / 30.0
 
     def done(self, horizon: int) -> bool:
         return self.age >= horizon or (not self.still and self.frame >= len(self.frames) - 1)
