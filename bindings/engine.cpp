@@ -257,7 +257,11 @@ void bind_engine(py::module_& m) {
              "line_search_failed, terms, timings_ms (contacts, gradient, hessian, factorize, solve, line_search,\n"
              "step: the C++ step; conversion: the rest of the call).")
         .def_property_readonly("analyses", &NewtonSolver::analyses,
-                               "CHOLMOD symbolic analyses done so far (1 once the first iteration ran).");
+                               "CHOLMOD symbolic analyses done so far (1 once the first iteration ran).")
+        .def_property_readonly("factor_nonzeros", &NewtonSolver::factor_nonzeros,
+                               "Non-zeros of the Cholesky factor L (0 before the first iteration).")
+        .def_property_readonly("factor_flops", &NewtonSolver::factor_flops,
+                               "Floating-point operations of one numeric factorisation (0 before the first iteration).");
 
     py::class_<Simulator>(m, "Simulator",
                           "The inference engine on one garment: Simulator(weights, rest, faces, k=0, scaling='',\n"

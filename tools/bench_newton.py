@@ -166,7 +166,8 @@ def bench(repeats: int, baseline: str | None = None) -> dict:
                        "stages_ms_per_iteration": {s: three[s] / 3 for s in STAGES},
                        "gap_closed_1": (one["start_energy"] - one["energy"]) / gap if gap > 0 else None,
                        "gap_closed_3": (three["start_energy"] - three["energy"]) / gap if gap > 0 else None,
-                       "converged_iterations": star["iterations"], "converged": bool(star["converged"])}
+                       "converged_iterations": star["iterations"], "converged": bool(star["converged"]),
+                       "factor_nonzeros": solver.factor_nonzeros, "factor_flops": solver.factor_flops}
                 results.append(row)
                 print(f"{name:42s} {body_name:10s} {projection:12s} 1 it {row['ms_one_iteration_call']:7.1f} ms  "
                       f"per it {row['ms_per_iteration']:6.1f} ms (CPU {row['cpu_ms_per_iteration']:6.1f})  "
@@ -222,9 +223,10 @@ def markdown(info: dict, data: dict) -> str:
                   "buffers, and CHOLMOD's symbolic analysis (`Newton.analyses` stays 1); the body's BVH is the "
                   "caller's `BodyQuery`, built once for a still body. What each iteration still pays for is the "
                   "numeric factorisation: the bending stencil couples every vertex to the far vertices of its "
-                  "hinges, and the factor of the 6,294-unknown system has about 0.8 M non-zeros and costs about "
-                  "150 MFlop (CHOLMOD's analysis with the METIS ordering, which it keeps over AMD's 0.82 M and "
-                  "180 MFlop)."]
+                  f"hinges, and the factor of the {gn['unknowns']:,}-unknown system has "
+                  f"{gn['factor_nonzeros'] / 1e6:.2f} M non-zeros and costs {gn['factor_flops'] / 1e6:.0f} MFlop "
+                  "(CHOLMOD's analysis, which tries AMD and METIS and keeps the ordering with the least fill), "
+                  f"{gn['factor_flops'] / 1e6 / s['factorize']:.1f} GFlop/s at the measured factorisation time."]
     for c in data.get("comparisons", []):
         a, b = c["this build"], c["baseline"]
         lines += ["", f"**Against {data.get('baseline_name') or 'the baseline build'}**, the same call both can "

@@ -18,6 +18,7 @@ struct SparseCholesky::Impl {
     std::vector<int> outer, inner;   // the analysed pattern
     Eigen::Index size = -1;
     int analyses = 0;
+    double lnz = 0, flops = 0;   // of the last analysis
 
     Impl() {
         cholmod_start(&common);
@@ -110,6 +111,8 @@ double SparseCholesky::factorize(const Eigen::SparseMatrix<double>& A) {
         s.outer.assign(A.outerIndexPtr(), A.outerIndexPtr() + A.outerSize() + 1);
         s.inner.assign(A.innerIndexPtr(), A.innerIndexPtr() + A.nonZeros());
         s.size = A.rows();
+        s.lnz = s.common.lnz;
+        s.flops = s.common.fl;
         ++s.analyses;
     }
     double largest = 0;
@@ -148,6 +151,8 @@ Eigen::VectorXd SparseCholesky::solve(const Eigen::VectorXd& b) const {
 }
 
 int SparseCholesky::analyses() const { return impl_->analyses; }
+double SparseCholesky::factor_nonzeros() const { return impl_->lnz; }
+double SparseCholesky::factor_flops() const { return impl_->flops; }
 bool SparseCholesky::supernodal() const { return impl_->factor != nullptr && impl_->factor->is_super != 0; }
 
 }  // namespace pb4u

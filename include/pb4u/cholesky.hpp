@@ -29,6 +29,10 @@ public:
     int analyses() const;
     /// True when CHOLMOD chose (and was asked for) a supernodal factorisation.
     bool supernodal() const;
+    /// Non-zeros of the factor L and floating-point operations of one numeric factorisation, as
+    /// the last analysis predicted them (0 before the first).
+    double factor_nonzeros() const;
+    double factor_flops() const;
 
     struct Impl;
 

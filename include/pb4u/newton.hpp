@@ -90,6 +90,9 @@ public:
     const Energy& energy() const { return energy_; }
     /// CHOLMOD symbolic analyses done so far: 1 after any number of steps on one garment.
     int analyses() const { return cholesky_.analyses(); }
+    /// The factorisation's size: CHOLMOD's non-zeros of L and flops of one factorisation (0 before the first).
+    double factor_nonzeros() const { return cholesky_.factor_nonzeros(); }
+    double factor_flops() const { return cholesky_.factor_flops(); }
 
     struct Workspace;   ///< opaque: rest constants, the Hessian's pattern, buffers kept across steps
 

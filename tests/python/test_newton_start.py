@@ -65,6 +65,7 @@ def test_another_start_reaches_the_same_optimum(sheet):
     assert np.abs(other - reference).max() < 1e-5
     assert np.array_equal(other[: N + 1], rest[: N + 1])   # pins take their targets whatever the start
     assert solver.analyses == 1
+    assert solver.factor_nonzeros >= 3 * len(rest) and solver.factor_flops > solver.factor_nonzeros
 
 
 def test_one_iteration_from_a_start_point(sheet):
