@@ -437,6 +437,20 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
     sums = {k: 0.0 for k in names}
     count = skipped = 0
     seq = None
+
+    def learn(loss: torch.Tensor, parts: dict) -> bool:
+        """One optimizer step on a finite loss; False (and nothing changed) otherwise."""
+        nonlocal count
+        if not torch.isfinite(loss):
+            return False
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), config.clip)
+        optimizer.step()
+        for k in names:
+            sums[k] += parts[k]
+        count += 1
+        return True
+
     while step < config.steps:
         warm = step < config.warmup
         model.set_accumulating(step < max(config.warmup, config.normalizer_steps))
@@ -450,15 +464,8 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
         if bank is not None:
             optimizer.zero_grad()
             loss, parts, scored = unroll_step(model, seq, bank, config, rng, step, warm)
-            if not warm and loss is not None and torch.isfinite(loss):
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(model.parameters(), config.clip)
-                optimizer.step()
-                for k in names:
-                    sums[k] += parts[k]
-                count += 1
-            elif not warm:
-                skipped += 1
+            learned = not warm and loss is not None and learn(loss, parts)
+            skipped += int(not warm and not learned)
             step += 1
         else:
             body_now, body_next, dt = seq.bodies()
@@ -491,15 +498,9 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
                 target, _ = teacher.target(seq, dt, contact_t, start=start,
                                            iterations=1 if start is not None else None)
                 loss, parts = teacher_loss(x_pred, target, seq.graph, seq.material, config.strain_weight)
-            if not warm and healthy and torch.isfinite(loss):
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(model.parameters(), config.clip)
-                optimizer.step()
-                for k in names:
-                    sums[k] += parts[k]
-                count += 1
-            elif not warm:
-                skipped += 1  # a frame that broke the guard's limits teaches nothing but its own blow-up
+            # a frame that broke the guard's limits teaches nothing but its own blow-up
+            learned = not warm and healthy and learn(loss, parts)
+            skipped += int(not warm and not learned)
             # advance the stored state: the model's own result, or on a share of frames the teacher's
             use_teacher = target is not None and (not healthy or rng.random() < config.teacher_advance)
             nxt = target if use_teacher else detached
