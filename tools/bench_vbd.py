@@ -98,7 +98,7 @@ def bench_level(level: int, threads: list[int], body, args) -> list[dict]:
     for n in threads:
         pb4u_cpp.set_num_threads(n)
         row = {"level": level, "vertices": len(rest), "triangles": len(faces), "colours": vbd.num_colours,
-               "threads": n, "sweeps": args.sweeps, "rho": rho_default, "newton_converged": bool(rep["converged"]),
+               "threads": n, "sweeps": args.sweeps, "repeats": args.repeats, "rho": rho_default, "newton_converged": bool(rep["converged"]),
                "newton_iterations": int(rep["iterations"]), "newton_ms": newton_ms, "gap": accuracy}
         for name, rho in (("plain", 0.0), ("chebyshev", rho_default)):
             time_step(vbd, x_t, v_t, query, args.sweeps, rho, 1)   # warm-up: buffers and thread team
@@ -116,10 +116,10 @@ def bench_level(level: int, threads: list[int], body, args) -> list[dict]:
     return rows
 
 
-def write_markdown(rows, args, path: Path, command: str, load: tuple[str, str]) -> None:
+def write_markdown(rows, args, path: Path, command: str, load: tuple[str, str], when: tuple[str, str]) -> None:
     lines = [
         "# Vertex block descent: time per sweep and distance to the optimum", "",
-        f"Measured {datetime.date.today().isoformat()} on {machine()}, with `{command}`; load average "
+        f"Measured {when[0]} on {when[1]}, with `{command}`; load average "
         f"{load[0]} before and {load[1]} after (the machine was shared: timings are upper bounds).", "",
         "The t-shirt at each level on the still sample body, 30 fps, gravity, cotton, the training's collision "
         "penalty (5e5, ε = 2 mm), no friction; the frame after one converged Newton frame from rest. "
@@ -127,14 +127,17 @@ def write_markdown(rows, args, path: Path, command: str, load: tuple[str, str]) 
         f"{args.sweeps}) / {args.sweeps}; *step* is a whole step of {args.sweeps} sweeps (conversions, body queries "
         f"before each of the first 8 sweeps, the sweeps). Chebyshev: ρ = {rows[0]['rho']}, each extrapolation checked "
         "against a full evaluation of the potential.", "",
-        "| level | vertices | colours | threads | sweep ms | sweep ms, Chebyshev | step ms, Chebyshev | target ms/sweep (2 cores) |",
-        "|---|---|---|---|---|---|---|---|",
+        "| level | vertices | colours | threads | sweep ms | sweep ms, Chebyshev | step ms, Chebyshev | step ms / sweeps | target ms/sweep (2 cores) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         target = TARGET_MS.get(r["level"])
         lines.append(f"| Lv{r['level']} | {r['vertices']} | {r['colours']} | {r['threads']} | {r['plain_sweep_ms']:.2f} | "
                      f"{r['chebyshev_sweep_ms']:.2f} | {r['chebyshev_step_ms']:.1f} | "
-                     + (f"{target:.1f}" if target else "–") + " |")
+                     f"{r['chebyshev_step_ms'] / r['sweeps']:.2f} | " + (f"{target:.1f}" if target else "–") + " |")
+    lines += ["", "On a loaded machine the difference of two medians (*sweep*) is noisy; *step ms / sweeps* (a whole "
+              "step with its conversions and body queries, divided by its sweeps) is an upper bound that noise "
+              "disturbs less, and it is what the targets below are held against."]
     lines += ["", "Relative gap (E − E*)/(E0 − E*) after so many sweeps, E* from Newton's method (converged), E0 at "
               "the inertial prediction; plain sweeps / with Chebyshev acceleration:", "",
               "| level | Newton iterations, ms | " + " | ".join(f"{k} sweeps" for k in GAP_SWEEPS) + " |",
@@ -148,8 +151,25 @@ def write_markdown(rows, args, path: Path, command: str, load: tuple[str, str]) 
         cells = [f"{g['plain'].get(k, float('nan')):.1e} / {g['chebyshev'].get(k, float('nan')):.1e}" for k in GAP_SWEEPS]
         conv = "" if r["newton_converged"] else " (not converged)"
         lines.append(f"| Lv{r['level']} | {r['newton_iterations']}{conv}, {r['newton_ms']:.0f} | " + " | ".join(cells) + " |")
-    lines.append("")
+    lines += ["", "Against the targets (one sweep on 2 cores):", ""] + [f"- {t}" for t in targets(rows)] + [""]
+    if max(float(load[0].split()[0]), float(load[1].split()[0])) > (os.cpu_count() or 1):
+        lines += ["The load average was above the number of cores: other processes held them, so threads waited "
+                  "for each other at every colour's barrier, and the times with more than one thread measure that "
+                  "wait more than the solver.", ""]
     write_whole(path, "\n".join(lines))
+
+
+def targets(rows) -> list[str]:
+    out = []
+    for level, limit in sorted(TARGET_MS.items()):
+        for r in rows:
+            if r["level"] != level:
+                continue
+            per_sweep = r["chebyshev_step_ms"] / r["sweeps"]
+            verdict = "met" if per_sweep <= limit and r["threads"] >= 2 else "MISSED" if r["threads"] >= 2 else "for reference"
+            out.append(f"{verdict}: Lv{level}, {r['threads']} thread{'s' if r['threads'] > 1 else ''}: "
+                       f"{per_sweep:.2f} ms per sweep of a whole step (target {limit:.1f} ms on 2 cores)")
+    return out
 
 
 def write_whole(path: Path, text: str) -> None:
@@ -169,7 +189,18 @@ def main(argv=None) -> int:
     p.add_argument("--newton-iters", type=int, default=200, help="cap on Newton's iterations for E*")
     p.add_argument("--json", help="write one row per level and thread count")
     p.add_argument("--out", default=str(ROOT / "docs" / "BLOCK_DESCENT.md"))
+    p.add_argument("--render", metavar="JSON", help="only write the document again from a --json file")
     args = p.parse_args(argv)
+    if args.render:
+        data = json.loads(Path(args.render).read_text())
+        meta, rows = data["meta"], data["rows"]
+        for r in rows:   # JSON keys are strings: the sweep counts back to numbers
+            r["gap"] = {name: {int(k): v for k, v in g.items()} for name, g in r["gap"].items()}
+        args.sweeps, args.repeats = rows[0]["sweeps"], rows[0].get("repeats", 5)
+        write_markdown(rows, args, Path(args.out), meta["command"], tuple(meta["load_average"]),
+                       (meta["date"], meta["machine"]))
+        print(f"wrote {args.out}")
+        return 0
     import pb4u_cpp
     from pb4u._paths import asset_path
     mesh = pb4u_cpp.load_mesh(str(asset_path("body.obj")))
@@ -179,9 +210,14 @@ def main(argv=None) -> int:
     command = "tools/bench_vbd.py " + " ".join(argv if argv is not None else sys.argv[1:])
     load_before = load_average()
     rows = [row for level in levels for row in bench_level(level, threads, body, args)]
-    write_markdown(rows, args, Path(args.out), command, (load_before, load_average()))
+    load = (load_before, load_average())
+    when = (datetime.date.today().isoformat(), machine())
+    write_markdown(rows, args, Path(args.out), command, load, when)
+    for line in targets(rows):
+        print(line)
     if args.json:
-        write_whole(Path(args.json), json.dumps(rows, indent=1) + "\n")
+        meta = {"date": when[0], "machine": when[1], "command": command, "load_average": list(load)}
+        write_whole(Path(args.json), json.dumps({"meta": meta, "rows": rows}, indent=1) + "\n")
     print(f"wrote {args.out}" + (f" and {args.json}" if args.json else ""))
     return 0
 
