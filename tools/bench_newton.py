@@ -150,7 +150,7 @@ def bench(repeats: int, baseline: str | None = None) -> dict:
             comparisons.append({"garment": name, "body": "still body", "start": "x_t + v_t",
                                 "bending_projection": "eigen",
                                 "this build": default_start_cost(str(Path(pb4u_cpp.__file__).parent), scene, repeats),
-                                "baseline": default_start_cost(baseline, scene, repeats), "baseline_dir": baseline})
+                                "baseline": default_start_cost(baseline, scene, repeats)})
             print("default start, eigen:", json.dumps(comparisons[-1]), flush=True)
         for body_name, q in (("still body", query), ("no body", None)):
             _, star = solver.step(x_t, v_t, start=x_pred, body_next=q, max_iterations=1000,
