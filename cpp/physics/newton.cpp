@@ -544,6 +544,7 @@ NewtonReport NewtonSolver::step(const MatX3d& x_t, const MatX3d& v_t, const Mate
     PB4U_CHECK(start == nullptr || start->rows() == V, "The start point needs positions of ", V, " vertices; got ",
                start == nullptr ? 0 : start->rows(), ".");
     PB4U_CHECK(start == nullptr || start->allFinite(), "The start point has coordinates that are not finite.");
+    PB4U_CHECK(&x != &x_t && &x != &v_t, "Newton writes its result into x, which must not be x_t or v_t.");
     NewtonReport r;
     NewtonTimings& time = r.timings;
     double heaviest = 0;

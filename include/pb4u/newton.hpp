@@ -19,7 +19,7 @@ namespace pb4u {
 
 /// How a hinge's bending Hessian is made positive semi-definite while Hessians are projected.
 enum class BendingProjection : std::uint8_t {
-    Eigen,        ///< its 12×12 eigenvalues clamped at zero: the closest PSD matrix (about 11 µs a hinge)
+    Eigen,        ///< its eigenvalues clamped at zero: the closest PSD matrix (a 9×9 eigensolve per hinge)
     GaussNewton,  ///< k_b·w·∇θ∇θᵀ, the curvature term k_b·w·δ·∇²θ dropped: PSD by construction, far cheaper
 };
 
@@ -39,6 +39,9 @@ struct NewtonOptions {
     /// many tolerances; closer to the minimum the exact Hessian (CHOLMOD shifts it where it is not
     /// positive definite) restores Newton's fast convergence, which projection slows to linear.
     double exact_below = 100.0;
+    /// How bending Hessians are projected; on the training t-shirt on the body both close the same
+    /// share of the gap to the optimum in 1–3 iterations, Gauss–Newton at about half the cost
+    /// (docs/NEWTON_SPEED.md).
     BendingProjection bending_projection = BendingProjection::Eigen;
 };
 

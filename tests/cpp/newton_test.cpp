@@ -249,7 +249,8 @@ TEST_CASE("Gauss-Newton bending descends as far as the eigenvalue projection in 
     CHECK(gn.energy - eigen.energy <= 0.05 * (eigen.start_energy - eigen.energy));
 }
 
-TEST_CASE("Newton refuses a start point of the wrong size or with non-finite values", "[newton][start]") {
+TEST_CASE("Newton refuses a start point of the wrong size or with non-finite values, and x aliasing its inputs",
+          "[newton][start]") {
     const PinnedSheet s;
     NewtonSolver newton(s.rest, s.faces);
     MatX3d x;
@@ -260,4 +261,10 @@ TEST_CASE("Newton refuses a start point of the wrong size or with non-finite val
     MatX3d bad = s.x_t;
     bad(3, 1) = std::numeric_limits<double>::quiet_NaN();
     CHECK_THROWS_WITH(s.step(newton, nullptr, NewtonOptions{}, x, &bad), Catch::Contains("not finite"));
+    MatX3d same = s.x_t;
+    CHECK_THROWS_WITH(newton.step(same, s.v_t, s.cotton, s.dt, s.gravity, s.config, nullptr, nullptr, {}, nullptr,
+                                  NewtonOptions{}, same),
+                      Catch::Contains("must not be x_t or v_t"));
+    MatX3d from_x_t;   // starting at x_t itself is fine
+    CHECK_NOTHROW(s.step(newton, nullptr, NewtonOptions{}, from_x_t, &s.x_t));
 }
