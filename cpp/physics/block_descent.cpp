@@ -392,12 +392,12 @@ BlockDescentReport BlockDescent::step(const MatX3d& x_t, const MatX3d& v_t, cons
     return refine(x_t, v_t, material, dt, acceleration, config, body_next, contact_now, pinned, pin_targets, options, x);
 }
 
-BlockDescentReport BlockDescent::refine(const MatX3d& x_t, const MatX3d& v_t, const Material& material, double dt,
-                                        const Vec3d& acceleration, const EnergyConfig& config,
-                                        const BodyQuery* body_next, const VertexContacts* contact_now,
-                                        const std::vector<std::uint8_t>& pinned, const MatX3d* pin_targets,
-                                        const BlockDescentOptions& options, MatX3d& x) {
-    const Index V = energy_.num_vertices();
+namespace {
+
+/// Throws pb4u::Error with a sentence for any input block descent cannot use.
+void check_inputs(Index V, const MatX3d& x, const MatX3d& x_t, const MatX3d& v_t, double dt,
+                  const VertexContacts* contact_now, const std::vector<std::uint8_t>& pinned, const MatX3d* pin_targets,
+                  const BlockDescentOptions& options) {
     PB4U_CHECK(x.rows() == V && x_t.rows() == V && v_t.rows() == V, "Block descent needs positions of ", V,
                " vertices; got ", x.rows(), ", ", x_t.rows(), " and ", v_t.rows(), " rows.");
     PB4U_CHECK(dt > 0 && std::isfinite(dt), "The time step must be positive.");
@@ -408,13 +408,24 @@ BlockDescentReport BlockDescent::refine(const MatX3d& x_t, const MatX3d& v_t, co
     PB4U_CHECK(options.contact_radius > 0, "Block descent's contact radius must be positive.");
     PB4U_CHECK(options.chebyshev_rho >= 0 && options.chebyshev_rho < 1,
                "Block descent's Chebyshev spectral radius must lie in [0, 1), not ", options.chebyshev_rho, ".");
-    const bool has_pins = !pinned.empty();
-    PB4U_CHECK(!has_pins || (static_cast<Index>(pinned.size()) == V && pin_targets != nullptr && pin_targets->rows() == V),
+    PB4U_CHECK(pinned.empty() || (static_cast<Index>(pinned.size()) == V && pin_targets != nullptr && pin_targets->rows() == V),
                "Pinned vertices need a mask of ", V, " entries and their targets.");
     PB4U_CHECK(contact_now == nullptr ||
                    (static_cast<Index>(contact_now->active.size()) == V && contact_now->normal.rows() == V &&
                     contact_now->point.rows() == V && contact_now->body_motion.rows() == V),
                "The friction contacts must have one entry per garment vertex (", V, ").");
+}
+
+}  // namespace
+
+BlockDescentReport BlockDescent::refine(const MatX3d& x_t, const MatX3d& v_t, const Material& material, double dt,
+                                        const Vec3d& acceleration, const EnergyConfig& config,
+                                        const BodyQuery* body_next, const VertexContacts* contact_now,
+                                        const std::vector<std::uint8_t>& pinned, const MatX3d* pin_targets,
+                                        const BlockDescentOptions& options, MatX3d& x) {
+    check_inputs(energy_.num_vertices(), x, x_t, v_t, dt, contact_now, pinned, pin_targets, options);
+    const Index V = energy_.num_vertices();
+    const bool has_pins = !pinned.empty();
     BlockDescentReport report;
     if (options.iterations == 0) return report;
     Frame f;
