@@ -20,7 +20,9 @@ optimizer step (Adam, lr × (0.5^(step/decay) + 0.01), gradient-norm clip). Thre
                from a bank state the model rolls out `unroll` frames on its own (the gradient
                through the whole chain), each frame scored like the teacher's loss against the
                bank's frame, so that the model learns to come back to the physical trajectory from
-               its own errors. No solver runs during training.
+               its own errors. No solver runs during training, except on the share `teacher_share`
+               of the steps, which are teacher frames on the sequence's persistent state (the
+               states the model's own long rollouts reach, which the bank does not hold).
   hood         the paper's self-supervised loss: the incremental potential of x_pred (physics.py),
                with the collision weight held at 5e3 until `collision_hold` steps (the official
                schedule), then ramped.
@@ -87,6 +89,7 @@ class TrainConfig:
     unroll_end: int = 5               # ... to this many ...
     unroll_steps: int = 3000          # ... over this many steps, the gradient through the whole chain
     bank_frames: int = 150            # "unroll": frames of the converged Newton trajectory of each fixed scene
+    teacher_share: float = 0.0        # "unroll": the share of steps that are a teacher frame on the persistent state
     k_common: int = 32                # K drawn from 1..k_common ...
     k_tail: float = 0.1               # ... and with this probability from k_common+1..k_max
     checkpoint_every: int = 500
@@ -258,7 +261,10 @@ class Teacher:
         kwargs = dict(material=seq.material.to_cpp(), dt=dt, acceleration=[float(a) for a in seq.acceleration],
                       collision_weight=self.config.teacher_collision, friction=seq.friction, body_next=seq.next,
                       contact_t=contact_dict(contact_t) if contact_t is not None else None,
-                      max_iterations=iterations or self.config.teacher_iterations)
+                      max_iterations=iterations or self.config.teacher_iterations,
+                      # half the cost of the eigenvalue projection, as good per iteration on the body
+                      # (docs/NEWTON_SPEED.md)
+                      bending_projection="gauss_newton")
         if bool(seq.pinned.any()):
             kwargs.update(pinned=seq.pinned.numpy(), pin_targets=np.ascontiguousarray(seq.targets.numpy(), np.float32))
         if start is not None:
@@ -461,7 +467,7 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
             seq = sequences[int(rng.integers(len(sequences)))]
         if seq.frame < 0 or seq.done(horizon(config, step)) or warm or rng.random() < config.reset_probability:
             seq.reset(rng, config)
-        if bank is not None:
+        if bank is not None and not (config.teacher_share > 0 and rng.random() < config.teacher_share):
             optimizer.zero_grad()
             loss, parts, scored = unroll_step(model, seq, bank, config, rng, step, warm)
             learned = not warm and loss is not None and learn(loss, parts)
