@@ -124,6 +124,9 @@ BlockDescent::BlockDescent(ConstRef<MatX3> rest, ConstRef<MatX3i> faces) : energ
     std::vector<Index> fill(colour_start_.begin(), colour_start_.end() - 1);
     for (Index i = 0; i < V; ++i) colour_vertices_[static_cast<size_t>(fill[static_cast<size_t>(colour_[static_cast<size_t>(i)])]++)] = i;
     query_points_.resize(V, 3);
+    delta_.assign(static_cast<size_t>(H.rows()), 0.0);
+    delta_other_.assign(static_cast<size_t>(H.rows()), 0.0);
+    trial_delta_.assign(hinge_corner_.size(), 0.0);
 }
 
 double BlockDescent::vertex_energy(const Frame& f, Index i, const Vec3d& xi) const {
@@ -147,7 +150,7 @@ double BlockDescent::vertex_energy(const Frame& f, Index i, const Vec3d& xi) con
     return e;
 }
 
-double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, const Vec3d& xi) const {
+double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, const Vec3d& xi, double* deltas) const {
     const Material& m = f.material;
     double e = vertex_energy(f, i, xi);
     const MatX3i& F = energy_.faces();
@@ -167,6 +170,7 @@ double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, cons
         const double d = detail::bend_delta(corner_at(x, H(h, 0), i, xi), corner_at(x, H(h, 1), i, xi),
                                             corner_at(x, H(h, 2), i, xi), corner_at(x, H(h, 3), i, xi),
                                             energy_.hinge_rest_angle()[h]);
+        deltas[k - hinge_start_[static_cast<size_t>(i)]] = d;
         e += 0.5 * m.bending * energy_.hinge_weight()[h] * d * d;
     }
     return e;
@@ -224,7 +228,7 @@ double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i,
         const int corner = hinge_corner_[static_cast<size_t>(k)] % 4;
         const Vec3d q0 = row_of(x, H(h, 0)), q1 = row_of(x, H(h, 1)), q2 = row_of(x, H(h, 2)), q3 = row_of(x, H(h, 3));
         const double weight = energy_.hinge_weight()[h];
-        const double delta = detail::bend_delta(q0, q1, q2, q3, energy_.hinge_rest_angle()[h]);
+        const double delta = delta_[static_cast<size_t>(h)];   // bend_delta at x, kept up to date
         e += 0.5 * m.bending * weight * delta * delta;
         if (weight == 0.0 || !detail::hinge_has_area(q0, q1, q2, q3)) continue;
         // E = ½ k w δ²: ∇E = k w δ ∇θ; the Hessian's Gauss–Newton part k w ∇θ ∇θᵀ (its δ ∇²θ
@@ -251,7 +255,7 @@ double BlockDescent::total_energy(const Frame& f, const MatX3d& x) const {
         .total();
 }
 
-double BlockDescent::potential(const Frame& f, const MatX3d& x) {
+double BlockDescent::potential(const Frame& f, const MatX3d& x, std::vector<double>& deltas) {
     // summed in fixed chunks, so that the total is the same on any number of threads
     constexpr Index kChunks = 32;
     partial_.assign(static_cast<size_t>(3 * kChunks), 0.0);
@@ -276,6 +280,7 @@ double BlockDescent::potential(const Frame& f, const MatX3d& x) {
             for (Index h = nh * c / kChunks; h < nh * (c + 1) / kChunks; ++h) {
                 const double d = detail::bend_delta(row_of(x, H(h, 0)), row_of(x, H(h, 1)), row_of(x, H(h, 2)),
                                                     row_of(x, H(h, 3)), energy_.hinge_rest_angle()[h]);
+                deltas[static_cast<size_t>(h)] = d;
                 sum += 0.5 * m.bending * energy_.hinge_weight()[h] * d * d;
             }
         } else {
@@ -305,14 +310,23 @@ bool BlockDescent::accelerate(const Frame& f, double omega, double swept_energy,
         const Vec3d jump = row_of(before_previous_, i) + omega * (swept - row_of(before_previous_, i));
         extrapolated_.row(i) = (!pinned && within_contact_bound(f, i, swept, jump) ? jump : swept).transpose();
     }
-    const double jumped = potential(f, extrapolated_);
+    const double jumped = potential(f, extrapolated_, delta_other_);
     if (!(jumped < swept_energy)) {
         energy = swept_energy;
         return false;
     }
     energy = jumped;
     x.swap(extrapolated_);
+    delta_.swap(delta_other_);
     return true;
+}
+
+void BlockDescent::measure_hinges(const MatX3d& x) {
+    const MatX4i& H = energy_.hinges();
+    detail::parallel_for(static_cast<Index>(H.rows()), [&](Index h, int) {
+        delta_[static_cast<size_t>(h)] = detail::bend_delta(row_of(x, H(h, 0)), row_of(x, H(h, 1)), row_of(x, H(h, 2)),
+                                                            row_of(x, H(h, 3)), energy_.hinge_rest_angle()[h]);
+    });
 }
 
 void BlockDescent::update_vertex(const Frame& f, MatX3d& x, Index i) {
@@ -345,9 +359,13 @@ void BlockDescent::update_vertex(const Frame& f, MatX3d& x, Index i) {
     }
     for (int ls = 0; ls < f.options.line_search_steps; ++ls, alpha *= 0.5) {
         const Vec3d trial = xi + alpha * dx;
-        const double e = local_energy(f, x, i, trial);
+        double* deltas = trial_delta_.data() + hinge_start_[static_cast<size_t>(i)];
+        const double e = local_energy(f, x, i, trial, deltas);
         if (e <= e0) {
             x.row(i) = trial.transpose();
+            for (Index k = hinge_start_[static_cast<size_t>(i)]; k < hinge_start_[static_cast<size_t>(i) + 1]; ++k) {
+                delta_[static_cast<size_t>(hinge_corner_[static_cast<size_t>(k)] / 4)] = *deltas++;
+            }
             gain_[static_cast<size_t>(i)] = e - e0;
             move_[static_cast<size_t>(i)] = alpha * dx.norm();
             return;
@@ -446,6 +464,7 @@ BlockDescentReport BlockDescent::refine(const MatX3d& x_t, const MatX3d& v_t, co
         }
     }
     if (body_next != nullptr) query_contacts(f, x);
+    if (material.bending != 0.0) measure_hinges(x);
     if (options.record_energy) report.energy_history.push_back(total_energy(f, x));
     const double rho = options.chebyshev_rho;
     if (rho > 0) {
@@ -465,7 +484,7 @@ BlockDescentReport BlockDescent::refine(const MatX3d& x_t, const MatX3d& v_t, co
         }
         if (rho > 0) {
             previous_ = x;
-            if (!energy_known) energy = potential(f, x);
+            if (!energy_known) energy = potential(f, x, delta_);
         }
         sweep(f, x, report);
         ++report.iterations;

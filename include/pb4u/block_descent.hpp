@@ -74,12 +74,13 @@ private:
     void sweep(const Frame& frame, MatX3d& x, BlockDescentReport& report);
     void update_vertex(const Frame& frame, MatX3d& x, Index i);
     double vertex_energy(const Frame& frame, Index i, const Vec3d& xi) const;
-    double local_energy(const Frame& frame, const MatX3d& x, Index i, const Vec3d& xi) const;
+    double local_energy(const Frame& frame, const MatX3d& x, Index i, const Vec3d& xi, double* deltas) const;
     double local_derivatives(const Frame& frame, const MatX3d& x, Index i, Vec3d& gradient,
                              Eigen::Matrix3d& hessian) const;
     void query_contacts(const Frame& frame, const MatX3d& x);
     double total_energy(const Frame& frame, const MatX3d& x) const;
-    double potential(const Frame& frame, const MatX3d& x);
+    double potential(const Frame& frame, const MatX3d& x, std::vector<double>& deltas);
+    void measure_hinges(const MatX3d& x);
     bool within_contact_bound(const Frame& frame, Index i, const Vec3d& from, const Vec3d& to) const;
     bool accelerate(const Frame& frame, double omega, double swept_energy, MatX3d& x, double& energy);
 
@@ -93,6 +94,10 @@ private:
     std::vector<double> move_;                        ///< (V) each vertex's move in the current sweep, −1: refused
     std::vector<double> partial_;                     ///< per chunk of the potential's sum
     std::vector<double> gain_;                        ///< (V) each vertex's energy change in the current sweep
+    /// (H) each hinge's δ = θ − θ₀ at the current positions, kept as vertices move, so that a
+    /// vertex's derivatives need no dihedral angle; the other one is filled by a Chebyshev trial
+    std::vector<double> delta_, delta_other_;
+    std::vector<double> trial_delta_;                 ///< per hinge incidence (CSR): δ at a vertex's trial position
     MatX3d previous_, before_previous_, extrapolated_;   ///< (V×3) Chebyshev's iterates
 };
 
