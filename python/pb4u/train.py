@@ -228,6 +228,13 @@ def save_atomic(obj, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def write_gates(out: Path, gates: list[dict]) -> None:
+    """The overfit scene's gates at each evaluation, as gates.json beside the checkpoint (whole or not at all)."""
+    tmp = out / "gates.json.tmp"
+    tmp.write_text(json.dumps(gates, indent=1))
+    os.replace(tmp, out / "gates.json")
+
+
 def contact_dict(contact) -> dict:
     """A physics.Contact as the dict pb4u_cpp's Energy and Newton take."""
     out = {"point": np.ascontiguousarray(contact.point.numpy(), np.float32),
@@ -551,6 +558,8 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
                      "train_config": json.dumps(dataclasses.asdict(config)), "data": str(data_path),
                      "overfit": overfit}
             save_atomic(state, checkpoint)
+            if gates:
+                write_gates(out, gates)
             if keep:
                 save_atomic(state, out / f"step_{step}.pt")
         if overfit and gates and gates[-1]["step"] == step and gates[-1]["pass"]:
