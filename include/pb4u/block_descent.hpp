@@ -2,9 +2,14 @@
 /// Vertex block descent (Chen et al., "Vertex Block Descent", SIGGRAPH 2024) on the incremental
 /// potential of pb4u::Energy: Gauss–Seidel over vertices, each vertex moved by one 3×3 Newton step
 /// on its own energy (its inertia, gravity and wind, incident faces and hinges, body contact and
-/// friction) with a backtracking check that its local energy never rises. Vertices are coloured
-/// once per garment so that no two of a colour share a face or a hinge; one colour is updated in
-/// parallel. Pins are hard constraints. A step allocates nothing after the first.
+/// friction) with a backtracking check that its local energy never rises. The vertex's 3×3
+/// Hessian holds its exact StVK corner blocks, the Gauss–Newton part k·w·∇θ∇θᵀ of its hinges, the
+/// collision and friction terms and the inertia's m/dt²; where that sum is not positive definite,
+/// all but the inertia is projected to positive semi-definite first. Vertices are coloured once
+/// per garment so that no two of a colour share a face or a hinge; one colour is updated in
+/// parallel, and the result is the same on any number of threads. A vertex outside the body is
+/// not moved past 90% of its distance to the tangent plane at its body point. Pins are hard
+/// constraints. A step allocates nothing after the first.
 #include <cstdint>
 #include <vector>
 
