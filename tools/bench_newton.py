@@ -46,15 +46,8 @@ GUARD_OFF = {"max_stretch": 0, "max_speed": 0, "drift_frames": 0}
 
 
 def machine() -> dict:
-    cpu = platform.processor() or "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(), "threads": 1,
+    from pb4u.machine import cpu_model
+    return {"cpu": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(), "threads": 1,
             "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
             "load_average_at_start": os.getloadavg()[0]}
 

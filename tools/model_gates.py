@@ -25,7 +25,6 @@ import hashlib
 import json
 import math
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -185,15 +184,8 @@ def sha256(path: Path) -> str:
 
 
 def machine() -> dict:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"cpu": cpu, "cores": os.cpu_count(), "system": f"{platform.system()} {platform.release()}"}
+    from pb4u.machine import cpu_model, system
+    return {"cpu": cpu_model(), "cores": os.cpu_count(), "system": system()}
 
 
 def weight_file(path: Path, folder: Path) -> tuple[str, str]:
