@@ -11,6 +11,7 @@
 #include "pb4u/error.hpp"
 #include "pb4u/threads.hpp"
 #include "../core/parallel.hpp"
+#include "elements.hpp"
 
 namespace pb4u {
 namespace {
@@ -21,60 +22,14 @@ double ms_since(Clock::time_point start) {
     return std::chrono::duration<double, std::milli>(Clock::now() - start).count();
 }
 
-template <class T>
-using V3 = Eigen::Matrix<T, 3, 1>;
-
-double value_of(double v) { return v; }
-template <class D>
-double value_of(const Eigen::AutoDiffScalar<D>& v) { return value_of(v.value()); }   // nested: the innermost value
-
-// The element formulas below are those of energy.cpp (the tests check gradient and Hessian against
-// Energy entry by entry); here they write into buffers kept by the solver.
-
-/// The signed dihedral angle θ = atan2((n0×n1)·ê, n0·n1) of a hinge, for any scalar type.
-template <class T>
-T dihedral(const V3<T>& x0, const V3<T>& x1, const V3<T>& x2, const V3<T>& x3) {
-    const V3<T> e = x1 - x0;
-    const V3<T> n0 = e.cross(x2 - x0);
-    const V3<T> n1 = (x3 - x0).cross(e);
-    T len = e.norm();
-    if (value_of(len) < 1e-30) len = T(1e-30);
-    const T s = n0.cross(n1).dot(e) / len;
-    const T c = n0.dot(n1);
-    if (value_of(s) * value_of(s) + value_of(c) * value_of(c) <= 1e-40) return T(0.0);
-    using std::atan2;
-    return atan2(s, c);
-}
-
-/// ∇θ (12, vertex-major) in closed form: the wings move along their face normals, the edge
-/// vertices share the rest by where the wings project onto the edge.
-template <class T>
-Eigen::Matrix<T, 12, 1> dihedral_gradient(const V3<T>& x0, const V3<T>& x1, const V3<T>& x2, const V3<T>& x3) {
-    const V3<T> e = x1 - x0;
-    const T len2 = e.squaredNorm();
-    using std::sqrt;
-    const T len = sqrt(len2);
-    const V3<T> n0 = e.cross(x2 - x0), n1 = (x3 - x0).cross(e);
-    const V3<T> g2 = -len * n0 / n0.squaredNorm(), g3 = -len * n1 / n1.squaredNorm();
-    const V3<T> g0 = ((x2 - x1).dot(e) / len2) * g2 + ((x3 - x1).dot(e) / len2) * g3;
-    Eigen::Matrix<T, 12, 1> g;
-    g << g0, -g0 - g2 - g3, g2, g3;
-    return g;
-}
-
-/// False when a face of the hinge has (nearly) no area: its angle has no derivative there.
-bool hinge_has_area(const Vec3d& x0, const Vec3d& x1, const Vec3d& x2, const Vec3d& x3) {
-    const Vec3d e = x1 - x0;
-    const double a0 = e.cross(x2 - x0).squaredNorm(), a1 = (x3 - x0).cross(e).squaredNorm();
-    const double scale = std::max(e.squaredNorm(), 1e-30);
-    return a0 > 1e-24 * scale * scale && a1 > 1e-24 * scale * scale;
-}
-
-/// δ = θ − θ₀ wrapped to (−π, π].
-double bend_delta(const Vec3d& x0, const Vec3d& x1, const Vec3d& x2, const Vec3d& x3, double rest_angle) {
-    const double d = dihedral<double>(x0, x1, x2, x3) - rest_angle;
-    return std::atan2(std::sin(d), std::cos(d));
-}
+// The element formulas are those of the energy (cpp/physics/elements.hpp); the tests check the
+// gradient and Hessian assembled here against Energy entry by entry.
+using detail::bend_delta;
+using detail::dihedral;
+using detail::dihedral_gradient;
+using detail::hinge_has_area;
+using detail::V3;
+using detail::value_of;
 
 /// The exact bending Hessian of one hinge (12×12): k w (∇θ∇θᵀ + δ∇²θ), ∇²θ by forward-mode AD of ∇θ.
 Eigen::Matrix<double, 12, 12> bend_hessian(const std::array<Vec3d, 4>& p, double rest_angle, double kw) {
