@@ -2,6 +2,7 @@
 // Per-element formulas of the incremental potential (internal), shared by the energy with its
 // global gradient and Hessian (energy.cpp) and the per-vertex solves of block descent
 // (block_descent.cpp): StVK membrane and dihedral bending, values and derivatives.
+#include <algorithm>
 #include <cmath>
 
 #include <unsupported/Eigen/AutoDiff>
@@ -154,6 +155,34 @@ inline Eigen::Matrix<double, 2, 3> corner_vectors(const Eigen::Matrix2d& dmi) {
     d.col(2) = dmi.row(1).transpose();
     d.col(0) = -d.col(1) - d.col(2);
     return d;
+}
+
+/// The 3×3 Hessian of vertex i's own terms at x_i: inertia m/dt², the body collision penalty (its
+/// contact at t+1 in `next`, may be null) and the smoothed friction (its contact at t in `now`,
+/// used when `friction_on`).
+inline Eigen::Matrix3d vertex_hessian(Index i, double mass, double dt, const Vec3d& xi, const Vec3d& xt,
+                                      const VertexContacts* next, const VertexContacts* now, bool friction_on,
+                                      const EnergyConfig& config) {
+    const auto at = [i](const MatX3& m) -> Vec3d { return m.row(i).transpose().cast<double>(); };
+    Eigen::Matrix3d h = (mass / (dt * dt)) * Eigen::Matrix3d::Identity();
+    if (next != nullptr && next->active[static_cast<size_t>(i)]) {
+        const Vec3d n = at(next->normal);
+        const double depth = std::max(config.collision_epsilon - (xi - at(next->point)).dot(n), 0.0);
+        h += 6.0 * config.collision_weight * depth * n * n.transpose();
+    }
+    if (friction_on && now->active[static_cast<size_t>(i)]) {
+        const Vec3d n = at(now->normal);
+        if ((xt - at(now->point)).dot(n) < config.friction_radius) {
+            const Vec3d slip = xi - (xt + at(now->body_motion));
+            const Eigen::Matrix3d P = Eigen::Matrix3d::Identity() - n * n.transpose();
+            const Vec3d tangential = P * slip;
+            const double s = config.slip_smoothing;
+            const double smooth = std::sqrt(tangential.squaredNorm() + s * s);
+            h += config.friction * kGravity * mass *
+                 (P / smooth - tangential * tangential.transpose() / (smooth * smooth * smooth));
+        }
+    }
+    return h;
 }
 
 }  // namespace pb4u::detail

@@ -341,25 +341,8 @@ Eigen::SparseMatrix<double> Energy::hessian(const MatX3d& x, const MatX3d& x_t, 
     const bool friction_on = now != nullptr && config.friction > 0;
     for (Index i = 0; i < V; ++i) {
         const double mass = m.density * vertex_area_[i];
-        Eigen::Matrix3d h = (mass / (dt * dt)) * Eigen::Matrix3d::Identity();
-        const Vec3d xi = at(x, i), xt = at(x_t, i);
-        if (next != nullptr && next->active[static_cast<size_t>(i)]) {
-            const Vec3d n = at(next->normal, i);
-            const double depth = std::max(config.collision_epsilon - (xi - at(next->point, i)).dot(n), 0.0);
-            h += 6.0 * config.collision_weight * depth * n * n.transpose();
-        }
-        if (friction_on && now->active[static_cast<size_t>(i)]) {
-            const Vec3d n = at(now->normal, i);
-            if ((xt - at(now->point, i)).dot(n) < config.friction_radius) {
-                const Vec3d slip = xi - (xt + at(now->body_motion, i));
-                const Eigen::Matrix3d P = Eigen::Matrix3d::Identity() - n * n.transpose();
-                const Vec3d tangential = P * slip;
-                const double s = config.slip_smoothing;
-                const double smooth = std::sqrt(tangential.squaredNorm() + s * s);
-                h += config.friction * kGravity * mass *
-                     (P / smooth - tangential * tangential.transpose() / (smooth * smooth * smooth));
-            }
-        }
+        const Eigen::Matrix3d h =
+            detail::vertex_hessian(i, mass, dt, at(x, i), at(x_t, i), next, now, friction_on, config);
         const int* slot = &vertex_slots_[static_cast<size_t>(9 * i)];
         for (int a = 0; a < 3; ++a)
             for (int b = 0; b < 3; ++b) values[slot[3 * a + b]] += h(a, b);

@@ -432,25 +432,8 @@ void NewtonSolver::Workspace::hessian(const MatX3d& x, const MatX3d& x_t, const 
     const bool friction_on = now != nullptr && config.friction > 0;
     for (Index i = 0; i < static_cast<Index>(vertex_area.size()); ++i) {
         const double mass = m.density * vertex_area[i];
-        Eigen::Matrix3d h = (mass / (dt * dt)) * Eigen::Matrix3d::Identity();
-        const Vec3d xi = row(x, i), xt = row(x_t, i);
-        if (next_contacts != nullptr && next_contacts->active[static_cast<size_t>(i)]) {
-            const Vec3d n = row(next_contacts->normal, i);
-            const double depth = std::max(config.collision_epsilon - (xi - row(next_contacts->point, i)).dot(n), 0.0);
-            h += 6.0 * config.collision_weight * depth * n * n.transpose();
-        }
-        if (friction_on && now->active[static_cast<size_t>(i)]) {
-            const Vec3d n = row(now->normal, i);
-            if ((xt - row(now->point, i)).dot(n) < config.friction_radius) {
-                const Vec3d slip = xi - (xt + row(now->body_motion, i));
-                const Eigen::Matrix3d P = Eigen::Matrix3d::Identity() - n * n.transpose();
-                const Vec3d tangential = P * slip;
-                const double s = config.slip_smoothing;
-                const double smooth = std::sqrt(tangential.squaredNorm() + s * s);
-                h += config.friction * kGravity * mass *
-                     (P / smooth - tangential * tangential.transpose() / (smooth * smooth * smooth));
-            }
-        }
+        const Eigen::Matrix3d h =
+            detail::vertex_hessian(i, mass, dt, row(x, i), row(x_t, i), next_contacts, now, friction_on, config);
         accumulate<3>(values, &vertex_slots[static_cast<size_t>(9 * i)], h);
     }
 }
