@@ -42,4 +42,48 @@ IndexArray index_matrix(const py::handle& obj, const char* name, py::ssize_t col
 Eigen::Map<const MatX3> as_points(const FloatArray& a) { return {a.data(), a.shape(0), 3}; }
 Eigen::Map<const MatX3i> as_triangles(const IndexArray& a) { return {a.data(), a.shape(0), 3}; }
 
+VertexContacts contacts_of(const py::dict& d, Index n) {
+    VertexContacts c;
+    const FloatArray point = float_matrix(d["point"], "contact point", 3);
+    const FloatArray normal = float_matrix(d["normal"], "contact normal", 3);
+    const auto active = py::array_t<bool, py::array::c_style | py::array::forcecast>::ensure(d["active"]);
+    if (point.shape(0) != n || normal.shape(0) != n || !active || active.ndim() != 1 || active.shape(0) != n) {
+        throw py::value_error("contacts need point (V, 3), normal (V, 3) and active (V,) for all " + std::to_string(n) +
+                              " vertices.");
+    }
+    c.point = as_points(point);
+    c.normal = as_points(normal);
+    c.active.assign(active.data(), active.data() + n);
+    if (d.contains("body_motion") && !d["body_motion"].is_none()) {
+        const FloatArray motion = float_matrix(d["body_motion"], "contact body_motion", 3);
+        if (motion.shape(0) != n) throw py::value_error("contact body_motion must have one row per vertex.");
+        c.body_motion = as_points(motion);
+    } else {
+        c.body_motion = MatX3::Zero(n, 3);
+    }
+    return c;
+}
+
+PinInputs pins_of(const py::object& pinned, const py::object& pin_targets, Index n) {
+    PinInputs p;
+    if (pinned.is_none()) return p;
+    const auto flags = py::array_t<bool, py::array::c_style | py::array::forcecast>::ensure(pinned);
+    if (!flags || flags.ndim() != 1 || flags.shape(0) != n) {
+        throw py::value_error("pinned must be a boolean array of shape (" + std::to_string(n) + ",).");
+    }
+    p.mask.assign(flags.data(), flags.data() + n);
+    if (pin_targets.is_none()) throw py::value_error("pinned needs pin_targets (V, 3).");
+    p.targets = as_points(float_matrix(pin_targets, "pin_targets", 3)).cast<double>();
+    if (p.targets.rows() != n) throw py::value_error("pin_targets must have one row per vertex.");
+    return p;
+}
+
+EnergyConfig energy_config(double collision_weight, double collision_epsilon, double friction) {
+    EnergyConfig config;
+    config.collision_weight = collision_weight;
+    config.collision_epsilon = collision_epsilon;
+    config.friction = friction;
+    return config;
+}
+
 }  // namespace pb4u::py_bind

@@ -1,10 +1,13 @@
 #pragma once
 // numpy <-> Eigen conversion with argument checks that raise ValueError naming the argument.
+#include <cstdint>
 #include <string>
+#include <vector>
 
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
 
+#include "pb4u/energy.hpp"
 #include "pb4u/types.hpp"
 
 namespace pb4u::py_bind {
@@ -23,6 +26,21 @@ IndexArray index_matrix(const py::handle& obj, const char* name, py::ssize_t col
 /// Read-only Eigen views of checked arrays.
 Eigen::Map<const MatX3> as_points(const FloatArray& a);
 Eigen::Map<const MatX3i> as_triangles(const IndexArray& a);
+
+/// Body contacts from a dict of point (V, 3), normal (V, 3), active (V,) and optional body_motion
+/// (V, 3; zero when absent), as Energy.terms, Newton and BlockDescent take them.
+VertexContacts contacts_of(const py::dict& d, Index n);
+
+/// A pin mask (V,) and its targets (V, 3) from Python (None: no pins; empty mask).
+struct PinInputs {
+    std::vector<std::uint8_t> mask;
+    MatX3d targets;
+    const MatX3d* targets_or_null() const { return mask.empty() ? nullptr : &targets; }
+};
+PinInputs pins_of(const py::object& pinned, const py::object& pin_targets, Index n);
+
+/// The energy's collision and friction settings from the keyword arguments.
+EnergyConfig energy_config(double collision_weight, double collision_epsilon, double friction);
 
 void bind_mesh(py::module_& m);
 void bind_topology(py::module_& m);

@@ -20,26 +20,6 @@ MatX3d points_of(const py::object& obj, const char* name, Index rows) {
     return as_points(a).cast<double>();
 }
 
-/// A friction contact dict (point, normal, active, body_motion) of V entries.
-VertexContacts friction_contacts(const py::dict& d, Index n) {
-    VertexContacts c;
-    c.point = as_points(float_matrix(d["point"], "contact_t point", 3));
-    c.normal = as_points(float_matrix(d["normal"], "contact_t normal", 3));
-    const auto active = py::array_t<bool, py::array::c_style | py::array::forcecast>::ensure(d["active"]);
-    if (c.point.rows() != n || c.normal.rows() != n || !active || active.ndim() != 1 || active.shape(0) != n) {
-        throw py::value_error("contact_t needs point (V, 3), normal (V, 3) and active (V,) for all " + std::to_string(n) +
-                              " vertices.");
-    }
-    c.active.assign(active.data(), active.data() + n);
-    if (d.contains("body_motion") && !d["body_motion"].is_none()) {
-        c.body_motion = as_points(float_matrix(d["body_motion"], "contact_t body_motion", 3));
-        if (c.body_motion.rows() != n) throw py::value_error("contact_t body_motion must have one row per vertex.");
-    } else {
-        c.body_motion = MatX3::Zero(n, 3);
-    }
-    return c;
-}
-
 py::dict report_dict(const BlockDescentReport& r) {
     py::dict d;
     d["iterations"] = r.iterations;
@@ -74,24 +54,11 @@ void bind_block_descent(py::module_& m) {
                 int requery_iterations, double contact_radius, bool record_energy) {
                  const Index V = b.energy().num_vertices();
                  const MatX3d xt = points_of(x_t, "x_t", V), vt = points_of(v_t, "v_t", V);
-                 EnergyConfig config;
-                 config.collision_weight = collision_weight;
-                 config.collision_epsilon = collision_epsilon;
-                 config.friction = friction;
+                 const EnergyConfig config = energy_config(collision_weight, collision_epsilon, friction);
                  VertexContacts now;
                  const bool has_now = !contact_t.is_none();
-                 if (has_now) now = friction_contacts(contact_t.cast<py::dict>(), V);
-                 std::vector<std::uint8_t> mask;
-                 MatX3d targets;
-                 if (!pinned.is_none()) {
-                     const auto flags = py::array_t<bool, py::array::c_style | py::array::forcecast>::ensure(pinned);
-                     if (!flags || flags.ndim() != 1 || flags.shape(0) != V) {
-                         throw py::value_error("pinned must be a boolean array of shape (" + std::to_string(V) + ",).");
-                     }
-                     mask.assign(flags.data(), flags.data() + V);
-                     if (pin_targets.is_none()) throw py::value_error("pinned needs pin_targets (V, 3).");
-                     targets = points_of(pin_targets, "pin_targets", V);
-                 }
+                 if (has_now) now = contacts_of(contact_t.cast<py::dict>(), V);
+                 const PinInputs pins = pins_of(pinned, pin_targets, V);
                  BlockDescentOptions o;
                  o.iterations = iterations;
                  o.chebyshev_rho = chebyshev_rho;
@@ -105,10 +72,10 @@ void bind_block_descent(py::module_& m) {
                  {
                      py::gil_scoped_release release;
                      const Vec3d a(acceleration[0], acceleration[1], acceleration[2]);
-                     const MatX3d* t = mask.empty() ? nullptr : &targets;
+                     const MatX3d* t = pins.targets_or_null();
                      const VertexContacts* c = has_now ? &now : nullptr;
-                     r = from_guess ? b.refine(xt, vt, material, dt, a, config, body_next, c, mask, t, o, x)
-                                    : b.step(xt, vt, material, dt, a, config, body_next, c, mask, t, o, x);
+                     r = from_guess ? b.refine(xt, vt, material, dt, a, config, body_next, c, pins.mask, t, o, x)
+                                    : b.step(xt, vt, material, dt, a, config, body_next, c, pins.mask, t, o, x);
                  }
                  return py::make_tuple(MatX3(x.cast<Scalar>()), report_dict(r));
              },

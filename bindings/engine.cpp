@@ -91,26 +91,6 @@ py::dict timings_dict(const StageTimes& t) {
     return d;
 }
 
-VertexContacts contacts_of(const py::dict& d, Index n) {
-    VertexContacts c;
-    const FloatArray point = float_matrix(d["point"], "contact point", 3);
-    const FloatArray normal = float_matrix(d["normal"], "contact normal", 3);
-    const auto active = py::array_t<bool, py::array::c_style | py::array::forcecast>::ensure(d["active"]);
-    if (point.shape(0) != n || normal.shape(0) != n || !active || active.ndim() != 1 || active.shape(0) != n) {
-        throw py::value_error("contacts need point (V, 3), normal (V, 3) and active (V,) for all " + std::to_string(n) +
-                              " vertices.");
-    }
-    c.point = as_points(point);
-    c.normal = as_points(normal);
-    c.active.assign(active.data(), active.data() + n);
-    if (d.contains("body_motion") && !d["body_motion"].is_none()) {
-        const FloatArray motion = float_matrix(d["body_motion"], "contact body_motion", 3);
-        c.body_motion = as_points(motion);
-    } else {
-        c.body_motion = MatX3::Zero(n, 3);
-    }
-    return c;
-}
 
 }  // namespace
 
@@ -128,10 +108,7 @@ void bind_engine(py::module_& m) {
                 double collision_epsilon, double friction, const py::object& contact_next, const py::object& contact_t) {
                  const FloatArray xa = float_matrix(x, "x", 3), xt = float_matrix(x_t, "x_t", 3),
                                   vt = float_matrix(v_t, "v_t", 3);
-                 EnergyConfig config;
-                 config.collision_weight = collision_weight;
-                 config.collision_epsilon = collision_epsilon;
-                 config.friction = friction;
+                 const EnergyConfig config = energy_config(collision_weight, collision_epsilon, friction);
                  VertexContacts next, now;
                  const bool has_next = !contact_next.is_none(), has_now = !contact_t.is_none();
                  if (has_next) next = contacts_of(contact_next.cast<py::dict>(), e.num_vertices());
@@ -171,25 +148,11 @@ void bind_engine(py::module_& m) {
                  if (xt.shape(0) != V || vt.shape(0) != V) {
                      throw py::value_error("x_t and v_t must have shape (" + std::to_string(V) + ", 3).");
                  }
-                 EnergyConfig config;
-                 config.collision_weight = collision_weight;
-                 config.collision_epsilon = collision_epsilon;
-                 config.friction = friction;
+                 const EnergyConfig config = energy_config(collision_weight, collision_epsilon, friction);
                  VertexContacts now;
                  const bool has_now = !contact_t.is_none();
                  if (has_now) now = contacts_of(contact_t.cast<py::dict>(), V);
-                 std::vector<std::uint8_t> mask;
-                 MatX3d targets;
-                 if (!pinned.is_none()) {
-                     const auto flags = py::array_t<bool, py::array::c_style | py::array::forcecast>::ensure(pinned);
-                     if (!flags || flags.ndim() != 1 || flags.shape(0) != V) {
-                         throw py::value_error("pinned must be a boolean array of shape (" + std::to_string(V) + ",).");
-                     }
-                     mask.assign(flags.data(), flags.data() + V);
-                     if (pin_targets.is_none()) throw py::value_error("pinned needs pin_targets (V, 3).");
-                     targets = as_points(float_matrix(pin_targets, "pin_targets", 3)).cast<double>();
-                     if (targets.rows() != V) throw py::value_error("pin_targets must have one row per vertex.");
-                 }
+                 const PinInputs pins = pins_of(pinned, pin_targets, V);
                  NewtonOptions o;
                  o.max_iterations = max_iterations;
                  o.tolerance = tolerance;
@@ -205,7 +168,7 @@ void bind_engine(py::module_& m) {
                  {
                      py::gil_scoped_release release;
                      r = n.step(xd, vd, material, dt, Vec3d(acceleration[0], acceleration[1], acceleration[2]), config,
-                                body_next, has_now ? &now : nullptr, mask, mask.empty() ? nullptr : &targets, o, out,
+                                body_next, has_now ? &now : nullptr, pins.mask, pins.targets_or_null(), o, out,
                                 start.is_none() ? nullptr : &start_point);
                  }
                  py::dict rep;
