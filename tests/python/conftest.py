@@ -38,3 +38,17 @@ def body():
     import pb4u_cpp
     mesh = pb4u_cpp.load_mesh(str(ROOT / "assets" / "body.obj"))
     return np.ascontiguousarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.int32)
+
+
+@pytest.fixture(scope="session")
+def small_garment(tmp_path_factory):
+    """A coarse version of the sample shirt (a quick simulation) as OBJ, for the CLI tests."""
+    import numpy as np
+    import pb4u_cpp
+    from pb4u._paths import asset_path
+    from pb4u.assets.resample import resample
+    mesh = pb4u_cpp.load_mesh(str(asset_path("shirt.obj")))
+    v, f, _ = resample(mesh.vertices, mesh.faces, 1500)
+    path = tmp_path_factory.mktemp("garment") / "shirt_small.obj"
+    pb4u_cpp.save_obj(str(path), np.asarray(v, np.float32), np.asarray(f, np.int32))
+    return path

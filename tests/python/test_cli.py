@@ -22,18 +22,6 @@ def run(binary, *args, timeout=300):
     return subprocess.run([str(binary), *map(str, args)], capture_output=True, text=True, timeout=timeout)
 
 
-@pytest.fixture(scope="module")
-def small_garment(tmp_path_factory):
-    """A coarse version of the sample shirt (a quick simulation) as OBJ."""
-    from pb4u._paths import asset_path
-    from pb4u.assets.resample import resample
-    mesh = pb4u_cpp.load_mesh(str(asset_path("shirt.obj")))
-    v, f, _ = resample(mesh.vertices, mesh.faces, 1500)
-    path = tmp_path_factory.mktemp("garment") / "shirt_small.obj"
-    pb4u_cpp.save_obj(str(path), np.asarray(v, np.float32), np.asarray(f, np.int32))
-    return path
-
-
 def sim(sim_binary, root, garment, tmp_path, *extra, body=True, frames=6):
     args = ["--garment", garment, "--frames", frames, "--threads", 2, "--stats-json", tmp_path / "stats.json"]
     if body:

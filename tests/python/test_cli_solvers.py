@@ -10,23 +10,10 @@ import h5py
 import numpy as np
 import pytest
 
-import pb4u_cpp
 
 
 def run(binary, *args, timeout=300):
     return subprocess.run([str(binary), *map(str, args)], capture_output=True, text=True, timeout=timeout)
-
-
-@pytest.fixture(scope="module")
-def small_garment(tmp_path_factory):
-    """A coarse version of the sample shirt (a quick simulation) as OBJ."""
-    from pb4u._paths import asset_path
-    from pb4u.assets.resample import resample
-    mesh = pb4u_cpp.load_mesh(str(asset_path("shirt.obj")))
-    v, f, _ = resample(mesh.vertices, mesh.faces, 1500)
-    path = tmp_path_factory.mktemp("garment") / "shirt_small.obj"
-    pb4u_cpp.save_obj(str(path), np.asarray(v, np.float32), np.asarray(f, np.int32))
-    return path
 
 
 def simulate(sim_binary, root, garment, out_dir, *extra, frames=3):
