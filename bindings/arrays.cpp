@@ -31,6 +31,15 @@ py::array checked(const py::handle& obj, const char* name, py::ssize_t cols, con
 
 }  // namespace
 
+MatX3d double_points(const py::handle& obj, const char* name, Index rows) {
+    const py::array a = checked(obj, name, 3, "fiu", "real numbers");
+    if (rows >= 0 && a.shape(0) != rows) {
+        throw py::value_error(std::string(name) + " must have shape (" + std::to_string(rows) + ", 3); got " + shape_of(a) + ".");
+    }
+    const auto d = py::array_t<double, py::array::c_style | py::array::forcecast>::ensure(a);
+    return Eigen::Map<const MatX3d>(d.data(), a.shape(0), 3);
+}
+
 FloatArray float_matrix(const py::handle& obj, const char* name, py::ssize_t cols) {
     return FloatArray::ensure(checked(obj, name, cols, "fiu", "real numbers"));
 }

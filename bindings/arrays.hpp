@@ -23,6 +23,10 @@ FloatArray float_matrix(const py::handle& obj, const char* name, py::ssize_t col
 /// Checks that `obj` is an integer (N×cols) array and returns it as int32.
 IndexArray index_matrix(const py::handle& obj, const char* name, py::ssize_t cols);
 
+/// A real (rows×3) array of any numeric type as double positions (rows < 0: any number of rows);
+/// ValueError naming it and its shape otherwise.
+MatX3d double_points(const py::handle& obj, const char* name, Index rows = -1);
+
 /// Read-only Eigen views of checked arrays.
 Eigen::Map<const MatX3> as_points(const FloatArray& a);
 Eigen::Map<const MatX3i> as_triangles(const IndexArray& a);

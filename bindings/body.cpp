@@ -7,6 +7,7 @@
 #include "pb4u/error.hpp"
 #include "pb4u/motion.hpp"
 #include "pb4u/skeleton.hpp"
+#include "pb4u/swept_body.hpp"
 
 namespace pb4u::py_bind {
 
@@ -74,6 +75,34 @@ py::dict penetration_dict(const PenetrationReport& r) {
 }  // namespace
 
 void bind_body(py::module_& m) {
+    py::class_<SweptBody>(m, "SweptBody",
+                          "A body moving linearly over a step: continuous collision of garment vertices against its\n"
+                          "moving triangles, and the step filter (pb4u::SweptBody). SweptBody(faces, num_vertices).")
+        .def(py::init([](const py::object& faces, Index num_vertices) {
+                 const IndexArray f = index_matrix(faces, "faces", 3);
+                 return SweptBody(as_triangles(f), num_vertices);
+             }),
+             py::arg("faces"), py::arg("num_vertices"))
+        .def("set_motion", [](SweptBody& s, const py::object& from, const py::object& to) {
+            const FloatArray a = float_matrix(from, "from", 3), b = float_matrix(to, "to", 3);
+            s.set_motion(as_points(a), as_points(b));
+        }, py::arg("from"), py::arg("to"), "The body's (V×3) positions at the step's start and end.")
+        .def("first_entry", [](const SweptBody& s, const std::array<double, 3>& p0, const std::array<double, 3>& p1) {
+            const SweptHit h = s.first_entry(Vec3d(p0[0], p0[1], p0[2]), Vec3d(p1[0], p1[1], p1[2]));
+            return py::make_tuple(h.face, h.time,
+                                  std::array<double, 3>{h.barycentric[0], h.barycentric[1], h.barycentric[2]});
+        }, py::arg("p0"), py::arg("p1"),
+           "(face, time, barycentric) where the path p0 → p1 first enters the body; face -1: it does not.")
+        .def("filter", [](SweptBody& s, const py::object& from, const py::object& to, double margin, int passes) {
+            const MatX3d x0 = double_points(from, "x0");
+            MatX3d x1 = double_points(to, "x1", x0.rows());
+            const StepFilterReport r = s.filter(x0, x1, margin, passes);
+            return py::make_tuple(x1, py::dict(py::arg("corrected") = r.corrected, py::arg("unresolved") = r.unresolved,
+                                               py::arg("largest_correction") = r.largest_correction));
+        }, py::arg("x0"), py::arg("x1"), py::arg("margin") = 1e-3, py::arg("passes") = 4,
+           "The step filter on (N×3) paths x0 → x1: returns (x1 corrected, report).")
+        .def_property_readonly("num_faces", &SweptBody::num_faces);
+
     py::class_<BodyQuery>(m, "BodyQuery", "Exact nearest points on a (moving) body surface, signed distances.")
         .def(py::init([](const py::object& vertices, const py::object& faces) {
                  const FloatArray v = float_matrix(vertices, "vertices", 3);

@@ -26,19 +26,6 @@ std::string describe(const py::array& a) {
     return out.str();
 }
 
-/// A real (rows×3) array of any float type as double positions; ValueError naming its shape otherwise.
-MatX3d double_points(const py::handle& obj, const char* name, Index rows) {
-    const std::string want = std::string(name) + " must be a real array of shape (" + std::to_string(rows) + ", 3)";
-    if (!py::isinstance<py::array>(obj)) throw py::value_error(want + ".");
-    const py::array a = py::reinterpret_borrow<py::array>(obj);
-    const char kind = a.dtype().kind();
-    if ((kind != 'f' && kind != 'i' && kind != 'u') || a.ndim() != 2 || a.shape(0) != rows || a.shape(1) != 3) {
-        throw py::value_error(want + "; got " + describe(a) + ".");
-    }
-    const auto d = py::array_t<double, py::array::c_style | py::array::forcecast>::ensure(a);
-    return Eigen::Map<const MatX3d>(d.data(), rows, 3);
-}
-
 BendingProjection bending_projection_of(const std::string& name) {
     if (name == "eigen") return BendingProjection::Eigen;
     if (name == "gauss_newton") return BendingProjection::GaussNewton;

@@ -15,6 +15,7 @@ target_sources(pb4u PRIVATE
   body/skeleton.cpp
   contact/body_query.cpp
   contact/closest_point.cpp
+  contact/swept_body.cpp
   core/threads.cpp
   physics/energy.cpp
   physics/cholesky.cpp

@@ -8,6 +8,7 @@ add_executable(pb4u_tests
   cpp/energy_test.cpp
   cpp/newton_test.cpp
   cpp/block_descent_test.cpp
+  cpp/swept_body_test.cpp
   cpp/mesh_test.cpp
   cpp/scene_test.cpp
   cpp/skeleton_test.cpp

@@ -45,6 +45,45 @@ STRETCH_BOUND = 1.5         # largest edge length over rest length once settled
 PENETRATION_BOUND = 0.05    # share of garment vertices inside the body once settled
 SETTLE_SHARE = 0.25         # the first quarter of a run (at least 10 frames) is settling
 NEWTON_FRAMES = 10          # Newton runs: the first frames of each case, at most 20 iterations each
+VBD_FRAMES = 90             # block descent alone: the first frames of each case
+
+
+def solver_args(spec: str) -> tuple[list[str], bool]:
+    """pb4u_sim flags of a solver spec, and whether its runs are capped like Newton's.
+
+    gnn: the network; gnn+vbd:N: the network refined by N block descent sweeps; vbd:N: block descent
+    alone, N sweeps a frame; newton: Newton's method (at most 20 iterations a frame). A suffix @S
+    divides each frame into S substeps (newton and vbd), and a trailing ! turns the step filter off.
+    """
+    body, nofilter = (spec[:-1], True) if spec.endswith("!") else (spec, False)
+    body, _, sub = body.partition("@")
+    args: list[str] = []
+    if body == "gnn":
+        pass
+    elif body.startswith("gnn+vbd:"):
+        args += ["--refine", str(int(body.split(":")[1]))]
+    elif body.startswith("vbd:"):
+        args += ["--solver", "vbd", "--vbd-iters", str(int(body.split(":")[1]))]
+    elif body == "newton":
+        args += ["--solver", "newton", "--newton-iters", "20"]
+    else:
+        raise ValueError(f"unknown solver spec {spec!r}: use gnn, gnn+vbd:N, vbd:N or newton, with @S and !")
+    if sub:
+        if body == "gnn" or body.startswith("gnn+"):
+            raise ValueError(f"{spec!r}: substeps apply to newton and vbd only")
+        args += ["--substeps", str(int(sub))]
+    if nofilter:
+        args += ["--step-filter", "off"]
+    return args, body == "newton"
+
+
+def frames_for(spec: str, case_frames: int) -> int:
+    """The frames a solver spec runs of a case: Newton and block descent alone take the first ones."""
+    if spec.startswith("newton"):
+        return min(case_frames, NEWTON_FRAMES)
+    if spec.startswith("vbd"):
+        return min(case_frames, VBD_FRAMES)
+    return case_frames
 
 
 @dataclass
@@ -225,19 +264,19 @@ def judge(stats: dict) -> tuple[bool, dict]:
 
 def run_case(binary: Path, case: Case, solver: str, weights: Path | None, work: Path, threads: int,
              timeout: float) -> dict:
-    out = work / f"{case.name}_{solver}.h5"
-    stats = work / f"{case.name}_{solver}.json"
+    tag = "".join(c if c.isalnum() else "_" for c in solver)
+    out = work / f"{case.name}_{tag}.h5"
+    stats = work / f"{case.name}_{tag}.json"
     for p in (out, stats):
         p.unlink(missing_ok=True)
-    frames = case.frames if solver == "gnn" else min(case.frames, NEWTON_FRAMES)
+    frames = frames_for(solver, case.frames)
     cmd = [str(binary), "--garment", str(case.garment), "--frames", str(frames), "--quiet",
            "--threads", str(threads), "--stats-json", str(stats), "--out", str(out), *case.args]
     if case.body is not None:
         cmd += ["--body", str(case.body)]
     if weights is not None:
         cmd += ["--weights", str(weights)]
-    if solver == "newton":
-        cmd += ["--solver", "newton", "--newton-iters", "20"]
+    cmd += solver_args(solver)[0]
     started = time.time()
     try:
         p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
@@ -246,7 +285,7 @@ def run_case(binary: Path, case: Case, solver: str, weights: Path | None, work: 
         rc, err = None, f"timed out after {timeout:.0f} s"
     row = {"case": case.name, "what": case.what, "solver": solver, "frames": frames, "seconds": round(time.time() - started, 1),
            "rc": rc, "message": err.splitlines()[-1] if err else ""}
-    leftovers = [p.name for p in work.glob(f"{case.name}_{solver}.*")] if rc != 0 else []
+    leftovers = [p.name for p in work.glob(f"{case.name}_{tag}.*")] if rc != 0 else []
     if rc == 0:
         s = json.loads(stats.read_text())
         ok, m = judge(s)
@@ -270,7 +309,8 @@ def render(rows: list[dict], meta: dict) -> str:
     lines = [
         "# Stability",
         "",
-        f"Measured {meta['date']} on {meta['machine']} with `{meta['command']}` "
+        f"Measured {meta['date']} on {meta['machine']} with "
+        + ", then ".join(f"`{c}`" for c in meta.get("commands", [meta["command"]])) + " "
         f"(weights: {meta['weights']}; {meta['threads']} thread{'s' if meta['threads'] != 1 else ''}; {meta['wall_minutes']:.1f} min).",
         "",
         "Each case runs `pb4u_sim` with the divergence guard at its defaults (an edge past 4× its rest length, "
@@ -281,7 +321,10 @@ def render(rows: list[dict], meta: dict) -> str:
         f"stays ≤ {STRETCH_BOUND} and the share of vertices inside the body ≤ {PENETRATION_BOUND:.0%}. "
         "**Detected**: pb4u_sim stopped with its one-line divergence error and wrote nothing. "
         "**Fail**: anything else (a finished run outside the bounds, a crash, another error, an output left behind). "
-        f"Newton runs take the first {NEWTON_FRAMES} frames, at most 20 iterations per frame. The ms/frame column is "
+        f"Newton runs take the first {NEWTON_FRAMES} frames, at most 20 iterations per frame; block descent alone "
+        f"(`vbd:N`, N sweeps a frame) the first {VBD_FRAMES}. `gnn+vbd:N` is the network refined by N sweeps a frame; "
+        "`@S` divides each frame into S substeps; `!` marks a run without the step filter (continuous collision "
+        "against the body's moving triangles, on by default for every solver but the network alone). The ms/frame column is "
         "the wall time of this run, which shared the machine with other jobs: a sanity figure, not a benchmark "
         "(docs/BENCHMARKS.md has those).",
         "",
@@ -334,6 +377,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--timeout", type=float, default=1800.0, help="seconds per run")
     p.add_argument("--only", nargs="*", help="run only these cases")
+    p.add_argument("--solvers", nargs="*", default=None,
+                   help="solver specs to run on every case (gnn, gnn+vbd:N, vbd:N, newton, with @S substeps and a "
+                        "trailing ! for no step filter); default: gnn on every case and newton on the cheap ones")
+    p.add_argument("--append", action="store_true",
+                   help="add these rows to the JSON file's (replacing rows of the same case and solver)")
     p.add_argument("--json", default=str(ROOT / "docs" / "stability.json"))
     p.add_argument("--md", default=str(ROOT / "docs" / "STABILITY.md"))
     p.add_argument("--render", action="store_true", help="only rewrite the document from the JSON files")
@@ -348,17 +396,28 @@ def main(argv: list[str] | None = None) -> int:
     if args.only:
         cases = [c for c in cases if c.name in args.only]
     rows = []
+    for spec in args.solvers or []:
+        solver_args(spec)   # refuse a bad spec before anything runs
     for case in cases:
-        for solver in ("gnn", "newton") if case.newton else ("gnn",):
+        specs = args.solvers or (("gnn", "newton") if case.newton else ("gnn",))
+        for solver in specs:
             row = run_case(Path(args.binary), case, solver, Path(args.weights) if args.weights else None, work,
                            args.threads, args.timeout)
             rows.append(row)
             print(f"{row['case']:22s} {solver:6s} {row['status']:8s} {row.get('frames_done', '-')}/{row['frames']} "
                   f"{row['seconds']:7.1f} s  {row['message'][:110]}", flush=True)
+    if args.append and Path(args.json).exists():
+        old = json.loads(Path(args.json).read_text())
+        fresh = {(r["case"], r["solver"]) for r in rows}
+        rows = [r for r in old["rows"] if (r["case"], r["solver"]) not in fresh] + rows
+        commands = old["meta"].get("commands", [old["meta"]["command"]])
+    else:
+        commands = []
+    command = "python tools/stability.py" + " ".join([""] + (argv if argv is not None else sys.argv[1:]))
     meta = {"date": datetime.date.today().isoformat(), "machine": f"{platform.machine()}, {os.cpu_count()} cores",
-            "command": "python tools/stability.py" + (" --quick" if args.quick else ""),
+            "command": command, "commands": commands + [command],
             "weights": args.weights or "assets/pb4u_default.h5", "threads": args.threads,
-            "wall_minutes": (time.time() - started) / 60}
+            "wall_minutes": (time.time() - started) / 60 + (old["meta"]["wall_minutes"] if commands else 0.0)}
     Path(args.json).write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
     Path(args.md).write_text(render(rows, meta))
     print(f"wrote {args.md} and {args.json}")

@@ -42,7 +42,8 @@ struct Options {
     std::optional<int> frames, k;
     std::string solver;
     int newton_iterations = 50;
-    std::optional<int> vbd_iterations, refine;
+    std::optional<int> vbd_iterations, refine, substeps;
+    std::string step_filter;
     std::optional<double> fps, friction, scale, max_stretch, max_speed, drift_stretch;
     std::optional<int> drift_frames;
     std::string gravity, wind;
@@ -181,6 +182,10 @@ int run(const Options& o, const char* argv0) {
     settings.newton_iterations = o.newton_iterations;
     if (o.vbd_iterations) settings.vbd_iterations = *o.vbd_iterations;
     if (o.refine) settings.refine = *o.refine;
+    if (o.substeps) settings.substeps = *o.substeps;
+    if (!o.step_filter.empty()) settings.step_filter = o.step_filter == "on";
+    PB4U_CHECK(settings.substeps == 1 || settings.solver != pb4u::SolverKind::Network,
+               "--substeps divides the frames of --solver newton or vbd; the network steps whole frames.");
     PB4U_CHECK(!o.vbd_iterations || settings.solver == pb4u::SolverKind::BlockDescent,
                "--vbd-iters sets the iterations of --solver vbd; use --refine N to refine the network's steps.");
     PB4U_CHECK(settings.refine == 0 || settings.solver == pb4u::SolverKind::Network, "--refine refines the network's "
@@ -280,6 +285,14 @@ int main(int argc, char** argv) {
     app.add_option("--refine", o.refine,
                    "block descent iterations on the energy after each network step (default 0: the network alone)")
         ->check(CLI::NonNegativeNumber);
+    app.add_option("--substeps", o.substeps,
+                   "with --solver newton or vbd: solves per frame, each over 1/N of it with the body moved linearly "
+                   "between frames (default 1)")
+        ->check(CLI::Range(1, 1000));
+    app.add_option("--step-filter", o.step_filter,
+                   "on (default) or off: after each Newton, block descent or refinement step, a garment vertex whose "
+                   "path entered the body (continuous collision against its moving triangles) is put back on its surface")
+        ->check(CLI::IsMember({"on", "off"}));
     app.add_option("--max-stretch", o.max_stretch,
                    "stop with an error when an edge stretches past this many times its rest length (default 4; 0: off)")
         ->check(CLI::NonNegativeNumber);

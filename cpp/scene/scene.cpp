@@ -294,6 +294,13 @@ SceneSpecification load_scene(const fs::path& path) {
         const std::int64_t vbd = sim->integer("vbd_iterations", scene.vbd_iterations);
         if (vbd < 1 || vbd > 100000) sim->fail_at("vbd_iterations", "must be between 1 and 100000.");
         scene.vbd_iterations = static_cast<int>(vbd);
+        const std::int64_t substeps = sim->integer("substeps", scene.substeps);
+        if (substeps < 1 || substeps > 1000) sim->fail_at("substeps", "must be between 1 and 1000.");
+        scene.substeps = static_cast<int>(substeps);
+        if (scene.substeps > 1 && scene.solver == SolverKind::Network) {
+            sim->fail_at("substeps", "divides the frames of solver = \"newton\" or \"vbd\"; the network steps whole frames.");
+        }
+        scene.step_filter = sim->boolean("step_filter", scene.step_filter);
         sim->finish();
     }
     if (auto env = top.table("environment")) {

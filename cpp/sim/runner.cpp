@@ -199,15 +199,39 @@ OutputKind output_kind(const fs::path& path) {
     return OutputKind::ObjSequence;  // a folder
 }
 
+/// The solver of a run and what to try when it diverges, for the divergence error.
+std::string solver_advice(const RunSettings& s) {
+    const std::string limits = " (the limits are --max-stretch, --max-speed, --drift-stretch and --drift-frames)";
+    const std::string sub = s.substeps > 1 ? ", " + std::to_string(s.substeps) + " substeps a frame" : "";
+    const std::string filter = s.step_filter ? "" : "; turn the step filter back on (--step-filter on)";
+    switch (s.solver) {
+        case SolverKind::Network:
+            if (s.refine > 0) {
+                return "The network refined by " + std::to_string(s.refine) + " block descent sweeps a frame could "
+                       "not hold this scene; try more sweeps (--refine), --solver vbd or newton with --substeps for fast "
+                       "contact, or a higher --fps" + filter + limits + ".";
+            }
+            return "The network cannot handle this scene as given; try refining its steps (--refine 10), a higher "
+                   "--fps, a coarser garment, or a start further from the body" + limits + ".";
+        case SolverKind::BlockDescent:
+            return "Block descent (" + std::to_string(s.vbd_iterations) + " sweeps a frame" + sub +
+                   ") did not get near enough to each frame's optimum; try more sweeps (--vbd-iters), more substeps "
+                   "(--substeps) for fast motion or contact, or --solver newton" + filter + limits + ".";
+        case SolverKind::Newton:
+            return "Newton's method (at most " + std::to_string(s.newton_iterations) + " iterations a frame" + sub +
+                   ") diverged; try more substeps (--substeps) for fast motion or contact, a higher --fps, or more "
+                   "iterations (--newton-iters)" + filter + limits + ".";
+    }
+    return limits;
+}
+
 /// A run that diverged stops here with the frame, what the guard saw, and what to try.
-[[noreturn]] void diverged(int frame, const DivergenceError& e) {
+[[noreturn]] void diverged(int frame, const DivergenceError& e, const RunSettings& s) {
     std::string what = e.what();
     const std::string lead = "The simulation diverged: ";
     if (what.rfind(lead, 0) == 0) what = what.substr(lead.size());
     if (!what.empty() && what.back() == '.') what.pop_back();
-    fail("The simulation diverged at frame ", frame, ": ", what,
-         ". Nothing was written. The model cannot handle this scene as given; try a higher --fps, a coarser "
-         "garment, or a start further from the body (the limits are --max-stretch, --max-speed, --drift-stretch and --drift-frames).");
+    fail("The simulation diverged at frame ", frame, ": ", what, ". Nothing was written. ", solver_advice(s));
 }
 
 }  // namespace
@@ -243,6 +267,8 @@ RunSettings settings_from_scene(const SceneSpecification& scene, const fs::path&
     s.solver = scene.solver;
     s.refine = scene.refine;
     s.vbd_iterations = scene.vbd_iterations;
+    s.substeps = scene.substeps;
+    s.step_filter = scene.step_filter;
     return s;
 }
 
@@ -376,7 +402,7 @@ RunResult run_simulation(const RunSettings& s, const std::function<bool(const Fr
         try {
             stepper->step(in, next, add_time);
         } catch (const DivergenceError& e) {
-            diverged(t + 1, e);
+            diverged(t + 1, e, s);
         }
         stepper->record(r);
         const StepHealth& health = stepper->health();
@@ -494,6 +520,12 @@ std::string stats_json(const RunResult& r) {
     j << "  \"interrupted\": " << (r.interrupted ? "true" : "false") << ",\n";
     if (r.refine > 0) j << "  \"refine\": " << r.refine << ",\n";
     if (r.vbd_iterations > 0) j << "  \"vbd_iterations\": " << r.vbd_iterations << ",\n";
+    if (r.substeps > 1) j << "  \"substeps\": " << r.substeps << ",\n";
+    if (r.step_filter) {
+        long total = 0;
+        for (const int c : r.filter_corrections) total += c;
+        j << "  \"step_filter_corrections\": " << total << ",\n";
+    }
     if (r.solver == "newton") {
         std::vector<double> it(r.newton_iterations.begin(), r.newton_iterations.end());
         j << "  \"newton_iterations\": {\"median\": " << json_number(median(it)) << ", \"max\": "

@@ -3,6 +3,7 @@
 #include <chrono>
 
 #include "pb4u/error.hpp"
+#include "pb4u/swept_body.hpp"
 
 namespace pb4u::detail {
 namespace {
@@ -18,66 +19,192 @@ EnergyConfig physics_config(bool friction, double coefficient) {
     return c;
 }
 
-/// Friction contacts from nearest body points at t, with the body's motion over the frame there.
-void contacts_with_motion(const std::vector<SurfacePoint>& points, const FrameInput& in, Index vertices,
-                          VertexContacts& out) {
+/// Friction contacts from the nearest body points at the start of a step, with the body's motion
+/// over the step there.
+void contacts_with_motion(const std::vector<SurfacePoint>& points, const BodyQuery& query_start, const MatX3& body_start,
+                          const MatX3& body_end, Index vertices, VertexContacts& out) {
     out = vertex_contacts(points, vertices);
     for (Index i = 0; i < vertices && i < static_cast<Index>(points.size()); ++i) {
         const SurfacePoint& p = points[static_cast<size_t>(i)];
         if (!p.found()) continue;
-        out.body_motion.row(i) =
-            (in.query_now->interpolate(*in.body_next, p) - in.query_now->interpolate(*in.body_now, p)).transpose();
+        out.body_motion.row(i) = (query_start.interpolate(body_end, p) - query_start.interpolate(body_start, p)).transpose();
     }
 }
 
-/// What Newton and block descent share: the frame in double precision, the pins, the friction
-/// contacts at t, and a divergence guard on their results (the network guards its own steps).
+/// One solve of a physics stepper: a whole frame or one of its substeps.
+struct PhysicsStep {
+    const MatX3d* x_t = nullptr;          ///< (V×3) positions at the step's start
+    const MatX3d* v_t = nullptr;          ///< (V×3) displacement over the previous step
+    double dt = 0.0;
+    Vec3d acceleration = Vec3d::Zero();
+    const BodyQuery* body_end = nullptr;  ///< the body at the step's end (null: no body)
+    const VertexContacts* now = nullptr;  ///< friction contacts at the step's start (null: none)
+    const MatX3d* targets = nullptr;      ///< (V×3) pin targets at the step's end (null: no pins)
+    /// (V×3) where the solve starts: the inertial prediction x_t + v_t or the network's step, with
+    /// the step filter applied (no vertex's path from x_t to it enters the body)
+    const MatX3d* start = nullptr;
+};
+
+/// What Newton and block descent share: the frame in double precision, divided into substeps with
+/// the body moved linearly between its frames; the pins; the friction contacts at each step's
+/// start; the step filter (continuous collision against the body's moving triangles) after each
+/// solve; and a divergence guard on the frame's result (the network guards its own steps).
 class PhysicsFrame {
 public:
     PhysicsFrame(const RunSettings& s, const Topology& topology, const std::vector<std::uint8_t>& pinned, bool friction,
-                 double contact_radius)
-        : pinned_(pinned), friction_(friction), radius_(static_cast<Scalar>(contact_radius)),
-          config_(physics_config(friction, s.friction)), edges_(GuardEdges::of(s.garment.vertices, topology)),
-          guard_(s.options.divergence) {}
-
-    /// Converts the frame and finds the friction contacts at t.
-    void load(const FrameInput& in) {
-        x_t_ = in.x->cast<double>();
-        v_t_ = (*in.x - *in.prev).cast<double>();
-        if (!pinned_.empty()) targets_ = in.pin_targets->cast<double>();
-        has_now_ = friction_ && in.query_now != nullptr;
-        if (has_now_) {
-            in.query_now->closest(*in.x, radius_, points_);
-            contacts_with_motion(points_, in, static_cast<Index>(in.x->rows()), now_);
-        }
+                 double contact_radius, int substeps)
+        : pinned_(pinned), friction_(friction), radius_(static_cast<Scalar>(contact_radius)), substeps_(substeps),
+          filter_(s.step_filter && s.body.has_value()), config_(physics_config(friction, s.friction)),
+          edges_(GuardEdges::of(s.garment.vertices, topology)), guard_(s.options.divergence) {
+        PB4U_CHECK(substeps_ >= 1, "The number of substeps must be at least 1, not ", substeps_, ".");
+        if (filter_) swept_ = std::make_unique<SweptBody>(s.body->faces, s.body->num_vertices());
     }
 
-    /// Measures and checks the result (throws DivergenceError).
-    void guard(const FrameInput& in, const MatX3& next) {
+    /// Runs the frame: `solve(step, out)` writes each step's result (V×3) into out, from step.start;
+    /// `guess` (V×3, one step only) replaces the inertial prediction as the start. The step filter
+    /// runs on the start (so that the solve sees vertices the body swept over on its surface, and
+    /// pulls their neighbours along) and on the result. Throws DivergenceError when the frame's
+    /// result fails the guard.
+    template <class Solve>
+    void advance(const FrameInput& in, MatX3& next, Solve&& solve, const MatX3d* guess = nullptr) {
+        const int n = substeps_;
+        const bool has_body = in.query_now != nullptr;
+        const bool moving = has_body && in.body_next != in.body_now;
+        x_ = in.x->cast<double>();
+        // with substeps, the velocity is the last substep's (when this frame starts where the last ended)
+        if (n > 1 && has_last_ && last_out_.rows() == in.x->rows() && last_out_ == *in.x) {
+            v_ = last_v_;
+        } else {
+            v_ = (*in.x - *in.prev).cast<double>() / static_cast<double>(n);
+        }
+        if (!pinned_.empty()) {
+            pin_start_ = x_;
+            frame_targets_ = in.pin_targets->cast<double>();
+            targets_ = frame_targets_;
+        }
+        corrections_ = 0;
+        for (int k = 0; k < n; ++k) {
+            // the body at this step's ends: the frame's own indexes, or interpolated ones for substeps
+            const BodyQuery* q_start = in.query_now;
+            const BodyQuery* q_end = in.query_next;
+            const MatX3* b_start = in.body_now;
+            const MatX3* b_end = in.body_next;
+            if (moving && n > 1) {
+                body_substep(in, k, q_start, q_end, b_start, b_end);
+            }
+            PhysicsStep step;
+            step.x_t = &x_;
+            step.v_t = &v_;
+            step.dt = in.params.dt / n;
+            step.acceleration = in.params.acceleration;
+            step.body_end = q_end;
+            has_now_ = friction_ && has_body;
+            if (has_now_) {
+                xf_ = x_.cast<Scalar>();
+                q_start->closest(xf_, radius_, points_);
+                contacts_with_motion(points_, *q_start, *b_start, *b_end, static_cast<Index>(x_.rows()), now_);
+                step.now = &now_;
+            }
+            if (!pinned_.empty()) {
+                if (n > 1) {
+                    const double share = static_cast<double>(k + 1) / n;
+                    targets_ = pin_start_ + share * (frame_targets_ - pin_start_);
+                }
+                step.targets = &targets_;
+            }
+            if (guess != nullptr && n == 1) {
+                start_ = *guess;
+            } else {
+                start_ = x_ + v_;
+            }
+            if (!pinned_.empty()) {
+                for (Index i = 0; i < static_cast<Index>(pinned_.size()); ++i) {
+                    if (pinned_[static_cast<size_t>(i)]) start_.row(i) = targets_.row(i);
+                }
+            }
+            if (filter_) {
+                swept_->set_motion(*b_start, *b_end);
+                corrections_ += swept_->filter(x_, start_, kFilterMargin, 4, pinned_).corrected;
+            }
+            step.start = &start_;
+            solve(step, out_);
+            if (filter_) corrections_ += swept_->filter(x_, out_, kFilterMargin, 4, pinned_).corrected;
+            v_ = out_ - x_;
+            x_.swap(out_);
+        }
+        next = x_.cast<Scalar>();
+        if (n > 1) {
+            last_out_ = next;
+            last_v_ = v_;
+            has_last_ = true;
+        }
         health_ = measure_step(edges_, next, *in.x, in.params.dt);
         guard_.check(health_);
     }
 
-    const MatX3d& x_t() const { return x_t_; }
-    const MatX3d& v_t() const { return v_t_; }
     const std::vector<std::uint8_t>& pinned() const { return pinned_; }
-    const MatX3d* targets() const { return pinned_.empty() ? nullptr : &targets_; }
+    /// The friction contacts at the start of the frame's last step (null without friction).
     const VertexContacts* now() const { return has_now_ ? &now_ : nullptr; }
     const EnergyConfig& config() const { return config_; }
     const StepHealth& health() const { return health_; }
+    void record(RunResult& r) const {
+        r.substeps = substeps_;
+        r.step_filter = filter_;
+        if (filter_) r.filter_corrections.push_back(static_cast<int>(corrections_));
+    }
 
 private:
+    /// A vertex the step filter puts back sits this far outside the body surface (m).
+    static constexpr double kFilterMargin = 1e-3;
+
+    /// The body at substep k's start and end, interpolated linearly between the frame's poses.
+    void body_substep(const FrameInput& in, int k, const BodyQuery*& q_start, const BodyQuery*& q_end,
+                      const MatX3*& b_start, const MatX3*& b_end) {
+        const int n = substeps_;
+        auto pose = [&](int j, MatX3& into) {
+            const float share = static_cast<float>(j) / static_cast<float>(n);
+            into = *in.body_now + share * (*in.body_next - *in.body_now);
+        };
+        if (!sub_start_q_) {
+            sub_start_q_ = std::make_unique<BodyQuery>(*in.body_now, in.query_now->faces());
+            sub_end_q_ = std::make_unique<BodyQuery>(*in.body_now, in.query_now->faces());
+        }
+        if (k > 0) {
+            sub_start_.swap(sub_end_);   // the last substep's end
+            std::swap(sub_start_q_, sub_end_q_);
+            q_start = sub_start_q_.get();
+            b_start = &sub_start_;
+        }
+        if (k + 1 < n) {
+            pose(k + 1, sub_end_);
+            sub_end_q_->update(sub_end_);
+            q_end = sub_end_q_.get();
+            b_end = &sub_end_;
+        }
+    }
+
     const std::vector<std::uint8_t>& pinned_;
     bool friction_;
     Scalar radius_;
+    int substeps_;
+    bool filter_;
     EnergyConfig config_;
     GuardEdges edges_;
     DivergenceGuard guard_;
-    MatX3d x_t_, v_t_, targets_;
+    std::unique_ptr<SweptBody> swept_;
+    Index corrections_ = 0;
+    MatX3d x_, v_, start_, out_, pin_start_, frame_targets_, targets_;
+    MatX3 xf_;
     std::vector<SurfacePoint> points_;
     VertexContacts now_;
     bool has_now_ = false;
     StepHealth health_;
+    // substeps: the interpolated body at a substep's ends, and the last frame's end state
+    MatX3 sub_start_, sub_end_;
+    std::unique_ptr<BodyQuery> sub_start_q_, sub_end_q_;
+    MatX3 last_out_;
+    MatX3d last_v_;
+    bool has_last_ = false;
 };
 
 BlockDescentOptions vbd_options(int iterations, double contact_radius) {
@@ -94,7 +221,7 @@ public:
                    double contact_radius)
         : sim_(sim), friction_(friction), refine_(s.refine) {
         if (refine_ > 0) {
-            physics_ = std::make_unique<PhysicsFrame>(s, sim.topology(), pinned, false, contact_radius);
+            physics_ = std::make_unique<PhysicsFrame>(s, sim.topology(), pinned, false, contact_radius, 1);
             vbd_ = std::make_unique<BlockDescent>(s.garment.vertices, s.garment.faces);
             options_ = vbd_options(refine_, contact_radius);
             config_ = physics_config(friction, s.friction);
@@ -109,20 +236,28 @@ public:
             if (st.ms[static_cast<size_t>(k)] >= 0) time(stage_name(static_cast<Stage>(k)), st.ms[static_cast<size_t>(k)]);
         }
         has_now_ = friction_ && in.query_now != nullptr;
-        if (has_now_) contacts_with_motion(sim_.last_contacts(), in, sim_.num_vertices(), now_);   // the network's own, at t
+        if (has_now_) {   // the network's own contacts at t
+            contacts_with_motion(sim_.last_contacts(), *in.query_now, *in.body_now, *in.body_next, sim_.num_vertices(), now_);
+        }
         if (refine_ == 0) return;
         const auto t0 = Clock::now();
-        physics_->load(in);
         guess_ = next.cast<double>();
-        vbd_->refine(physics_->x_t(), physics_->v_t(), material_, in.params.dt, in.params.acceleration, config_,
-                     in.query_next, contacts_now(), physics_->pinned(), physics_->targets(), options_, guess_);
-        next = guess_.cast<Scalar>();
+        physics_->advance(
+            in, next,
+            [&](const PhysicsStep& p, MatX3d& out) {
+                out = *p.start;
+                vbd_->refine(*p.x_t, *p.v_t, material_, p.dt, p.acceleration, config_, p.body_end, contacts_now(),
+                             physics_->pinned(), p.targets, options_, out);
+            },
+            &guess_);
         time("vbd", ms_since(t0));
-        physics_->guard(in, next);
     }
 
     const VertexContacts* contacts_now() const override { return has_now_ ? &now_ : nullptr; }
     const StepHealth& health() const override { return refine_ > 0 ? physics_->health() : sim_.last_health(); }
+    void record(RunResult& r) const override {
+        if (physics_) physics_->record(r);
+    }
 
 private:
     Simulator& sim_;
@@ -143,36 +278,36 @@ class BlockDescentStepper final : public Stepper {
 public:
     BlockDescentStepper(const RunSettings& s, const Topology& topology, const std::vector<std::uint8_t>& pinned,
                         bool friction, double contact_radius)
-        : physics_(s, topology, pinned, friction, contact_radius), vbd_(s.garment.vertices, s.garment.faces),
+        : physics_(s, topology, pinned, friction, contact_radius, s.substeps), vbd_(s.garment.vertices, s.garment.faces),
           options_(vbd_options(s.vbd_iterations, contact_radius)), material_(s.material) {}
 
     void step(const FrameInput& in, MatX3& next, const StageTime& time) override {
         const auto t0 = Clock::now();
-        physics_.load(in);
-        vbd_.step(physics_.x_t(), physics_.v_t(), material_, in.params.dt, in.params.acceleration, physics_.config(),
-                  in.query_next, physics_.now(), physics_.pinned(), physics_.targets(), options_, out_);
-        next = out_.cast<Scalar>();
+        physics_.advance(in, next, [&](const PhysicsStep& p, MatX3d& out) {
+            out = *p.start;
+            vbd_.refine(*p.x_t, *p.v_t, material_, p.dt, p.acceleration, physics_.config(), p.body_end, p.now,
+                        physics_.pinned(), p.targets, options_, out);
+        });
         time("vbd", ms_since(t0));
-        physics_.guard(in, next);
     }
 
     const VertexContacts* contacts_now() const override { return physics_.now(); }
     const StepHealth& health() const override { return physics_.health(); }
+    void record(RunResult& r) const override { physics_.record(r); }
 
 private:
     PhysicsFrame physics_;
     BlockDescent vbd_;
     BlockDescentOptions options_;
     Material material_;
-    MatX3d out_;
 };
 
-/// Each frame's optimum by Newton's method.
+/// Each frame's (or substep's) optimum by Newton's method.
 class NewtonStepper final : public Stepper {
 public:
     NewtonStepper(const RunSettings& s, const Topology& topology, const std::vector<std::uint8_t>& pinned,
                   bool friction, double contact_radius)
-        : physics_(s, topology, pinned, friction, contact_radius), newton_(s.garment.vertices, s.garment.faces),
+        : physics_(s, topology, pinned, friction, contact_radius, s.substeps), newton_(s.garment.vertices, s.garment.faces),
           material_(s.material) {
         options_.max_iterations = s.newton_iterations;
         options_.contact_radius = contact_radius;
@@ -180,20 +315,24 @@ public:
 
     void step(const FrameInput& in, MatX3& next, const StageTime& time) override {
         const auto t0 = Clock::now();
-        physics_.load(in);
-        report_ = newton_.step(physics_.x_t(), physics_.v_t(), material_, in.params.dt, in.params.acceleration,
-                               physics_.config(), in.query_next, physics_.now(), physics_.pinned(), physics_.targets(),
-                               options_, out_);
-        next = out_.cast<Scalar>();
+        iterations_ = 0;
+        converged_ = true;
+        physics_.advance(in, next, [&](const PhysicsStep& p, MatX3d& out) {
+            const NewtonReport report = newton_.step(*p.x_t, *p.v_t, material_, p.dt, p.acceleration, physics_.config(),
+                                                     p.body_end, p.now, physics_.pinned(), p.targets, options_, out,
+                                                     p.start);
+            iterations_ += report.iterations;
+            converged_ = converged_ && report.converged;
+        });
         time("newton", ms_since(t0));
-        physics_.guard(in, next);
     }
 
     const VertexContacts* contacts_now() const override { return physics_.now(); }
     const StepHealth& health() const override { return physics_.health(); }
     void record(RunResult& r) const override {
-        r.newton_iterations.push_back(report_.iterations);
-        if (!report_.converged) ++r.newton_unconverged;
+        r.newton_iterations.push_back(iterations_);
+        if (!converged_) ++r.newton_unconverged;
+        physics_.record(r);
     }
 
 private:
@@ -201,8 +340,8 @@ private:
     NewtonSolver newton_;
     NewtonOptions options_;
     Material material_;
-    NewtonReport report_;
-    MatX3d out_;
+    int iterations_ = 0;
+    bool converged_ = true;
 };
 
 }  // namespace
@@ -210,6 +349,9 @@ private:
 std::unique_ptr<Stepper> make_stepper(const RunSettings& s, Simulator& network, const std::vector<std::uint8_t>& pinned,
                                       bool friction, double contact_radius) {
     PB4U_CHECK(s.refine >= 0, "The number of refinement iterations must not be negative, not ", s.refine, ".");
+    PB4U_CHECK(s.substeps >= 1, "The number of substeps must be at least 1, not ", s.substeps, ".");
+    PB4U_CHECK(s.substeps == 1 || s.solver != SolverKind::Network,
+               "Substeps divide the frames of the Newton and block descent solvers; the network steps whole frames.");
     PB4U_CHECK(s.refine == 0 || s.solver == SolverKind::Network,
                "Refinement (--refine) refines the network's steps; it cannot be combined with the ",
                solver_name(s.solver), " solver.");

@@ -49,9 +49,6 @@ struct VertexContacts {
     MatX3 body_motion;               ///< (V×3) the body point's displacement over the frame (friction)
 };
 
-/// (N×3) double-precision positions or gradients.
-using MatX3d = RowMat<double, 3>;
-
 /// Per-vertex contacts (body motion zero) from nearest body points, one per vertex (`points` may be
 /// shorter: the rest are inactive).
 VertexContacts vertex_contacts(const std::vector<SurfacePoint>& points, Index num_vertices);

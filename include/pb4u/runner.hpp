@@ -41,6 +41,13 @@ struct RunSettings {
     int newton_iterations = 50;   ///< the cap on Newton iterations per frame
     int vbd_iterations = 20;      ///< block descent sweeps per frame (SolverKind::BlockDescent)
     int refine = 0;               ///< block descent sweeps after each network step (0: the network alone)
+    /// Newton and block descent: solves per frame, each over dt/substeps with the body moved
+    /// linearly between its frames (1: one solve per frame).
+    int substeps = 1;
+    /// Newton, block descent and the network refined by it: after each solve, continuous collision
+    /// of every garment vertex's path against the body's moving triangles puts a vertex that
+    /// entered the body back on its surface (pb4u::SweptBody), so that none crosses it within a step.
+    bool step_filter = true;
 };
 
 /// What one frame measured, handed to the progress callback.
@@ -67,6 +74,9 @@ struct RunResult {
     std::string solver = "gnn";                          ///< solver_name() of the solver
     int refine = 0;                                      ///< block descent sweeps after each network step
     int vbd_iterations = 0;                              ///< block descent sweeps per frame (solver vbd)
+    int substeps = 1;                                    ///< solves per frame (Newton, block descent)
+    bool step_filter = false;                            ///< whether the step filter ran
+    std::vector<int> filter_corrections;                 ///< per frame with the filter: vertices it put back outside
     std::vector<int> newton_iterations;                  ///< per frame, with the Newton solver
     int newton_unconverged = 0;                          ///< frames that hit the cap
     bool interrupted = false;                            ///< stopped early by the callback

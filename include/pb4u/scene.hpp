@@ -61,6 +61,8 @@ struct SceneSpecification {
     SolverKind solver = SolverKind::Network;
     int refine = 0;                             ///< block descent iterations after each network step
     int vbd_iterations = 20;                    ///< block descent iterations per frame (solver "vbd")
+    int substeps = 1;                           ///< Newton and block descent: solves per frame, each of dt/substeps
+    bool step_filter = true;                    ///< Newton, block descent and refinement: no vertex crosses the body within a step
     std::filesystem::path weights;              ///< empty: the shipped default
     std::filesystem::path output;               ///< empty: no output file
     std::filesystem::path stats_json;

@@ -14,6 +14,7 @@ template <typename T, int Cols>
 using RowMat = Eigen::Matrix<T, Eigen::Dynamic, Cols, Cols == 1 ? Eigen::ColMajor : Eigen::RowMajor>;
 
 using MatX3 = RowMat<Scalar, 3>;   ///< (N×3) points or vectors, metres unless stated
+using MatX3d = RowMat<double, 3>; ///< (N×3) double-precision positions or gradients
 using MatX3i = RowMat<Index, 3>;   ///< (F×3) triangles, counter-clockwise seen from outside
 using MatX2i = RowMat<Index, 2>;   ///< (E×2) edges
 using MatX4i = RowMat<Index, 4>;   ///< (H×4) hinges

@@ -104,3 +104,77 @@ def test_bad_solver_flags(sim_binary, small_garment, tmp_path, flags, needle):
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("pb4u_sim: error:") and needle in lines[0]
     assert not out.exists()
+
+
+def test_substeps_and_the_step_filter_are_reported(sim_binary, root, small_garment, tmp_path):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    stats, x = simulate(sim_binary, root, small_garment, tmp_path / "a", "--solver", "vbd", "--vbd-iters", 4,
+                        "--substeps", 3)
+    assert stats["substeps"] == 3 and stats["step_filter_corrections"] >= 0
+    assert np.isfinite(x).all() and stats["stretch_max"] < 1.5
+    off, _ = simulate(sim_binary, root, small_garment, tmp_path / "b", "--solver", "vbd", "--vbd-iters", 4,
+                      "--step-filter", "off")
+    assert "substeps" not in off and "step_filter_corrections" not in off
+
+
+def test_the_step_filter_keeps_a_fast_body_from_passing_through_the_garment(sim_binary, root, small_garment, tmp_path):
+    """The body rises through a still garment at 9 m/s (0.3 m a frame); without the step filter,
+    block descent's contacts at t+1 find vertices already beyond the surface and leave them inside."""
+    import pb4u_cpp
+    body = pb4u_cpp.load_mesh(str(root / "assets" / "body.obj"))
+    bv = np.asarray(body.vertices, np.float32)
+    frames = np.stack([bv + np.float32([0.0, 0.3 * t - 0.9, 0.0]) for t in range(5)])
+    motion = tmp_path / "rise.pc2"
+    pb4u_cpp.write_pc2(str(motion), frames)   # one sample a frame
+    common = ["--garment", small_garment, "--body", root / "assets" / "body.obj", "--body-motion", motion,
+              "--frames", 4, "--threads", 1, "--solver", "vbd", "--vbd-iters", 10, "--max-stretch", 0,
+              "--drift-stretch", 0, "--max-speed", 0]
+    inside = {}
+    for mode in ("on", "off"):
+        stats_path = tmp_path / f"{mode}.json"
+        result = run(sim_binary, *common, "--step-filter", mode, "--stats-json", stats_path)
+        assert result.returncode == 0, result.stderr
+        stats = json.loads(stats_path.read_text())
+        inside[mode] = max(stats["per_frame"]["penetration"])
+        if mode == "on":
+            assert stats["step_filter_corrections"] > 0
+    assert inside["on"] == 0.0
+    assert inside["off"] > 0.002
+
+
+@pytest.mark.parametrize("flags, needle", [
+    (["--substeps", "2"], "--substeps"),
+    (["--substeps", "0", "--solver", "vbd"], "--substeps"),
+    (["--step-filter", "maybe", "--solver", "vbd"], "--step-filter"),
+])
+def test_bad_substep_flags(sim_binary, small_garment, tmp_path, flags, needle):
+    result = run(sim_binary, "--garment", small_garment, "--frames", 2, "--out", tmp_path / "o.pc2", *flags)
+    assert result.returncode != 0
+    assert needle in result.stderr
+
+
+def test_scene_file_sets_substeps_and_the_filter(sim_binary, root, small_garment, tmp_path):
+    body = root / "assets" / "body.obj"
+    scene = tmp_path / "scene.toml"
+    scene.write_text(f'[simulation]\nframes = 2\nsolver = "vbd"\nvbd_iterations = 3\nsubsteps = 2\nstep_filter = false\n'
+                     f'[garment]\nmesh = "{small_garment}"\n[body]\nmesh = "{body}"\n')
+    result = run(sim_binary, "--scene", scene, "--threads", 1, "--stats-json", tmp_path / "s.json")
+    assert result.returncode == 0, result.stderr
+    stats = json.loads((tmp_path / "s.json").read_text())
+    assert stats["substeps"] == 2 and "step_filter_corrections" not in stats
+    scene.write_text(f'[simulation]\nframes = 2\nsubsteps = 2\n[garment]\nmesh = "{small_garment}"\n')
+    result = run(sim_binary, "--scene", scene)
+    assert result.returncode == 1 and "substeps" in result.stderr
+
+
+def test_divergence_names_the_solver(sim_binary, root, small_garment, tmp_path):
+    """A run stopped by the guard says which solver diverged and what fits it."""
+    for flags, needle in ((["--solver", "vbd", "--vbd-iters", 1], "Block descent (1 sweeps a frame"),
+                          (["--refine", 1], "refined by 1 block descent"),
+                          ([], "The network cannot handle")):
+        result = run(sim_binary, "--garment", small_garment, "--body", root / "assets" / "body.obj", "--frames", 3,
+                     "--threads", 1, "--max-stretch", 1.0001, "--out", tmp_path / "o.pc2", *flags)
+        assert result.returncode == 1
+        assert needle in result.stderr and "diverged at frame 1" in result.stderr, result.stderr
+        assert not (tmp_path / "o.pc2").exists()
