@@ -2,13 +2,14 @@
 order). Shapes: V vertices, 2E directed mesh edges (sender → receiver), W world edges (garment
 vertex → its nearest body point).
 
-Two parametrisations (ModelConfig.parametrisation):
+Parametrisations (ModelConfig.parametrisation):
   1  the original inputs: each vertex's absolute velocity x_t − x_{t−1}, and the body point's
      offset one frame on.
   2  Galilean-invariant inputs: velocities only relative to the garment's mean velocity, along the
      edges and relative to the body, so that a garment in uniform motion (30 frames of free fall
      reach 9.8 m/s) sees the same inputs as one at rest; plus log S_i and log m_i, so that the
      update scale and the vertex mass are observable.
+  3  the inputs of 2 (the parametrisations differ in their output only: model.py).
 """
 from __future__ import annotations
 
@@ -59,13 +60,14 @@ WORLD_FEATURES_2 = (("offset", 3, True),            # x_i − b_t
                     ("dt", 1, True),
                     ("normal", 3, True))
 
-FEATURES = {1: (NODE_FEATURES, EDGE_FEATURES, WORLD_FEATURES), 2: (NODE_FEATURES_2, EDGE_FEATURES_2, WORLD_FEATURES_2)}
+FEATURES = {1: (NODE_FEATURES, EDGE_FEATURES, WORLD_FEATURES), 2: (NODE_FEATURES_2, EDGE_FEATURES_2, WORLD_FEATURES_2),
+            3: (NODE_FEATURES_2, EDGE_FEATURES_2, WORLD_FEATURES_2)}
 
 
 def feature_specs(parametrisation: int):
     """(node, edge, world) feature specifications of a parametrisation."""
     if parametrisation not in FEATURES:
-        raise ValueError(f"unknown parametrisation {parametrisation}; choose 1 or 2")
+        raise ValueError(f"unknown parametrisation {parametrisation}; choose 1, 2 or 3")
     return FEATURES[parametrisation]
 
 
@@ -128,11 +130,11 @@ def node_features(graph: GarmentGraph, x_t, x_prev, dt: float, acceleration, mat
     v = x_t.shape[0]
     const = torch.tensor([dt, *material_values(material), friction], dtype=x_t.dtype).expand(v, 6)
     velocity = x_t - x_prev
-    if parametrisation == 2:
+    if parametrisation >= 2:
         velocity = velocity - velocity.double().mean(0, keepdim=True).to(x_t.dtype)  # mean summed in double
     columns = [velocity, vertex_normals(x_t, graph.faces), acceleration.to(x_t.dtype).expand(v, 3),
                const[:, :1], const[:, 1:5], const[:, 5:6], pinned.to(x_t.dtype)[:, None]]
-    if parametrisation == 2:
+    if parametrisation >= 2:
         mass = (material.density * graph.vertex_area).clamp_min(1e-30)
         columns += [scale.double().clamp_min(1e-30).log().to(x_t.dtype), mass.log().to(x_t.dtype)[:, None]]
     return torch.cat(columns, 1)
@@ -147,7 +149,7 @@ def edge_features(graph: GarmentGraph, x_t, dt: float, material: Material, x_pre
     safe_rest = rest_length.clamp_min(1e-12)
     mat = torch.tensor([dt, *material_values(material)[:3]], dtype=x_t.dtype).expand(d.shape[0], 4)
     columns = [d / length.clamp_min(1e-12), rest / safe_rest, length / safe_rest, mat]
-    if parametrisation == 2:
+    if parametrisation >= 2:
         velocity = x_t - x_prev
         columns.append((velocity[s] - velocity[r]) / safe_rest.to(x_t.dtype))
     return torch.cat(columns, 1)
@@ -156,7 +158,7 @@ def edge_features(graph: GarmentGraph, x_t, dt: float, material: Material, x_pre
 def world_features(x_t, world: WorldEdges, dt: float, x_prev=None, parametrisation: int = 1) -> torch.Tensor:
     xi = x_t[world.vertex]
     now = xi - world.point
-    if parametrisation == 2:
+    if parametrisation >= 2:
         nxt = (xi + (xi - x_prev[world.vertex])) - world.point_next
     else:
         nxt = xi - world.point_next

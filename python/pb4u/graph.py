@@ -38,6 +38,8 @@ class GarmentGraph:
     vertex_area: torch.Tensor     # (V) a third of the incident faces' rest area, m² (mass = density · area)
     vertex_edge_length: torch.Tensor  # (V) mean rest length of the incident edges, m
     mean_edge_length: float       # m
+    piece: torch.Tensor | None = None   # (V) long: the connected piece of each vertex, numbered from 0
+    num_pieces: int = 1
 
     @property
     def num_vertices(self) -> int:
@@ -71,7 +73,25 @@ class GarmentGraph:
             hinge_rest_angle=angle, hinge_weight=weight, vertex_area=vertex_area,
             vertex_edge_length=torch.as_tensor(np.array(geo.vertex_edge_lengths), dtype=torch.float64),
             mean_edge_length=float(geo.mean_edge_length))
+        graph.piece, graph.num_pieces = connected_pieces(len(rest64), np.array(topo.edges))
         return graph.to(dtype)
+
+
+def connected_pieces(num_vertices: int, edges: np.ndarray) -> tuple[torch.Tensor, int]:
+    """(V) long label of each vertex's connected piece over the mesh edges (E×2), numbered 0.. in
+    order of each piece's lowest vertex, and the number of pieces (an isolated vertex is a piece)."""
+    label = np.arange(num_vertices)
+    edges = np.asarray(edges, np.int64).reshape(-1, 2)
+    while edges.size:   # the smallest label of each piece spreads along its edges, with pointer jumping
+        low = np.minimum(label[edges[:, 0]], label[edges[:, 1]])
+        before = label.copy()
+        np.minimum.at(label, edges[:, 0], low)
+        np.minimum.at(label, edges[:, 1], low)
+        label = label[label]
+        if np.array_equal(label, before):
+            break
+    roots, piece = np.unique(label, return_inverse=True)
+    return torch.as_tensor(piece, dtype=torch.long), int(len(roots))
 
 
 def _rest_shape(x: torch.Tensor, faces: torch.Tensor):

@@ -410,8 +410,33 @@ def unroll_step(model: Pb4uModel, seq: Sequence, bank: torch.Tensor, config: Tra
     return loss, parts, scored
 
 
+def init_from_run(model_config: ModelConfig, source: Path, parametrisation: int | None) -> tuple[ModelConfig, dict]:
+    """The configuration and weights of another run's checkpoint, to start a new run from (its
+    parametrisation replaced by `parametrisation` when given)."""
+    state = torch.load(source, weights_only=False)
+    config = ModelConfig.from_json(state["model_config"])
+    if parametrisation is not None:
+        config = dataclasses.replace(config, parametrisation=parametrisation)
+    return config, state["model"]
+
+
+def load_matching(model: Pb4uModel, weights: dict) -> None:
+    """Copies every tensor of `weights` whose shape matches the model's; a layer that has grown in its
+    first dimension (a decoder with more outputs) takes the old rows first, the new ones keep their
+    initial values (zero for the decoder)."""
+    own = model.state_dict()
+    for key, value in weights.items():
+        if key not in own:
+            continue
+        if own[key].shape == value.shape:
+            own[key] = value.clone()
+        elif own[key].dim() >= 1 and own[key].shape[1:] == value.shape[1:] and own[key].shape[0] > value.shape[0]:
+            own[key][: value.shape[0]] = value
+    model.load_state_dict(own)
+
+
 def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainConfig, quiet: bool = False,
-          overfit: bool = False) -> dict:
+          overfit: bool = False, init_from: Path | None = None) -> dict:
     if config.loss not in ("teacher", "newton_step", "unroll", "hood"):
         raise ValueError(f"unknown loss '{config.loss}'; choose teacher, newton_step, unroll or hood")
     if config.loss == "unroll" and not overfit:
@@ -421,10 +446,15 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     sequences, data = load_sequences(data_path, overfit)
+    start_weights = None
+    if init_from is not None and not checkpoint.exists():
+        model_config, start_weights = init_from_run(model_config, init_from, model_config.parametrisation)
     if model_config.l_base <= 0:
         model_config = dataclasses.replace(
             model_config, l_base=float(np.mean([s.graph.mean_edge_length for s in sequences])))
     model = Pb4uModel(model_config)
+    if start_weights is not None:
+        load_matching(model, start_weights)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     step, log, gates = 0, [], []
     if checkpoint.exists():
@@ -585,6 +615,11 @@ def main(argv: list[str] | None = None) -> int:
                    help="one scene (the training t-shirt on the still mannequin, one material) until the model's own "
                         "100-frame rollout of it passes the drape gates; builds its scene when --data is not given")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: leave a core free)")
+    p.add_argument("--parametrisation", type=int, choices=(1, 2, 3), default=None,
+                   help="the model's input/output parametrisation (model.py; default 2)")
+    p.add_argument("--init-from", default=None,
+                   help="a checkpoint (latest.pt) to start a new run from: its model configuration and every weight "
+                        "whose shape fits, with the parametrisation of --parametrisation (default 2)")
     for f in dataclasses.fields(TrainConfig):
         p.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=None)
     for f in dataclasses.fields(ModelConfig):
@@ -598,6 +633,8 @@ def main(argv: list[str] | None = None) -> int:
                                   if getattr(args, f.name) is not None})
     model_args = {f.name: getattr(args, "model_" + f.name) for f in dataclasses.fields(ModelConfig)
                   if getattr(args, "model_" + f.name, None) is not None}
+    if args.parametrisation is not None:
+        model_args["parametrisation"] = args.parametrisation
     model_config = variant_config(ModelConfig(**model_args), args.variant)
     out = Path(args.out)
     data = Path(args.data) if args.data else None
@@ -621,7 +658,8 @@ def main(argv: list[str] | None = None) -> int:
             train_config = dataclasses.replace(train_config, gate_every=250)
     if data is None:
         p.error("--data is required unless --smoke or --overfit")
-    result = train(data, out, model_config, train_config, quiet=args.quiet, overfit=args.overfit)
+    result = train(data, out, model_config, train_config, quiet=args.quiet, overfit=args.overfit,
+                   init_from=Path(args.init_from) if args.init_from else None)
     print(json.dumps(result))
     return 0
 

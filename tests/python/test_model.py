@@ -215,3 +215,31 @@ def test_smoke_training_is_resumable_and_deterministic(tmp_path):
     # floor would scale every velocity by 1e8 and drown every other input
     assert (state["model"]["node_normalizer.std"][:3] > 1e-6).all()
     assert (state["model"]["edge_normalizer.std"][6] > 1e-6)  # the stretch column
+
+
+def test_parametrisation_3_moves_no_centre_of_mass_but_through_contact(shirt_graph):
+    """Parametrisation 3: away from the body, the mass-weighted mean of the residual is zero on every
+    piece (the network's internal part is momentum-conserving), so a random model's free fall
+    keeps its centre of mass exact; only vertices with a world edge may push the garment as a whole."""
+    pinned = torch.zeros(shirt_graph.num_vertices, dtype=torch.bool)
+    g = torch.tensor([0.0, -9.81, 0.0])
+    config = dataclasses.replace(TINY, parametrisation=3)
+    untrained = Pb4uModel(config)
+    x, prev, world = inputs(shirt_graph)
+    update = untrained(shirt_graph, x, prev, 1 / 30, g, Material(), 0.5, pinned, world)
+    torch.testing.assert_close(update, (g * ((1 / 30) * (1 / 30))).expand_as(update), rtol=0, atol=0)
+    model = randomise(Pb4uModel(config), 4).eval()
+    w = shirt_graph.vertex_area.double()[:, None]
+    free = WorldEdges(world.vertex[:0], world.point[:0], world.point_next[:0], world.normal[:0])
+    residual = model(shirt_graph, x, prev, 1 / 30, g, Material(), 0.5, pinned, free).double() - g.double() / 900
+    assert residual.abs().max() > 1e-4                     # it does move vertices ...
+    assert (w * residual).sum(0).abs().max() < 1e-9 * w.sum()   # ... but not the centre of mass
+    touching = model(shirt_graph, x, prev, 1 / 30, g, Material(), 0.5, pinned, world).double() - g.double() / 900
+    assert world.vertex.numel() > 0 and (w * touching).sum(0).abs().max() > 1e-6 * w.sum()
+
+
+def test_connected_pieces_label_each_piece():
+    from pb4u.graph import connected_pieces
+    piece, n = connected_pieces(7, np.array([[0, 1], [1, 2], [4, 5], [3, 5]]))
+    assert n == 3
+    assert piece.tolist() == [0, 0, 0, 1, 1, 1, 2]
