@@ -10,8 +10,9 @@ is the optimum and every method's shortfall can be measured:
 The frame starts come from a converged Newton trajectory on an eval motion, so no method's own
 drift decides where the next frame starts. Methods: the GNN (shipped weights with the formula's K
 and several fixed K, per-vertex / global / no update scaling, the trained ablations, the per-edge
-message propagation and the paper-size model), Newton with 1, 2, 5, 20 iterations and converged,
-and a physics-based peer (Newton-physics' VBD cloth solver on warp's CPU backend) where it installs.
+message propagation and the paper-size model), vertex block descent with 1–50 sweeps from the
+inertial prediction and from the default GNN's result (network + VBD), Newton with 1, 2, 5, 20
+iterations and converged, and a physics-based peer (Newton-physics' VBD cloth solver on warp's CPU backend) where it installs.
 
     .venv/bin/python tools/accuracy_vs_time.py [--quick] [--json FILE] [--data data/eval.h5]
     .venv/bin/python tools/accuracy_vs_time.py --convergence 200    # Newton on 200 frames at Lv4
@@ -41,13 +42,15 @@ sys.path.insert(0, str(ROOT / "python"))
 import pb4u_cpp  # noqa: E402
 from pb4u._paths import asset_path  # noqa: E402
 from pb4u.data import Dataset  # noqa: E402
-from pb4u.gap import (CONVERGED, FRICTION, GRAVITY, HOOD, RADIUS, TERMS, TRAINING, Frame,  # noqa: E402,F401
-                      GnnMethod, energies, energy, energy_terms, newton_step, relative_gap)
+from pb4u.gap import (CONVERGED, FRICTION, GRAVITY, HOOD, RADIUS, TERMS, TRAINING, BlockDescentMethod,  # noqa: E402,F401
+                      Frame, GnnMethod, energies, energy, energy_terms, newton_step, relative_gap)
 
 #: garment set -> (garment in the eval data, motion)
 SETS = {"project": ("tshirt", "mannequin_arm_raise_0"),
         "makehuman": ("makehuman/female_tshirt", "makehuman_female_arm_raise")}
 NEWTON_ITERATIONS = (1, 2, 5, 20)
+VBD_ITERATIONS = (1, 2, 5, 10, 20, 50)   # block descent sweeps, alone and after the default GNN
+GAP_TARGETS = (0.3, 0.1, 0.03, 0.01)     # "the fastest way to reach this gap", per level
 FIXED_K = (1, 5, 15)         # fixed propagation steps tried against the formula's K (and twice it)
 
 
@@ -193,6 +196,9 @@ def study(args) -> dict:
                             gnns.append(GnnMethod(f"gnn K={k}", path, v, f, k=k))
                         gnns.append(GnnMethod("gnn global scaling", path, v, f, scaling="global"))
                         gnns.append(GnnMethod("gnn no scaling", path, v, f, scaling="off"))
+                default_gnn = next(g for g in gnns if g.name.startswith("gnn (formula"))
+                vbds = [BlockDescentMethod(f"vbd {n} sweeps", v, f, n) for n in VBD_ITERATIONS]
+                refined = [BlockDescentMethod(f"gnn+vbd {n} sweeps", v, f, n, gnn=default_gnn) for n in VBD_ITERATIONS]
                 star, zero = [], []
                 for frame, x_star, ms_star, report in kept:
                     record("newton converged", frame, x_star, ms_star, {"iterations": [], "converged": []})
@@ -203,9 +209,15 @@ def study(args) -> dict:
                     for n in NEWTON_ITERATIONS:
                         x, ms, _ = newton_step(solver, frame, dt, n)
                         record(f"newton {n} it", frame, x, ms)
+                    guess = None
                     for g in gnns:
                         x, ms = g.step(frame, dt)
                         record(g.name, frame, x, ms, {"trained": g.trained, "K": g.k})
+                        if g is default_gnn:
+                            guess = (x, ms)
+                    for b in vbds + refined:
+                        x, ms = b.step(frame, dt, guess if b.gnn is not None else None)
+                        record(b.name, frame, x, ms, {"sweeps": b.iterations})
                     for peer in peers:
                         x, ms = peer.step(v, f, frame, dt)
                         record(peer.name, frame, x, ms)
@@ -224,6 +236,8 @@ def study(args) -> dict:
                            "trained": r.get("trained", True)}
                     if "K" in r:
                         row["K"] = r["K"]
+                    if "sweeps" in r:
+                        row["sweeps"] = r["sweeps"]
                     if "iterations" in r:
                         row["iterations_median"] = statistics.median(r["iterations"])
                         row["converged_frames"] = int(sum(r["converged"]))
@@ -328,6 +342,69 @@ def pareto(points: list[tuple[float, float, str]]) -> list[tuple[float, float, s
             front.append((ms, gap, name))
             best = gap
     return front
+
+
+def fastest(rows: list[dict], target: float, prefix: str = "") -> dict | None:
+    """The trained method (of those whose name starts with `prefix`) with the smallest ms per frame
+    among those whose mean relative gap is at most `target`."""
+    ok = [r for r in rows if r["trained"] and r["method"].startswith(prefix) and np.isfinite(r["relative_gap"])
+          and r["relative_gap"] <= target]
+    return min(ok, key=lambda r: r["ms_per_frame"]) if ok else None
+
+
+def gap_at_time(rows: list[dict], prefix: str, ms: float) -> float | None:
+    """The gap of the `prefix` family (block descent sweeps) at `ms` per frame: its best gap among
+    the settings that cost at most `ms`, or None when even its cheapest costs more."""
+    within = [r["relative_gap"] for r in rows if r["method"].startswith(prefix) and r["ms_per_frame"] <= ms]
+    return min(within) if within else None
+
+
+def fastest_section(rows: list[dict], levels: list[int]) -> list[str]:
+    """Per set and level: the fastest method to each gap target, its speed-up over Newton and the
+    peer, and whether the network's warm start beats the inertial one at equal time."""
+    if not any(r["method"].startswith("vbd ") for r in rows):
+        return []
+    lines = ["## The fastest way to each accuracy", "",
+             "Per level, the method with the smallest median ms per frame among those whose mean relative gap "
+             "reaches the target, among trained methods (network, network + block descent with N sweeps, block "
+             "descent alone from the inertial prediction, Newton with an iteration cap or converged, the peer). "
+             "*× Newton*: the time of the fastest Newton setting that reaches the target, over the winner's; "
+             "*× peer*: the peer's (10 substeps × 10 iterations) time over the winner's, where the peer reaches the "
+             "target (else its time, marked ›, as a lower bound of the speed-up).", "",
+             "| set | level | gap ≤ | fastest | ms/frame | its gap | × Newton | × peer |", "|---|---|---|---|---|---|---|---|"]
+    for set_name in SETS:
+        for level in levels:
+            here = [r for r in rows if r["set"] == set_name and r["level"] == level]
+            if not here:
+                continue
+            peer = next((r for r in here if r["method"].startswith("peer") and "10 substeps" in r["method"]), None)
+            for target in GAP_TARGETS:
+                best = fastest(here, target)
+                newton = fastest(here, target, "newton")
+                if best is None:
+                    lines.append(f"| {set_name} | Lv{level} | {target:g} | none reaches it | – | – | – | – |")
+                    continue
+                vs_newton = f"{newton['ms_per_frame'] / best['ms_per_frame']:.1f}" if newton else "–"
+                if peer is None:
+                    vs_peer = "–"
+                else:
+                    ratio = peer["ms_per_frame"] / best["ms_per_frame"]
+                    vs_peer = f"{ratio:.1f}" if peer["relative_gap"] <= target else f"›{ratio:.1f}"
+                lines.append(f"| {set_name} | Lv{level} | {target:g} | {best['method']} | {best['ms_per_frame']:.1f} | "
+                             f"{best['relative_gap']:.3g} | {vs_newton} | {vs_peer} |")
+    lines += ["", "Warm start against inertial start at equal time: the gap of network + N sweeps, beside the best "
+              "gap block descent alone reaches in at most the same time (– where even its 1 sweep costs more).", "",
+              "| set | level | N | network + N sweeps: ms, gap | block descent alone in that time: gap | warm start better |",
+              "|---|---|---|---|---|---|"]
+    for set_name in SETS:
+        for level in levels:
+            here = [r for r in rows if r["set"] == set_name and r["level"] == level]
+            for r in sorted((r for r in here if r["method"].startswith("gnn+vbd ")), key=lambda r: r["sweeps"]):
+                alone = gap_at_time(here, "vbd ", r["ms_per_frame"])
+                better = "–" if alone is None else ("yes" if r["relative_gap"] < alone else "no")
+                lines.append(f"| {set_name} | Lv{level} | {r['sweeps']} | {r['ms_per_frame']:.1f}, {r['relative_gap']:.3g} | "
+                             f"{'–' if alone is None else format(alone, '.3g')} | {better} |")
+    return lines + [""]
 
 
 def plain_words(rows: list[dict], set_name: str, level: int) -> str:
@@ -449,6 +526,7 @@ def write_document(result: dict, conv: dict | None, meta: dict, path: Path) -> N
                   "", "Garment sets: project = the `tshirt` of the eval data on the mannequin's arm-raise motion; "
                   "makehuman = the MakeHuman `female_tshirt` resampled to each level on the MakeHuman female's "
                   "arm raise. All GNN weights were trained at one coarse level only: every level here is unseen.", ""]
+        lines += fastest_section(rows, result["levels"])
         checks = result["checks"]
         bad = [c for c in checks if c["newton_above"] > 0]
         total = sum(c["frames"] for c in checks)

@@ -159,8 +159,27 @@ def build_cases(work: Path, quick: bool, only: list[str] | None = None) -> list[
     inside = np.asarray(near["point"], np.float64) - 0.01 * np.asarray(near["normal"], np.float64)
     cases.append(Case("start_inside", "the shirt starting 1 cm inside the body (pushed out before frame 1)",
                       write_obj(work / "shirt_inside.obj", inside, sf), body_obj, [], n, newton=not quick))
-    cases.append(Case("fall_onto_body", "the shirt starting 0.5 m above the body, falling onto it",
+    cases.append(Case("fall_onto_body", "the shirt starting 0.5 m above the body, falling onto it (its hem starts "
+                      "around the head: 168 vertices start up to 5.6 cm inside it and are pushed out before frame 1)",
                       write_obj(work / "shirt_above.obj", sv + [0.0, 0.5, 0.0], sf), body_obj, [], max(n, 90), newton=not quick))
+    clear = float(bv[:, 1].max() - sv[:, 1].min()) + 0.02   # the hem 2 cm above the head
+    cases.append(Case("drop_onto_body", f"the shirt starting {clear:.2f} m up, clear of the body, falling onto the head "
+                      "and shoulders (about 4 m/s at impact)",
+                      write_obj(work / "shirt_clear.obj", sv + [0.0, clear, 0.0], sf), body_obj, [], max(n, 90),
+                      newton=not quick))
+    head_body = ROOT.parent / "shared" / "data" / "garmentcode" / "mean_all_A40.obj"
+    if head_body.exists() and want("sheet_on_head"):
+        hb = np.asarray(pb4u_cpp.load_mesh(str(head_body)).vertices, np.float64)
+        top = hb[np.argmax(hb[:, 1])]
+        g = np.linspace(-0.5, 0.5, 71)
+        gx, gz = np.meshgrid(g, g)
+        sheet_v = np.stack([gx.ravel() + top[0], np.full(gx.size, top[1] + 0.46), gz.ravel() + top[2]], 1)
+        idx = np.arange(71 * 71).reshape(71, 71)
+        a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
+        sheet_f = np.concatenate([np.stack([a, c, b], 1), np.stack([b, c, d], 1)])
+        cases.append(Case("sheet_on_head", "a 1 m sheet (5,041 vertices) dropped 0.46 m onto the head of an unseen "
+                          "body (GarmentCode's mean body): about 3 m/s at impact",
+                          write_obj(work / "sheet.obj", sheet_v, sheet_f), head_body, [], n, newton=not quick))
 
     # fast motion, as point caches of the body at 30 fps
     frames = np.arange(n + 1) / 30.0

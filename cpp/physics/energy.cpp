@@ -45,6 +45,17 @@ VertexContacts vertex_contacts(const std::vector<SurfacePoint>& points, Index n)
     return c;
 }
 
+VertexContacts vertex_contacts(const std::vector<SurfacePoint>& points, Index n, const BodyQuery& query_start,
+                               const MatX3& body_start, const MatX3& body_end) {
+    VertexContacts c = vertex_contacts(points, n);
+    for (Index i = 0; i < n && i < static_cast<Index>(points.size()); ++i) {
+        const SurfacePoint& p = points[static_cast<size_t>(i)];
+        if (!p.found()) continue;
+        c.body_motion.row(i) = (query_start.interpolate(body_end, p) - query_start.interpolate(body_start, p)).transpose();
+    }
+    return c;
+}
+
 double EnergyTerms::total() const {
     double t = 0;
     for (const double v : value) t += v;

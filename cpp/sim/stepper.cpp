@@ -19,18 +19,6 @@ EnergyConfig physics_config(bool friction, double coefficient) {
     return c;
 }
 
-/// Friction contacts from the nearest body points at the start of a step, with the body's motion
-/// over the step there.
-void contacts_with_motion(const std::vector<SurfacePoint>& points, const BodyQuery& query_start, const MatX3& body_start,
-                          const MatX3& body_end, Index vertices, VertexContacts& out) {
-    out = vertex_contacts(points, vertices);
-    for (Index i = 0; i < vertices && i < static_cast<Index>(points.size()); ++i) {
-        const SurfacePoint& p = points[static_cast<size_t>(i)];
-        if (!p.found()) continue;
-        out.body_motion.row(i) = (query_start.interpolate(body_end, p) - query_start.interpolate(body_start, p)).transpose();
-    }
-}
-
 /// One solve of a physics stepper: a whole frame or one of its substeps.
 struct PhysicsStep {
     const MatX3d* x_t = nullptr;          ///< (V×3) positions at the step's start
@@ -83,6 +71,7 @@ public:
             targets_ = frame_targets_;
         }
         corrections_ = 0;
+        filter_ms_ = 0.0;
         for (int k = 0; k < n; ++k) {
             // the body at this step's ends: the frame's own indexes, or interpolated ones for substeps
             const BodyQuery* q_start = in.query_now;
@@ -102,7 +91,7 @@ public:
             if (has_now_) {
                 xf_ = x_.cast<Scalar>();
                 q_start->closest(xf_, radius_, points_);
-                contacts_with_motion(points_, *q_start, *b_start, *b_end, static_cast<Index>(x_.rows()), now_);
+                now_ = vertex_contacts(points_, static_cast<Index>(x_.rows()), *q_start, *b_start, *b_end);
                 step.now = &now_;
             }
             if (!pinned_.empty()) {
@@ -123,12 +112,18 @@ public:
                 }
             }
             if (filter_) {
+                const auto t0 = Clock::now();
                 swept_->set_motion(*b_start, *b_end);
                 corrections_ += swept_->filter(x_, start_, kFilterMargin, 4, pinned_).corrected;
+                filter_ms_ += ms_since(t0);
             }
             step.start = &start_;
             solve(step, out_);
-            if (filter_) corrections_ += swept_->filter(x_, out_, kFilterMargin, 4, pinned_).corrected;
+            if (filter_) {
+                const auto t0 = Clock::now();
+                corrections_ += swept_->filter(x_, out_, kFilterMargin, 4, pinned_).corrected;
+                filter_ms_ += ms_since(t0);
+            }
             v_ = out_ - x_;
             x_.swap(out_);
         }
@@ -147,6 +142,10 @@ public:
     const VertexContacts* now() const { return has_now_ ? &now_ : nullptr; }
     const EnergyConfig& config() const { return config_; }
     const StepHealth& health() const { return health_; }
+    /// Reports the step filter's milliseconds of the last frame (as its own stage, inside the solver's).
+    void time_filter(const StageTime& time) const {
+        if (filter_) time("step_filter", filter_ms_);
+    }
     void record(RunResult& r) const {
         r.substeps = substeps_;
         r.step_filter = filter_;
@@ -193,6 +192,7 @@ private:
     DivergenceGuard guard_;
     std::unique_ptr<SweptBody> swept_;
     Index corrections_ = 0;
+    double filter_ms_ = 0.0;   ///< the step filter's share of the last frame
     MatX3d x_, v_, start_, out_, pin_start_, frame_targets_, targets_;
     MatX3 xf_;
     std::vector<SurfacePoint> points_;
@@ -237,7 +237,7 @@ public:
         }
         has_now_ = friction_ && in.query_now != nullptr;
         if (has_now_) {   // the network's own contacts at t
-            contacts_with_motion(sim_.last_contacts(), *in.query_now, *in.body_now, *in.body_next, sim_.num_vertices(), now_);
+            now_ = vertex_contacts(sim_.last_contacts(), sim_.num_vertices(), *in.query_now, *in.body_now, *in.body_next);
         }
         if (refine_ == 0) return;
         const auto t0 = Clock::now();
@@ -251,6 +251,7 @@ public:
             },
             &guess_);
         time("vbd", ms_since(t0));
+        physics_->time_filter(time);
     }
 
     const VertexContacts* contacts_now() const override { return has_now_ ? &now_ : nullptr; }
@@ -289,6 +290,7 @@ public:
                         physics_.pinned(), p.targets, options_, out);
         });
         time("vbd", ms_since(t0));
+        physics_.time_filter(time);
     }
 
     const VertexContacts* contacts_now() const override { return physics_.now(); }
@@ -325,6 +327,7 @@ public:
             converged_ = converged_ && report.converged;
         });
         time("newton", ms_since(t0));
+        physics_.time_filter(time);
     }
 
     const VertexContacts* contacts_now() const override { return physics_.now(); }

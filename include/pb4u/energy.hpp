@@ -53,6 +53,12 @@ struct VertexContacts {
 /// shorter: the rest are inactive).
 VertexContacts vertex_contacts(const std::vector<SurfacePoint>& points, Index num_vertices);
 
+/// The same with the body's motion over a step at each contact point (for friction): `query_start`
+/// is the body's index at the step's start (the one that found `points`), `body_start` and
+/// `body_end` (Vb×3) its positions at the step's two ends.
+VertexContacts vertex_contacts(const std::vector<SurfacePoint>& points, Index num_vertices, const BodyQuery& query_start,
+                               const MatX3& body_start, const MatX3& body_end);
+
 struct EnergyTerms {
     std::array<double, 6> value{};   ///< joules, in kEnergyTerms order
     double total() const;

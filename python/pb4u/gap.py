@@ -116,6 +116,28 @@ class GnnMethod:
         return np.array(x), min(times)
 
 
+class BlockDescentMethod:
+    """Vertex block descent (pb4u_cpp.BlockDescent) on the frame's potential: `iterations` sweeps
+    from the inertial prediction, or, given a GnnMethod, from the network's result (refinement:
+    its time includes the network's)."""
+
+    def __init__(self, name: str, rest, faces, iterations: int, gnn: GnnMethod | None = None):
+        self.name, self.iterations, self.gnn, self.trained = name, iterations, gnn, True
+        self.solver = pb4u_cpp.BlockDescent(np.ascontiguousarray(rest, np.float32), np.ascontiguousarray(faces, np.int32))
+
+    def step(self, frame: Frame, dt: float, guess: tuple[np.ndarray, float] | None = None):
+        """The frame's result and its time (ms). `guess`: the network's (result, ms) on this frame,
+        when the caller has it already."""
+        x0, ms = None, 0.0
+        if self.gnn is not None:
+            x0, ms = guess if guess is not None else self.gnn.step(frame, dt)
+        started = time.perf_counter()
+        x, _ = self.solver.step(frame.x_t, frame.v_t, x0=x0, dt=dt, acceleration=GRAVITY, friction=FRICTION,
+                                body_next=frame.query_next, contact_t=frame.contact_t, iterations=self.iterations,
+                                contact_radius=RADIUS, **TRAINING)
+        return np.array(x), ms + 1000.0 * (time.perf_counter() - started)
+
+
 def single_frame_gap(weights: str, rest, faces, frame: Frame, dt: float = 1.0 / 30.0) -> dict:
     """The GNN's relative gap on one frame start: E of its result, E*, E₀ and Newton's report."""
     rest = np.ascontiguousarray(rest, np.float32)

@@ -98,3 +98,48 @@ def test_an_interrupted_study_resumes_only_with_the_same_settings(study, tmp_pat
     assert study.resume_point(partial, key, False) == ([], [], [])          # --resume not given
     assert study.resume_point(partial, key | {"weights": "other"}, True) == ([], [], [])
     assert not (tmp_path / "partial.json.tmp").exists()
+
+
+def test_block_descent_methods_approach_the_optimum(study, scene):
+    """More sweeps close more of the gap; a refinement starts from the guess it is given and adds
+    that guess's time to its own."""
+    v, f, frame = scene
+    dt = 1.0 / 30.0
+    energy = pb4u_cpp.Energy(v, f)
+    x_star, _, _ = study.newton_step(pb4u_cpp.Newton(v, f), frame, dt, study.CONVERGED)
+    e_star = study.energy(energy, frame, x_star, dt, study.TRAINING)
+    e_zero = study.energy(energy, frame, frame.x_t + frame.v_t, dt, study.TRAINING)
+    gaps = []
+    for n in (1, 5, 50):
+        x, ms = study.BlockDescentMethod(f"vbd {n}", v, f, n).step(frame, dt)
+        gaps.append(study.relative_gap(study.energy(energy, frame, x, dt, study.TRAINING), e_star, e_zero))
+        assert ms > 0
+    assert 1.0 > gaps[0] > gaps[1] > gaps[2] >= -1e-9
+    assert gaps[2] < 0.05
+    guess = (np.asarray(x_star), 123.0)   # from the optimum, refinement stays there
+    x, ms = study.BlockDescentMethod("gnn+vbd 3", v, f, 3, gnn=object()).step(frame, dt, guess)
+    assert ms >= 123.0
+    e = study.energy(energy, frame, x, dt, study.TRAINING)
+    assert study.relative_gap(e, e_star, e_zero) < 1e-3
+
+
+def test_the_fastest_method_to_each_gap(study):
+    def row(method, ms, gap, sweeps=None, trained=True):
+        r = {"set": "project", "level": 1, "method": method, "ms_per_frame": ms, "relative_gap": gap,
+             "trained": trained}
+        if sweeps is not None:
+            r["sweeps"] = sweeps
+        return r
+    rows = [row("gnn (formula K=10)", 20.0, 0.5), row("gnn K=1", 5.0, 0.01, trained=False),
+            row("vbd 1 sweeps", 10.0, 0.4, 1), row("vbd 10 sweeps", 100.0, 0.05, 10),
+            row("gnn+vbd 1 sweeps", 30.0, 0.08, 1), row("gnn+vbd 10 sweeps", 120.0, 0.02, 10),
+            row("newton 1 it", 400.0, 0.09), row("newton converged", 5000.0, 0.0),
+            row("peer VBD (10 substeps x 10 it)", 1200.0, 0.2)]
+    assert study.fastest(rows, 0.3)["method"] == "gnn+vbd 1 sweeps"   # the untrained K=1 does not count
+    assert study.fastest(rows, 0.03)["method"] == "gnn+vbd 10 sweeps"
+    assert study.fastest(rows, 0.1, "newton")["method"] == "newton 1 it"
+    assert study.gap_at_time(rows, "vbd ", 30.0) == 0.4
+    assert study.gap_at_time(rows, "vbd ", 5.0) is None
+    text = "\n".join(study.fastest_section(rows, [1]))
+    assert "| project | Lv1 | 0.1 | gnn+vbd 1 sweeps | 30.0 | 0.08 | 13.3 | ›40.0 |" in text
+    assert "| project | Lv1 | 1 | 30.0, 0.08 | 0.4 | yes |" in text
