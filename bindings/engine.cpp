@@ -10,6 +10,7 @@
 
 #include "arrays.hpp"
 #include "pb4u/energy.hpp"
+#include "pb4u/block_descent.hpp"
 #include "pb4u/newton.hpp"
 #include "pb4u/simulator.hpp"
 
@@ -78,6 +79,74 @@ py::dict timings_dict(const StageTimes& t) {
     return d;
 }
 
+
+/// The Python Simulator: the engine, and with refine > 0 block descent sweeps after each of its
+/// steps on the potential pb4u_sim's solvers minimise (pb4u_sim --refine N).
+class PySimulator : public Simulator {
+public:
+    PySimulator(const Weights& weights, ConstRef<MatX3> rest, ConstRef<MatX3i> faces, const SimulatorOptions& options,
+                int refine)
+        : Simulator(weights, rest, faces, options), refine_(refine), radius_(weights.config.contact_radius) {
+        if (refine < 0) throw py::value_error("refine must not be negative, not " + std::to_string(refine) + ".");
+        if (refine > 0) vbd_ = std::make_unique<BlockDescent>(rest, faces);
+    }
+
+    int refine() const { return refine_; }
+
+    void pin(const std::vector<std::uint8_t>& mask, ConstRef<MatX3> targets) {
+        set_pins(mask, targets);
+        const bool any = std::any_of(mask.begin(), mask.end(), [](std::uint8_t m) { return m != 0; });
+        mask_ = any ? mask : std::vector<std::uint8_t>{};
+        targets_ = targets.cast<double>();
+    }
+
+    void move_pins(ConstRef<MatX3> targets) {
+        set_pin_targets(targets);
+        targets_ = targets.cast<double>();
+    }
+
+    /// One step of the network, then the sweeps (`body_next`: the body's positions at t+1 with a body).
+    void advance(ConstRef<MatX3> x_t, ConstRef<MatX3> x_prev, const FrameParams& p, const BodyFrame& frame,
+                 Eigen::Ref<MatX3> out) {
+        step(x_t, x_prev, p, frame, out);
+        if (refine_ == 0) return;
+        const BodyQuery* next = nullptr;
+        const VertexContacts* contacts = nullptr;
+        if (frame.now != nullptr) {
+            const auto body_next = frame.next_positions();
+            if (!next_) {
+                next_ = std::make_unique<BodyQuery>(body_next, frame.now->faces());
+            } else {
+                next_->update(body_next);
+            }
+            next = next_.get();
+            if (p.friction > 0) {
+                now_ = vertex_contacts(last_contacts(), num_vertices(), *frame.now, frame.now->vertices(), body_next);
+                contacts = &now_;
+            }
+        }
+        EnergyConfig config = EnergyConfig::solver();
+        config.friction = frame.now != nullptr ? p.friction : 0.0;
+        BlockDescentOptions options;
+        options.iterations = refine_;
+        options.contact_radius = radius_;
+        x_t_ = x_t.cast<double>();
+        v_t_ = (x_t - x_prev).cast<double>();
+        x_ = out.cast<double>();
+        vbd_->refine(x_t_, v_t_, p.material, p.dt, p.acceleration, config, next, contacts, mask_,
+                     mask_.empty() ? nullptr : &targets_, options, x_);
+        out = x_.cast<Scalar>();
+    }
+
+private:
+    int refine_;
+    double radius_;
+    std::unique_ptr<BlockDescent> vbd_;
+    std::unique_ptr<BodyQuery> next_;   ///< the body at t+1, refitted each step
+    VertexContacts now_;
+    std::vector<std::uint8_t> mask_;
+    MatX3d targets_, x_t_, v_t_, x_;
+};
 
 }  // namespace
 
@@ -213,16 +282,19 @@ void bind_engine(py::module_& m) {
         .def_property_readonly("factor_flops", &NewtonSolver::factor_flops,
                                "Floating-point operations of one numeric factorisation (0 before the first iteration).");
 
-    py::class_<Simulator>(m, "Simulator",
+    py::class_<PySimulator>(m, "Simulator",
                           "The inference engine on one garment: Simulator(weights, rest, faces, k=0, scaling='',\n"
-                          "max_stretch=4, max_speed=50, drift_stretch=1.5, drift_frames=10). weights is a\n"
+                          "max_stretch=4, max_speed=50, drift_stretch=1.5, drift_frames=10, refine=0). weights is a\n"
                           "pb4u_cpp.Weights or a path; k > 0 forces K; scaling overrides the weights'. A step whose\n"
                           "result is not finite, stretches an edge past max_stretch times its rest length, moves a\n"
                           "vertex faster than max_speed m/s, or ends the drift_frames-th step in a row with an edge\n"
-                          "past drift_stretch raises pb4u_cpp.DivergenceError (0 turns a limit off).")
+                          "past drift_stretch raises pb4u_cpp.DivergenceError (0 turns a limit off). refine > 0: each\n"
+                          "step's result is refined by that many block descent sweeps on the potential pb4u_sim's\n"
+                          "solvers minimise (collision weight 5e5, eps 2 mm), as pb4u_sim --refine does; the guard\n"
+                          "checks the network's result.")
         .def(py::init([](const py::object& weights, const py::object& rest, const py::object& faces, int k,
                          const std::string& scaling, double max_stretch, double max_speed, double drift_stretch,
-                         int drift_frames) {
+                         int drift_frames, int refine) {
                  const FloatArray r = float_matrix(rest, "rest", 3);
                  const IndexArray f = index_matrix(faces, "faces", 3);
                  SimulatorOptions o;
@@ -232,14 +304,15 @@ void bind_engine(py::module_& m) {
                  o.divergence.max_speed = max_speed;
                  o.divergence.drift_stretch = drift_stretch;
                  o.divergence.drift_frames = drift_frames;
-                 return Simulator(weights_of(weights), as_points(r), as_triangles(f), o);
+                 return std::make_unique<PySimulator>(weights_of(weights), as_points(r), as_triangles(f), o, refine);
              }),
              py::arg("weights"), py::arg("rest"), py::arg("faces"), py::arg("k") = 0, py::arg("scaling") = "",
              py::arg("max_stretch") = DivergenceLimits{}.max_stretch, py::arg("max_speed") = DivergenceLimits{}.max_speed,
              py::arg("drift_stretch") = DivergenceLimits{}.drift_stretch,
-             py::arg("drift_frames") = DivergenceLimits{}.drift_frames)
+             py::arg("drift_frames") = DivergenceLimits{}.drift_frames, py::arg("refine") = 0)
+        .def_property_readonly("refine", &PySimulator::refine, "Block descent sweeps after each step (0: the network alone).")
         .def("step",
-             [](Simulator& s, const py::object& x_t, const py::object& x_prev, double dt,
+             [](PySimulator& s, const py::object& x_t, const py::object& x_prev, double dt,
                 const std::array<double, 3>& acceleration, const Material& material, double friction,
                 const BodyQuery* body, const py::object& body_next, py::object out) {
                  const py::ssize_t n = s.num_vertices();
@@ -260,7 +333,7 @@ void bind_engine(py::module_& m) {
                  Eigen::Map<MatX3> target(static_cast<Scalar*>(o.mutable_data()), n, 3);
                  {
                      py::gil_scoped_release release;
-                     s.step(view(xt), view(xp), p, frame, target);
+                     s.advance(view(xt), view(xp), p, frame, target);
                  }
                  return o;
              },
@@ -271,33 +344,33 @@ void bind_engine(py::module_& m) {
              "One frame: positions at t+1 (V×3 float32) from those at t and t−1. With body (a BodyQuery at t)\n"
              "and body_next (its positions at t+1), vertices near the body get world edges.")
         .def("set_pins",
-             [](Simulator& s, const py::object& mask, const py::object& targets) {
+             [](PySimulator& s, const py::object& mask, const py::object& targets) {
                  const py::array_t<bool, py::array::c_style | py::array::forcecast> flags =
                      py::array_t<bool, py::array::c_style | py::array::forcecast>::ensure(mask);
                  if (!flags || flags.ndim() != 1 || flags.shape(0) != s.num_vertices()) {
                      throw py::value_error("mask must be a boolean array of shape (" + std::to_string(s.num_vertices()) + ",).");
                  }
                  std::vector<std::uint8_t> v(flags.data(), flags.data() + flags.shape(0));
-                 s.set_pins(v, view(strict_points(targets, "targets", s.num_vertices())));
+                 s.pin(v, view(strict_points(targets, "targets", s.num_vertices())));
              },
              py::arg("mask"), py::arg("targets"), "Pins the vertices where mask is true to targets (V×3).")
         .def("set_pin_targets",
-             [](Simulator& s, const py::object& targets) {
-                 s.set_pin_targets(view(strict_points(targets, "targets", s.num_vertices())));
+             [](PySimulator& s, const py::object& targets) {
+                 s.move_pins(view(strict_points(targets, "targets", s.num_vertices())));
              },
              py::arg("targets"))
         .def_property_readonly("has_pins", &Simulator::has_pins)
         .def("set_trace", &Simulator::set_trace, py::arg("on"),
              "Records each stage's intermediate result of the following steps (see trace).")
         .def_property_readonly("trace",
-                               [](const Simulator& s) {
+                               [](const PySimulator& s) {
                                    py::dict d;
                                    for (const auto& [name, mat] : s.trace()) d[py::str(name)] = MatR(mat);
                                    return d;
                                },
                                "The last step's intermediate results by stage name (copies).")
         .def_property_readonly("health",
-                               [](const Simulator& s) {
+                               [](const PySimulator& s) {
                                    py::dict d;
                                    d["max_stretch"] = s.last_health().max_stretch;
                                    d["max_speed"] = s.last_health().max_speed;
@@ -308,20 +381,23 @@ void bind_engine(py::module_& m) {
              "Clears the drift guard's count of stretched steps in a row (a new sequence starts; rollout does it).")
         .def_property_readonly("drift_streak", &Simulator::drift_streak,
                                "Steps in a row so far whose largest stretch is above drift_stretch.")
-        .def_property_readonly("timings", [](const Simulator& s) { return timings_dict(s.last_timings()); },
+        .def_property_readonly("timings", [](const PySimulator& s) { return timings_dict(s.last_timings()); },
                                "Milliseconds of each stage of the last step that ran, and the total.")
-        .def_property_readonly("last_update", [](const Simulator& s) { return s.last_update(); })
+        .def_property_readonly("last_update", [](const PySimulator& s) { return s.last_update(); })
         .def_property_readonly("k", &Simulator::steps, "Propagation steps K of this garment.")
         .def_property_readonly("scaling", &Simulator::scaling)
         .def_property_readonly("num_vertices", &Simulator::num_vertices)
         .def_property_readonly("world_edges", &Simulator::last_world_edges, "World edges of the last step.")
-        .def_property_readonly("parameter_count", [](const Simulator& s) { return s.network().parameter_count(); })
-        .def_property_readonly("mean_edge_length", [](const Simulator& s) { return s.rest_geometry().mean_edge_length; })
+        .def_property_readonly("parameter_count", [](const PySimulator& s) { return s.network().parameter_count(); })
+        .def_property_readonly("mean_edge_length", [](const PySimulator& s) { return s.rest_geometry().mean_edge_length; })
         .def("dense_flops", &Simulator::dense_flops, py::arg("world_edges") = 0,
              "Floating-point operations of one step's dense layers.")
         .def("rollout",
-             [](Simulator& s, const py::object& start, int frames, double dt, const std::array<double, 3>& acceleration,
+             [](PySimulator& s, const py::object& start, int frames, double dt, const std::array<double, 3>& acceleration,
                 const Material& material, double friction, const py::object& body_frames, const py::object& body_faces) {
+                 if (s.refine() > 0) {
+                     throw py::value_error("rollout runs the network alone; with refine, call step frame by frame.");
+                 }
                  const py::array x0 = strict_points(start, "start", s.num_vertices());
                  std::vector<MatX3> body;
                  IndexArray faces_arr;

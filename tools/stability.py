@@ -77,12 +77,13 @@ def solver_args(spec: str) -> tuple[list[str], bool]:
     return args, body == "newton"
 
 
-def frames_for(spec: str, case_frames: int) -> int:
-    """The frames a solver spec runs of a case: Newton and block descent alone take the first ones."""
+def frames_for(spec: str, case_frames: int, physics_frames: int = 0) -> int:
+    """The frames a solver spec runs of a case: Newton and block descent alone take the first ones
+    (`physics_frames` of them where the case says so)."""
     if spec.startswith("newton"):
-        return min(case_frames, NEWTON_FRAMES)
+        return min(case_frames, physics_frames or NEWTON_FRAMES)
     if spec.startswith("vbd"):
-        return min(case_frames, VBD_FRAMES)
+        return min(case_frames, physics_frames or VBD_FRAMES)
     return case_frames
 
 
@@ -95,6 +96,7 @@ class Case:
     args: list[str] = field(default_factory=list)
     frames: int = 200
     newton: bool = False      # also run the Newton solver (cheap cases only)
+    physics_frames: int = 0   # frames of Newton's and block descent's runs when not their defaults
 
 
 def write_obj(path: Path, v: np.ndarray, f: np.ndarray) -> Path:
@@ -179,7 +181,8 @@ def build_cases(work: Path, quick: bool, only: list[str] | None = None) -> list[
         sheet_f = np.concatenate([np.stack([a, c, b], 1), np.stack([b, c, d], 1)])
         cases.append(Case("sheet_on_head", "a 1 m sheet (5,041 vertices) dropped 0.46 m onto the head of an unseen "
                           "body (GarmentCode's mean body): about 3 m/s at impact",
-                          write_obj(work / "sheet.obj", sheet_v, sheet_f), head_body, [], n, newton=not quick))
+                          write_obj(work / "sheet.obj", sheet_v, sheet_f), head_body, [], n, newton=not quick,
+                          physics_frames=40))   # the impact comes at frame 9
 
     # fast motion, as point caches of the body at 30 fps
     frames = np.arange(n + 1) / 30.0
@@ -288,7 +291,7 @@ def run_case(binary: Path, case: Case, solver: str, weights: Path | None, work: 
     stats = work / f"{case.name}_{tag}.json"
     for p in (out, stats):
         p.unlink(missing_ok=True)
-    frames = frames_for(solver, case.frames)
+    frames = frames_for(solver, case.frames, case.physics_frames)
     cmd = [str(binary), "--garment", str(case.garment), "--frames", str(frames), "--quiet",
            "--threads", str(threads), "--stats-json", str(stats), "--out", str(out), *case.args]
     if case.body is not None:

@@ -13,8 +13,7 @@ double ms_since(Clock::time_point t0) { return std::chrono::duration<double, std
 
 /// The training's incremental potential, which Newton and block descent minimise.
 EnergyConfig physics_config(bool friction, double coefficient) {
-    EnergyConfig c;
-    c.collision_weight = 5e5;
+    EnergyConfig c = EnergyConfig::solver();
     c.friction = friction ? coefficient : 0.0;
     return c;
 }

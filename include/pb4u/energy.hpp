@@ -32,6 +32,14 @@ struct EnergyConfig {
     double friction_radius = 5e-3;     ///< m: vertices closer than this to the body at t are in contact
     double slip_smoothing = 1e-6;      ///< m
 
+    /// The potential Newton and block descent minimise in pb4u_sim (and the training's late
+    /// collision weight): collision weight 5e5, ε = 2 mm.
+    static EnergyConfig solver() {
+        EnergyConfig c;
+        c.collision_weight = 5e5;
+        return c;
+    }
+
     /// HOOD's evaluation convention: collision weight 1, ε = 1 mm.
     static EnergyConfig evaluation() {
         EnergyConfig c;

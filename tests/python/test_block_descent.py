@@ -99,3 +99,38 @@ def test_bad_arguments_raise_value_error(hanging):
         vbd.step(v, np.zeros_like(v), iterations=-1)
     with pytest.raises(pb4u_cpp.Error, match="Chebyshev"):
         vbd.step(v, np.zeros_like(v), chebyshev_rho=1.5)
+
+
+def test_simulator_refine_sweeps_each_step(root, body):
+    """pb4u_cpp.Simulator(..., refine=N): the network's step then N sweeps on the solvers' potential,
+    as pb4u_sim --refine N; the refined frame has a lower potential than the network's own, pins
+    stay at their targets, and rollout (the network alone) refuses."""
+    from pb4u._paths import asset_path
+    bv, bf = body
+    mesh = pb4u_cpp.load_mesh(str(asset_path("shirt.obj")))
+    v, f = np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.int32)
+    query = pb4u_cpp.BodyQuery(bv, bf)
+    weights = str(asset_path("pb4u_default.h5"))
+    plain = pb4u_cpp.Simulator(weights, v, f, max_stretch=0, max_speed=0, drift_stretch=0)
+    refined = pb4u_cpp.Simulator(weights, v, f, max_stretch=0, max_speed=0, drift_stretch=0, refine=10)
+    assert plain.refine == 0 and refined.refine == 10
+    x_plain = plain.step(v, v, body=query, body_next=bv)
+    x_refined = refined.step(v, v, body=query, body_next=bv)
+    energy = pb4u_cpp.Energy(v, f)
+
+    def total(x):
+        c = query.closest(x, 0.03)
+        contact = {"point": c["point"], "normal": c["normal"], "active": c["face"] >= 0}
+        return sum(energy.terms(x, v, np.zeros_like(v), collision_weight=5e5, contact_next=contact,
+                                friction=0.0).values())
+
+    assert total(x_refined) < total(x_plain)
+    mask = np.zeros(len(v), bool)
+    mask[np.argsort(v[:, 1])[-20:]] = True
+    refined.set_pins(mask, v)
+    x = refined.step(v, v, body=query, body_next=bv)
+    assert np.array_equal(x[mask], v[mask])
+    with pytest.raises(ValueError, match="rollout"):
+        refined.rollout(v, 2)
+    with pytest.raises(ValueError, match="refine"):
+        pb4u_cpp.Simulator(weights, v, f, refine=-1)
