@@ -407,6 +407,28 @@ def fastest_section(rows: list[dict], levels: list[int]) -> list[str]:
     return lines + [""]
 
 
+def methods_table(rows: list[dict], set_name: str = "project", levels: tuple[int, ...] = (1, 4)) -> str:
+    """The README's table of methods: median ms per frame and mean relative gap at two levels."""
+    names = ["gnn (formula", "gnn+vbd 2 sweeps", "gnn+vbd 10 sweeps", "vbd 1 sweeps", "vbd 2 sweeps", "vbd 10 sweeps",
+             "newton 1 it", "newton 2 it", "newton 5 it", "newton converged", "peer VBD (10 substeps"]
+    head = "| method | " + " | ".join(f"Lv{lv} ms | Lv{lv} gap" for lv in levels) + " |"
+    lines = [head, "|---|" + "---|---|" * len(levels)]
+    for name in names:
+        cells = []
+        label = None
+        for lv in levels:
+            r = next((r for r in rows if r["set"] == set_name and r["level"] == lv and r["method"].startswith(name)), None)
+            if r is None:
+                cells += ["–", "–"]
+                continue
+            label = label or r["method"]
+            cells += [f"{r['ms_per_frame']:.0f}", f"{r['relative_gap']:.2g}"]
+        if label is not None:
+            label = "network (shipped weights)" if label.startswith("gnn (formula") else label.replace("gnn+vbd", "network +")
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def plain_words(rows: list[dict], set_name: str, level: int) -> str:
     here = [r for r in rows if r["set"] == set_name and r["level"] == level]
     gnn = next((r for r in here if r["method"].startswith("gnn (formula")), None)
@@ -490,6 +512,8 @@ def write_document(result: dict, conv: dict | None, meta: dict, path: Path) -> N
             "The **total loss** is the sum of the six terms under HOOD's evaluation convention (cotton, collision "
             "weight 1, ε = 1e-3). ms per frame is the median over the frame starts of one method's whole step "
             "(features, contacts and network for the GNN; Hessians, factorisations and line searches for Newton).",
+            *([f"**Missing: {', '.join(f'{s} Lv{lv}' for s, lv in result['missing'])}** — "
+               f"{result.get('missing_reason', '')}", ""] if result.get("missing") else []),
             "", "![Pareto front per level](accuracy_vs_time.png)", "",
             "The plot shows the trained methods (gaps under 1e-6 are drawn at 1e-6); the untrained variants are in "
             "the table for their cost.", "", "## What the front shows", ""]
@@ -592,6 +616,16 @@ def partial_convergence() -> dict | None:
             "command": "tools/accuracy_vs_time.py --convergence 200 --threads 1"}
 
 
+def default_weights_note(day: str) -> str:
+    """Which weights the study's GNN rows ran, for the document."""
+    from pb4u.weights import load_weights
+    training = load_weights(str(asset_path("pb4u_default.h5")))[1]
+    return (f"assets/pb4u_default.h5 as of {day}: {training.get('steps', '?')} training "
+            f"iterations, from {training.get('checkpoint', 'an unnamed checkpoint')}; the trained "
+            f"ablations are their runs' checkpoints at the same iteration "
+            f"(runs/<variant>/step_{training.get('steps', '?')}.pt, the same recipe)")
+
+
 def write_json(obj, path: Path) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(obj, indent=1))
@@ -616,9 +650,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--probe", nargs=2, metavar=("SET", "LEVEL"),
                    help="instead: the default GNN's vertices inside the body and energy terms on one frame start")
     p.add_argument("--render", action="store_true", help="only rebuild the document and the plot from the JSON")
+    p.add_argument("--readme-table", action="store_true", help="print the README's table of methods from the JSON")
+    p.add_argument("--from-partial", metavar="WHY",
+                   help="write the JSON, plot and document from an interrupted study's saved levels (--partial), "
+                        "stating WHY the others are missing")
     p.add_argument("--docs", default=str(ROOT / "docs"))
     args = p.parse_args(argv)
-    if not Path(args.data).exists():
+    if args.readme_table:
+        print(methods_table(json.loads((Path(args.docs) / "accuracy_vs_time.json").read_text())["rows"]))
+        return 0
+    if not Path(args.data).exists() and not args.render:
         print(f"accuracy_vs_time: no eval data at {args.data}; build it with "
               "`python -m pb4u.data build --kind eval --out data/eval.h5`", file=sys.stderr)
         return 1
@@ -634,17 +675,30 @@ def main(argv: list[str] | None = None) -> int:
         result = json.loads(study_path.read_text())
         plot(result["rows"], docs / "accuracy_vs_time.png")
         conv = json.loads(conv_path.read_text()) if conv_path.exists() else partial_convergence()
+    elif args.from_partial:
+        saved = json.loads(Path(args.partial).read_text())
+        key = saved["key"]
+        if key["peer"]:
+            load_peers()   # the peer's description
+        done = [tuple(d) for d in saved["done"]]
+        meta["weights"] = default_weights_note(meta["date"])
+        meta["command"] = (f"tools/accuracy_vs_time.py --threads {key['threads']} --json docs/accuracy_vs_time_rows.json, "
+                           f"stopped after {', '.join(f'{s} Lv{lv}' for s, lv in done)} and written with --from-partial")
+        result = {"rows": saved["rows"], "checks": saved["checks"], "warmup": key["warmup"], "frames": key["frames"],
+                  "levels": key["levels"], "peer": peer_note() if key["peer"] else None,
+                  "missing": [[s, lv] for s in SETS for lv in key["levels"] if (s, lv) not in done],
+                  "missing_reason": args.from_partial, "meta": meta}
+        write_json(result, study_path)
+        if args.json:
+            write_json(result["rows"], Path(args.json))
+        plot(result["rows"], docs / "accuracy_vs_time.png")
+        conv = json.loads(conv_path.read_text()) if conv_path.exists() else partial_convergence()
     elif args.convergence:
         conv = convergence(args) | meta
         write_json(conv, conv_path)
         result = json.loads(study_path.read_text()) if study_path.exists() else None
     else:
-        from pb4u.weights import load_weights
-        training = load_weights(str(asset_path("pb4u_default.h5")))[1]
-        meta["weights"] = (f"assets/pb4u_default.h5 as of {meta['date']}: {training.get('steps', '?')} training "
-                           f"iterations, from {training.get('checkpoint', 'an unnamed checkpoint')}; the trained "
-                           f"ablations are their runs' checkpoints at the same iteration "
-                           f"(runs/<variant>/step_{training.get('steps', '?')}.pt, the same recipe)")
+        meta["weights"] = default_weights_note(meta["date"])
         result = study(args) | {"meta": meta}
         write_json(result, study_path)
         Path(args.partial).unlink(missing_ok=True)

@@ -8,13 +8,13 @@ Parametrisations of the inputs and the output (`parametrisation`):
      output_scale in metres per frame (independent of dt), Galilean-invariant inputs and log S_i,
      log m_i among them (features.py). The decoder starts at zero, so an untrained model is an exact
      free fall, at any speed.
-  3  momentum-conserving residual: the inputs of 2, and six decoder outputs per vertex, an internal
-     part d and a contact part c: update = a_ext dt² + output_scale · S_i · (d_i − d̄ + [i touches the
-     body] c_i), where d̄ is the mass-weighted mean of d·S over the vertex's connected piece (the
-     internal part moves no piece's centre of mass, as the sum of cloth's internal forces is zero),
-     and c acts only on vertices with a world edge. So only contact (and pins, which override their
-     vertices) can hold a garment up against gravity: a garment that drifts off the body loses its
-     support and falls back, instead of flying on a bias the network learnt for holding it.
+  3  contact-gated support: the inputs and output of 2, except that the part of the residual that
+     moves a connected piece's centre of mass (its mass-weighted mean) is scaled by
+     g = min(1, touching share / SUPPORT_SHARE), the share of the piece's mass with a world edge.
+     A garment on the body (85% of the training shirt's mass touches at rest) is parametrisation 2;
+     one that drifts off the body loses the network's net push and falls back, instead of flying on
+     a bias learnt for holding it up; one in free space falls exactly, at any speed, whatever the
+     network says. Weights of 2 load into 3 unchanged.
 
 Propagation variants:
   "gated"    the engine's fast path. Per-channel gates g_ij = sigmoid(W e_ij + b) come from the
@@ -145,7 +145,7 @@ class Pb4uModel(nn.Module):
         if config.scaling not in ("vertex", "global", "off"):
             raise ValueError(f"unknown update scaling '{config.scaling}'")
         self.layers = nn.ModuleList(MeshGraphLayer(c, hidden) for _ in range(config.mgn_layers))
-        self.decoder = mlp(c, c, hidden, outputs=6 if config.parametrisation == 3 else 3, layer_norm=False)
+        self.decoder = mlp(c, c, hidden, outputs=3, layer_norm=False)
         # An untrained model predicts no update: training starts from free flight (parametrisation 2:
         # an exact free fall), not from noise.
         nn.init.zeros_(self.decoder[-1].weight)
@@ -219,13 +219,12 @@ class Pb4uModel(nn.Module):
             update = external + (decoded * self.config.output_scale) * scale.to(x_t.dtype)
         elif p == 3:
             external = (acceleration.to(x_t.dtype) * (dt * dt)).expand(x_t.shape[0], 3)
-            s = scale.to(x_t.dtype) * self.config.output_scale
-            internal = decoded[:, :3] * s
-            internal = internal - piece_mean(internal, graph)
+            residual = (decoded * self.config.output_scale) * scale.to(x_t.dtype)
             touching = torch.zeros(x_t.shape[0], 1, dtype=x_t.dtype)
             if world.vertex.numel():
                 touching[world.vertex] = 1.0
-            update = external + internal + touching * (decoded[:, 3:] * s)
+            gate = (piece_mean(touching, graph) / SUPPORT_SHARE).clamp(max=1.0)
+            update = external + residual - (1.0 - gate) * piece_mean(residual, graph)
         else:
             update = decoded * (self.config.output_scale * dt * dt) * scale
         if trace is not None:
@@ -233,12 +232,16 @@ class Pb4uModel(nn.Module):
         return update
 
 
+#: parametrisation 3: the share of a piece's mass that must touch the body for the network's full net push
+SUPPORT_SHARE = 0.5
+
+
 def piece_mean(r: torch.Tensor, graph: GarmentGraph) -> torch.Tensor:
-    """(V×3) the vertex-area-weighted mean of r over each vertex's connected piece, per vertex (a
+    """(V×C) the vertex-area-weighted mean of r (V×C) over each vertex's connected piece, per vertex (a
     piece of zero area has mean zero). Summed in double, so that the result is the same in any order."""
     w = graph.vertex_area.double()[:, None]
     n = int(graph.num_pieces)
-    total = torch.zeros(n, 3, dtype=torch.float64).index_add_(0, graph.piece, w * r.double())
+    total = torch.zeros(n, r.shape[1], dtype=torch.float64).index_add_(0, graph.piece, w * r.double())
     mass = torch.zeros(n, 1, dtype=torch.float64).index_add_(0, graph.piece, w)
     mean = torch.where(mass > 0, total / mass.clamp_min(1e-300), torch.zeros_like(total))
     return mean[graph.piece].to(r.dtype)

@@ -143,3 +143,14 @@ def test_the_fastest_method_to_each_gap(study):
     text = "\n".join(study.fastest_section(rows, [1]))
     assert "| project | Lv1 | 0.1 | gnn+vbd 1 sweeps | 30.0 | 0.08 | 13.3 | ›40.0 |" in text
     assert "| project | Lv1 | 1 | 30.0, 0.08 | 0.4 | yes |" in text
+
+
+def test_the_readme_table_of_methods(study):
+    rows = [{"set": "project", "level": lv, "method": m, "ms_per_frame": ms, "relative_gap": gap, "trained": True}
+            for lv, m, ms, gap in ((1, "gnn (formula K=27)", 26.0, 0.27), (4, "gnn (formula K=54)", 90.0, 0.2),
+                                   (1, "gnn+vbd 2 sweeps", 49.2, 0.013), (1, "newton converged", 2563.7, 0.0))]
+    text = study.methods_table(rows)
+    assert "| network (shipped weights) | 26 | 0.27 | 90 | 0.2 |" in text
+    assert "| network + 2 sweeps | 49 | 0.013 | – | – |" in text
+    assert "| newton converged | 2564 | 0 | – | – |" in text
+    assert "vbd 10 sweeps" not in text   # no row without a measurement

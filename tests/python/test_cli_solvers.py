@@ -26,6 +26,13 @@ def simulate(sim_binary, root, garment, out_dir, *extra, frames=3):
     return json.loads(stats_path.read_text()), positions
 
 
+def run_scene(sim_binary, scene, tmp_path, *extra):
+    """pb4u_sim on a scene file with 1 thread: its statistics (the run must succeed)."""
+    result = run(sim_binary, "--scene", scene, "--threads", 1, "--stats-json", tmp_path / "s.json", *extra)
+    assert result.returncode == 0, result.stderr
+    return json.loads((tmp_path / "s.json").read_text())
+
+
 def test_refine_zero_is_the_network_alone(sim_binary, root, small_garment, tmp_path):
     (tmp_path / "a").mkdir()
     (tmp_path / "b").mkdir()
@@ -61,20 +68,14 @@ def test_scene_file_chooses_the_solver(sim_binary, root, small_garment, tmp_path
     scene = tmp_path / "scene.toml"
     scene.write_text(f'[simulation]\nframes = 2\nsolver = "vbd"\nvbd_iterations = 4\n'
                      f'[garment]\nmesh = "{small_garment}"\n[body]\nmesh = "{body}"\n')
-    result = run(sim_binary, "--scene", scene, "--threads", 1, "--stats-json", tmp_path / "s.json")
-    assert result.returncode == 0, result.stderr
-    stats = json.loads((tmp_path / "s.json").read_text())
+    stats = run_scene(sim_binary, scene, tmp_path)
     assert stats["solver"] == "vbd" and stats["vbd_iterations"] == 4 and stats["frames"] == 2
     scene.write_text(f'[simulation]\nframes = 2\nrefine = 3\n[garment]\nmesh = "{small_garment}"\n'
                      f'[body]\nmesh = "{body}"\n')
-    result = run(sim_binary, "--scene", scene, "--threads", 1, "--stats-json", tmp_path / "s.json")
-    assert result.returncode == 0, result.stderr
-    stats = json.loads((tmp_path / "s.json").read_text())
+    stats = run_scene(sim_binary, scene, tmp_path)
     assert stats["solver"] == "gnn" and stats["refine"] == 3
     # a flag overrides the file: --refine 0 turns the file's refinement off
-    result = run(sim_binary, "--scene", scene, "--threads", 1, "--refine", 0, "--stats-json", tmp_path / "s.json")
-    assert result.returncode == 0, result.stderr
-    assert "refine" not in json.loads((tmp_path / "s.json").read_text())
+    assert "refine" not in run_scene(sim_binary, scene, tmp_path, "--refine", 0)
 
 
 @pytest.mark.parametrize("scene_lines, needle", [
@@ -159,9 +160,7 @@ def test_scene_file_sets_substeps_and_the_filter(sim_binary, root, small_garment
     scene = tmp_path / "scene.toml"
     scene.write_text(f'[simulation]\nframes = 2\nsolver = "vbd"\nvbd_iterations = 3\nsubsteps = 2\nstep_filter = false\n'
                      f'[garment]\nmesh = "{small_garment}"\n[body]\nmesh = "{body}"\n')
-    result = run(sim_binary, "--scene", scene, "--threads", 1, "--stats-json", tmp_path / "s.json")
-    assert result.returncode == 0, result.stderr
-    stats = json.loads((tmp_path / "s.json").read_text())
+    stats = run_scene(sim_binary, scene, tmp_path)
     assert stats["substeps"] == 2 and "step_filter_corrections" not in stats
     scene.write_text(f'[simulation]\nframes = 2\nsubsteps = 2\n[garment]\nmesh = "{small_garment}"\n')
     result = run(sim_binary, "--scene", scene)

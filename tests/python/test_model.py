@@ -217,25 +217,30 @@ def test_smoke_training_is_resumable_and_deterministic(tmp_path):
     assert (state["model"]["edge_normalizer.std"][6] > 1e-6)  # the stretch column
 
 
-def test_parametrisation_3_moves_no_centre_of_mass_but_through_contact(shirt_graph):
-    """Parametrisation 3: away from the body, the mass-weighted mean of the residual is zero on every
-    piece (the network's internal part is momentum-conserving), so a random model's free fall
-    keeps its centre of mass exact; only vertices with a world edge may push the garment as a whole."""
+def test_parametrisation_3_gates_the_net_push_by_contact(shirt_graph):
+    """Parametrisation 3: away from the body the mass-weighted mean of the residual is zero on every
+    piece, so a random model's free fall keeps its centre of mass exact; with world edges on half the
+    mass or more it is parametrisation 2; and parametrisation 2's weights load unchanged."""
     pinned = torch.zeros(shirt_graph.num_vertices, dtype=torch.bool)
     g = torch.tensor([0.0, -9.81, 0.0])
-    config = dataclasses.replace(TINY, parametrisation=3)
-    untrained = Pb4uModel(config)
     x, prev, world = inputs(shirt_graph)
+    untrained = Pb4uModel(dataclasses.replace(TINY, parametrisation=3))
     update = untrained(shirt_graph, x, prev, 1 / 30, g, Material(), 0.5, pinned, world)
     torch.testing.assert_close(update, (g * ((1 / 30) * (1 / 30))).expand_as(update), rtol=0, atol=0)
-    model = randomise(Pb4uModel(config), 4).eval()
+    p2 = randomise(Pb4uModel(TINY), 4).eval()
+    p3 = Pb4uModel(dataclasses.replace(TINY, parametrisation=3))
+    p3.load_state_dict(p2.state_dict())
+    p3.eval()
     w = shirt_graph.vertex_area.double()[:, None]
+    external = g.double() * ((1 / 30) * (1 / 30))
     free = WorldEdges(world.vertex[:0], world.point[:0], world.point_next[:0], world.normal[:0])
-    residual = model(shirt_graph, x, prev, 1 / 30, g, Material(), 0.5, pinned, free).double() - g.double() / 900
-    assert residual.abs().max() > 1e-4                     # it does move vertices ...
-    assert (w * residual).sum(0).abs().max() < 1e-9 * w.sum()   # ... but not the centre of mass
-    touching = model(shirt_graph, x, prev, 1 / 30, g, Material(), 0.5, pinned, world).double() - g.double() / 900
-    assert world.vertex.numel() > 0 and (w * touching).sum(0).abs().max() > 1e-6 * w.sum()
+    residual = p3(shirt_graph, x, prev, 1 / 30, g, Material(), 0.5, pinned, free).double() - external
+    assert residual.abs().max() > 1e-4                             # it does move vertices ...
+    assert (w * residual).sum(0).abs().max() < 1e-9 * w.sum()      # ... but not the centre of mass
+    everywhere = torch.arange(shirt_graph.num_vertices)
+    touching = WorldEdges(everywhere, x.clone(), x.clone(), torch.zeros_like(x) + torch.tensor([0.0, 1.0, 0.0]))
+    torch.testing.assert_close(p3(shirt_graph, x, prev, 1 / 30, g, Material(), 0.5, pinned, touching),
+                               p2(shirt_graph, x, prev, 1 / 30, g, Material(), 0.5, pinned, touching), rtol=0, atol=1e-7)
 
 
 def test_connected_pieces_label_each_piece():
