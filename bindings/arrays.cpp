@@ -32,9 +32,14 @@ py::array checked(const py::handle& obj, const char* name, py::ssize_t cols, con
 }  // namespace
 
 MatX3d double_points(const py::handle& obj, const char* name, Index rows) {
-    const py::array a = checked(obj, name, 3, "fiu", "real numbers");
-    if (rows >= 0 && a.shape(0) != rows) {
-        throw py::value_error(std::string(name) + " must have shape (" + std::to_string(rows) + ", 3); got " + shape_of(a) + ".");
+    const std::string want = std::string(name) + " must be a real array of shape (" +
+                             (rows >= 0 ? std::to_string(rows) : std::string("N")) + ", 3)";
+    if (!py::isinstance<py::array>(obj)) throw py::value_error(want + ".");
+    const py::array a = py::reinterpret_borrow<py::array>(obj);
+    const char kind = a.dtype().kind();
+    if ((kind != 'f' && kind != 'i' && kind != 'u') || a.ndim() != 2 || (rows >= 0 && a.shape(0) != rows) ||
+        a.shape(1) != 3) {
+        throw py::value_error(want + "; got dtype " + std::string(py::str(a.dtype())) + ", shape " + shape_of(a) + ".");
     }
     const auto d = py::array_t<double, py::array::c_style | py::array::forcecast>::ensure(a);
     return Eigen::Map<const MatX3d>(d.data(), a.shape(0), 3);

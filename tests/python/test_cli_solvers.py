@@ -26,6 +26,14 @@ def simulate(sim_binary, root, garment, out_dir, *extra, frames=3):
     return json.loads(stats_path.read_text()), positions
 
 
+def write_scene(tmp_path, garment, simulation, body=None):
+    """A scene file of 2 frames with these [simulation] lines, the garment and (optionally) a body."""
+    scene = tmp_path / "scene.toml"
+    text = f'[simulation]\nframes = 2\n{simulation}\n[garment]\nmesh = "{garment}"\n'
+    scene.write_text(text + (f'[body]\nmesh = "{body}"\n' if body else ""))
+    return scene
+
+
 def run_scene(sim_binary, scene, tmp_path, *extra):
     """pb4u_sim on a scene file with 1 thread: its statistics (the run must succeed)."""
     result = run(sim_binary, "--scene", scene, "--threads", 1, "--stats-json", tmp_path / "s.json", *extra)
@@ -65,13 +73,9 @@ def test_vbd_solver_alone(sim_binary, root, small_garment, tmp_path):
 
 def test_scene_file_chooses_the_solver(sim_binary, root, small_garment, tmp_path):
     body = root / "assets" / "body.obj"
-    scene = tmp_path / "scene.toml"
-    scene.write_text(f'[simulation]\nframes = 2\nsolver = "vbd"\nvbd_iterations = 4\n'
-                     f'[garment]\nmesh = "{small_garment}"\n[body]\nmesh = "{body}"\n')
-    stats = run_scene(sim_binary, scene, tmp_path)
+    stats = run_scene(sim_binary, write_scene(tmp_path, small_garment, 'solver = "vbd"\nvbd_iterations = 4', body), tmp_path)
     assert stats["solver"] == "vbd" and stats["vbd_iterations"] == 4 and stats["frames"] == 2
-    scene.write_text(f'[simulation]\nframes = 2\nrefine = 3\n[garment]\nmesh = "{small_garment}"\n'
-                     f'[body]\nmesh = "{body}"\n')
+    scene = write_scene(tmp_path, small_garment, "refine = 3", body)
     stats = run_scene(sim_binary, scene, tmp_path)
     assert stats["solver"] == "gnn" and stats["refine"] == 3
     # a flag overrides the file: --refine 0 turns the file's refinement off
@@ -85,9 +89,7 @@ def test_scene_file_chooses_the_solver(sim_binary, root, small_garment, tmp_path
     ("vbd_iterations = 0", "vbd_iterations"),
 ])
 def test_bad_scene_solver_keys(sim_binary, small_garment, tmp_path, scene_lines, needle):
-    scene = tmp_path / "scene.toml"
-    scene.write_text(f'[simulation]\nframes = 2\n{scene_lines}\n[garment]\nmesh = "{small_garment}"\n')
-    result = run(sim_binary, "--scene", scene)
+    result = run(sim_binary, "--scene", write_scene(tmp_path, small_garment, scene_lines))
     assert result.returncode == 1
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("pb4u_sim: error:") and needle in lines[0]
@@ -157,13 +159,10 @@ def test_bad_substep_flags(sim_binary, small_garment, tmp_path, flags, needle):
 
 def test_scene_file_sets_substeps_and_the_filter(sim_binary, root, small_garment, tmp_path):
     body = root / "assets" / "body.obj"
-    scene = tmp_path / "scene.toml"
-    scene.write_text(f'[simulation]\nframes = 2\nsolver = "vbd"\nvbd_iterations = 3\nsubsteps = 2\nstep_filter = false\n'
-                     f'[garment]\nmesh = "{small_garment}"\n[body]\nmesh = "{body}"\n')
+    scene = write_scene(tmp_path, small_garment, 'solver = "vbd"\nvbd_iterations = 3\nsubsteps = 2\nstep_filter = false', body)
     stats = run_scene(sim_binary, scene, tmp_path)
     assert stats["substeps"] == 2 and "step_filter_corrections" not in stats
-    scene.write_text(f'[simulation]\nframes = 2\nsubsteps = 2\n[garment]\nmesh = "{small_garment}"\n')
-    result = run(sim_binary, "--scene", scene)
+    result = run(sim_binary, "--scene", write_scene(tmp_path, small_garment, "substeps = 2"))
     assert result.returncode == 1 and "substeps" in result.stderr
 
 
