@@ -331,9 +331,14 @@ def render(rows: list[dict], meta: dict) -> str:
     lines = [
         "# Stability",
         "",
-        f"Measured {meta['date']} on {meta['machine']} with "
-        + ", then ".join(f"`{c}`" for c in meta.get("commands", [meta["command"]])) + " "
-        f"(weights: {meta['weights']}; {meta['threads']} thread{'s' if meta['threads'] != 1 else ''}; {meta['wall_minutes']:.1f} min).",
+        (f"Measured on {meta['machine']} with "
+         + ", then ".join(f"`{c['command']}` ({c['date']}, {c['threads']} thread{'s' if c['threads'] != 1 else ''})"
+                          for c in meta["commands"])
+         + f" (weights: {meta['weights']}; {meta['wall_minutes']:.1f} min in all)."
+         if meta.get("commands") else
+         f"Measured {meta['date']} on {meta['machine']} with `{meta['command']}` "
+         f"(weights: {meta['weights']}; {meta['threads']} thread{'s' if meta['threads'] != 1 else ''}; "
+         f"{meta['wall_minutes']:.1f} min)."),
         "",
         "Each case runs `pb4u_sim` with the divergence guard at its defaults (an edge past 4× its rest length, "
         "a vertex faster than 50 m/s, or the largest stretch above 1.5 for 10 frames in a row stops the run; "
@@ -432,12 +437,13 @@ def main(argv: list[str] | None = None) -> int:
         old = json.loads(Path(args.json).read_text())
         fresh = {(r["case"], r["solver"]) for r in rows}
         rows = [r for r in old["rows"] if (r["case"], r["solver"]) not in fresh] + rows
-        commands = old["meta"].get("commands", [old["meta"]["command"]])
+        commands = old["meta"].get("commands", [{k: old["meta"][k] for k in ("command", "date", "threads")}])
     else:
         commands = []
     command = "python tools/stability.py" + " ".join([""] + (argv if argv is not None else sys.argv[1:]))
+    dated = {"command": command, "date": datetime.date.today().isoformat(), "threads": args.threads}
     meta = {"date": datetime.date.today().isoformat(), "machine": f"{platform.machine()}, {os.cpu_count()} cores",
-            "command": command, "commands": commands + [command],
+            "command": command, "commands": commands + [dated],
             "weights": args.weights or "assets/pb4u_default.h5", "threads": args.threads,
             "wall_minutes": (time.time() - started) / 60 + (old["meta"]["wall_minutes"] if commands else 0.0)}
     Path(args.json).write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
