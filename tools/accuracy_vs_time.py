@@ -626,6 +626,15 @@ def default_weights_note(day: str) -> str:
             f"(runs/<variant>/step_{training.get('steps', '?')}.pt, the same recipe)")
 
 
+def publish(result: dict, args, study_path: Path, conv_path: Path, docs: Path) -> dict | None:
+    """Writes a study's JSON (and --json rows) and plot; returns the convergence run to show beside it."""
+    write_json(result, study_path)
+    if args.json:
+        write_json(result["rows"], Path(args.json))
+    plot(result["rows"], docs / "accuracy_vs_time.png")
+    return json.loads(conv_path.read_text()) if conv_path.exists() else partial_convergence()
+
+
 def write_json(obj, path: Path) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(obj, indent=1))
@@ -688,11 +697,7 @@ def main(argv: list[str] | None = None) -> int:
                   "levels": key["levels"], "peer": peer_note() if key["peer"] else None,
                   "missing": [[s, lv] for s in SETS for lv in key["levels"] if (s, lv) not in done],
                   "missing_reason": args.from_partial, "meta": meta}
-        write_json(result, study_path)
-        if args.json:
-            write_json(result["rows"], Path(args.json))
-        plot(result["rows"], docs / "accuracy_vs_time.png")
-        conv = json.loads(conv_path.read_text()) if conv_path.exists() else partial_convergence()
+        conv = publish(result, args, study_path, conv_path, docs)
     elif args.convergence:
         conv = convergence(args) | meta
         write_json(conv, conv_path)
@@ -700,12 +705,8 @@ def main(argv: list[str] | None = None) -> int:
     else:
         meta["weights"] = default_weights_note(meta["date"])
         result = study(args) | {"meta": meta}
-        write_json(result, study_path)
         Path(args.partial).unlink(missing_ok=True)
-        if args.json:
-            write_json(result["rows"], Path(args.json))
-        plot(result["rows"], docs / "accuracy_vs_time.png")
-        conv = json.loads(conv_path.read_text()) if conv_path.exists() else partial_convergence()
+        conv = publish(result, args, study_path, conv_path, docs)
     write_document(result or {}, conv, (result or {}).get("meta", meta), docs / "ACCURACY_VS_TIME.md")
     print(f"accuracy_vs_time: wrote {docs / 'ACCURACY_VS_TIME.md'}")
     return 0

@@ -87,25 +87,24 @@ SweptHit point_triangle_entry(const Vec3d& p0, const Vec3d& p1, const Vec3d& a0,
     // within the shell enters where it crosses the plane itself
     constexpr double kShell = 1e-5;   // m
     const double shell = kShell * n0.norm();
-    double roots[2] = {-1.0, -1.0};
+    constexpr double kTolerance = 1e-9;   // a path through an edge is found by both of its triangles
+    Vec3d bary;
+    auto inside_at = [&](double r) {
+        if (r < 0.0) return false;
+        const Vec3d p = p0 + r * (p1 - p0), a = a0 + r * (a1 - a0), b = b0 + r * (b1 - b0), c = c0 + r * (c1 - c0);
+        return barycentric_of(p, a, b, c, bary) && bary.minCoeff() >= -kTolerance;
+    };
+    double t = -1.0;
     if (coeff[0] > shell) {
         coeff[0] -= shell;
-        roots[0] = first_falling_root(coeff);
+        t = first_falling_root(coeff);
         coeff[0] += shell;
+        if (!inside_at(t)) t = -1.0;
     }
-    roots[1] = first_falling_root(coeff);
-    constexpr double kTolerance = 1e-9;   // a path through an edge is found by both of its triangles
-    double t = -1.0;
-    Vec3d bary;
-    for (const double r : roots) {
-        if (r < 0.0) continue;
-        const Vec3d p = p0 + r * (p1 - p0), a = a0 + r * (a1 - a0), b = b0 + r * (b1 - b0), c = c0 + r * (c1 - c0);
-        if (barycentric_of(p, a, b, c, bary) && bary.minCoeff() >= -kTolerance) {
-            t = r;
-            break;
-        }
+    if (t < 0.0) {   // the plane itself, only where the shell gave no entry
+        t = first_falling_root(coeff);
+        if (!inside_at(t)) return hit;
     }
-    if (t < 0.0) return hit;
     hit.time = t;
     hit.barycentric = bary.cwiseMax(0.0) / bary.cwiseMax(0.0).sum();
     hit.face = 0;   // the caller names the face
