@@ -284,17 +284,18 @@ void bind_engine(py::module_& m) {
 
     py::class_<PySimulator>(m, "Simulator",
                           "The inference engine on one garment: Simulator(weights, rest, faces, k=0, scaling='',\n"
-                          "max_stretch=4, max_speed=50, drift_stretch=1.5, drift_frames=10, refine=0). weights is a\n"
+                          "max_stretch=4, max_speed=50, drift_stretch=1.5, drift_frames=10, refine=None). weights is a\n"
                           "pb4u_cpp.Weights or a path; k > 0 forces K; scaling overrides the weights'. A step whose\n"
                           "result is not finite, stretches an edge past max_stretch times its rest length, moves a\n"
                           "vertex faster than max_speed m/s, or ends the drift_frames-th step in a row with an edge\n"
                           "past drift_stretch raises pb4u_cpp.DivergenceError (0 turns a limit off). refine > 0: each\n"
                           "step's result is refined by that many block descent sweeps on the potential pb4u_sim's\n"
                           "solvers minimise (collision weight 5e5, eps 2 mm), as pb4u_sim --refine does; the guard\n"
-                          "checks the network's result.")
+                          "checks the network's result. refine=None: the weights' own (the sweeps the network was\n"
+                          "trained with, Weights.config.refine); 0: the network alone.")
         .def(py::init([](const py::object& weights, const py::object& rest, const py::object& faces, int k,
                          const std::string& scaling, double max_stretch, double max_speed, double drift_stretch,
-                         int drift_frames, int refine) {
+                         int drift_frames, std::optional<int> refine) {
                  const FloatArray r = float_matrix(rest, "rest", 3);
                  const IndexArray f = index_matrix(faces, "faces", 3);
                  SimulatorOptions o;
@@ -304,12 +305,14 @@ void bind_engine(py::module_& m) {
                  o.divergence.max_speed = max_speed;
                  o.divergence.drift_stretch = drift_stretch;
                  o.divergence.drift_frames = drift_frames;
-                 return std::make_unique<PySimulator>(weights_of(weights), as_points(r), as_triangles(f), o, refine);
+                 Weights w = weights_of(weights);
+                 const int sweeps = refine ? *refine : w.config.refine;
+                 return std::make_unique<PySimulator>(w, as_points(r), as_triangles(f), o, sweeps);
              }),
              py::arg("weights"), py::arg("rest"), py::arg("faces"), py::arg("k") = 0, py::arg("scaling") = "",
              py::arg("max_stretch") = DivergenceLimits{}.max_stretch, py::arg("max_speed") = DivergenceLimits{}.max_speed,
              py::arg("drift_stretch") = DivergenceLimits{}.drift_stretch,
-             py::arg("drift_frames") = DivergenceLimits{}.drift_frames, py::arg("refine") = 0)
+             py::arg("drift_frames") = DivergenceLimits{}.drift_frames, py::arg("refine") = py::none())
         .def_property_readonly("refine", &PySimulator::refine, "Block descent sweeps after each step (0: the network alone).")
         .def("step",
              [](PySimulator& s, const py::object& x_t, const py::object& x_prev, double dt,

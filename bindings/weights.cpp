@@ -21,7 +21,8 @@ void bind_weights(py::module_& m) {
         .def_readonly("k_max", &ModelConfig::k_max)
         .def_readonly("contact_radius", &ModelConfig::contact_radius)
         .def_readonly("output_scale", &ModelConfig::output_scale)
-        .def_readonly("parametrisation", &ModelConfig::parametrisation);
+        .def_readonly("parametrisation", &ModelConfig::parametrisation)
+        .def_readonly("refine", &ModelConfig::refine);
     py::class_<Weights>(m, "Weights", "A validated weight file.")
         .def_readonly("config", &Weights::config)
         .def_readonly("format_version", &Weights::format_version)

@@ -56,7 +56,8 @@ def worker_cpp(args) -> dict:
     pb4u_cpp.set_num_threads(args.threads)
     rest, faces, body, body_faces = load_scene(args.scene)
     # timing, not stability; the limits of pb4u.simulate.GUARD_OFF, spelt out: this worker stays free of torch
-    sim = pb4u_cpp.Simulator(args.weights, rest, faces, max_stretch=0, max_speed=0, drift_frames=0)
+    sim = pb4u_cpp.Simulator(args.weights, rest, faces, max_stretch=0, max_speed=0, drift_frames=0,
+                             refine=args.refine)
     query = pb4u_cpp.BodyQuery(body, body_faces)   # a still body: one index, built once
     x, prev = rest.copy(), rest.copy()
     nxt = np.empty_like(rest)
@@ -264,6 +265,7 @@ def main(argv=None) -> int:
     p.add_argument("--worker", choices=["cpp", "torch", "sgemm"], help=argparse.SUPPRESS)
     p.add_argument("--scene", help=argparse.SUPPRESS)
     p.add_argument("--weights", help=argparse.SUPPRESS)
+    p.add_argument("--refine", type=int, default=0, help=argparse.SUPPRESS)   # the C++ worker: sweeps after each step
     args = p.parse_args(argv)
     if args.worker:
         result = {"cpp": worker_cpp, "torch": worker_torch, "sgemm": worker_sgemm}[args.worker](args)

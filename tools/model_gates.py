@@ -316,14 +316,14 @@ def edge_stretch(rest: np.ndarray, faces: np.ndarray):
 class Sim:
     """pb4u_sim runs with the weights, one at a time, their command lines kept for the document."""
 
-    def __init__(self, binary: Path, weights: str, threads: int, scratch: Path, shown_weights: str):
+    def __init__(self, binary: Path, weights: str, threads: int, scratch: Path, shown_weights: str, refine: int = 0):
         self.binary, self.weights, self.threads, self.scratch = binary, weights, threads, scratch
-        self.shown_weights = shown_weights
+        self.shown_weights, self.refine = shown_weights, refine
 
     def run(self, name: str, garment: Path, frames: int, extra: list[str], guard: bool) -> dict:
         out = self.scratch / f"{name}.h5"
         out.unlink(missing_ok=True)
-        args = ["--garment", rel(garment), "--frames", str(frames), *extra]
+        args = ["--garment", rel(garment), "--frames", str(frames), *extra, "--refine", str(self.refine)]
         if not guard:
             args += ["--max-stretch", "0", "--max-speed", "0", "--drift-frames", "0"]
         args += ["--threads", str(self.threads), "--quiet"]
@@ -374,8 +374,9 @@ class Measure:
     def _gap(self, name: str, x_t: np.ndarray, x_prev: np.ndarray) -> dict:
         from pb4u.gap import Frame, single_frame_gap
         v, f, what = self.inputs.lv0()
-        r = single_frame_gap(self.weights, v, f, Frame(x_t, x_prev), DT)
-        self.commands[name] = [f"pb4u.gap.single_frame_gap on {what}: pb4u_cpp.Simulator (guard off) against "
+        r = single_frame_gap(self.weights, v, f, Frame(x_t, x_prev), DT, refine=self.sim.refine)
+        self.commands[name] = [f"pb4u.gap.single_frame_gap on {what}: pb4u_cpp.Simulator (guard off, refine "
+                               f"{self.sim.refine}) against "
                                "pb4u_cpp.Newton (converged, at most 1,000 iterations), priced by pb4u_cpp.Energy "
                                "(collision weight 5e5, ε = 2 mm, friction 0.5, cotton, 30 fps)"]
         return r
@@ -471,31 +472,37 @@ class Measure:
         rows = []
         started = time.time()
         for case in cases:
-            row = suite.run_case(self.sim.binary, case, "gnn", Path(self.weights), work, self.sim.threads, 1800.0)
+            row = suite.run_case(self.sim.binary, case, self.solver(), Path(self.weights), work, self.sim.threads, 1800.0)
             rows.append({k: row.get(k) for k in ("case", "status", "frames", "frames_done", "message")})
             print(f"   stability {case.name}: {row['status']}", file=sys.stderr, flush=True)
         self.commands["stability"] = [
-            "tools/stability.py's cases (build_cases, quick off) run by its run_case with the solver gnn only, "
+            f"tools/stability.py's cases (build_cases, quick off) run by its run_case with the solver {self.solver()} only, "
             f"--weights {self.sim.shown_weights}, {self.sim.threads} thread(s): guard at its defaults"]
         return {"passed": sum(r["status"] == "pass" for r in rows), "detected": sum(r["status"] == "detected" for r in rows),
                 "failed": sum(r["status"] == "fail" for r in rows), "cases": len(rows), "rows": rows,
                 "minutes": (time.time() - started) / 60}
+
+    def solver(self) -> str:
+        """The measured method as tools/stability.py names it: gnn, or gnn+vbd:N with refinement."""
+        return f"gnn+vbd:{self.sim.refine}" if self.sim.refine > 0 else "gnn"
 
     # -- read from the study and the results
     def accuracy(self):
         path = Path(self.args.study_json)
         study = json.loads(path.read_text())
         out = {"source": rel(path), "study_weights": study.get("meta", {}).get("weights", "not named")}
+        # the study's row of the measured method: the formula-K network, or the network + N sweeps
+        method = f"gnn+vbd {self.sim.refine} sweeps" if self.sim.refine > 0 else "gnn (formula"
         for set_name in ("project", "makehuman"):
             gaps = []
             for level in LEVELS:
                 row = next((r for r in study["rows"] if r["set"] == set_name and r["level"] == level
-                            and r["method"].startswith("gnn (formula")), None)
+                            and r["method"].startswith(method)), None)
                 gaps.append(None if row is None else row["relative_gap"])
             if any(g is None for g in gaps):
                 missing = ", ".join(f"Lv{lv}" for lv, g in zip(LEVELS, gaps) if g is None)
                 note = " (a study built without ../shared/data/makehuman has none)" if set_name == "makehuman" else ""
-                return NOT_MEASURED, f"{rel(path)} has no {set_name} rows of the formula-K GNN at {missing}{note}"
+                return NOT_MEASURED, f"{rel(path)} has no {set_name} rows of '{method}' at {missing}{note}"
             out[f"{set_name}_levels"] = gaps
             out[set_name] = max(as_number(g) for g in gaps)
         self.commands["accuracy"] = [f"read from {rel(path)} (tools/accuracy_vs_time.py; its weights: "
@@ -537,12 +544,12 @@ class Measure:
             mesh = pb4u_cpp.load_mesh(str(self.inputs.level(level)))
             scene = self.sim.scratch / f"speed_lv{level}.npz"
             np.savez(scene, rest=mesh.vertices, faces=mesh.faces, body=body.vertices, body_faces=body.faces)
-            r = bench_engine.run_worker("cpp", options, scene=scene, weights=self.weights)
+            r = bench_engine.run_worker("cpp", options, scene=scene, weights=self.weights, refine=self.sim.refine)
             out[f"lv{level}_ms"] = r["cpp_ms"]
             out[f"lv{level}_K"] = r["K"]
         self.commands["speed"] = [f"tools/bench_engine.py --worker cpp --threads {self.sim.threads} --frames "
                                   f"{SPEED_FRAMES} --warmup {SPEED_WARMUP} --scene SCENE.npz --weights "
-                                  f"{self.sim.shown_weights}",
+                                  f"{self.sim.shown_weights} --refine {self.sim.refine}",
                                   "SCENE: the t-shirt at Lv1, then at Lv4, on the still assets/body.obj; the gate "
                                   "takes the median ms per frame"]
         return out
@@ -564,7 +571,7 @@ def measure_all(args, selected: set[str]) -> dict:
         scratch = Path(tmp)
         weights, how = weight_file(weights_path, scratch)
         shown = rel(weights_path) if weights_path.suffix == ".h5" else f"EXPORTED_{weights_path.stem}.h5"
-        sim = Sim(Path(args.binary), weights, args.threads, scratch, shown)
+        sim = Sim(Path(args.binary), weights, args.threads, scratch, shown, args.refine)
         inputs = Inputs(Path(args.work), Path(args.train_data), Path(args.eval_data))
         m = Measure(weights, inputs, sim, args)
         gates = []
@@ -609,7 +616,7 @@ def measure_all(args, selected: set[str]) -> dict:
             continue
         shown.append(a)
     command = "tools/model_gates.py " + " ".join(shown)
-    return {"weights": rel(weights_path), "sha256": sha256(weights_path), "weights_used": how,
+    return {"weights": rel(weights_path), "sha256": sha256(weights_path), "weights_used": how, "refine": args.refine,
             "training": training_of(str(weights_path)) if weights_path.suffix == ".h5" else {},
             "date": started.strftime("%Y-%m-%d %H:%M UTC"), "machine": machine(), "threads": args.threads,
             "command": command, "source": source_version(), "lv0": lv0, "inputs": inputs.used, "built": inputs.built,
@@ -741,6 +748,9 @@ def main(argv: list[str] | None = None) -> int:
                                                     "default's); without it the accuracy gate is not measured")
     p.add_argument("--results-json", default=str(ROOT / "docs" / "results.json"), help="pb4u.evaluate's rows")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--refine", type=int, default=0,
+                   help="measure the network followed by this many block descent sweeps a frame (pb4u_sim --refine N); "
+                        "default 0: the network alone")
     p.add_argument("--note", action="append", default=[], help="a paragraph for the document's notes")
     p.add_argument("--render", action="store_true",
                    help="only rewrite --md from --json (with --note: replacing the notes in both)")

@@ -188,7 +188,7 @@ int run(const Options& o, const char* argv0) {
                "--substeps divides the frames of --solver newton or vbd; the network steps whole frames.");
     PB4U_CHECK(!o.vbd_iterations || settings.solver == pb4u::SolverKind::BlockDescent,
                "--vbd-iters sets the iterations of --solver vbd; use --refine N to refine the network's steps.");
-    PB4U_CHECK(settings.refine == 0 || settings.solver == pb4u::SolverKind::Network, "--refine refines the network's "
+    PB4U_CHECK(settings.refine <= 0 || settings.solver == pb4u::SolverKind::Network, "--refine refines the network's "
                "steps; it cannot be combined with --solver ", pb4u::solver_name(settings.solver), ".");
     settings.options.scaling = o.scaling;
     if (o.max_stretch) settings.options.divergence.max_stretch = *o.max_stretch;
@@ -283,7 +283,8 @@ int main(int argc, char** argv) {
     app.add_option("--vbd-iters", o.vbd_iterations, "block descent iterations per frame with --solver vbd (default 20)")
         ->check(CLI::PositiveNumber);
     app.add_option("--refine", o.refine,
-                   "block descent iterations on the energy after each network step (default 0: the network alone)")
+                   "block descent iterations on the energy after each network step (default: the weights' own, "
+                   "those the network was trained with; 0: the network alone)")
         ->check(CLI::NonNegativeNumber);
     app.add_option("--substeps", o.substeps,
                    "with --solver newton or vbd: solves per frame, each over 1/N of it with the body moved linearly "

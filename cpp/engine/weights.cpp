@@ -287,6 +287,10 @@ Weights load_weights(const std::filesystem::path& path) {
     PB4U_CHECK(c.parametrisation == w.format_version, "'", file, "' is inconsistent: weight format version ",
                w.format_version, " holds a model of parametrisation ", c.parametrisation, ".");
     PB4U_CHECK(std::isfinite(c.output_scale), "'", file, "' has a non-finite output scale.");
+    // written before networks were trained for refinement: the network alone
+    c.refine = has_attribute(root, "config.refine") ? read_number_attribute<int>(root, "config.refine", file) : 0;
+    PB4U_CHECK(c.refine >= 0 && c.refine <= 100000, "'", file, "' asks for ", c.refine,
+               " block descent sweeps after each step; it must be between 0 and 100000.");
     PB4U_CHECK(c.latent > 0 && c.latent <= 4096 && c.hidden_layers >= 0 && c.hidden_layers <= 16 && c.mgn_layers >= 0 &&
                    c.mgn_layers <= 256 && c.k_base > 0 && c.l_base > 0 && std::isfinite(c.l_base),
                "'", file, "' has an impossible configuration (latent ", c.latent, ", hidden layers ", c.hidden_layers,

@@ -1,6 +1,7 @@
 #include "pb4u/scene.hpp"
 
 #include <cmath>
+#include <limits>
 #include <set>
 #include <system_error>
 
@@ -285,9 +286,13 @@ SceneSpecification load_scene(const fs::path& path) {
         } catch (const Error&) {
             sim->fail_at("solver", "must be \"gnn\", \"newton\" or \"vbd\", not \"", solver, "\".");
         }
-        const std::int64_t refine = sim->integer("refine", scene.refine);
-        if (refine < 0 || refine > 100000) sim->fail_at("refine", "must be between 0 and 100000.");
-        scene.refine = static_cast<int>(refine);
+        // absent: the weights' own refinement (scene.refine stays -1)
+        constexpr std::int64_t kAbsent = std::numeric_limits<std::int64_t>::min();
+        const std::int64_t refine = sim->integer("refine", kAbsent);
+        if (refine != kAbsent) {
+            if (refine < 0 || refine > 100000) sim->fail_at("refine", "must be between 0 and 100000.");
+            scene.refine = static_cast<int>(refine);
+        }
         if (scene.refine > 0 && scene.solver != SolverKind::Network) {
             sim->fail_at("refine", "refines the network's steps; it needs solver = \"gnn\".");
         }

@@ -272,7 +272,14 @@ RunSettings settings_from_scene(const SceneSpecification& scene, const fs::path&
     return s;
 }
 
-RunResult run_simulation(const RunSettings& s, const std::function<bool(const FrameReport&)>& progress) {
+int resolved_refine(const RunSettings& s) {
+    if (s.refine >= 0) return s.refine;
+    return s.solver == SolverKind::Network ? s.weights.config.refine : 0;
+}
+
+RunResult run_simulation(const RunSettings& given, const std::function<bool(const FrameReport&)>& progress) {
+    RunSettings s = given;
+    s.refine = resolved_refine(given);
     PB4U_CHECK(s.frames >= 1, "The number of frames must be at least 1, not ", s.frames, ".");
     PB4U_CHECK(s.fps > 0 && std::isfinite(s.fps), "The frame rate must be positive, not ", s.fps, ".");
     PB4U_CHECK(s.friction >= 0 && std::isfinite(s.friction), "The friction coefficient must not be negative.");

@@ -40,7 +40,9 @@ struct RunSettings {
     SolverKind solver = SolverKind::Network;
     int newton_iterations = 50;   ///< the cap on Newton iterations per frame
     int vbd_iterations = 20;      ///< block descent sweeps per frame (SolverKind::BlockDescent)
-    int refine = 0;               ///< block descent sweeps after each network step (0: the network alone)
+    /// Block descent sweeps after each network step (0: the network alone); -1: the weights' own
+    /// (ModelConfig::refine) with the network, none with the other solvers.
+    int refine = -1;
     /// Newton and block descent: solves per frame, each over dt/substeps with the body moved
     /// linearly between its frames (1: one solve per frame).
     int substeps = 1;
@@ -85,6 +87,10 @@ struct RunResult {
 
 /// Builds the settings of a scene file (weights: the file's, or `default_weights` when it names none).
 RunSettings settings_from_scene(const SceneSpecification& scene, const std::filesystem::path& default_weights);
+
+/// The refinement a run uses: RunSettings::refine, or where it is -1 the weights' own with the
+/// network and none with the other solvers.
+int resolved_refine(const RunSettings& s);
 
 /// Runs the simulation. `progress` is called after every frame; returning false stops after it.
 /// Throws pb4u::Error when the garment and body are in different units (by size) or when the

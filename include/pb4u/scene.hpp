@@ -59,7 +59,7 @@ struct SceneSpecification {
     int frames = 100;
     double fps = 30.0;
     SolverKind solver = SolverKind::Network;
-    int refine = 0;                             ///< block descent iterations after each network step
+    int refine = -1;                            ///< block descent iterations after each network step (-1: the weights')
     int vbd_iterations = 20;                    ///< block descent iterations per frame (solver "vbd")
     int substeps = 1;                           ///< Newton and block descent: solves per frame, each of dt/substeps
     bool step_filter = true;                    ///< Newton, block descent and refinement: no vertex crosses the body within a step

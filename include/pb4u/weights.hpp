@@ -31,6 +31,9 @@ struct ModelConfig {
     /// 2: the update is the residual to the external acceleration, the inputs are invariant to a
     /// uniform velocity and carry log S_i and log m_i; 1: the original (docs/WEIGHTS.md).
     int parametrisation = 2;
+    /// Block descent sweeps the network was trained to be followed by (its training loop's): the
+    /// default of pb4u_sim --refine and of the Python Simulator's refine. 0: the network alone.
+    int refine = 0;
 };
 
 /// A float32 tensor as stored: its shape and row-major values.

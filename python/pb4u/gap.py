@@ -100,9 +100,10 @@ def relative_gap(e: float, e_star: float, e_zero: float) -> float:
 class GnnMethod:
     """The C++ engine on one garment with a weight file, the divergence guard off."""
 
-    def __init__(self, name: str, weights: str, rest, faces, k: int = 0, scaling: str = "", trained: bool = True):
+    def __init__(self, name: str, weights: str, rest, faces, k: int = 0, scaling: str = "", trained: bool = True,
+                 refine: int = 0):
         self.name, self.trained = name, trained
-        self.sim = pb4u_cpp.Simulator(weights, rest, faces, k=k, scaling=scaling, **GUARD_OFF)
+        self.sim = pb4u_cpp.Simulator(weights, rest, faces, k=k, scaling=scaling, refine=refine, **GUARD_OFF)
         self.k = self.sim.k
 
     def step(self, frame: Frame, dt: float):
@@ -138,11 +139,12 @@ class BlockDescentMethod:
         return np.array(x), ms + 1000.0 * (time.perf_counter() - started)
 
 
-def single_frame_gap(weights: str, rest, faces, frame: Frame, dt: float = 1.0 / 30.0) -> dict:
-    """The GNN's relative gap on one frame start: E of its result, E*, E₀ and Newton's report."""
+def single_frame_gap(weights: str, rest, faces, frame: Frame, dt: float = 1.0 / 30.0, refine: int = 0) -> dict:
+    """The GNN's relative gap on one frame start (with `refine`, its step followed by that many block
+    descent sweeps, as pb4u_sim --refine N): E of its result, E*, E₀ and Newton's report."""
     rest = np.ascontiguousarray(rest, np.float32)
     faces = np.ascontiguousarray(faces, np.int32)
-    x_gnn, ms = GnnMethod("gnn", weights, rest, faces).step(frame, dt)
+    x_gnn, ms = GnnMethod("gnn", weights, rest, faces, refine=refine).step(frame, dt)
     x_star, _, report = newton_step(pb4u_cpp.Newton(rest, faces), frame, dt, CONVERGED)
     model = pb4u_cpp.Energy(rest, faces)
     e = energy(model, frame, x_gnn, dt, TRAINING)

@@ -161,6 +161,46 @@ def contact_next(query_next: pb4u_cpp.BodyQuery, x_next: torch.Tensor, radius: f
                    active=torch.as_tensor(near["face"] >= 0))
 
 
+def contact_dict(contact: Contact) -> dict:
+    """A physics.Contact as the dict pb4u_cpp's Energy, Newton and BlockDescent take."""
+    out = {"point": np.ascontiguousarray(contact.point.numpy(), np.float32),
+           "normal": np.ascontiguousarray(contact.normal.numpy(), np.float32),
+           "active": np.ascontiguousarray(contact.active.numpy())}
+    if contact.body_motion is not None:
+        out["body_motion"] = np.ascontiguousarray(contact.body_motion.numpy(), np.float32)
+    return out
+
+
+class Refiner:
+    """Block descent sweeps after the network's step (pb4u_sim --refine N): `sweeps` sweeps of
+    pb4u_cpp.BlockDescent started at the network's result, on the potential pb4u_sim's solvers
+    minimise (collision weight 5e5, epsilon 2 mm), with the friction contacts at t. No step
+    filter (pb4u_sim's continuous collision pass) runs here."""
+
+    def __init__(self, graph: GarmentGraph, sweeps: int, radius: float):
+        if sweeps < 1:
+            raise ValueError(f"a refiner needs at least one sweep, not {sweeps}")
+        self.sweeps, self.radius = sweeps, radius
+        self.solver = pb4u_cpp.BlockDescent(np.ascontiguousarray(graph.rest.numpy(), np.float32),
+                                            np.ascontiguousarray(graph.faces.numpy(), np.int32))
+
+    def __call__(self, x_guess: torch.Tensor, x: torch.Tensor, prev: torch.Tensor, dt: float,
+                 acceleration: torch.Tensor, material: Material, friction: float,
+                 body_next: pb4u_cpp.BodyQuery | None, contact_t: Contact | None,
+                 pinned: torch.Tensor | None = None, targets: torch.Tensor | None = None) -> torch.Tensor:
+        kwargs = dict(x0=np.ascontiguousarray(x_guess.detach().numpy(), np.float32), material=material.to_cpp(),
+                      dt=dt, acceleration=[float(a) for a in acceleration], collision_weight=5e5,
+                      collision_epsilon=2e-3, friction=friction if body_next is not None else 0.0,
+                      body_next=body_next, iterations=self.sweeps, contact_radius=self.radius)
+        if contact_t is not None and body_next is not None:
+            kwargs["contact_t"] = contact_dict(contact_t)
+        if pinned is not None and bool(pinned.any()):
+            kwargs.update(pinned=pinned.numpy(), pin_targets=np.ascontiguousarray(targets.numpy(), np.float32))
+        out, _ = self.solver.step(np.ascontiguousarray(x.detach().numpy(), np.float32),
+                                  np.ascontiguousarray((x - prev).detach().numpy(), np.float32), **kwargs)
+        return torch.as_tensor(out, dtype=x.dtype)
+
+
 def push_out_start(scene: SceneState, x0: torch.Tensor) -> tuple[torch.Tensor, dict]:
     """Moves garment vertices that start inside the body onto its surface (2 mm out)."""
     if scene.body_frames is None:
@@ -173,8 +213,9 @@ def push_out_start(scene: SceneState, x0: torch.Tensor) -> tuple[torch.Tensor, d
 @torch.no_grad()
 def rollout(model: Pb4uModel, scene: SceneState, frames: int, x0: torch.Tensor | None = None,
             losses: LossConfig | None = EVALUATION, steps: int | None = None,
-            limits: DivergenceLimits | None = DivergenceLimits()) -> dict:
-    """Simulates `frames` frames from the rest shape (or x0) after the push-out pre-pass. Returns
+            limits: DivergenceLimits | None = DivergenceLimits(), refine: int = 0) -> dict:
+    """Simulates `frames` frames from the rest shape (or x0) after the push-out pre-pass; with
+    `refine` > 0, each network step is followed by that many block descent sweeps (Refiner). Returns
     positions (frames+1 × V × 3) and, with `losses`, each term per frame (and their total). With
     `limits`, a step that diverges raises DivergenceError (its `frame` attribute says which);
     without, the rollout runs on whatever happens."""
@@ -188,6 +229,7 @@ def rollout(model: Pb4uModel, scene: SceneState, frames: int, x0: torch.Tensor |
     energies: dict[str, list[float]] = {}
     radius = model.config.contact_radius
     guard = DivergenceGuard(scene.graph, limits) if limits is not None else None
+    refiner = Refiner(scene.graph, refine, radius) if refine > 0 else None
     for t in range(frames):
         if track is not None:
             track.seek(t)
@@ -198,6 +240,9 @@ def rollout(model: Pb4uModel, scene: SceneState, frames: int, x0: torch.Tensor |
         update = model(scene.graph, x, prev, scene.dt, scene.acceleration, scene.material, scene.friction, pinned,
                        world, steps)
         x_next = integrate(x, prev, update, pinned, targets)
+        if refiner is not None:
+            x_next = refiner(x_next, x, prev, scene.dt, scene.acceleration, scene.material, scene.friction,
+                             track.next if track is not None else None, contact_t, pinned, targets)
         if limits is not None:
             try:
                 guard.check(x_next, x, scene.dt)

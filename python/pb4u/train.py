@@ -57,7 +57,7 @@ from pb4u.features import MATERIAL_RANGES
 from pb4u.graph import GarmentGraph
 from pb4u.model import ModelConfig, Pb4uModel, integrate, variant_config
 from pb4u.physics import TERMS, LossConfig, Material, energy_terms, masses, total
-from pb4u.simulate import SceneState, contact_next, rollout, world_edges
+from pb4u.simulate import Refiner, SceneState, contact_dict, contact_next, rollout, world_edges
 
 
 @dataclass
@@ -90,6 +90,8 @@ class TrainConfig:
     unroll_steps: int = 3000          # ... over this many steps, the gradient through the whole chain
     bank_frames: int = 150            # "unroll": frames of the converged Newton trajectory of each fixed scene
     teacher_share: float = 0.0        # "unroll": the share of steps that are a teacher frame on the persistent state
+    refine: int = 0                   # > 0: the stored state advances with the network's result refined by this many
+                                      # block descent sweeps (pb4u_sim --refine N: the loop the model is trained for)
     k_common: int = 32                # K drawn from 1..k_common ...
     k_tail: float = 0.1               # ... and with this probability from k_common+1..k_max
     checkpoint_every: int = 500
@@ -235,16 +237,6 @@ def write_gates(out: Path, gates: list[dict]) -> None:
     os.replace(tmp, out / "gates.json")
 
 
-def contact_dict(contact) -> dict:
-    """A physics.Contact as the dict pb4u_cpp's Energy and Newton take."""
-    out = {"point": np.ascontiguousarray(contact.point.numpy(), np.float32),
-           "normal": np.ascontiguousarray(contact.normal.numpy(), np.float32),
-           "active": np.ascontiguousarray(contact.active.numpy())}
-    if contact.body_motion is not None:
-        out["body_motion"] = np.ascontiguousarray(contact.body_motion.numpy(), np.float32)
-    return out
-
-
 class Teacher:
     """Targets from pb4u_cpp.Newton on the training's incremental potential, one solver per garment
     (its factorisation's analysis is kept across frames)."""
@@ -307,14 +299,15 @@ def load_sequences(data_path: Path, overfit: bool) -> tuple[list[Sequence], Data
     return sequences, data
 
 
-def overfit_gates(model: Pb4uModel, seq: Sequence, frames: int = 100) -> dict:
-    """The drape gates of the overfit scene, on the model's own rollout of it (torch, guard off):
+def overfit_gates(model: Pb4uModel, seq: Sequence, frames: int = 100, refine: int = 0) -> dict:
+    """The drape gates of the overfit scene, on the model's own rollout of it (torch, guard off;
+    with `refine`, each step refined by that many block descent sweeps):
     mean height drop from frame 30 to the last, p99 and largest edge stretch at the last frame,
     share of vertices inside the body there."""
     scene = SceneState(graph=seq.graph, body_frames=seq.frames[:1].repeat(frames + 2, axis=0), body_faces=seq.faces)
     was = model.training
     model.eval()
-    out = rollout(model, scene, frames, losses=None, limits=None)
+    out = rollout(model, scene, frames, losses=None, limits=None, refine=refine)
     model.train(was)
     x = out["positions"]
     last = x[-1]
@@ -329,7 +322,7 @@ def overfit_gates(model: Pb4uModel, seq: Sequence, frames: int = 100) -> dict:
     else:
         inside = 1.0
     drop = float(x[30, :, 1].mean() - last[:, 1].mean()) if finite and frames > 30 else float("inf")
-    row = {"frames": frames, "drop_m": drop, "p99_stretch": float(torch.quantile(stretch, 0.99)),
+    row = {"frames": frames, "refine": refine, "drop_m": drop, "p99_stretch": float(torch.quantile(stretch, 0.99)),
            "max_stretch": float(stretch.max()), "inside_share": inside}
     row["pass"] = bool(finite and abs(drop) <= 0.03 and row["p99_stretch"] <= 1.15 and row["max_stretch"] <= 1.3
                        and inside <= 0.01)
@@ -449,6 +442,8 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
     start_weights = None
     if init_from is not None and not checkpoint.exists():
         model_config, start_weights = init_from_run(model_config, init_from, model_config.parametrisation)
+    # the loop the network is trained for is part of the model: pb4u_sim runs it so by default
+    model_config = dataclasses.replace(model_config, refine=config.refine)
     if model_config.l_base <= 0:
         model_config = dataclasses.replace(
             model_config, l_base=float(np.mean([s.graph.mean_edge_length for s in sequences])))
@@ -459,7 +454,7 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
     step, log, gates = 0, [], []
     if checkpoint.exists():
         state = torch.load(checkpoint, weights_only=False)
-        model = Pb4uModel(ModelConfig.from_json(state["model_config"]))
+        model = Pb4uModel(dataclasses.replace(ModelConfig.from_json(state["model_config"]), refine=config.refine))
         model.load_state_dict(state["model"])
         optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
         optimizer.load_state_dict(state["optimizer"])
@@ -467,6 +462,7 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
         rng = np.random.default_rng(config.seed + 7919 * step)
         torch.manual_seed(config.seed + 7919 * step)
     teacher = Teacher(config)
+    refiners: dict[int, Refiner] = {}
     bank = None
     if config.loss == "unroll":
         bank = torch.as_tensor(make_bank(sequences[0], config.bank_frames, out / "bank.npz"))
@@ -544,9 +540,16 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
             # a frame that broke the guard's limits teaches nothing but its own blow-up
             learned = not warm and healthy and learn(loss, parts)
             skipped += int(not warm and not learned)
-            # advance the stored state: the model's own result, or on a share of frames the teacher's
+            # advance the stored state: the model's own result (refined, with `refine`), or on a share
+            # of frames the teacher's
             use_teacher = target is not None and (not healthy or rng.random() < config.teacher_advance)
             nxt = target if use_teacher else detached
+            if not use_teacher and config.refine > 0 and healthy:
+                key = id(seq.graph)
+                if key not in refiners:
+                    refiners[key] = Refiner(seq.graph, config.refine, radius)
+                nxt = refiners[key](detached, seq.x, seq.prev, dt, seq.acceleration, seq.material, seq.friction,
+                                    seq.next, contact_t, seq.pinned, seq.targets)
             bad = not torch.isfinite(nxt).all() or (config.loss == "hood" and stretch > config.reset_stretch)
             if bad or (target is None and not healthy):
                 seq.frame = -1
@@ -577,7 +580,7 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
         if bar is not None:
             bar.update(1)
         if overfit and config.gate_every > 0 and step % config.gate_every == 0:
-            row = {"step": step, **overfit_gates(model, sequences[0])}
+            row = {"step": step, **overfit_gates(model, sequences[0], refine=config.refine)}
             gates.append(row)
             if not quiet:
                 print(json.dumps(row), file=sys.stderr, flush=True)

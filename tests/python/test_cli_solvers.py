@@ -176,3 +176,37 @@ def test_divergence_names_the_solver(sim_binary, root, small_garment, tmp_path):
         assert result.returncode == 1
         assert needle in result.stderr and "diverged at frame 1" in result.stderr, result.stderr
         assert not (tmp_path / "o.pc2").exists()
+
+
+def test_the_weights_own_refinement_is_the_default(sim_binary, root, small_garment, tmp_path):
+    """A weight file trained for refinement (config.refine) runs with it unless told otherwise;
+    one written before (no such attribute) is the network alone; other solvers ignore it."""
+    import dataclasses
+    import pb4u_cpp
+    from pb4u.weights import load_weights, save_weights
+    model, _ = load_weights(root / "assets" / "pb4u_default.h5")
+    model.config = dataclasses.replace(model.config, refine=3)
+    weights = tmp_path / "refined.h5"
+    save_weights(model, weights)
+    assert pb4u_cpp.load_weights(str(weights)).config.refine == 3
+    with h5py.File(root / "assets" / "pb4u_default.h5", "r") as f:
+        old = "config.refine" not in f.attrs
+    if old:
+        assert pb4u_cpp.load_weights(str(root / "assets" / "pb4u_default.h5")).config.refine == 0
+    for name in ("own", "off", "explicit", "vbd"):
+        (tmp_path / name).mkdir()
+    own, x_own = simulate(sim_binary, root, small_garment, tmp_path / "own", "--weights", weights)
+    assert own["refine"] == 3 and "vbd" in own["stage_ms"]
+    explicit, x_explicit = simulate(sim_binary, root, small_garment, tmp_path / "explicit", "--weights", weights,
+                                    "--refine", 3)
+    assert np.array_equal(x_own, x_explicit)
+    off, x_off = simulate(sim_binary, root, small_garment, tmp_path / "off", "--weights", weights, "--refine", 0)
+    assert "refine" not in off and not np.array_equal(x_own[1:], x_off[1:])
+    vbd, _ = simulate(sim_binary, root, small_garment, tmp_path / "vbd", "--weights", weights, "--solver", "vbd",
+                      "--vbd-iters", 2)
+    assert vbd["solver"] == "vbd" and "refine" not in vbd
+    mesh = pb4u_cpp.load_mesh(str(small_garment))
+    assert pb4u_cpp.Simulator(str(weights), mesh.vertices, mesh.faces).refine == 3
+    assert pb4u_cpp.Simulator(str(weights), mesh.vertices, mesh.faces, refine=0).refine == 0
+    scene = write_scene(tmp_path, small_garment, f'weights = "{weights}"\nrefine = 0')
+    assert "refine" not in run_scene(sim_binary, scene, tmp_path)

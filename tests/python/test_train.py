@@ -99,3 +99,58 @@ def test_the_teacher_target_lowers_the_frame_energy_and_takes_a_start(scene):
     again, report2 = teacher.target(seq, 1 / 30, contact_t, start=target, iterations=1)
     assert report2["iterations"] <= 1 and report2["energy"] <= report["energy"] + 1e-9
     assert torch.isfinite(again).all() and not torch.equal(target, coast)
+
+
+def test_the_refiner_is_block_descent_from_the_networks_result(scene):
+    from pb4u.simulate import Refiner, contact_dict, world_edges
+    graph, frames, faces, queries = scene
+    seq = Sequence(graph, frames, faces, queries, fixed=True)
+    seq.reset(np.random.default_rng(0), TrainConfig())
+    _, contact_t = world_edges(seq.now, seq.faces, frames[0], frames[0], seq.x, 0.03)
+    guess = seq.x + torch.tensor([0.0, -9.81 / 900, 0.0])   # a free fall of one frame, into the body where it touches
+    refined = Refiner(graph, 4, 0.03)(guess, seq.x, seq.prev, 1 / 30, seq.acceleration, seq.material, seq.friction,
+                                      seq.next, contact_t)
+    direct, report = pb4u_cpp.BlockDescent(graph.rest.numpy(), graph.faces.numpy().astype(np.int32)).step(
+        seq.x.numpy(), np.zeros_like(seq.x.numpy()), x0=guess.numpy(), material=seq.material.to_cpp(),
+        body_next=seq.next, contact_t=contact_dict(contact_t), iterations=4, contact_radius=0.03)
+    assert report["iterations"] == 4
+    np.testing.assert_array_equal(refined.numpy(), direct)
+    assert float((refined - guess).abs().max()) > 1e-5      # the sweeps moved it
+    with pytest.raises(ValueError, match="at least one sweep"):
+        Refiner(graph, 0, 0.03)
+
+
+def test_a_refined_rollout_refines_each_network_step(scene):
+    from pb4u.simulate import Refiner, SceneState, rollout, world_edges
+    from pb4u.model import integrate
+    graph, frames, faces, _ = scene
+    torch.manual_seed(0)
+    model = Pb4uModel(ModelConfig(latent=8, mgn_layers=1, k_max=4, parametrisation=2,
+                                  l_base=float(graph.mean_edge_length)))
+    with torch.no_grad():
+        model.decoder[-1].weight.normal_(0.0, 0.01)
+    model.eval()
+    scene_state = SceneState(graph=graph, body_frames=np.repeat(frames[:1], 4, axis=0), body_faces=faces)
+    plain = rollout(model, scene_state, 2, losses=None, limits=None)["positions"]
+    refined = rollout(model, scene_state, 2, losses=None, limits=None, refine=3)["positions"]
+    assert torch.equal(plain[0], refined[0])
+    # frame 1 by hand: the network's step, then three sweeps
+    x = refined[0]
+    query = pb4u_cpp.BodyQuery(frames[0], faces)
+    world, contact_t = world_edges(query, faces, frames[0], frames[0], x, model.config.contact_radius)
+    pinned = torch.zeros(graph.num_vertices, dtype=torch.bool)
+    with torch.no_grad():
+        update = model(graph, x, x, 1 / 30, scene_state.acceleration, scene_state.material, 0.5, pinned, world)
+    guess = integrate(x, x, update, pinned, x)
+    by_hand = Refiner(graph, 3, model.config.contact_radius)(guess, x, x, 1 / 30, scene_state.acceleration,
+                                                              scene_state.material, 0.5, query, contact_t)
+    np.testing.assert_allclose(refined[1].numpy(), by_hand.numpy(), atol=1e-6)
+    assert float((refined[1] - plain[1]).abs().max()) > 1e-6
+
+
+def test_smoke_training_in_the_refined_loop(tmp_path):
+    import json
+    from pb4u.train import main
+    assert main(["--smoke", "--out", str(tmp_path), "--quiet", "--steps", "12", "--refine", "2"]) == 0
+    state = torch.load(tmp_path / "latest.pt", weights_only=False)
+    assert json.loads(state["train_config"])["refine"] == 2 and state["step"] == 12
