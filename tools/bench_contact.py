@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: (label, pb4u_sim flags, frames or 0 for --frames)
 RUNS = (
-    ("network alone", [], 0),
+    ("network alone", ["--refine", "0"], 0),
     ("network + 10 sweeps, filter off", ["--refine", "10", "--step-filter", "off"], 0),
     ("network + 10 sweeps", ["--refine", "10"], 0),
     ("vbd 10 sweeps, filter off", ["--solver", "vbd", "--vbd-iters", "10", "--step-filter", "off"], 0),

@@ -68,7 +68,7 @@ def frame_start(solver, rest, faces, body_v, body_f, query):
         x, _ = solver.step(x_t, v_t, body_next=query, max_iterations=100, **TRAINING)
         v_t, x_t = np.ascontiguousarray(x - x_t), x
     x_prev = np.ascontiguousarray(x_t - v_t)
-    sim = pb4u_cpp.Simulator(str(asset_path("pb4u_default.h5")), rest, faces, **GUARD_OFF)
+    sim = pb4u_cpp.Simulator(str(asset_path("pb4u_default.h5")), rest, faces, refine=0, **GUARD_OFF)
     x_pred = np.ascontiguousarray(sim.step(x_t, x_prev, friction=0.0, body=query, body_next=body_v), np.float32)
     return x_t, v_t, x_pred
 

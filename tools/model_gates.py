@@ -570,6 +570,8 @@ def measure_all(args, selected: set[str]) -> dict:
     with tempfile.TemporaryDirectory(prefix="pb4u_gates_") as tmp:
         scratch = Path(tmp)
         weights, how = weight_file(weights_path, scratch)
+        if args.refine is None:
+            args.refine = pb4u_cpp.load_weights(weights).config.refine
         shown = rel(weights_path) if weights_path.suffix == ".h5" else f"EXPORTED_{weights_path.stem}.h5"
         sim = Sim(Path(args.binary), weights, args.threads, scratch, shown, args.refine)
         inputs = Inputs(Path(args.work), Path(args.train_data), Path(args.eval_data))
@@ -748,9 +750,9 @@ def main(argv: list[str] | None = None) -> int:
                                                     "default's); without it the accuracy gate is not measured")
     p.add_argument("--results-json", default=str(ROOT / "docs" / "results.json"), help="pb4u.evaluate's rows")
     p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--refine", type=int, default=0,
+    p.add_argument("--refine", type=int, default=None,
                    help="measure the network followed by this many block descent sweeps a frame (pb4u_sim --refine N); "
-                        "default 0: the network alone")
+                        "default: the weights' own (those the network was trained with); 0: the network alone")
     p.add_argument("--note", action="append", default=[], help="a paragraph for the document's notes")
     p.add_argument("--render", action="store_true",
                    help="only rewrite --md from --json (with --note: replacing the notes in both)")

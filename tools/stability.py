@@ -59,7 +59,7 @@ def solver_args(spec: str) -> tuple[list[str], bool]:
     body, _, sub = body.partition("@")
     args: list[str] = []
     if body == "gnn":
-        pass
+        args += ["--refine", "0"]   # the network alone, whatever the weights were trained with
     elif body.startswith("gnn+vbd:"):
         args += ["--refine", str(int(body.split(":")[1]))]
     elif body.startswith("vbd:"):

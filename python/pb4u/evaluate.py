@@ -55,7 +55,7 @@ def engine_rollout(weights: str, scene: SceneState, frames: int, radius: float) 
     C++ engine; its energies come from the torch terms, by the same code."""
     rest = np.ascontiguousarray(scene.graph.rest.numpy(), np.float32)
     sim = pb4u_cpp.Simulator(weights, rest, np.ascontiguousarray(scene.graph.faces.numpy(), np.int32),
-                             **GUARD_OFF)
+                             refine=0, **GUARD_OFF)   # the network alone, as the torch rollout
     run = sim.rollout(rest, frames, dt=scene.dt,
                       acceleration=tuple(float(a) for a in scene.acceleration), material=scene.material.to_cpp(),
                       friction=scene.friction, body_frames=np.ascontiguousarray(scene.body_frames, np.float32),

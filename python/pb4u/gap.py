@@ -101,7 +101,7 @@ class GnnMethod:
     """The C++ engine on one garment with a weight file, the divergence guard off."""
 
     def __init__(self, name: str, weights: str, rest, faces, k: int = 0, scaling: str = "", trained: bool = True,
-                 refine: int = 0):
+                 refine: int = 0):   # 0: the network alone, whatever the weights were trained with
         self.name, self.trained = name, trained
         self.sim = pb4u_cpp.Simulator(weights, rest, faces, k=k, scaling=scaling, refine=refine, **GUARD_OFF)
         self.k = self.sim.k

@@ -103,6 +103,7 @@ class TrainConfig:
     body_height_min: float = 0.95     # ... and its height (y, feet on the floor) by one from [min, max]
     body_height_max: float = 1.05
     pin_probability: float = 0.15     # a sequence hangs from pins (the top of the garment) on a still body
+    free_probability: float = 0.1     # a sequence falls freely: its body is moved FREE_OFFSET away, out of reach
     pin_share_max: float = 0.08       # ... pinning up to this share of its vertices
     guard_stretch: float = 4.0        # a frame past these limits (the divergence guard's) is not backpropagated
     guard_speed: float = 50.0         # m/s
@@ -119,6 +120,10 @@ def draw_material(rng: np.random.Generator) -> Material:
     return Material(**values)
 
 
+#: where a freely falling sequence's body goes (m): far beyond any contact radius
+FREE_OFFSET = np.array([1000.0, 0.0, 0.0], np.float32)
+
+
 class Sequence:
     """The persistent state of one (garment, motion) sample."""
 
@@ -131,6 +136,7 @@ class Sequence:
         self.now, self.next = queries
         self.fixed = fixed
         self.shape = (1.0, 1.0)   # the body's girth and height factors
+        self.free = False         # the body out of reach: the garment falls freely
         axis = frames[0].mean(0)
         self.axis = np.array([axis[0], 0.0, axis[2]], np.float32)  # the vertical axis the girth scales about
         self.frame = -1
@@ -139,9 +145,13 @@ class Sequence:
 
     def reset(self, rng: np.random.Generator, config: TrainConfig) -> None:
         self.frame, self.age = 0, 0
+        self.free = False
         if not self.fixed:
             self.shape = (float(rng.uniform(config.body_girth_min, config.body_girth_max)),
                           float(rng.uniform(config.body_height_min, config.body_height_max)))
+            # a garment in free space: with no contact the network must add nothing to the external
+            # acceleration, which the sequences on a body alone never show it
+            self.free = bool(rng.random() < config.free_probability)
         self.x = self.graph.rest.clone()
         query = pb4u_cpp.BodyQuery(self.body(0), self.faces)
         moved, _ = pb4u_cpp.push_out(query, np.ascontiguousarray(self.x.numpy(), np.float32), 2e-3)
@@ -158,7 +168,7 @@ class Sequence:
         self.settling = rng.random() < config.settle_probability
         # now and then the garment hangs from its top on a still body: the pinned input is trained
         self.still = False
-        if rng.random() < config.pin_probability:
+        if not self.free and rng.random() < config.pin_probability:
             share = float(rng.uniform(0.01, config.pin_share_max))
             y = self.x[:, 1]
             self.pinned = y >= torch.quantile(y, 1.0 - share)
@@ -175,6 +185,8 @@ class Sequence:
         """The body at frame t in this sequence's shape: girth scaled about the vertical axis through
         the first frame's centre, height scaled with the feet kept at y = 0."""
         frame = self.frames[min(t, len(self.frames) - 1)]
+        if self.free:
+            return np.ascontiguousarray(frame + FREE_OFFSET, np.float32)
         girth, height = self.shape
         if girth == 1.0 and height == 1.0:
             return frame

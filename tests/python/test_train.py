@@ -31,7 +31,7 @@ def scene():
 def test_each_sequence_draws_a_body_shape_within_the_stated_ranges(scene):
     graph, frames, faces, queries = scene
     seq = Sequence(graph, frames, faces, queries)
-    config = TrainConfig()
+    config = dataclasses.replace(TrainConfig(), free_probability=0.0)   # every body within reach
     rng = np.random.default_rng(3)
     shapes = []
     for _ in range(20):
@@ -154,3 +154,28 @@ def test_smoke_training_in_the_refined_loop(tmp_path):
     assert main(["--smoke", "--out", str(tmp_path), "--quiet", "--steps", "12", "--refine", "2"]) == 0
     state = torch.load(tmp_path / "latest.pt", weights_only=False)
     assert json.loads(state["train_config"])["refine"] == 2 and state["step"] == 12
+
+
+def test_a_share_of_the_sequences_falls_freely_with_the_body_out_of_reach(scene):
+    from pb4u.train import FREE_OFFSET
+    graph, frames, faces, queries = scene
+    seq = Sequence(graph, frames, faces, queries)
+    config = dataclasses.replace(TrainConfig(), free_probability=0.5)
+    rng = np.random.default_rng(1)
+    free = []
+    for _ in range(40):
+        seq.reset(rng, config)
+        free.append(seq.free)
+        if seq.free:
+            assert not seq.pinned.any() and torch.equal(seq.x, graph.rest)
+            body = seq.body(0)
+            assert float(np.linalg.norm(body.mean(0) - frames[0].mean(0))) > 900
+            near = pb4u_cpp.BodyQuery(body, faces).closest(np.ascontiguousarray(seq.x.numpy()), 0.03)
+            assert (near["face"] < 0).all()
+        else:
+            assert float(np.abs(seq.body(0).mean(0) - frames[0].mean(0)).max()) < 0.5
+    assert 10 < sum(free) < 30
+    fixed = Sequence(graph, frames, faces, queries, fixed=True)
+    for _ in range(5):
+        fixed.reset(rng, config)
+        assert not fixed.free
