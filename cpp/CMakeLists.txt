@@ -21,10 +21,13 @@ target_sources(pb4u PRIVATE
   physics/cholesky.cpp
   physics/newton.cpp
   physics/block_descent.cpp
+  engine/divergence.cpp
   engine/network.cpp
+  engine/rollout.cpp
   sim/runner.cpp
   sim/stepper.cpp
   engine/simulator.cpp
+  engine/stages.cpp
   engine/weights.cpp
   io/atomic_file.cpp
   io/obj_sequence.cpp
