@@ -24,7 +24,9 @@ target_sources(pb4u PRIVATE
   engine/divergence.cpp
   engine/network.cpp
   engine/rollout.cpp
+  sim/outputs.cpp
   sim/runner.cpp
+  sim/stats.cpp
   sim/stepper.cpp
   engine/simulator.cpp
   engine/stages.cpp

@@ -10,6 +10,7 @@ add_executable(pb4u_tests
   cpp/block_descent_test.cpp
   cpp/swept_body_test.cpp
   cpp/mesh_test.cpp
+  cpp/runner_test.cpp
   cpp/scene_test.cpp
   cpp/skeleton_test.cpp
   cpp/mesh_formats_test.cpp

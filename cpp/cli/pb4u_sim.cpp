@@ -51,6 +51,7 @@ struct Options {
     int threads = 0;
     bool quiet = false;
     bool loop_motion = false;
+    bool measure = false;
 };
 
 pb4u::Vec3 parse_vec3(const std::string& text, const char* flag) {
@@ -213,29 +214,46 @@ int run(const Options& o, const char* argv0) {
         }
         return !g_stop.load();
     };
-    const pb4u::RunResult result = pb4u::run_simulation(settings, progress);
+    // the frames stream into the outputs; energies and penetration only where an output wants them
+    settings.keep_frames = false;
+    settings.measure = o.measure || !scene.stats_json.empty() ||
+                       std::any_of(outputs.begin(), outputs.end(), [](const fs::path& p) {
+                           return pb4u::output_kind(p) == pb4u::OutputKind::H5;
+                       });
+    std::vector<std::unique_ptr<pb4u::FrameWriter>> writers;
+    std::vector<pb4u::FrameWriter*> sinks;
+    for (const fs::path& out : outputs) {
+        writers.push_back(pb4u::open_output(out, settings, weights_name));
+        sinks.push_back(writers.back().get());
+    }
+    const pb4u::RunResult result = pb4u::run_simulation(settings, progress, sinks);
     if (bar) std::fprintf(stderr, "\n");
-    for (const fs::path& out : outputs) pb4u::write_result(result, out, settings, weights_name);
-    const std::string stats = pb4u::stats_json(result);
     if (!scene.stats_json.empty()) {
         pb4u::AtomicFile file(scene.stats_json);
-        file.stream() << stats;
+        file.stream() << pb4u::stats_json(result);
         file.commit();
     }
     if (!o.quiet) {
         std::vector<double> ms = result.frame_ms;
         std::sort(ms.begin(), ms.end());
         const double median = ms.empty() ? 0.0 : ms[ms.size() / 2];
-        double total = 0;
-        for (const auto& [term, v] : result.energy) {
-            for (const double x : v) total += x;
-        }
-        const double pen = result.penetration.empty() ? 0 : *std::max_element(result.penetration.begin(), result.penetration.end());
         const double str = result.stretch.empty() ? 0 : *std::max_element(result.stretch.begin(), result.stretch.end());
-        std::fprintf(stderr, "pb4u_sim: %d frames%s, %d vertices, K %d, %.1f ms/frame (median), energy %.4g J/frame, "
-                     "penetration max %.2f%%, stretch max %.3f\n",
+        std::string measured = "energy and penetration not measured (--measure)";
+        if (result.measured) {
+            double total = 0;
+            for (const auto& [term, v] : result.energy) {
+                for (const double x : v) total += x;
+            }
+            const double pen =
+                result.penetration.empty() ? 0 : *std::max_element(result.penetration.begin(), result.penetration.end());
+            char text[128];
+            std::snprintf(text, sizeof text, "energy %.4g J/frame, penetration max %.2f%%",
+                          total / std::max(result.frames_done(), 1), 100.0 * pen);
+            measured = text;
+        }
+        std::fprintf(stderr, "pb4u_sim: %d frames%s, %d vertices, K %d, %.1f ms/frame (median), %s, stretch max %.3f\n",
                      result.frames_done(), result.interrupted ? " (interrupted)" : "", result.vertices, result.k,
-                     median, total / std::max(result.frames_done(), 1), 100.0 * pen, str);
+                     median, measured.c_str(), str);
         for (const fs::path& out : outputs) std::fprintf(stderr, "pb4u_sim: wrote %s\n", out.string().c_str());
         if (!scene.stats_json.empty()) std::fprintf(stderr, "pb4u_sim: wrote %s\n", scene.stats_json.string().c_str());
     }
@@ -313,6 +331,8 @@ int main(int argc, char** argv) {
         ->check(CLI::PositiveNumber);
     app.add_option("--up", o.up, "up axis of the input files")->check(CLI::IsMember({"y", "z"}));
     app.add_flag("--quiet,-q", o.quiet, "print nothing but errors");
+    app.add_flag("--measure", o.measure, "measure every frame's energies and penetration for the summary line (on "
+                 "with --stats-json and .h5 outputs)");
     app.set_version_flag("--version", PB4U_VERSION_STRING);
     try {
         app.parse(argc, argv);

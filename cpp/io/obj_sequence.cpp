@@ -31,6 +31,14 @@ std::string frame_name(const std::string& head, const std::string& tail, size_t 
 
 }  // namespace
 
+fs::path obj_sequence_path(const std::string& pattern, int frame) {
+    std::string head, tail;
+    size_t width = 0;
+    PB4U_CHECK(split_pattern(pattern, head, tail, width), "The output pattern '", pattern,
+               "' needs a run of '#' for the frame number (e.g. out/frame_####.obj).");
+    return frame_name(head, tail, width, frame);
+}
+
 std::vector<fs::path> obj_sequence_files(const std::string& pattern, int first) {
     std::error_code ec;
     std::vector<fs::path> files;
@@ -71,12 +79,9 @@ std::vector<MatX3> read_obj_sequence(const std::string& pattern) {
 
 void write_obj_sequence(const std::string& pattern, const std::vector<MatX3>& frames, ConstRef<MatX3i> faces,
                         int first) {
-    std::string head, tail;
-    size_t width = 0;
-    PB4U_CHECK(split_pattern(pattern, head, tail, width), "The output pattern '", pattern,
-               "' needs a run of '#' for the frame number (e.g. out/frame_####.obj).");
+    obj_sequence_path(pattern, first);   // a pattern without '#' fails before anything is written
     for (size_t f = 0; f < frames.size(); ++f) {
-        save_obj(frame_name(head, tail, width, first + static_cast<int>(f)), frames[f], faces);
+        save_obj(obj_sequence_path(pattern, first + static_cast<int>(f)), frames[f], faces);
     }
 }
 

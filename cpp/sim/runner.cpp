@@ -3,14 +3,8 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
-#include <iomanip>
-#include <set>
-#include <sstream>
+#include <optional>
 
-#include <hdf5.h>
-
-#include "pb4u/atomic_file.hpp"
-#include "../io/h5_handle.hpp"
 #include "stepper.hpp"
 #include "pb4u/error.hpp"
 #include "pb4u/skeleton.hpp"
@@ -76,129 +70,6 @@ std::shared_ptr<const BodyMotion> motion_of(const BodySpecification& b, Mesh& bo
     return std::make_shared<SkeletalMotion>(skinned, std::move(animation), b.loop);
 }
 
-double median(std::vector<double> v) {
-    if (v.empty()) return 0.0;
-    std::sort(v.begin(), v.end());
-    const size_t n = v.size();
-    return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
-}
-
-double percentile(std::vector<double> v, double q) {
-    if (v.empty()) return 0.0;
-    std::sort(v.begin(), v.end());
-    const double pos = q * static_cast<double>(v.size() - 1);
-    const size_t lo = static_cast<size_t>(std::floor(pos)), hi = std::min(lo + 1, v.size() - 1);
-    return v[lo] + (pos - static_cast<double>(lo)) * (v[hi] - v[lo]);
-}
-
-std::string json_number(double v) {
-    if (!std::isfinite(v)) return "null";
-    std::ostringstream s;
-    s << std::setprecision(10) << v;
-    return s.str();
-}
-
-std::string json_string(const std::string& text) {
-    std::string out = "\"";
-    for (const char c : text) {
-        if (c == '"' || c == '\\') out += '\\';
-        out += c;
-    }
-    return out + "\"";
-}
-
-// ---- HDF5 ---------------------------------------------------------------------------------------
-
-using detail::H5Handle;
-
-void h5_dataset(hid_t file, const std::string& name, hid_t mem_type, hid_t file_type, const std::vector<hsize_t>& dims,
-                const void* data) {
-    H5Handle lcpl(H5Pcreate(H5P_LINK_CREATE), H5Pclose);
-    H5Pset_create_intermediate_group(lcpl.get(), 1);
-    H5Handle space(H5Screate_simple(static_cast<int>(dims.size()), dims.data(), nullptr), H5Sclose);
-    H5Handle set(H5Dcreate2(file, name.c_str(), file_type, space.get(), lcpl.get(), H5P_DEFAULT, H5P_DEFAULT), H5Dclose);
-    PB4U_CHECK(set.get() >= 0 && H5Dwrite(set.get(), mem_type, H5S_ALL, H5S_ALL, H5P_DEFAULT, data) >= 0,
-               "Cannot write '", name, "' into the HDF5 output.");
-}
-
-void h5_frames(hid_t file, const std::string& name, const std::vector<MatX3>& frames) {
-    const hsize_t n = frames.size(), v = frames.empty() ? 0 : static_cast<hsize_t>(frames.front().rows());
-    std::vector<float> flat;
-    flat.reserve(n * v * 3);
-    for (const MatX3& f : frames) flat.insert(flat.end(), f.data(), f.data() + f.size());
-    h5_dataset(file, name, H5T_NATIVE_FLOAT, H5T_IEEE_F32LE, {n, v, 3}, flat.data());
-}
-
-void h5_faces(hid_t file, const std::string& name, const MatX3i& faces) {
-    h5_dataset(file, name, H5T_NATIVE_INT32, H5T_STD_I32LE, {static_cast<hsize_t>(faces.rows()), 3}, faces.data());
-}
-
-void h5_series(hid_t file, const std::string& name, const std::vector<double>& v) {
-    h5_dataset(file, name, H5T_NATIVE_DOUBLE, H5T_IEEE_F64LE, {static_cast<hsize_t>(v.size())}, v.data());
-}
-
-void h5_attribute(hid_t object, const char* name, double value) {
-    H5Handle space(H5Screate(H5S_SCALAR), H5Sclose);
-    H5Handle attr(H5Acreate2(object, name, H5T_IEEE_F64LE, space.get(), H5P_DEFAULT, H5P_DEFAULT), H5Aclose);
-    H5Awrite(attr.get(), H5T_NATIVE_DOUBLE, &value);
-}
-
-void h5_attribute(hid_t object, const char* name, const std::string& value) {
-    // variable-length UTF-8: h5py reads it as str
-    H5Handle type(H5Tcopy(H5T_C_S1), H5Tclose);
-    H5Tset_size(type.get(), H5T_VARIABLE);
-    H5Tset_cset(type.get(), H5T_CSET_UTF8);
-    H5Handle space(H5Screate(H5S_SCALAR), H5Sclose);
-    H5Handle attr(H5Acreate2(object, name, type.get(), space.get(), H5P_DEFAULT, H5P_DEFAULT), H5Aclose);
-    const char* text = value.c_str();
-    H5Awrite(attr.get(), type.get(), &text);
-}
-
-void write_h5(const RunResult& r, const fs::path& path, const RunSettings& s, const std::string& weights_name) {
-    AtomicFile out(path);
-    out.stream().close();
-    H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
-    {
-        H5Handle file(H5Fcreate(out.temporary_path().string().c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT),
-                      H5Fclose);
-        PB4U_CHECK(file.get() >= 0, "Cannot create the HDF5 output '", path.string(), "'.");
-        h5_frames(file.get(), "garment/positions", r.garment);
-        h5_faces(file.get(), "garment/faces", r.garment_faces);
-        if (!r.body.empty()) {
-            h5_frames(file.get(), "body/positions", r.body);
-            h5_faces(file.get(), "body/faces", r.body_faces);
-        }
-        for (const auto& [term, values] : r.energy) h5_series(file.get(), "energy/" + term, values);
-        for (const auto& [stage, values] : r.timing) h5_series(file.get(), "timing/" + stage, values);
-        h5_series(file.get(), "stretch", r.stretch);
-        h5_series(file.get(), "penetration", r.penetration);
-        h5_series(file.get(), "frame_ms", r.frame_ms);
-        h5_attribute(file.get(), "fps", s.fps);
-        h5_attribute(file.get(), "K", static_cast<double>(r.k));
-        h5_attribute(file.get(), "frames", static_cast<double>(r.frames_done()));
-        h5_attribute(file.get(), "weights", weights_name);
-        h5_attribute(file.get(), "version", std::string(version()));
-        std::string effects;
-        for (const std::string& e : r.effects) effects += (effects.empty() ? "" : ",") + e;
-        h5_attribute(file.get(), "effects", effects);
-    }
-    out.commit();
-}
-
-enum class OutputKind { ObjSequence, Pc2, H5 };
-
-OutputKind output_kind(const fs::path& path) {
-    std::string ext = path.extension().string();
-    std::transform(ext.begin(), ext.end(), ext.begin(), [](unsigned char c) { return std::tolower(c); });
-    const std::string name = path.filename().string();
-    if (ext == ".pc2") return OutputKind::Pc2;
-    if (ext == ".h5" || ext == ".hdf5") return OutputKind::H5;
-    if (name.find('#') != std::string::npos && ext == ".obj") return OutputKind::ObjSequence;
-    PB4U_CHECK(ext.empty(), "The output '", path.string(), "' has an unsupported format: use a folder, a pattern "
-               "such as out/frame_####.obj, a .pc2 point cache or an .h5 file.");
-    return OutputKind::ObjSequence;  // a folder
-}
-
 /// The solver of a run and what to try when it diverges, for the divergence error.
 std::string solver_advice(const RunSettings& s) {
     const std::string limits = " (the limits are --max-stretch, --max-speed, --drift-stretch and --drift-frames)";
@@ -236,14 +107,6 @@ std::string solver_advice(const RunSettings& s) {
 
 }  // namespace
 
-void check_output_path(const fs::path& path) {
-    output_kind(path);
-    const fs::path parent = path.has_parent_path() ? path.parent_path() : fs::path(".");
-    std::error_code ec;
-    PB4U_CHECK(output_kind(path) == OutputKind::ObjSequence || fs::is_directory(parent, ec), "The output folder '",
-               parent.string(), "' does not exist.");
-}
-
 RunSettings settings_from_scene(const SceneSpecification& scene, const fs::path& default_weights) {
     PB4U_CHECK(!scene.garments.empty(), "The scene has no garment.");
     PB4U_CHECK(scene.garments.size() == 1, "The scene has ", scene.garments.size(),
@@ -277,9 +140,10 @@ int resolved_refine(const RunSettings& s) {
     return s.solver == SolverKind::Network ? s.weights.config.refine : 0;
 }
 
-RunResult run_simulation(const RunSettings& given, const std::function<bool(const FrameReport&)>& progress) {
-    RunSettings s = given;
-    s.refine = resolved_refine(given);
+namespace {
+
+/// Throws pb4u::Error for settings no run can use.
+void check_settings(const RunSettings& s) {
     PB4U_CHECK(s.frames >= 1, "The number of frames must be at least 1, not ", s.frames, ".");
     PB4U_CHECK(s.fps > 0 && std::isfinite(s.fps), "The frame rate must be positive, not ", s.fps, ".");
     PB4U_CHECK(s.friction >= 0 && std::isfinite(s.friction), "The friction coefficient must not be negative.");
@@ -292,255 +156,242 @@ RunResult run_simulation(const RunSettings& given, const std::function<bool(cons
                        s.motion->num_vertices(), " vertices; the body has ", s.body->num_vertices(), ".");
         }
     }
+}
+
+/// The body at t and t+1: one index for a still body, two refitted ones for a moving body.
+class BodyTrack {
+public:
+    explicit BodyTrack(const RunSettings& s) : s_(s), present_(s.body.has_value()) {
+        if (!present_) return;
+        moving_ = s.motion && !s.motion->is_static();
+        now_ = s.body->vertices;
+        if (s.motion) s.motion->positions(0.0, now_);
+        next_ = now_;
+        query_now_ = std::make_unique<BodyQuery>(now_, s.body->faces);
+        if (moving_) query_next_ = std::make_unique<BodyQuery>(now_, s.body->faces);
+    }
+
+    bool present() const { return present_; }
+    bool moving() const { return moving_; }
+    /// Moves the body to frames t and t+1 (a moving body only).
+    void advance(int t) {
+        if (!moving_) return;
+        if (t > 0) {
+            std::swap(now_, next_);
+            query_now_->update(now_);
+        }
+        s_.motion->positions(static_cast<double>(t + 1) / s_.fps, next_);
+        query_next_->update(next_);
+    }
+    const BodyQuery* query_now() const { return query_now_.get(); }
+    const BodyQuery* query_next() const { return moving_ ? query_next_.get() : query_now_.get(); }
+    const MatX3& now() const { return now_; }
+    const MatX3& next() const { return moving_ ? next_ : now_; }
+    /// The body as the stepper sees it, for one frame.
+    void describe(detail::FrameInput& in) const {
+        if (!present_) return;
+        in.body = BodyFrame(query_now(), next().data(), static_cast<Index>(next().rows()));
+        in.query_now = query_now();
+        in.query_next = query_next();
+        in.body_now = &now_;
+        in.body_next = &next();
+    }
+
+private:
+    const RunSettings& s_;
+    bool present_ = false, moving_ = false;
+    MatX3 now_, next_;
+    std::unique_ptr<BodyQuery> query_now_, query_next_;
+};
+
+/// The run's pins, bound at the start: those fixed in space and those that follow the body, the
+/// mask of pinned vertices and each frame's targets.
+struct RunPins {
+    PinSet fixed, body;
+    std::vector<std::uint8_t> mask;   ///< (V) empty without pins
+    MatX3 targets;
+
+    RunPins(const RunSettings& s, const Topology& topo, const MatX3& x, const BodyQuery* body_now) : targets(x) {
+        std::vector<Index> space_pins, body_pins;
+        for (const PinSpec& p : s.pins) {
+            std::vector<Index>& into = p.follow == PinFollow::Body ? body_pins : space_pins;
+            const std::vector<Index> v = pin_vertices(p, topo, x);
+            PB4U_CHECK(!v.empty(), "A pin selects no vertex of the garment.");
+            into.insert(into.end(), v.begin(), v.end());
+        }
+        for (std::vector<Index>* v : {&space_pins, &body_pins}) {
+            std::sort(v->begin(), v->end());
+            v->erase(std::unique(v->begin(), v->end()), v->end());
+        }
+        if (!space_pins.empty()) fixed = PinSet(space_pins, x, PinFollow::Space);
+        if (!body_pins.empty()) {
+            PB4U_CHECK(body_now != nullptr, "Pins that follow the body need a body.");
+            body = PinSet(body_pins, x, PinFollow::Body, body_now);
+        }
+        if (any()) {
+            mask.assign(static_cast<size_t>(x.rows()), 0);
+            for (const Index i : space_pins) mask[static_cast<size_t>(i)] = 1;
+            for (const Index i : body_pins) mask[static_cast<size_t>(i)] = 1;
+        }
+    }
+
+    bool any() const { return !fixed.empty() || !body.empty(); }
+    /// This frame's targets, with the body at t+1.
+    void apply(const MatX3& body_next, const MatX3i* body_faces) {
+        if (!fixed.empty()) fixed.apply(targets);
+        if (!body.empty()) body.apply(targets, &body_next, body_faces);
+    }
+};
+
+/// The statistics of each frame that asks for them: the six energies and the share of vertices
+/// inside the body (a second body query of every vertex).
+class FrameMeasure {
+public:
+    FrameMeasure(const RunSettings& s, const FrameParams& params, bool friction, Scalar radius)
+        : s_(s), params_(params), radius_(radius), energy_(s.garment.vertices, s.garment.faces),
+          config_(EnergyConfig::evaluation()), friction_(friction) {
+        config_.friction = friction ? s.friction : 0.0;
+        gravity_or_wind_ = s.gravity.squaredNorm() > 0 || s.wind.squaredNorm() > 0;
+    }
+
+    /// Adds the frame x → next (prev before x) to `r`.
+    void add(const MatX3& prev, const MatX3& x, const MatX3& next, const BodyTrack& body, const VertexContacts* now,
+             RunResult& r) {
+        const Index V = x.rows();
+        double inside = 0;
+        std::optional<VertexContacts> c_next;
+        if (body.present()) {
+            body.query_next()->closest(next, radius_, after_);
+            c_next = vertex_contacts(after_, V);
+            for (const SurfacePoint& p : after_) inside += p.found() && p.distance < 0 ? 1.0 : 0.0;
+        }
+        const MatX3 v_t = x - prev;
+        const EnergyTerms e = energy_.terms(next, x, v_t, s_.material, params_.dt, params_.acceleration, config_,
+                                            c_next ? &*c_next : nullptr, now);
+        for (size_t k = 0; k < kEnergyTerms.size(); ++k) {
+            const std::string term = kEnergyTerms[k];
+            if (term == "gravity" && !gravity_or_wind_) continue;
+            if (term == "collision" && !body.present()) continue;
+            if (term == "friction" && !friction_) continue;
+            r.energy[term].push_back(e.value[k]);
+        }
+        r.penetration.push_back(inside / static_cast<double>(V));
+    }
+
+private:
+    const RunSettings& s_;
+    FrameParams params_;
+    Scalar radius_;
+    Energy energy_;
+    EnergyConfig config_;
+    bool friction_, gravity_or_wind_ = false;
+    std::vector<SurfacePoint> after_;
+};
+
+/// The run's result before its first frame: what it is, which effects are on.
+RunResult start_result(const RunSettings& s, const Simulator& sim, bool friction) {
     RunResult r;
     r.solver = solver_name(s.solver);
     r.refine = s.refine;
     r.vbd_iterations = s.solver == SolverKind::BlockDescent ? s.vbd_iterations : 0;
-    Simulator sim(s.weights, s.garment.vertices, s.garment.faces, s.options);
-
-    const Index V = sim.num_vertices();
+    r.measured = s.measure;
     r.k = sim.steps();
-    r.vertices = V;
+    r.vertices = sim.num_vertices();
     r.triangles = s.garment.num_faces();
     r.garment_faces = s.garment.faces;
-    const bool has_body = s.body.has_value();
-    const bool moving = has_body && s.motion && !s.motion->is_static();
-    const bool gravity = s.gravity.squaredNorm() > 0, wind = s.wind.squaredNorm() > 0;
-    const bool friction = has_body && s.friction > 0;
-    if (gravity) r.effects.emplace_back("gravity");
-    if (wind) r.effects.emplace_back("wind");
-    if (has_body) r.effects.emplace_back("collision");
+    if (s.body) r.body_faces = s.body->faces;
+    if (s.gravity.squaredNorm() > 0) r.effects.emplace_back("gravity");
+    if (s.wind.squaredNorm() > 0) r.effects.emplace_back("wind");
+    if (s.body) r.effects.emplace_back("collision");
     if (friction) r.effects.emplace_back("friction");
+    if (!s.pins.empty()) r.effects.emplace_back("pins");
+    return r;
+}
+
+}  // namespace
+
+RunResult run_simulation(const RunSettings& given, const std::function<bool(const FrameReport&)>& progress,
+                         const std::vector<FrameWriter*>& writers) {
+    RunSettings s = given;
+    s.refine = resolved_refine(given);
+    check_settings(s);
+    Simulator sim(s.weights, s.garment.vertices, s.garment.faces, s.options);
+    const Index V = sim.num_vertices();
+    const bool friction = s.body.has_value() && s.friction > 0;
+    RunResult r = start_result(s, sim, friction);
 
     FrameParams params;
     params.dt = 1.0 / s.fps;
     params.acceleration = (s.gravity + s.wind).cast<double>();
     params.material = s.material;
-    params.friction = has_body ? s.friction : 0.0;   // no body: nothing to rub against
-    EnergyConfig econfig = EnergyConfig::evaluation();
-    econfig.friction = friction ? s.friction : 0.0;
+    params.friction = s.body ? s.friction : 0.0;   // no body: nothing to rub against
     const Scalar radius = static_cast<Scalar>(s.weights.config.contact_radius);
 
-    // the body at t and t+1: one index for a still body, two refitted ones for a moving body
-    MatX3 body_now, body_next;
-    std::unique_ptr<BodyQuery> query_now, query_next;
-    if (has_body) {
-        body_now = s.body->vertices;
-        if (s.motion) s.motion->positions(0.0, body_now);
-        body_next = body_now;
-        query_now = std::make_unique<BodyQuery>(body_now, s.body->faces);
-        if (moving) query_next = std::make_unique<BodyQuery>(body_now, s.body->faces);
-        r.body_faces = s.body->faces;
-        r.body.push_back(body_now);
-    }
-    const BodyQuery* next_query = moving ? query_next.get() : query_now.get();
-
+    BodyTrack body(s);
     MatX3 x = s.garment.vertices;
-    if (has_body) push_out(*query_now, x);
-    // pins, bound at the start
-    const Topology& topo = sim.topology();
-    std::vector<Index> space_pins, body_pins;
-    for (const PinSpec& p : s.pins) {
-        std::vector<Index>& into = p.follow == PinFollow::Body ? body_pins : space_pins;
-        const std::vector<Index> v = pin_vertices(p, topo, x);
-        PB4U_CHECK(!v.empty(), "A pin selects no vertex of the garment.");
-        into.insert(into.end(), v.begin(), v.end());
-    }
-    auto unique_sorted = [](std::vector<Index>& v) {
-        std::sort(v.begin(), v.end());
-        v.erase(std::unique(v.begin(), v.end()), v.end());
-    };
-    unique_sorted(space_pins);
-    unique_sorted(body_pins);
-    PinSet pins_fixed, pins_body;
-    if (!space_pins.empty()) pins_fixed = PinSet(space_pins, x, PinFollow::Space);
-    if (!body_pins.empty()) {
-        PB4U_CHECK(has_body, "Pins that follow the body need a body.");
-        pins_body = PinSet(body_pins, x, PinFollow::Body, query_now.get());
-    }
-    const bool has_pins = !pins_fixed.empty() || !pins_body.empty();
-    MatX3 targets = x;
-    std::vector<std::uint8_t> mask;
-    if (has_pins) {
-        r.effects.emplace_back("pins");
-        mask.assign(static_cast<size_t>(V), 0);
-        for (const Index i : space_pins) mask[static_cast<size_t>(i)] = 1;
-        for (const Index i : body_pins) mask[static_cast<size_t>(i)] = 1;
-        sim.set_pins(mask, targets);
-    }
-    Energy energy(s.garment.vertices, s.garment.faces);
-    const std::unique_ptr<detail::Stepper> stepper = detail::make_stepper(s, sim, mask, friction, radius);
+    if (body.present()) push_out(*body.query_now(), x);
+    RunPins pins(s, sim.topology(), x, body.query_now());
+    if (pins.any()) sim.set_pins(pins.mask, pins.targets);
+    const std::unique_ptr<detail::Stepper> stepper = detail::make_stepper(s, sim, pins.mask, friction, radius);
+    std::optional<FrameMeasure> measure;
+    if (s.measure) measure.emplace(s, params, friction, radius);
 
+    const auto emit = [&](const MatX3& garment) {
+        if (s.keep_frames) {
+            r.garment.push_back(garment);
+            if (body.present()) r.body.push_back(body.next());
+        }
+        for (FrameWriter* w : writers) w->frame(garment, body.present() ? &body.next() : nullptr);
+    };
+    emit(x);
     MatX3 prev = x, next(V, 3);
-    std::vector<SurfacePoint> after;
-    r.garment.push_back(x);
     auto add_time = [&](const std::string& stage, double ms) { r.timing[stage].push_back(ms); };
     for (int t = 0; t < s.frames; ++t) {
         const auto t_frame = Clock::now();
-        if (moving) {
+        if (body.moving()) {
             const auto t0 = Clock::now();
-            if (t > 0) {
-                std::swap(body_now, body_next);
-                query_now->update(body_now);
-            }
-            s.motion->positions(static_cast<double>(t + 1) / s.fps, body_next);
-            query_next->update(body_next);
+            body.advance(t);
             add_time("body", ms_since(t0));
         }
-        if (has_pins) {
+        if (pins.any()) {
             const auto t0 = Clock::now();
-            if (!pins_fixed.empty()) pins_fixed.apply(targets);
-            if (!pins_body.empty()) pins_body.apply(targets, &body_next, &s.body->faces);
-            sim.set_pin_targets(targets);
+            pins.apply(body.next(), s.body ? &s.body->faces : nullptr);
+            sim.set_pin_targets(pins.targets);
             add_time("pins", ms_since(t0));
         }
         detail::FrameInput in;
         in.x = &x;
         in.prev = &prev;
         in.params = params;
-        if (has_body) {
-            in.body = BodyFrame(query_now.get(), body_next.data(), static_cast<Index>(body_next.rows()));
-            in.query_now = query_now.get();
-            in.query_next = next_query;
-            in.body_now = &body_now;
-            in.body_next = moving ? &body_next : &body_now;
-        }
-        if (has_pins) in.pin_targets = &targets;
+        body.describe(in);
+        if (pins.any()) in.pin_targets = &pins.targets;
         try {
             stepper->step(in, next, add_time);
         } catch (const DivergenceError& e) {
             diverged(t + 1, e, s);
         }
         stepper->record(r);
-        const StepHealth& health = stepper->health();
-        // the frame's energy, penetration and stretch
-        const auto t0 = Clock::now();
-        const MatX3 v_t = x - prev;
-        double inside = 0;
-        std::optional<VertexContacts> c_next;
-        if (has_body) {
-            next_query->closest(next, radius, after);
-            c_next = vertex_contacts(after, V);
-            for (const SurfacePoint& p : after) inside += p.found() && p.distance < 0 ? 1.0 : 0.0;
+        if (measure) {
+            const auto t0 = Clock::now();
+            measure->add(prev, x, next, body, stepper->contacts_now(), r);
+            add_time("energy", ms_since(t0));
         }
-        const EnergyTerms e = energy.terms(next, x, v_t, s.material, params.dt, params.acceleration, econfig,
-                                           c_next ? &*c_next : nullptr, stepper->contacts_now());
-        for (size_t k = 0; k < kEnergyTerms.size(); ++k) {
-            const std::string term = kEnergyTerms[k];
-            if (term == "gravity" && !gravity && !wind) continue;
-            if (term == "collision" && !has_body) continue;
-            if (term == "friction" && !friction) continue;
-            r.energy[term].push_back(e.value[k]);
-        }
-        const double stretch = health.max_stretch;
-        add_time("energy", ms_since(t0));
         prev.swap(x);
         x.swap(next);
-        r.garment.push_back(x);
-        if (has_body) r.body.push_back(moving ? body_next : body_now);
+        ++r.frames;
+        emit(x);
         const double frame_ms = ms_since(t_frame);
         r.frame_ms.push_back(frame_ms);
-        r.penetration.push_back(inside / static_cast<double>(V));
-        r.stretch.push_back(stretch);
-        FrameReport report{t + 1, s.frames, frame_ms, r.penetration.back(), stretch};
+        r.stretch.push_back(stepper->health().max_stretch);
+        const double penetration = r.penetration.empty() ? std::nan("") : r.penetration.back();
+        FrameReport report{t + 1, s.frames, frame_ms, penetration, r.stretch.back()};
         if (progress && !progress(report)) {
             r.interrupted = t + 1 < s.frames;
             break;
         }
     }
+    for (FrameWriter* w : writers) w->finish(r);
     return r;
-}
-
-void write_result(const RunResult& r, const fs::path& path, const RunSettings& s, const std::string& weights_name) {
-    switch (output_kind(path)) {
-        case OutputKind::Pc2: {
-            write_pc2(path, r.garment, 0.0, 1.0);
-            fs::path first = path;
-            save_obj(first.replace_extension(".obj"), r.garment.front(), r.garment_faces);
-            return;
-        }
-        case OutputKind::H5: write_h5(r, path, s, weights_name); return;
-        case OutputKind::ObjSequence: {
-            std::string pattern = path.string();
-            if (path.filename().string().find('#') == std::string::npos) {
-                fs::create_directories(path);
-                pattern = (path / "frame_####.obj").string();
-            } else if (path.has_parent_path()) {
-                fs::create_directories(path.parent_path());
-            }
-            write_obj_sequence(pattern, r.garment, r.garment_faces);
-            return;
-        }
-    }
-}
-
-std::string stats_json(const RunResult& r) {
-    std::ostringstream j;
-    j << "{\n";
-    j << "  \"frames\": " << r.frames_done() << ",\n";
-    j << "  \"vertices\": " << r.vertices << ",\n";
-    j << "  \"triangles\": " << r.triangles << ",\n";
-    j << "  \"K\": " << r.k << ",\n";
-    j << "  \"ms_per_frame\": {\"median\": " << json_number(median(r.frame_ms)) << ", \"p90\": "
-      << json_number(percentile(r.frame_ms, 0.9)) << "},\n";
-    j << "  \"stage_ms\": {";
-    bool first = true;
-    for (const auto& [stage, v] : r.timing) {
-        j << (first ? "" : ", ") << json_string(stage) << ": " << json_number(median(v));
-        first = false;
-    }
-    j << "},\n  \"energy\": {";
-    first = true;
-    std::vector<double> totals(static_cast<size_t>(r.frames_done()), 0.0);
-    for (const auto& [term, v] : r.energy) {
-        double mean = 0;
-        for (size_t i = 0; i < v.size(); ++i) {
-            mean += v[i];
-            if (i < totals.size()) totals[i] += v[i];
-        }
-        mean /= static_cast<double>(std::max<size_t>(v.size(), 1));
-        j << (first ? "" : ", ") << json_string(term) << ": " << json_number(mean);
-        first = false;
-    }
-    double total = 0;
-    for (const double t : totals) total += t;
-    j << (first ? "" : ", ") << "\"total\": " << json_number(total / static_cast<double>(std::max<size_t>(totals.size(), 1))) << "},\n";
-    const auto max_of = [](const std::vector<double>& v) { return v.empty() ? 0.0 : *std::max_element(v.begin(), v.end()); };
-    j << "  \"penetration_max\": " << json_number(max_of(r.penetration)) << ",\n";
-    j << "  \"stretch_max\": " << json_number(max_of(r.stretch)) << ",\n";
-    j << "  \"nonfinite_frames\": 0,\n";
-    const auto series = [&j](const char* name, const std::vector<double>& v) {
-        j << "    " << json_string(name) << ": [";
-        for (size_t i = 0; i < v.size(); ++i) j << (i ? ", " : "") << json_number(v[i]);
-        j << "]";
-    };
-    j << "  \"per_frame\": {\n";
-    series("energy_total", totals);
-    j << ",\n";
-    series("stretch", r.stretch);
-    j << ",\n";
-    series("penetration", r.penetration);
-    j << "\n  },\n";
-    j << "  \"effects\": [";
-    for (size_t i = 0; i < r.effects.size(); ++i) j << (i ? ", " : "") << json_string(r.effects[i]);
-    j << "],\n";
-    j << "  \"interrupted\": " << (r.interrupted ? "true" : "false") << ",\n";
-    if (r.refine > 0) j << "  \"refine\": " << r.refine << ",\n";
-    if (r.vbd_iterations > 0) j << "  \"vbd_iterations\": " << r.vbd_iterations << ",\n";
-    if (r.substeps > 1) j << "  \"substeps\": " << r.substeps << ",\n";
-    if (r.step_filter) {
-        long total = 0;
-        for (const int c : r.filter_corrections) total += c;
-        j << "  \"step_filter_corrections\": " << total << ",\n";
-    }
-    if (r.solver == "newton") {
-        std::vector<double> it(r.newton_iterations.begin(), r.newton_iterations.end());
-        j << "  \"newton_iterations\": {\"median\": " << json_number(median(it)) << ", \"max\": "
-          << json_number(it.empty() ? 0.0 : *std::max_element(it.begin(), it.end())) << ", \"unconverged_frames\": "
-          << r.newton_unconverged << "},\n";
-    }
-    j << "  \"solver\": " << json_string(r.solver) << "\n}\n";
-    return j.str();
 }
 
 }  // namespace pb4u

@@ -114,6 +114,8 @@ void write_pc2(const std::filesystem::path& path, const std::vector<MatX3>& fram
 /// Files of an OBJ sequence: `pattern` is either a folder (its .obj files in name order) or a
 /// name with a run of '#' for the frame number (frames counted from `first`).
 std::vector<std::filesystem::path> obj_sequence_files(const std::string& pattern, int first = 0);
+/// The file of frame `frame` of an OBJ sequence `pattern` (a name with a run of '#').
+std::filesystem::path obj_sequence_path(const std::string& pattern, int frame);
 /// Reads an OBJ sequence; every frame must have the first frame's vertex count.
 std::vector<MatX3> read_obj_sequence(const std::string& pattern);
 /// Writes frames as an OBJ sequence (`pattern` with '#' run, e.g. "out/frame_####.obj").

@@ -14,6 +14,7 @@
 #include "pb4u/energy.hpp"
 #include "pb4u/mesh.hpp"
 #include "pb4u/motion.hpp"
+#include "pb4u/outputs.hpp"
 #include "pb4u/pins.hpp"
 #include "pb4u/scene.hpp"
 #include "pb4u/simulator.hpp"
@@ -50,6 +51,14 @@ struct RunSettings {
     /// of every garment vertex's path against the body's moving triangles puts a vertex that
     /// entered the body back on its surface (pb4u::SweptBody), so that none crosses it within a step.
     bool step_filter = true;
+    /// Measure each frame's six energies and the share of vertices inside the body (a second body
+    /// query of every vertex): RunResult::energy and ::penetration. Off, they are left empty and
+    /// the frames cost only what the solver does (the CLI turns it on for --stats-json, .h5
+    /// outputs and --measure).
+    bool measure = false;
+    /// Keep every frame in RunResult::garment and ::body. Off, the frames go only to the writers
+    /// given to run_simulation, and memory stays flat with the frame count.
+    bool keep_frames = true;
 };
 
 /// What one frame measured, handed to the progress callback.
@@ -57,18 +66,18 @@ struct FrameReport {
     int frame = 0;                 ///< 1-based: frames done
     int frames = 0;
     double ms = 0.0;               ///< wall time of this frame
-    double penetration = 0.0;      ///< share of garment vertices inside the body
+    double penetration = 0.0;      ///< share of garment vertices inside the body (NaN: not measured)
     double stretch = 0.0;          ///< largest edge length over rest length
 };
 
 struct RunResult {
-    std::vector<MatX3> garment;                          ///< positions per frame, the start first
-    std::vector<MatX3> body;                             ///< the body per frame (with a body)
+    std::vector<MatX3> garment;                          ///< positions per frame, the start first (keep_frames)
+    std::vector<MatX3> body;                             ///< the body per frame (with a body, keep_frames)
     MatX3i garment_faces, body_faces;
-    std::map<std::string, std::vector<double>> energy;   ///< per present term, one value per frame
+    std::map<std::string, std::vector<double>> energy;   ///< per present term, one value per frame (measured)
     std::map<std::string, std::vector<double>> timing;   ///< per stage that ran, ms per frame
     std::vector<double> frame_ms;
-    std::vector<double> penetration;                     ///< per frame
+    std::vector<double> penetration;                     ///< per frame (measured)
     std::vector<double> stretch;                         ///< per frame
     std::vector<std::string> effects;                    ///< of gravity, wind, collision, friction, pins
     int k = 0;
@@ -82,7 +91,9 @@ struct RunResult {
     std::vector<int> newton_iterations;                  ///< per frame, with the Newton solver
     int newton_unconverged = 0;                          ///< frames that hit the cap
     bool interrupted = false;                            ///< stopped early by the callback
-    int frames_done() const { return static_cast<int>(garment.size()) - 1; }
+    bool measured = false;                               ///< whether energy and penetration were measured
+    int frames = 0;                                      ///< frames simulated
+    int frames_done() const { return frames; }
 };
 
 /// Builds the settings of a scene file (weights: the file's, or `default_weights` when it names none).
@@ -93,19 +104,13 @@ RunSettings settings_from_scene(const SceneSpecification& scene, const std::file
 int resolved_refine(const RunSettings& s);
 
 /// Runs the simulation. `progress` is called after every frame; returning false stops after it.
+/// Each frame, the start first, goes to every writer as it is simulated; the writers finish (and
+/// rename their files into place) when the run ends or is stopped, and remove them when it throws.
 /// Throws pb4u::Error when the garment and body are in different units (by size) or when the
-/// simulation diverges (non-finite positions), saying at which frame.
+/// simulation diverges, saying at which frame.
 RunResult run_simulation(const RunSettings& settings,
-                         const std::function<bool(const FrameReport&)>& progress = nullptr);
-
-/// Writes the garment frames by the extension of `path`: a folder or a '#' pattern gives an OBJ
-/// sequence, ".pc2" a point cache (plus the first frame as OBJ beside it), ".h5" one HDF5 file with
-/// positions, faces, the body, energies, timings and attributes. Each file is written whole or not at all.
-void write_result(const RunResult& result, const std::filesystem::path& path, const RunSettings& settings,
-                  const std::string& weights_name);
-
-/// Throws pb4u::Error unless `path` names an output pb4u can write (checked before a run).
-void check_output_path(const std::filesystem::path& path);
+                         const std::function<bool(const FrameReport&)>& progress = nullptr,
+                         const std::vector<FrameWriter*>& writers = {});
 
 /// The summary of a run as JSON text (the --stats-json keys).
 std::string stats_json(const RunResult& result);
