@@ -8,6 +8,7 @@
 #include <algorithm>
 #include <atomic>
 #include <chrono>
+#include <cmath>
 #include <csignal>
 #include <cstdio>
 #include <exception>
@@ -260,6 +261,44 @@ int run(const Options& o, const char* argv0) {
     return result.interrupted ? 130 : 0;
 }
 
+/// Checks of flag values that say what is expected in words (CLI11's range checks print the
+/// largest double in full).
+CLI::Validator whole_number(long long least, const std::string& words) {
+    return CLI::Validator(
+        [least, words](std::string& text) -> std::string {
+            long long v = 0;
+            size_t used = 0;
+            try {
+                v = std::stoll(text, &used);
+            } catch (const std::exception&) {
+                used = 0;
+            }
+            if (used != text.size() || text.empty() || v < least) return "must be " + words + ", not " + text;
+            return {};
+        },
+        "");
+}
+CLI::Validator number(bool zero_allowed) {
+    return CLI::Validator(
+        [zero_allowed](std::string& text) -> std::string {
+            double v = 0;
+            size_t used = 0;
+            try {
+                v = std::stod(text, &used);
+            } catch (const std::exception&) {
+                used = 0;
+            }
+            const bool ok = used == text.size() && !text.empty() && std::isfinite(v) && (zero_allowed ? v >= 0 : v > 0);
+            if (!ok) return std::string(zero_allowed ? "must be a number, 0 or more" : "must be a positive number") + ", not " + text;
+            return {};
+        },
+        "");
+}
+const CLI::Validator kPositiveWhole = whole_number(1, "a positive whole number");
+const CLI::Validator kWholeOrZero = whole_number(0, "a whole number, 0 or more");
+const CLI::Validator kPositive = number(false);
+const CLI::Validator kPositiveOrZero = number(true);
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -268,8 +307,8 @@ int main(int argc, char** argv) {
     app.add_option("--garment,-g", o.garment, "garment mesh (OBJ, PLY, STL, glTF/GLB, FBX, COLLADA)");
     app.add_option("--body,-b", o.body, "body mesh (optional; without it the garment is in free space)");
     app.add_option("--frames,-n", o.frames, "frames to simulate (default 100, or the scene file's)")
-        ->check(CLI::PositiveNumber);
-    app.add_option("--fps", o.fps, "frames per second (default 30)")->check(CLI::PositiveNumber);
+        ->check(kPositiveWhole);
+    app.add_option("--fps", o.fps, "frames per second (default 30)")->check(kPositive);
     app.add_option("--weights,-w", o.weights, "weight file (default: the shipped pb4u_default.h5)");
     app.add_option("--scene,-s", o.scene, "scene file (TOML, see assets/scene.toml); flags override it");
     app.add_option("--body-motion", o.body_motion,
@@ -284,11 +323,11 @@ int main(int argc, char** argv) {
     app.add_option("--gravity", o.gravity, "gravity X,Y,Z in m/s² (default 0,-9.81,0)");
     app.add_option("--wind", o.wind, "wind as an acceleration X,Y,Z in m/s² (default none)");
     app.add_option("--friction", o.friction, "garment-body friction coefficient (default 0.5; 0 turns it off)")
-        ->check(CLI::NonNegativeNumber);
+        ->check(kPositiveOrZero);
     app.add_option("--threads", o.threads, "threads (default: PB4U_NUM_THREADS or all processors)")
-        ->check(CLI::PositiveNumber);
+        ->check(kPositiveWhole);
     app.add_option("--k", o.k, "force the number of propagation steps K (default: from the mesh's edge length)")
-        ->check(CLI::PositiveNumber);
+        ->check(kPositiveWhole);
     app.add_option("--scaling", o.scaling, "update scaling: vertex, global or off (default: the weights')")
         ->check(CLI::IsMember({"vertex", "global", "off"}));
     app.add_option("--solver", o.solver,
@@ -297,38 +336,38 @@ int main(int argc, char** argv) {
                    "default: the scene file's, else gnn")
         ->check(CLI::IsMember({"gnn", "newton", "vbd"}));
     app.add_option("--newton-iters", o.newton_iterations, "cap on Newton iterations per frame (default 50)")
-        ->check(CLI::PositiveNumber);
+        ->check(kPositiveWhole);
     app.add_option("--vbd-iters", o.vbd_iterations, "block descent iterations per frame with --solver vbd (default 20)")
-        ->check(CLI::PositiveNumber);
+        ->check(kPositiveWhole);
     app.add_option("--refine", o.refine,
                    "block descent iterations on the energy after each network step (default: the weights' own, "
                    "those the network was trained with; 0: the network alone)")
-        ->check(CLI::NonNegativeNumber);
+        ->check(kWholeOrZero);
     app.add_option("--substeps", o.substeps,
                    "with --solver newton or vbd: solves per frame, each over 1/N of it with the body moved linearly "
                    "between frames (default 1)")
-        ->check(CLI::Range(1, 1000));
+        ->check(whole_number(1, "a positive whole number"));
     app.add_option("--step-filter", o.step_filter,
                    "on (default) or off: after each Newton, block descent or refinement step, a garment vertex whose "
                    "path entered the body (continuous collision against its moving triangles) is put back on its surface")
         ->check(CLI::IsMember({"on", "off"}));
     app.add_option("--max-stretch", o.max_stretch,
                    "stop with an error when an edge stretches past this many times its rest length (default 4; 0: off)")
-        ->check(CLI::NonNegativeNumber);
+        ->check(kPositiveOrZero);
     app.add_option("--max-speed", o.max_speed, "stop with an error when a vertex moves faster, in m/s (default 50; 0: off)")
-        ->check(CLI::NonNegativeNumber);
+        ->check(kPositiveOrZero);
     app.add_option("--drift-stretch", o.drift_stretch,
                    "stop with an error when the largest edge stays stretched past this many times its rest length "
                    "for --drift-frames frames in a row (default 1.5; 0: off)")
-        ->check(CLI::NonNegativeNumber);
+        ->check(kPositiveOrZero);
     app.add_option("--drift-frames", o.drift_frames, "frames in a row for --drift-stretch (default 10; 0: off)")
-        ->check(CLI::NonNegativeNumber);
+        ->check(kWholeOrZero);
     app.add_option("--out,-o", o.out,
                    "output: a folder or name_####.obj (OBJ sequence), .pc2 (point cache, first frame as .obj "
                    "beside it) or .h5 (everything); repeat it to write several");
     app.add_option("--stats-json", o.stats_json, "write a summary of the run as JSON");
     app.add_option("--scale", o.scale, "unit scale of the input meshes (0.01 for centimetres)")
-        ->check(CLI::PositiveNumber);
+        ->check(kPositive);
     app.add_option("--up", o.up, "up axis of the input files")->check(CLI::IsMember({"y", "z"}));
     app.add_flag("--quiet,-q", o.quiet, "print nothing but errors");
     app.add_flag("--measure", o.measure, "measure every frame's energies and penetration for the summary line (on "

@@ -225,3 +225,47 @@ def test_newton_solver_runs_the_same_scene(sim_binary, root, small_garment, tmp_
     assert stats["solver"] == "newton" and stats["newton_iterations"]["max"] <= 8
     assert "newton" in stats["stage_ms"] and "propagation" not in stats["stage_ms"]
     assert stats["stretch_max"] < 1.5 and stats["penetration_max"] < 0.01
+
+
+@pytest.mark.parametrize("flags, words", [
+    (["--frames", "-3"], "--frames: must be a positive whole number, not -3"),
+    (["--frames", "0"], "--frames: must be a positive whole number, not 0"),
+    (["--frames", "2.5"], "--frames: must be a positive whole number"),
+    (["--fps", "-1"], "--fps: must be a positive number"),
+    (["--friction", "-0.1"], "--friction: must be a number, 0 or more"),
+    (["--refine", "-1"], "--refine: must be a whole number, 0 or more"),
+])
+def test_range_errors_say_what_is_expected_in_words(sim_binary, small_garment, tmp_path, flags, words):
+    result = run(sim_binary, "--garment", small_garment, "--out", tmp_path / "o.pc2", *flags)
+    line = one_error_line(result)
+    assert words in line
+    assert len(line) < 120 and "1797693" not in line
+    assert not (tmp_path / "o.pc2").exists()
+
+
+def test_statistics_are_measured_only_when_an_output_asks(sim_binary, root, small_garment, tmp_path):
+    body = root / "assets" / "body.obj"
+    plain = run(sim_binary, "--garment", small_garment, "--body", body, "--frames", 3, "--out", tmp_path / "a.pc2")
+    assert plain.returncode == 0, plain.stderr
+    assert "not measured" in plain.stderr and "penetration max" not in plain.stderr
+    asked = run(sim_binary, "--garment", small_garment, "--body", body, "--frames", 3, "--out", tmp_path / "b.pc2",
+                "--measure")
+    assert asked.returncode == 0 and "penetration max" in asked.stderr
+    # the same frames either way
+    np.testing.assert_array_equal(read_pc2(tmp_path / "a.pc2")[4], read_pc2(tmp_path / "b.pc2")[4])
+    stats, _ = sim(sim_binary, root, small_garment, tmp_path, frames=3)
+    assert stats["measured"] is True and "energy" in stats["stage_ms"]
+    with_h5 = run(sim_binary, "--garment", small_garment, "--body", body, "--frames", 3, "--out", tmp_path / "c.h5")
+    assert with_h5.returncode == 0 and "penetration max" in with_h5.stderr
+    with h5py.File(tmp_path / "c.h5") as f:
+        assert f["energy/stretching"].shape == (3,) and f["penetration"].shape == (3,)
+        assert f["garment/positions"].shape[0] == 4
+        assert f["garment/positions"].chunks[0] == 1   # one frame a chunk: written as simulated
+
+
+def test_a_diverged_run_leaves_no_output_and_no_temporary_file(sim_binary, small_garment, tmp_path):
+    result = run(sim_binary, "--garment", small_garment, "--frames", 20, "--max-stretch", "1.0000001",
+                 "--out", tmp_path / "x.pc2", "--out", tmp_path / "x.h5", "--out", tmp_path / "seq")
+    assert "diverged" in one_error_line(result)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["seq"]
+    assert list((tmp_path / "seq").iterdir()) == []
