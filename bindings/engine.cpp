@@ -178,14 +178,16 @@ void bind_engine(py::module_& m) {
              },
              py::arg("x"), py::arg("x_t"), py::arg("v_t"), py::kw_only(), py::arg("material") = Material(),
              py::arg("dt") = 1.0 / 30.0, py::arg("acceleration") = std::array<double, 3>{0.0, -9.81, 0.0},
-             py::arg("collision_weight") = 5e3, py::arg("collision_epsilon") = 2e-3, py::arg("friction") = 0.5,
+             py::arg("collision_weight") = defaults::kTrainingCollisionWeight,
+             py::arg("collision_epsilon") = defaults::kCollisionEpsilon, py::arg("friction") = defaults::kFriction,
              py::arg("contact_next") = py::none(), py::arg("contact_t") = py::none(),
              "Each term (joules) at candidate positions x of a step from x_t with per-frame velocity v_t.\n"
              "contact_next / contact_t: dicts of point, normal, active (and body_motion) per vertex.");
 
     py::class_<NewtonSolver>(m, "Newton",
                              "The accuracy reference: Newton(rest, faces). step() minimises one frame's incremental\n"
-                             "potential (the training's convention by default: collision weight 5e5, eps 2 mm).")
+                             "potential (the solver's convention by default: pb4u_cpp.defaults.solver_collision_weight and\n"
+                             "collision_epsilon).")
         .def(py::init([](const py::object& rest, const py::object& faces) {
                  const FloatArray r = float_matrix(rest, "rest", 3);
                  const IndexArray f = index_matrix(faces, "faces", 3);
@@ -257,8 +259,8 @@ void bind_engine(py::module_& m) {
                  return py::make_tuple(std::move(result), rep);
              },
              py::arg("x_t"), py::arg("v_t"), py::kw_only(), py::arg("material") = Material(), py::arg("dt") = 1.0 / 30.0,
-             py::arg("acceleration") = std::array<double, 3>{0.0, -9.81, 0.0}, py::arg("collision_weight") = 5e5,
-             py::arg("collision_epsilon") = 2e-3, py::arg("friction") = 0.5, py::arg("body_next") = nullptr,
+             py::arg("acceleration") = std::array<double, 3>{0.0, -9.81, 0.0}, py::arg("collision_weight") = defaults::kSolverCollisionWeight,
+             py::arg("collision_epsilon") = defaults::kCollisionEpsilon, py::arg("friction") = defaults::kFriction, py::arg("body_next") = nullptr,
              py::arg("contact_t") = py::none(), py::arg("pinned") = py::none(), py::arg("pin_targets") = py::none(),
              py::arg("max_iterations") = 50, py::arg("tolerance") = 1e-2, py::arg("contact_radius") = 0.03,
              py::arg("exact_below") = NewtonOptions{}.exact_below,
@@ -290,7 +292,7 @@ void bind_engine(py::module_& m) {
                           "vertex faster than max_speed m/s, or ends the drift_frames-th step in a row with an edge\n"
                           "past drift_stretch raises pb4u_cpp.DivergenceError (0 turns a limit off). refine > 0: each\n"
                           "step's result is refined by that many block descent sweeps on the potential pb4u_sim's\n"
-                          "solvers minimise (collision weight 5e5, eps 2 mm), as pb4u_sim --refine does; the guard\n"
+                          "solvers minimise (pb4u_cpp.defaults.solver_collision_weight), as pb4u_sim --refine does; the guard\n"
                           "checks the network's result. refine=None: the weights' own (the sweeps the network was\n"
                           "trained with, Weights.config.refine); 0: the network alone.")
         .def(py::init([](const py::object& weights, const py::object& rest, const py::object& faces, int k,
@@ -342,7 +344,7 @@ void bind_engine(py::module_& m) {
              },
              py::arg("x_t"), py::arg("x_prev"), py::kw_only(), py::arg("dt") = 1.0 / 30.0,
              py::arg("acceleration") = std::array<double, 3>{0.0, -9.81, 0.0}, py::arg("material") = Material(),
-             py::arg("friction") = 0.5, py::arg("body") = nullptr, py::arg("body_next") = py::none(),
+             py::arg("friction") = defaults::kFriction, py::arg("body") = nullptr, py::arg("body_next") = py::none(),
              py::arg("out") = py::none(),
              "One frame: positions at t+1 (V×3 float32) from those at t and t−1. With body (a BodyQuery at t)\n"
              "and body_next (its positions at t+1), vertices near the body get world edges.")
@@ -447,7 +449,7 @@ void bind_engine(py::module_& m) {
              },
              py::arg("start"), py::arg("frames"), py::kw_only(), py::arg("dt") = 1.0 / 30.0,
              py::arg("acceleration") = std::array<double, 3>{0.0, -9.81, 0.0}, py::arg("material") = Material(),
-             py::arg("friction") = 0.5, py::arg("body_frames") = py::none(), py::arg("body_faces") = py::none(),
+             py::arg("friction") = defaults::kFriction, py::arg("body_frames") = py::none(), py::arg("body_faces") = py::none(),
              "Simulates frames from start (pushed out of the body first). Returns positions (frames+1, V, 3),\n"
              "per-stage timings per frame, world edges per frame and the push-out report.");
 }

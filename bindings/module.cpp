@@ -2,6 +2,7 @@
 #include <pybind11/pybind11.h>
 
 #include "arrays.hpp"
+#include "pb4u/defaults.hpp"
 #include "pb4u/error.hpp"
 #include "pb4u/simulator.hpp"
 #include "pb4u/threads.hpp"
@@ -12,6 +13,14 @@ namespace py = pybind11;
 PYBIND11_MODULE(pb4u_cpp, m) {
     m.doc() = "pb4u's C++ engine: meshes, topology, bodies, weights and the simulator, with numpy arrays.";
     m.attr("__version__") = pb4u::version();
+    // the defaults shared with C++ and the CLI (include/pb4u/defaults.hpp), read by pb4u.defaults
+    py::module_ d = m.def_submodule("defaults", "Defaults defined once in C++ (include/pb4u/defaults.hpp).");
+    d.attr("friction") = pb4u::defaults::kFriction;
+    d.attr("solver_collision_weight") = pb4u::defaults::kSolverCollisionWeight;
+    d.attr("training_collision_weight") = pb4u::defaults::kTrainingCollisionWeight;
+    d.attr("collision_epsilon") = pb4u::defaults::kCollisionEpsilon;
+    d.attr("gravity") = pb4u::defaults::kGravity;
+    d.attr("fps") = pb4u::defaults::kFps;
     // pb4u::Error becomes pb4u_cpp.Error, a RuntimeError carrying the library's sentence;
     // pb4u::DivergenceError becomes pb4u_cpp.DivergenceError (a pb4u_cpp.Error) with its measures.
     const py::exception<pb4u::Error> error(m, "Error", PyExc_RuntimeError);

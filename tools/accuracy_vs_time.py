@@ -38,6 +38,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "python"))
+from pb4u import defaults  # noqa: E402
 
 import pb4u_cpp  # noqa: E402
 from pb4u._paths import asset_path  # noqa: E402
@@ -506,7 +507,7 @@ def write_document(result: dict, conv: dict | None, meta: dict, path: Path) -> N
             "Every method starts from the same frame starts (x_t, v_t), taken along a converged Newton trajectory "
             f"({result['warmup']} frames simulated first, then {result['frames']} frame starts per level), and is "
             "priced by the same incremental potential E: the six terms that training minimises and Newton "
-            "minimises by iteration (collision weight 5e5, ε = 2 mm), contacts at t+1 found at each result. "
+            f"minimises by iteration (collision weight {defaults.text(defaults.SOLVER_COLLISION_WEIGHT)}, ε = 2 mm), contacts at t+1 found at each result. "
             "E* is the converged Newton energy of the frame, E₀ the energy of the inertial prediction x_t + v_t; "
             "the **relative gap** (E − E*)/(E₀ − E*) is 0 at the optimum and 1 for doing nothing but inertia. "
             "The **total loss** is the sum of the six terms under HOOD's evaluation convention (cotton, collision "
@@ -537,7 +538,7 @@ def write_document(result: dict, conv: dict | None, meta: dict, path: Path) -> N
                         gaps.setdefault(name, []).append(f"{r['relative_gap']:.3g}")
             lines.append(f"- {set_name}: " + "; ".join(f"{name} {' / '.join(g)}" for name, g in gaps.items()))
         lines += ["", "Reading the gaps: a gap above 1 is worse than the inertial prediction alone. The energy's "
-                  "collision term (weight 5e5 on the depth inside a 2 mm band around the body) dominates such "
+                  f"collision term (weight {defaults.text(defaults.SOLVER_COLLISION_WEIGHT)} on the depth inside a 2 mm band around the body) dominates such "
                   "results: the default GNN and the peer leave vertices inside or close to the body, which the "
                   "potential prices heavily. Probes on the first MakeHuman Lv1 frame start (the GNN's: "
                   "`--probe makehuman 1`): the default GNN's "

@@ -37,10 +37,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "python"))
 
 import pb4u_cpp  # noqa: E402
+from pb4u import defaults  # noqa: E402
 from pb4u._paths import asset_path  # noqa: E402
 
 STAGES = ("contacts", "gradient", "hessian", "factorize", "solve", "line_search", "conversion")
-TRAINING = {"collision_weight": 5e5, "collision_epsilon": 2e-3, "friction": 0.0}   # Newton's defaults, no friction input
+TRAINING = {"collision_weight": defaults.SOLVER_COLLISION_WEIGHT, "collision_epsilon": defaults.COLLISION_EPSILON,
+            "friction": 0.0}   # Newton's defaults, no friction input
 PROJECTIONS = ("eigen", "gauss_newton")
 GUARD_OFF = {"max_stretch": 0, "max_speed": 0, "drift_frames": 0}
 
@@ -103,7 +105,8 @@ for k in (1, 3):
     for _ in range(int(sys.argv[2])):
         t, c = time.perf_counter(), time.thread_time()
         _, r = solver.step(d["x_t"], d["v_t"], body_next=query, max_iterations=k, tolerance=1e-12,
-                           collision_weight=5e5, collision_epsilon=2e-3, friction=0.0)
+                           collision_weight=pb4u_cpp.defaults.solver_collision_weight,
+                           collision_epsilon=pb4u_cpp.defaults.collision_epsilon, friction=0.0)
         walls.append(1000 * (time.perf_counter() - t)); cpus.append(1000 * (time.thread_time() - c))
         assert r["iterations"] == k, r["iterations"]
     out[k] = {"wall": statistics.median(walls), "cpu": statistics.median(cpus)}

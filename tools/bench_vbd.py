@@ -26,6 +26,8 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "python"))
+from pb4u import defaults  # noqa: E402
 TARGET_MS = {1: 1.5, 4: 6.0}      # one sweep on 2 cores
 GAP_SWEEPS = (1, 10, 20, 50, 100, 200)
 
@@ -114,7 +116,7 @@ def write_markdown(rows, args, path: Path, command: str, load: tuple[str, str], 
         f"Measured {when[0]} on {when[1]}, with `{command}`; load average "
         f"{load[0]} before and {load[1]} after (the machine was shared: timings are upper bounds).", "",
         "The t-shirt at each level on the still sample body, 30 fps, gravity, cotton, the training's collision "
-        "penalty (5e5, ε = 2 mm), no friction; the frame after one converged Newton frame from rest. "
+        f"penalty ({defaults.text(defaults.SOLVER_COLLISION_WEIGHT)}, ε = 2 mm), no friction; the frame after one converged Newton frame from rest. "
         f"*Sweep* is the median over {args.repeats} runs of (time of {2 * args.sweeps} sweeps − time of "
         f"{args.sweeps}) / {args.sweeps}; *step* is a whole step of {args.sweeps} sweeps (conversions, body queries "
         f"before each of the first 8 sweeps, the sweeps). Chebyshev: ρ = {rows[0]['rho']}, each extrapolation checked "

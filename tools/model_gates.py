@@ -38,6 +38,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "python"))
 sys.path.insert(0, str(ROOT / "tools"))
+from pb4u import defaults  # noqa: E402
 
 FPS = 30.0
 DT = 1.0 / FPS
@@ -378,7 +379,7 @@ class Measure:
         self.commands[name] = [f"pb4u.gap.single_frame_gap on {what}: pb4u_cpp.Simulator (guard off, refine "
                                f"{self.sim.refine}) against "
                                "pb4u_cpp.Newton (converged, at most 1,000 iterations), priced by pb4u_cpp.Energy "
-                               "(collision weight 5e5, ε = 2 mm, friction 0.5, cotton, 30 fps)"]
+                               f"(collision weight {defaults.text(defaults.SOLVER_COLLISION_WEIGHT)}, ε = 2 mm, friction {defaults.text(defaults.FRICTION)}, cotton, 30 fps)"]
         return r
 
     def free_fall_gap(self):
@@ -668,7 +669,7 @@ def document(result: dict) -> str:
                      f"{verdict(g['pass'])} |")
     lines += ["", "## How each gate is measured", "",
               "Relative gap = (E − E*)/(E₀ − E*), E the incremental potential of the frame at the network's result "
-              "(pb4u_cpp.Energy, the training's convention: collision weight 5e5, ε = 2 mm), E* its converged Newton "
+              f"(pb4u_cpp.Energy, the training's convention: collision weight {defaults.text(defaults.SOLVER_COLLISION_WEIGHT)}, ε = 2 mm), E* its converged Newton "
               "optimum (pb4u_cpp.Newton), E₀ the energy of the inertial prediction x_t + v_t; the code is "
               "`pb4u.gap`, shared with tools/accuracy_vs_time.py. "
               f"lv0: {result.get('lv0') or 'the training t-shirt (not loaded in this run)'}. The already-falling start "

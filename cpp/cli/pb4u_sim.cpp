@@ -22,6 +22,7 @@
 #include <CLI/CLI.hpp>
 
 #include "pb4u/atomic_file.hpp"
+#include "pb4u/defaults.hpp"
 #include "pb4u/error.hpp"
 #include "pb4u/material.hpp"
 #include "pb4u/mesh.hpp"
@@ -294,6 +295,12 @@ CLI::Validator number(bool zero_allowed) {
         },
         "");
 }
+/// A default in the help, as short as it reads (no trailing zeros).
+std::string number_text(double v) {
+    std::ostringstream out;
+    out << v;
+    return out.str();
+}
 const CLI::Validator kPositiveWhole = whole_number(1, "a positive whole number");
 const CLI::Validator kWholeOrZero = whole_number(0, "a whole number, 0 or more");
 const CLI::Validator kPositive = number(false);
@@ -322,7 +329,9 @@ int main(int argc, char** argv) {
                    "append @body to follow the body (repeatable)");
     app.add_option("--gravity", o.gravity, "gravity X,Y,Z in m/s² (default 0,-9.81,0)");
     app.add_option("--wind", o.wind, "wind as an acceleration X,Y,Z in m/s² (default none)");
-    app.add_option("--friction", o.friction, "garment-body friction coefficient (default 0.5; 0 turns it off)")
+    app.add_option("--friction", o.friction,
+                   "garment-body friction coefficient (default " + number_text(pb4u::defaults::kFriction) +
+                       "; 0 turns it off)")
         ->check(kPositiveOrZero);
     app.add_option("--threads", o.threads, "threads (default: PB4U_NUM_THREADS or all processors)")
         ->check(kPositiveWhole);

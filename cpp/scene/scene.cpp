@@ -296,6 +296,9 @@ SceneSpecification load_scene(const fs::path& path) {
         if (scene.refine > 0 && scene.solver != SolverKind::Network) {
             sim->fail_at("refine", "refines the network's steps; it needs solver = \"gnn\".");
         }
+        const std::int64_t k = sim->integer("k", scene.k);
+        if (k < 0 || k > 100000) sim->fail_at("k", "must be a whole number from 0 (K from the mesh) to 100000.");
+        scene.k = static_cast<int>(k);
         const std::int64_t vbd = sim->integer("vbd_iterations", scene.vbd_iterations);
         if (vbd < 1 || vbd > 100000) sim->fail_at("vbd_iterations", "must be between 1 and 100000.");
         scene.vbd_iterations = static_cast<int>(vbd);

@@ -129,6 +129,7 @@ RunSettings settings_from_scene(const SceneSpecification& scene, const fs::path&
     s.fps = scene.fps;
     s.solver = scene.solver;
     s.refine = scene.refine;
+    s.options.k = scene.k;
     s.vbd_iterations = scene.vbd_iterations;
     s.substeps = scene.substeps;
     s.step_filter = scene.step_filter;

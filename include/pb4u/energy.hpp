@@ -11,6 +11,7 @@
 #include "pb4u/body_query.hpp"
 #include "pb4u/material.hpp"
 #include "pb4u/topology.hpp"
+#include "pb4u/defaults.hpp"
 #include "pb4u/types.hpp"
 
 namespace pb4u {
@@ -18,7 +19,7 @@ namespace pb4u {
 /// Membrane thickness of the StVK energy (SNUG/HOOD), metres.
 inline constexpr double kThickness = 4.7e-4;
 /// Gravity's magnitude in the friction term, m/s².
-inline constexpr double kGravity = 9.81;
+inline constexpr double kGravity = defaults::kGravity;
 
 /// Names of the six terms, in order: stretching, bending, gravity, inertia, collision, friction.
 inline constexpr std::array<const char*, 6> kEnergyTerms = {"stretching", "bending", "gravity",
@@ -26,17 +27,17 @@ inline constexpr std::array<const char*, 6> kEnergyTerms = {"stretching", "bendi
 
 /// Which terms exist and their constants (physics.LossConfig).
 struct EnergyConfig {
-    double collision_weight = 5e3;
-    double collision_epsilon = 2e-3;   ///< m
-    double friction = 0.5;             ///< Coulomb coefficient; 0: no friction term
+    double collision_weight = defaults::kTrainingCollisionWeight;
+    double collision_epsilon = defaults::kCollisionEpsilon;   ///< m
+    double friction = defaults::kFriction;           ///< Coulomb coefficient; 0: no friction term
     double friction_radius = 5e-3;     ///< m: vertices closer than this to the body at t are in contact
     double slip_smoothing = 1e-6;      ///< m
 
     /// The potential Newton and block descent minimise in pb4u_sim (and the training's late
-    /// collision weight): collision weight 5e5, ε = 2 mm.
+    /// collision weight): defaults::kSolverCollisionWeight, ε = defaults::kCollisionEpsilon.
     static EnergyConfig solver() {
         EnergyConfig c;
-        c.collision_weight = 5e5;
+        c.collision_weight = defaults::kSolverCollisionWeight;
         return c;
     }
 

@@ -32,11 +32,11 @@ struct RunSettings {
     SimulatorOptions options;
     Vec3 gravity = Vec3(0.f, -9.81f, 0.f);      ///< m/s²
     Vec3 wind = Vec3::Zero();                   ///< m/s², an acceleration
-    double friction = 0.5;
+    double friction = defaults::kFriction;
     int frames = 100;
     double fps = 30.0;
     /// The network; Newton (the minimum of each frame's incremental potential, with the training's
-    /// collision penalty: weight 5e5, ε = 2 mm); or vertex block descent on that potential from
+    /// collision penalty, EnergyConfig::solver()); or vertex block descent on that potential from
     /// the inertial prediction.
     SolverKind solver = SolverKind::Network;
     int newton_iterations = 50;   ///< the cap on Newton iterations per frame

@@ -7,6 +7,7 @@
 #include <string>
 #include <vector>
 
+#include "pb4u/defaults.hpp"
 #include "pb4u/material.hpp"
 #include "pb4u/mesh.hpp"
 #include "pb4u/pins.hpp"
@@ -55,11 +56,12 @@ struct SceneSpecification {
     std::optional<BodySpecification> body;
     Vec3 gravity = Vec3(0.f, -9.81f, 0.f);      ///< m/s²
     Vec3 wind = Vec3::Zero();                   ///< m/s², an acceleration
-    double friction = 0.5;                      ///< Coulomb coefficient, 0 turns friction off
+    double friction = defaults::kFriction;      ///< Coulomb coefficient, 0 turns friction off
     int frames = 100;
     double fps = 30.0;
     SolverKind solver = SolverKind::Network;
     int refine = -1;                            ///< block descent iterations after each network step (-1: the weights')
+    int k = 0;                                  ///< > 0 forces this many propagation steps K (0: from the mesh)
     int vbd_iterations = 20;                    ///< block descent iterations per frame (solver "vbd")
     int substeps = 1;                           ///< Newton and block descent: solves per frame, each of dt/substeps
     bool step_filter = true;                    ///< Newton, block descent and refinement: no vertex crosses the body within a step

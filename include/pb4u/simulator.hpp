@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "pb4u/body_query.hpp"
+#include "pb4u/defaults.hpp"
 #include "pb4u/divergence.hpp"
 #include "pb4u/error.hpp"
 #include "pb4u/material.hpp"
@@ -31,7 +32,7 @@ struct FrameParams {
     double dt = 1.0 / 30.0;                        ///< s per frame
     Vec3d acceleration = Vec3d(0.0, -9.81, 0.0);   ///< gravity plus wind, m/s²
     Material material;
-    double friction = 0.5;                         ///< Coulomb coefficient
+    double friction = defaults::kFriction;         ///< Coulomb coefficient
 };
 
 /// The body for one step: the BVH of its surface at t and its positions at t+1 (same topology).

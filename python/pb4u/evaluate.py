@@ -32,6 +32,7 @@ from pb4u.graph import GarmentGraph
 from pb4u.physics import EVALUATION, Material
 from pb4u.simulate import GUARD_OFF, SceneState, rollout, rollout_energy
 from pb4u.weights import load_weights, model_from_checkpoint, save_weights
+from pb4u import defaults
 
 QUICK_GARMENTS = ("tshirt", "skirt", "dress", "makehuman/female_tshirt", "makehuman/male_pants")
 
@@ -80,7 +81,7 @@ def measure(model, data: Dataset, garment: str, motion: str, frames: int, weight
         reps = int(np.ceil(frames / len(body_frames)))
         body_frames = np.concatenate([body_frames] * (reps + 1))
     scene = SceneState(graph=graph, body_frames=body_frames, body_faces=body["faces"], dt=1.0 / data.fps,
-                       material=Material(), friction=0.5)
+                       material=Material(), friction=defaults.FRICTION)
     started = time.time()
     if weights:
         out = engine_rollout(weights, scene, frames, model.config.contact_radius)
@@ -148,7 +149,7 @@ def write_markdown(path: Path, table: list[dict], meta: dict) -> None:
              f"Measured {meta['date']} on {meta['machine']} with `{meta['command']}`.", "",
              f"Models: {meta['models']}. All trained at one coarse level only ({meta['training']}); every level "
              "below is unseen in training. Total loss: the sum of the six terms per frame in joules, HOOD's "
-             "evaluation convention (cotton, collision weight 1, ε = 1e-3, friction 0.5), gravity measured "
+             f"evaluation convention (cotton, collision weight 1, ε = 1e-3, friction {defaults.FRICTION:g}), gravity measured "
              "from each frame's start; averaged over frames and rollouts. Penetration: mean share of garment "
              "vertices inside the body; stretch: largest edge length over rest length.", ""]
     for gset in ("project", "held_out", "makehuman"):

@@ -19,12 +19,13 @@ import numpy as np
 
 import pb4u_cpp
 from pb4u.simulate import GUARD_OFF
+from pb4u import defaults
 
 CONVERGED = 1000             # iteration cap of "converged" (it stops at the gradient tolerance)
-TRAINING = {"collision_weight": 5e5, "collision_epsilon": 2e-3}     # the potential Newton minimises
+TRAINING = {"collision_weight": defaults.SOLVER_COLLISION_WEIGHT, "collision_epsilon": defaults.COLLISION_EPSILON}     # the potential Newton minimises
 HOOD = {"collision_weight": 1.0, "collision_epsilon": 1e-3}         # the evaluation convention
 RADIUS = 0.03                # m, contact radius (the shipped model's and Newton's)
-FRICTION = 0.5
+FRICTION = defaults.FRICTION
 GRAVITY = (0.0, -9.81, 0.0)
 TERMS = ("stretching", "bending", "gravity", "inertia", "collision", "friction")
 

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import torch
 
 from pb4u.graph import THICKNESS, GarmentGraph, dihedral_angles
+from pb4u import defaults
 
 GRAVITY = 9.81
 TERMS = ("stretching", "bending", "gravity", "inertia", "collision", "friction")
@@ -50,9 +51,9 @@ class Contact:
 
 @dataclass
 class LossConfig:
-    collision_weight: float = 5e3
-    collision_epsilon: float = 2e-3   # m
-    friction: float = 0.5             # Coulomb coefficient; 0: no friction term
+    collision_weight: float = defaults.TRAINING_COLLISION_WEIGHT
+    collision_epsilon: float = defaults.COLLISION_EPSILON   # m
+    friction: float = defaults.FRICTION   # Coulomb coefficient; 0: no friction term
     friction_radius: float = 5e-3     # m: vertices closer than this to the body at t are in contact
     slip_smoothing: float = 1e-6      # m: ‖δ_T‖ is smoothed as sqrt(δ² + s²) − s
     terms: tuple[str, ...] = field(default_factory=lambda: TERMS)

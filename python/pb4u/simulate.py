@@ -12,6 +12,7 @@ from pb4u.features import WorldEdges
 from pb4u.graph import GarmentGraph
 from pb4u.model import Pb4uModel, integrate
 from pb4u.physics import EVALUATION, Contact, LossConfig, Material, energy_terms
+from pb4u import defaults
 
 
 @dataclass
@@ -105,7 +106,7 @@ class SceneState:
     body_faces: np.ndarray | None       # (Fb×3)
     dt: float = 1.0 / 30.0
     material: Material = field(default_factory=Material)
-    friction: float = 0.5
+    friction: float = defaults.FRICTION
     acceleration: torch.Tensor = field(default_factory=lambda: torch.tensor([0.0, -9.81, 0.0]))
     pinned: torch.Tensor | None = None  # (V) bool; pinned vertices keep their start positions
 
@@ -174,7 +175,7 @@ def contact_dict(contact: Contact) -> dict:
 class Refiner:
     """Block descent sweeps after the network's step (pb4u_sim --refine N): `sweeps` sweeps of
     pb4u_cpp.BlockDescent started at the network's result, on the potential pb4u_sim's solvers
-    minimise (collision weight 5e5, epsilon 2 mm), with the friction contacts at t. No step
+    minimise (defaults.SOLVER_COLLISION_WEIGHT, defaults.COLLISION_EPSILON), with the friction contacts at t. No step
     filter (pb4u_sim's continuous collision pass) runs here."""
 
     def __init__(self, graph: GarmentGraph, sweeps: int, radius: float):
@@ -189,8 +190,8 @@ class Refiner:
                  body_next: pb4u_cpp.BodyQuery | None, contact_t: Contact | None,
                  pinned: torch.Tensor | None = None, targets: torch.Tensor | None = None) -> torch.Tensor:
         kwargs = dict(x0=np.ascontiguousarray(x_guess.detach().numpy(), np.float32), material=material.to_cpp(),
-                      dt=dt, acceleration=[float(a) for a in acceleration], collision_weight=5e5,
-                      collision_epsilon=2e-3, friction=friction if body_next is not None else 0.0,
+                      dt=dt, acceleration=[float(a) for a in acceleration], collision_weight=defaults.SOLVER_COLLISION_WEIGHT,
+                      collision_epsilon=defaults.COLLISION_EPSILON, friction=friction if body_next is not None else 0.0,
                       body_next=body_next, iterations=self.sweeps, contact_radius=self.radius)
         if contact_t is not None and body_next is not None:
             kwargs["contact_t"] = contact_dict(contact_t)

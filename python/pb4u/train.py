@@ -58,6 +58,7 @@ from pb4u.graph import GarmentGraph
 from pb4u.model import ModelConfig, Pb4uModel, integrate, variant_config
 from pb4u.physics import TERMS, LossConfig, Material, energy_terms, masses, total
 from pb4u.simulate import Refiner, SceneState, contact_dict, contact_next, rollout, world_edges
+from pb4u import defaults
 
 
 @dataclass
@@ -77,13 +78,13 @@ class TrainConfig:
     wind_probability: float = 0.3
     wind_max: float = 4.0             # m/s²
     friction_max: float = 0.8
-    collision_start: float = 5e3      # the hood loss's collision weight, held ...
+    collision_start: float = defaults.TRAINING_COLLISION_WEIGHT      # the hood loss's collision weight, held ...
     collision_hold: int = 50000       # ... for this many steps (the official schedule), then ramped ...
-    collision_end: float = 5e5        # ... to this ...
+    collision_end: float = defaults.SOLVER_COLLISION_WEIGHT        # ... to this ...
     collision_ramp: int = 25000       # ... over this many steps
     teacher_iterations: int = 3       # Newton iterations of the teacher's target
     teacher_advance: float = 0.5      # share of frames whose stored state advances with the teacher's result
-    teacher_collision: float = 5e5    # the teacher's collision weight (the accuracy reference's)
+    teacher_collision: float = defaults.SOLVER_COLLISION_WEIGHT    # the teacher's collision weight (the accuracy reference's)
     strain_weight: float = 1.0        # weight of the teacher loss's edge-strain term
     unroll_start: int = 1             # "unroll": frames the model rolls out from a bank state, growing ...
     unroll_end: int = 5               # ... to this many ...
@@ -131,7 +132,7 @@ class Sequence:
                  queries: tuple[pb4u_cpp.BodyQuery, pb4u_cpp.BodyQuery], fixed: bool = False):
         """`queries`: BVHs for the body now and next, shared by the sequences of one motion (each
         step moves them to its own frames before use). `fixed`: one scene, always the same (the
-        overfit test): the default material, no wind, no pins, friction 0.5, the body still."""
+        overfit test): the default material, no wind, no pins, the default friction, the body still."""
         self.graph, self.frames, self.faces = graph, frames, faces
         self.now, self.next = queries
         self.fixed = fixed
@@ -162,7 +163,7 @@ class Sequence:
         self.targets = self.x.clone()
         if self.fixed:
             self.settling, self.still = False, True
-            self.material, self.friction = Material(), 0.5
+            self.material, self.friction = Material(), defaults.FRICTION
             self.acceleration = torch.tensor([0.0, -9.81, 0.0])
             return
         self.settling = rng.random() < config.settle_probability

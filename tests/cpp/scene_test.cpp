@@ -38,6 +38,7 @@ TEST_CASE("scene values, several garments and pins", "[scene][toml][pins]") {
 [simulation]
 frames = 12
 fps = 60
+k = 7
 [[garment]]
 mesh = "shirt.obj"
 material = "denim,density=0.5"
@@ -65,6 +66,7 @@ friction = 0
     CHECK(s.garments[0].pins[0].indices == std::vector<Index>{3, 1, 2});
     CHECK(s.garments[0].pins[1].box->first.y() == Approx(1.4));
     CHECK(s.fps == 60.0);
+    CHECK(s.k == 7);
     CHECK(s.wind.z() == Approx(0.5));
     CHECK(s.friction == 0.0);
     CHECK_FALSE(s.body);
@@ -91,6 +93,8 @@ TEST_CASE("bad scene files name the key and the file", "[scene][toml][errors]") 
                       Contains("exactly one of"));
     CHECK_THROWS_WITH(load_scene(scene_file("follow", garment + "[[garment.pin]]\nloop = \"highest\"\nfollow = \"body\"\n")),
                       Contains("no [body]"));
+    CHECK_THROWS_WITH(load_scene(scene_file("k", garment + "[simulation]\nk = -2\n")),
+                      Contains("'simulation.k'") && Contains("from 0"));
     CHECK_THROWS_WITH(load_scene(scene_file("nogarment", "[simulation]\nframes = 3\n")), Contains("names no garment"));
     CHECK_THROWS_WITH(load_scene("/no/such/scene.toml"), Contains("does not exist"));
 }

@@ -26,3 +26,29 @@ def test_pip_install_builds_both_modules(root, tmp_path):
                          env=dict(os.environ, PYTHONPATH=str(target)), timeout=120).stdout.split()
     assert out[0].startswith(str(target)) and out[1].startswith(str(target))
     assert int(out[2]) > 0
+
+
+def test_each_shared_default_is_defined_once(root):
+    """Friction 0.5 and the solver's collision weight 5e5 are written in include/pb4u/defaults.hpp
+    only; C++, the bindings, the CLI's help and Python read them from there."""
+    import re
+    from pb4u import defaults
+    assert defaults.FRICTION == pb4u_cpp.defaults.friction == 0.5
+    assert defaults.SOLVER_COLLISION_WEIGHT == pb4u_cpp.defaults.solver_collision_weight == 5e5
+    literal = re.compile(r"(\b5e5\b|\b5\.0e5\b|\b500000(\.0)?\b|friction\w*\"?\)?\s*[:=]\s*(float\s*=\s*)?0\.5\b"
+                         r"|\"friction\":\s*0\.5\b)")
+    found = []
+    for folder in ("cpp", "include", "bindings", "python", "tools"):
+        for path in (root / folder).rglob("*"):
+            if path.suffix not in (".cpp", ".hpp", ".py") or path.name == "defaults.hpp":
+                continue
+            for n, line in enumerate(path.read_text(errors="replace").splitlines(), 1):
+                if literal.search(line):
+                    found.append(f"{path.relative_to(root)}:{n}: {line.strip()}")
+    assert not found, "defaults written again:\n" + "\n".join(found)
+    from pb4u.physics import LossConfig
+    from pb4u.train import TrainConfig
+    assert LossConfig().friction == defaults.FRICTION
+    assert TrainConfig().teacher_collision == defaults.SOLVER_COLLISION_WEIGHT
+    help_text = subprocess.run([str(root / "build" / "bin" / "pb4u_sim"), "--help"], capture_output=True, text=True).stdout
+    assert "(default 0.5; 0 turns it off)" in help_text
