@@ -31,6 +31,17 @@ MatX3d double_points(const py::handle& obj, const char* name, Index rows = -1);
 Eigen::Map<const MatX3> as_points(const FloatArray& a);
 Eigen::Map<const MatX3i> as_triangles(const IndexArray& a);
 
+/// A mesh given as two arrays, (V×3) vertices and (F×3) faces: checked (ValueError naming the bad
+/// one), converted to float32 / int32 where needed, and viewed without copies.
+struct MeshArgs {
+    FloatArray vertices;
+    IndexArray faces;
+    MeshArgs(const py::handle& v, const py::handle& f, const char* v_name = "vertices", const char* f_name = "faces")
+        : vertices(float_matrix(v, v_name, 3)), faces(index_matrix(f, f_name, 3)) {}
+    Eigen::Map<const MatX3> points() const { return as_points(vertices); }
+    Eigen::Map<const MatX3i> triangles() const { return as_triangles(faces); }
+};
+
 /// Body contacts from a dict of point (V, 3), normal (V, 3), active (V,) and optional body_motion
 /// (V, 3; zero when absent), as Energy.terms, Newton and BlockDescent take them.
 VertexContacts contacts_of(const py::dict& d, Index n);

@@ -39,9 +39,8 @@ void bind_block_descent(py::module_& m) {
                                  "step), and runs `iterations` colour-parallel sweeps of per-vertex Newton steps.");
     cls.attr("default_chebyshev_rho") = BlockDescentOptions{}.chebyshev_rho;
     cls.def(py::init([](const py::object& rest, const py::object& faces) {
-                 const FloatArray r = float_matrix(rest, "rest", 3);
-                 const IndexArray f = index_matrix(faces, "faces", 3);
-                 return std::make_unique<BlockDescent>(as_points(r), as_triangles(f));
+                 const MeshArgs mesh(rest, faces, "rest");
+                 return std::make_unique<BlockDescent>(mesh.points(), mesh.triangles());
              }),
              py::arg("rest"), py::arg("faces"))
         .def_property_readonly("num_colours", &BlockDescent::num_colours, "Number of vertex colours.")

@@ -105,9 +105,8 @@ void bind_body(py::module_& m) {
 
     py::class_<BodyQuery>(m, "BodyQuery", "Exact nearest points on a (moving) body surface, signed distances.")
         .def(py::init([](const py::object& vertices, const py::object& faces) {
-                 const FloatArray v = float_matrix(vertices, "vertices", 3);
-                 const IndexArray f = index_matrix(faces, "faces", 3);
-                 return BodyQuery(as_points(v), as_triangles(f));
+                 const MeshArgs mesh(vertices, faces);
+                 return BodyQuery(mesh.points(), mesh.triangles());
              }),
              py::arg("vertices"), py::arg("faces"))
         .def("update", [](BodyQuery& q, const py::object& vertices) {

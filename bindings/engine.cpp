@@ -153,9 +153,8 @@ private:
 void bind_engine(py::module_& m) {
     py::class_<Energy>(m, "Energy", "The six terms of the incremental potential of a garment: Energy(rest, faces).")
         .def(py::init([](const py::object& rest, const py::object& faces) {
-                 const FloatArray r = float_matrix(rest, "rest", 3);
-                 const IndexArray f = index_matrix(faces, "faces", 3);
-                 return Energy(as_points(r), as_triangles(f));
+                 const MeshArgs mesh(rest, faces, "rest");
+                 return Energy(mesh.points(), mesh.triangles());
              }),
              py::arg("rest"), py::arg("faces"))
         .def("terms",
@@ -189,9 +188,8 @@ void bind_engine(py::module_& m) {
                              "potential (the solver's convention by default: pb4u_cpp.defaults.solver_collision_weight and\n"
                              "collision_epsilon).")
         .def(py::init([](const py::object& rest, const py::object& faces) {
-                 const FloatArray r = float_matrix(rest, "rest", 3);
-                 const IndexArray f = index_matrix(faces, "faces", 3);
-                 return std::make_unique<NewtonSolver>(as_points(r), as_triangles(f));
+                 const MeshArgs mesh(rest, faces, "rest");
+                 return std::make_unique<NewtonSolver>(mesh.points(), mesh.triangles());
              }),
              py::arg("rest"), py::arg("faces"))
         .def("step",
@@ -298,8 +296,7 @@ void bind_engine(py::module_& m) {
         .def(py::init([](const py::object& weights, const py::object& rest, const py::object& faces, int k,
                          const std::string& scaling, double max_stretch, double max_speed, double drift_stretch,
                          int drift_frames, std::optional<int> refine) {
-                 const FloatArray r = float_matrix(rest, "rest", 3);
-                 const IndexArray f = index_matrix(faces, "faces", 3);
+                 const MeshArgs mesh(rest, faces, "rest");
                  SimulatorOptions o;
                  o.k = k;
                  o.scaling = scaling;
@@ -309,7 +306,7 @@ void bind_engine(py::module_& m) {
                  o.divergence.drift_frames = drift_frames;
                  Weights w = weights_of(weights);
                  const int sweeps = refine ? *refine : w.config.refine;
-                 return std::make_unique<PySimulator>(w, as_points(r), as_triangles(f), o, sweeps);
+                 return std::make_unique<PySimulator>(w, mesh.points(), mesh.triangles(), o, sweeps);
              }),
              py::arg("weights"), py::arg("rest"), py::arg("faces"), py::arg("k") = 0, py::arg("scaling") = "",
              py::arg("max_stretch") = DivergenceLimits{}.max_stretch, py::arg("max_speed") = DivergenceLimits{}.max_speed,

@@ -73,9 +73,8 @@ void bind_mesh(py::module_& m) {
     m.def(
         "make_mesh",
         [](const py::object& vertices, const py::object& faces) {
-            const FloatArray v = float_matrix(vertices, "vertices", 3);
-            const IndexArray f = index_matrix(faces, "faces", 3);
-            return make_mesh(as_points(v), as_triangles(f));
+            const MeshArgs mesh(vertices, faces);
+            return make_mesh(mesh.points(), mesh.triangles());
         },
         py::arg("vertices"), py::arg("faces"),
         "Builds a mesh from (V, 3) vertices and (F, 3) faces, checked as load_mesh checks a file.");
@@ -83,9 +82,8 @@ void bind_mesh(py::module_& m) {
     m.def(
         "save_obj",
         [](const std::filesystem::path& path, const py::object& vertices, const py::object& faces) {
-            const FloatArray v = float_matrix(vertices, "vertices", 3);
-            const IndexArray f = index_matrix(faces, "faces", 3);
-            save_obj(path, as_points(v), as_triangles(f));
+            const MeshArgs mesh(vertices, faces);
+            save_obj(path, mesh.points(), mesh.triangles());
         },
         py::arg("path"), py::arg("vertices"), py::arg("faces"),
         "Writes a single-frame OBJ, whole or not at all.");

@@ -65,9 +65,8 @@ void bind_topology(py::module_& m) {
     m.def(
         "vertex_normals",
         [](const py::object& positions, const py::object& faces) {
-            const FloatArray v = float_matrix(positions, "positions", 3);
-            const IndexArray f = index_matrix(faces, "faces", 3);
-            return vertex_normals(as_points(v), as_triangles(f));
+            const MeshArgs mesh(positions, faces, "positions");
+            return vertex_normals(mesh.points(), mesh.triangles());
         },
         py::arg("positions"), py::arg("faces"), "(V, 3) area-weighted unit vertex normals.");
 }

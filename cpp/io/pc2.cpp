@@ -7,26 +7,11 @@
 #include "pb4u/atomic_file.hpp"
 #include "pb4u/error.hpp"
 #include "pb4u/motion.hpp"
+#include "pc2_format.hpp"
 
 namespace pb4u {
-namespace {
-
-constexpr char kMagic[12] = {'P', 'O', 'I', 'N', 'T', 'C', 'A', 'C', 'H', 'E', '2', '\0'};
-
-/// The fixed 32-byte header of a PC2 file (little-endian, as Blender and 3ds Max write it).
-#pragma pack(push, 1)
-struct Header {
-    char magic[12];
-    std::int32_t version;
-    std::int32_t points;
-    float start_frame;
-    float sample_rate;
-    std::int32_t samples;
-};
-#pragma pack(pop)
-static_assert(sizeof(Header) == 32, "PC2 header is 32 bytes");
-
-}  // namespace
+using detail::kPc2Magic;
+using Header = detail::Pc2Header;
 
 PointCache read_pc2(const std::filesystem::path& path) {
     std::error_code ec;
@@ -34,7 +19,7 @@ PointCache read_pc2(const std::filesystem::path& path) {
     std::ifstream in(path, std::ios::binary);
     Header h{};
     in.read(reinterpret_cast<char*>(&h), sizeof h);
-    PB4U_CHECK(in.gcount() == sizeof h && std::memcmp(h.magic, kMagic, sizeof kMagic) == 0, "'", path.string(),
+    PB4U_CHECK(in.gcount() == sizeof h && std::memcmp(h.magic, kPc2Magic, sizeof kPc2Magic) == 0, "'", path.string(),
                "' is not a PC2 point cache (its header does not start with POINTCACHE2).");
     PB4U_CHECK(h.version == 1, "The point cache '", path.string(), "' has version ", h.version, "; pb4u reads version 1.");
     PB4U_CHECK(h.points > 0 && h.samples > 0, "The point cache '", path.string(), "' has ", h.points, " points and ",
@@ -59,13 +44,8 @@ PointCache read_pc2(const std::filesystem::path& path) {
 void write_pc2(const std::filesystem::path& path, const std::vector<MatX3>& frames, double start_frame,
                double sample_rate) {
     PB4U_CHECK(!frames.empty(), "A point cache needs at least one frame.");
-    Header h{};
-    std::memcpy(h.magic, kMagic, sizeof kMagic);
-    h.version = 1;
-    h.points = static_cast<std::int32_t>(frames.front().rows());
-    h.start_frame = static_cast<float>(start_frame);
-    h.sample_rate = static_cast<float>(sample_rate);
-    h.samples = static_cast<std::int32_t>(frames.size());
+    const Header h = detail::pc2_header(static_cast<std::int32_t>(frames.front().rows()),
+                                        static_cast<std::int32_t>(frames.size()), start_frame, sample_rate);
     AtomicFile file(path);
     file.stream().write(reinterpret_cast<const char*>(&h), sizeof h);
     for (const MatX3& frame : frames) {

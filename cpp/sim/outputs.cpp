@@ -16,6 +16,7 @@
 #include "pb4u/runner.hpp"
 #include "pb4u/version.hpp"
 #include "../io/h5_handle.hpp"
+#include "../io/pc2_format.hpp"
 
 namespace pb4u {
 namespace fs = std::filesystem;
@@ -154,31 +155,14 @@ private:
 
 // ---- PC2 ----------------------------------------------------------------------------------------
 
-/// The fixed 32-byte header of a PC2 file (little-endian, as Blender and 3ds Max write it).
-#pragma pack(push, 1)
-struct Pc2Header {
-    char magic[12];
-    std::int32_t version;
-    std::int32_t points;
-    float start_frame;
-    float sample_rate;
-    std::int32_t samples;
-};
-#pragma pack(pop)
-static_assert(sizeof(Pc2Header) == 32, "PC2 header is 32 bytes");
+using detail::Pc2Header;
 
 /// A point cache written frame by frame; its sample count goes into the header at the end; the
 /// first frame as OBJ beside it (for the topology).
 class Pc2Writer : public FrameWriter {
 public:
     Pc2Writer(const fs::path& path, const RunSettings& s) : out_(path), path_(path), faces_(s.garment.faces) {
-        constexpr char magic[12] = {'P', 'O', 'I', 'N', 'T', 'C', 'A', 'C', 'H', 'E', '2', '\0'};
-        std::memcpy(header_.magic, magic, sizeof magic);
-        header_.version = 1;
-        header_.points = static_cast<std::int32_t>(s.garment.num_vertices());
-        header_.start_frame = 0.0f;
-        header_.sample_rate = 1.0f;
-        header_.samples = 0;
+        header_ = detail::pc2_header(static_cast<std::int32_t>(s.garment.num_vertices()), 0, 0.0, 1.0);
         out_.stream().write(reinterpret_cast<const char*>(&header_), sizeof header_);
     }
 

@@ -1,9 +1,8 @@
-"""The machinery of tools/accuracy_vs_time.py on a small scene: a sheet falling onto a floor. The
+"""The machinery of pb4u.study (tools/accuracy_vs_time.py) on a small scene: a sheet falling onto a floor. The
 study's claims rest on it: converged Newton is the lowest energy of the frame (E*), capped Newton
 lies between E* and the inertial prediction E₀, every method is priced by the same function."""
 from __future__ import annotations
 
-import sys
 
 import numpy as np
 import pytest
@@ -16,9 +15,8 @@ from test_mesh import grid
 
 @pytest.fixture(scope="module")
 def study(root):
-    sys.path.insert(0, str(root / "tools"))
-    import accuracy_vs_time
-    return accuracy_vs_time
+    import pb4u.study
+    return pb4u.study
 
 
 @pytest.fixture(scope="module")

@@ -1,10 +1,9 @@
-"""tools/model_gates.py on a tiny model: the fast gates are measured, every gate is in the JSON
+"""pb4u.gates (tools/model_gates.py) on a tiny model: the fast gates are measured, every gate is in the JSON
 with a target and a value or "not measured", and each pass flag follows from its checks (a gate
 not measured never passes)."""
 from __future__ import annotations
 
 import json
-import sys
 
 import numpy as np
 import pytest
@@ -18,9 +17,8 @@ FAST = ("free_fall_gap", "falling_gap", "stretch_gap", "shirt_fall_distance", "s
 
 @pytest.fixture(scope="module")
 def gates(root):
-    sys.path.insert(0, str(root / "tools"))
-    import model_gates
-    return model_gates
+    import pb4u.gates
+    return pb4u.gates
 
 
 @pytest.fixture(scope="module")

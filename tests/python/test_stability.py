@@ -1,13 +1,11 @@
 """Stability: the divergence guard of the engine and of the torch reference stop at the same frame,
 vertex and measure; pb4u_sim stops a diverging run with one line and writes nothing; and the fast
-cases of the stability suite (tools/stability.py: degenerate garments, a tiny garment, pins only,
+cases of the stability suite (pb4u.stability, tools/stability.py: degenerate garments, a tiny garment, pins only,
 a body with holes or flipped normals) each pass or are detected, never fail."""
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -157,11 +155,8 @@ FAST_CASES = ["tiny_garment", "zero_area", "duplicate_vertices", "sliver", "non_
 
 @pytest.fixture(scope="module")
 def suite(root):
-    spec = importlib.util.spec_from_file_location("stability", root / "tools" / "stability.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["stability"] = module   # its dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
+    import pb4u.stability
+    return pb4u.stability
 
 
 def test_fast_stability_cases_pass_or_are_detected(suite, sim_binary, tmp_path):

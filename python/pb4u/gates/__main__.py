@@ -1,0 +1,5 @@
+import sys
+
+from pb4u.gates import main
+
+sys.exit(main())
