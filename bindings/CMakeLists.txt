@@ -5,9 +5,12 @@ pybind11_add_module(pb4u_cpp
   module.cpp
   arrays.cpp
   body.cpp
+  motion.cpp
   scene.cpp
   weights.cpp
-  engine.cpp
+  energy.cpp
+  newton.cpp
+  simulator.cpp
   block_descent.cpp
   mesh.cpp
   topology.cpp

@@ -100,4 +100,27 @@ EnergyConfig energy_config(double collision_weight, double collision_epsilon, do
     return config;
 }
 
+std::vector<MatX3> frames_from(const py::object& obj, const char* name) {
+    const auto a = py::array_t<Scalar, py::array::c_style | py::array::forcecast>::ensure(obj);
+    if (!a || a.ndim() != 3 || a.shape(2) != 3) {
+        throw py::value_error(std::string(name) + " must be an array of shape (frames, V, 3).");
+    }
+    std::vector<MatX3> frames(static_cast<size_t>(a.shape(0)));
+    for (py::ssize_t f = 0; f < a.shape(0); ++f) {
+        frames[static_cast<size_t>(f)] = Eigen::Map<const MatX3>(a.data(f, 0, 0), a.shape(1), 3);
+    }
+    return frames;
+}
+
+py::array_t<Scalar> frames_to(const std::vector<MatX3>& frames) {
+    const py::ssize_t n = static_cast<py::ssize_t>(frames.size());
+    const py::ssize_t v = n ? static_cast<py::ssize_t>(frames[0].rows()) : 0;
+    py::array_t<Scalar> out({n, v, py::ssize_t(3)});
+    for (py::ssize_t f = 0; f < n; ++f) {
+        std::copy(frames[static_cast<size_t>(f)].data(), frames[static_cast<size_t>(f)].data() + 3 * v,
+                  out.mutable_data(f, 0, 0));
+    }
+    return out;
+}
+
 }  // namespace pb4u::py_bind

@@ -57,12 +57,19 @@ PinInputs pins_of(const py::object& pinned, const py::object& pin_targets, Index
 /// The energy's collision and friction settings from the keyword arguments.
 EnergyConfig energy_config(double collision_weight, double collision_epsilon, double friction);
 
+/// Frames (F×V×3) from a numpy array, and back (ValueError naming it for another shape).
+std::vector<MatX3> frames_from(const py::object& obj, const char* name);
+py::array_t<Scalar> frames_to(const std::vector<MatX3>& frames);
+
 void bind_mesh(py::module_& m);
 void bind_topology(py::module_& m);
 void bind_body(py::module_& m);
+void bind_motion(py::module_& m);
 void bind_scene(py::module_& m);
 void bind_weights(py::module_& m);
-void bind_engine(py::module_& m);
+void bind_energy(py::module_& m);
+void bind_newton(py::module_& m);
+void bind_simulator(py::module_& m);
 void bind_block_descent(py::module_& m);
 
 }  // namespace pb4u::py_bind

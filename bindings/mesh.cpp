@@ -3,6 +3,7 @@
 #include <pybind11/stl/filesystem.h>
 
 #include "arrays.hpp"
+#include "pb4u/motion.hpp"
 #include "pb4u/error.hpp"
 #include "pb4u/mesh.hpp"
 
@@ -87,6 +88,22 @@ void bind_mesh(py::module_& m) {
         },
         py::arg("path"), py::arg("vertices"), py::arg("faces"),
         "Writes a single-frame OBJ, whole or not at all.");
+
+    // point caches and OBJ sequences, with the rest of mesh I/O
+    m.def("read_pc2", [](const std::filesystem::path& path) {
+        const PointCache c = read_pc2(path);
+        return py::make_tuple(frames_to(c.frames), c.start_frame, c.sample_rate);
+    }, py::arg("path"), "Returns (frames (F, V, 3), start_frame, sample_rate).");
+    m.def("write_pc2", [](const std::filesystem::path& path, const py::object& frames, double start, double rate) {
+        write_pc2(path, frames_from(frames, "frames"), start, rate);
+    }, py::arg("path"), py::arg("frames"), py::arg("start_frame") = 0.0, py::arg("sample_rate") = 1.0);
+    m.def("read_obj_sequence", [](const std::string& pattern) { return frames_to(read_obj_sequence(pattern)); },
+          py::arg("pattern"), "Frames (F, V, 3) of an OBJ sequence (a folder, or a name with ####).");
+    m.def("write_obj_sequence", [](const std::string& pattern, const py::object& frames, const py::object& faces,
+                                   int first) {
+        const IndexArray f = index_matrix(faces, "faces", 3);
+        write_obj_sequence(pattern, frames_from(frames, "frames"), as_triangles(f), first);
+    }, py::arg("pattern"), py::arg("frames"), py::arg("faces"), py::arg("first") = 0);
 }
 
 }  // namespace pb4u::py_bind

@@ -52,8 +52,11 @@ PYBIND11_MODULE(pb4u_cpp, m) {
     pb4u::py_bind::bind_mesh(m);
     pb4u::py_bind::bind_topology(m);
     pb4u::py_bind::bind_body(m);
+    pb4u::py_bind::bind_motion(m);
     pb4u::py_bind::bind_scene(m);
     pb4u::py_bind::bind_weights(m);
-    pb4u::py_bind::bind_engine(m);
+    pb4u::py_bind::bind_energy(m);
+    pb4u::py_bind::bind_newton(m);
+    pb4u::py_bind::bind_simulator(m);
     pb4u::py_bind::bind_block_descent(m);
 }

@@ -151,6 +151,12 @@ Quat euler_xyz(const Vec3& e) {
 
 }  // namespace
 
+std::vector<std::string> procedural_motion_names() {
+    std::vector<std::string> out;
+    for (const auto& [kind, name] : motion_names()) out.push_back(name);
+    return out;
+}
+
 std::string motion_name(MotionKind kind) { return motion_names().at(kind); }
 
 MotionKind parse_motion(const std::string& name) {

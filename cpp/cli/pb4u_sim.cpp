@@ -125,8 +125,22 @@ fs::path default_weights(const char* argv0) {
 
 bool is_tty() { return isatty(fileno(stderr)) != 0; }
 
-int run(const Options& o, const char* argv0) {
-    if (o.threads > 0) pb4u::set_num_threads(o.threads);
+/// The motions --body-motion names (anything else is a file): a still body, the body file's own
+/// animation, and the procedural motions of the library's parser.
+std::vector<std::string> motion_choices() {
+    std::vector<std::string> names = {"static", "skeleton"};
+    for (const std::string& n : pb4u::procedural_motion_names()) names.push_back(n);
+    return names;
+}
+
+std::string join(const std::vector<std::string>& parts) {
+    std::string out;
+    for (const std::string& p : parts) out += (out.empty() ? "" : ", ") + p;
+    return out;
+}
+
+/// The scene of a run: the scene file's (if any), with the flags laid over it.
+pb4u::SceneSpecification scene_of(const Options& o) {
     pb4u::SceneSpecification scene;
     if (!o.scene.empty()) {
         scene = pb4u::load_scene(o.scene);
@@ -151,8 +165,7 @@ int run(const Options& o, const char* argv0) {
     }
     if (!o.body_motion.empty()) {
         PB4U_CHECK(scene.body.has_value(), "--body-motion needs a body (--body FILE).");
-        static const std::vector<std::string> named = {"static", "skeleton", "walk", "arm_raise", "torso_twist",
-                                                       "squat", "jump", "spin"};
+        const std::vector<std::string> named = motion_choices();
         if (std::find(named.begin(), named.end(), o.body_motion) != named.end()) {
             scene.body->motion = o.body_motion;
         } else {
@@ -173,6 +186,39 @@ int run(const Options& o, const char* argv0) {
     else if (o.scene.empty()) scene.frames = 100;
     if (o.fps) scene.fps = *o.fps;
     if (!o.weights.empty()) scene.weights = o.weights;
+    return scene;
+}
+
+/// The run's summary line and the files it wrote, on stderr.
+void print_summary(const pb4u::RunResult& result, const std::vector<fs::path>& outputs,
+                   const pb4u::SceneSpecification& scene) {
+    std::vector<double> ms = result.frame_ms;
+    std::sort(ms.begin(), ms.end());
+    const double median = ms.empty() ? 0.0 : ms[ms.size() / 2];
+    const double str = result.stretch.empty() ? 0 : *std::max_element(result.stretch.begin(), result.stretch.end());
+    std::string measured = "energy and penetration not measured (--measure)";
+    if (result.measured) {
+        double total = 0;
+        for (const auto& [term, v] : result.energy) {
+            for (const double x : v) total += x;
+        }
+        const double pen =
+            result.penetration.empty() ? 0 : *std::max_element(result.penetration.begin(), result.penetration.end());
+        char text[128];
+        std::snprintf(text, sizeof text, "energy %.4g J/frame, penetration max %.2f%%",
+                      total / std::max(result.frames_done(), 1), 100.0 * pen);
+        measured = text;
+    }
+    std::fprintf(stderr, "pb4u_sim: %d frames%s, %d vertices, K %d, %.1f ms/frame (median), %s, stretch max %.3f\n",
+                 result.frames_done(), result.interrupted ? " (interrupted)" : "", result.vertices, result.k,
+                 median, measured.c_str(), str);
+    for (const fs::path& out : outputs) std::fprintf(stderr, "pb4u_sim: wrote %s\n", out.string().c_str());
+    if (!scene.stats_json.empty()) std::fprintf(stderr, "pb4u_sim: wrote %s\n", scene.stats_json.string().c_str());
+}
+
+int run(const Options& o, const char* argv0) {
+    if (o.threads > 0) pb4u::set_num_threads(o.threads);
+    pb4u::SceneSpecification scene = scene_of(o);
     // outputs: the flags' (each format once), else the scene file's
     std::vector<fs::path> outputs(o.out.begin(), o.out.end());
     if (outputs.empty() && !scene.output.empty()) outputs.push_back(scene.output);
@@ -193,7 +239,7 @@ int run(const Options& o, const char* argv0) {
                "--vbd-iters sets the iterations of --solver vbd; use --refine N to refine the network's steps.");
     PB4U_CHECK(settings.refine <= 0 || settings.solver == pb4u::SolverKind::Network, "--refine refines the network's "
                "steps; it cannot be combined with --solver ", pb4u::solver_name(settings.solver), ".");
-    settings.options.scaling = o.scaling;
+    if (!o.scaling.empty()) settings.options.scaling = pb4u::parse_scaling(o.scaling);
     if (o.max_stretch) settings.options.divergence.max_stretch = *o.max_stretch;
     if (o.max_speed) settings.options.divergence.max_speed = *o.max_speed;
     if (o.drift_stretch) settings.options.divergence.drift_stretch = *o.drift_stretch;
@@ -235,30 +281,7 @@ int run(const Options& o, const char* argv0) {
         file.stream() << pb4u::stats_json(result);
         file.commit();
     }
-    if (!o.quiet) {
-        std::vector<double> ms = result.frame_ms;
-        std::sort(ms.begin(), ms.end());
-        const double median = ms.empty() ? 0.0 : ms[ms.size() / 2];
-        const double str = result.stretch.empty() ? 0 : *std::max_element(result.stretch.begin(), result.stretch.end());
-        std::string measured = "energy and penetration not measured (--measure)";
-        if (result.measured) {
-            double total = 0;
-            for (const auto& [term, v] : result.energy) {
-                for (const double x : v) total += x;
-            }
-            const double pen =
-                result.penetration.empty() ? 0 : *std::max_element(result.penetration.begin(), result.penetration.end());
-            char text[128];
-            std::snprintf(text, sizeof text, "energy %.4g J/frame, penetration max %.2f%%",
-                          total / std::max(result.frames_done(), 1), 100.0 * pen);
-            measured = text;
-        }
-        std::fprintf(stderr, "pb4u_sim: %d frames%s, %d vertices, K %d, %.1f ms/frame (median), %s, stretch max %.3f\n",
-                     result.frames_done(), result.interrupted ? " (interrupted)" : "", result.vertices, result.k,
-                     median, measured.c_str(), str);
-        for (const fs::path& out : outputs) std::fprintf(stderr, "pb4u_sim: wrote %s\n", out.string().c_str());
-        if (!scene.stats_json.empty()) std::fprintf(stderr, "pb4u_sim: wrote %s\n", scene.stats_json.string().c_str());
-    }
+    if (!o.quiet) print_summary(result, outputs, scene);
     return result.interrupted ? 130 : 0;
 }
 
@@ -319,8 +342,8 @@ int main(int argc, char** argv) {
     app.add_option("--weights,-w", o.weights, "weight file (default: the shipped pb4u_default.h5)");
     app.add_option("--scene,-s", o.scene, "scene file (TOML, see assets/scene.toml); flags override it");
     app.add_option("--body-motion", o.body_motion,
-                   "static, skeleton (the body file's animation), walk, arm_raise, torso_twist, squat, jump, spin, "
-                   "or a file: a PC2 cache or an OBJ sequence (folder or body_####.obj)");
+                   "static, skeleton (the body file's animation), " + join(pb4u::procedural_motion_names()) +
+                       ", or a file: a PC2 cache or an OBJ sequence (folder or body_####.obj)");
     app.add_flag("--loop-motion", o.loop_motion, "repeat the body motion when the simulation outlasts it");
     app.add_option("--material,-m", o.material,
                    "cotton, silk, denim, leather, or values: mu=...,lambda=...,bending=...,density=... (after a preset)");

@@ -65,9 +65,9 @@ Network Network::from_weights(const Weights& weights) {
     n.node_encoder = mlp_from(weights, "node_encoder", h, true, {});
     n.edge_encoder = mlp_from(weights, "edge_encoder", h, true, {});
     n.world_encoder = mlp_from(weights, "world_encoder", h, true, {});
-    if (c.propagation == "gated") {
+    if (c.propagation == Propagation::Gated) {
         n.gate = dense_from(weights, "gate");
-    } else if (c.propagation == "edge_mlp") {
+    } else if (c.propagation == Propagation::EdgeMlp) {
         n.message = mlp_from(weights, "message", h, false, {C, C, C});
     }
     if (n.propagates()) {

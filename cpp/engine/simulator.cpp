@@ -34,9 +34,7 @@ Simulator::Simulator(const Weights& weights, ConstRef<MatX3> rest, ConstRef<MatX
     s.C = s.net.latent();
     PB4U_CHECK(s.geo.mean_edge_length > 0.0, "The garment's edges all have zero length.");
     PB4U_CHECK(options.k >= 0, "The number of propagation steps K must be positive, not ", options.k, ".");
-    s.scaling = options.scaling.empty() ? s.net.config.scaling : options.scaling;
-    PB4U_CHECK(s.scaling == "vertex" || s.scaling == "global" || s.scaling == "off", "Unknown update scaling '",
-               s.scaling, "'; choose vertex, global or off.");
+    s.scaling = options.scaling.value_or(s.net.config.scaling);
     const ModelConfig& cfg = s.net.config;
     if (!s.net.propagates()) {
         s.k = 0;
@@ -53,9 +51,9 @@ Simulator::Simulator(const Weights& weights, ConstRef<MatX3> rest, ConstRef<MatX
     s.log_area.resize(s.V);
     for (Index i = 0; i < s.V; ++i) {
         double factor = 1.0;
-        if (s.scaling == "vertex") {
+        if (s.scaling == UpdateScaling::Vertex) {
             factor = static_cast<double>(s.geo.vertex_edge_lengths[i]) / cfg.l_base;
-        } else if (s.scaling == "global") {
+        } else if (s.scaling == UpdateScaling::Global) {
             factor = s.geo.mean_edge_length / cfg.l_base;
         }
         s.scale[i] = static_cast<Scalar>(factor);
@@ -105,8 +103,8 @@ Simulator::Simulator(const Weights& weights, ConstRef<MatX3> rest, ConstRef<MatX
     s.world_raw.resize(s.V, widths.world);
     for (MatR* m : {&s.h0, &s.h, &s.a, &s.a_next, &s.w, &s.agg_e, &s.wproj}) m->resize(s.V, C);
     s.e.resize(s.E2, C);
-    if (cfg.propagation == "gated") s.gates.resize(s.E2, C);
-    if (cfg.propagation == "edge_mlp") s.msg_fixed.resize(s.E2, C);
+    if (cfg.propagation == Propagation::Gated) s.gates.resize(s.E2, C);
+    if (cfg.propagation == Propagation::EdgeMlp) s.msg_fixed.resize(s.E2, C);
     s.proj.resize(s.V, 2 * C);
     s.decoded.resize(s.V, 3);
     s.face_normals.resize(s.F, 3);
@@ -214,7 +212,7 @@ const StepHealth& Simulator::last_health() const { return impl_->health; }
 void Simulator::reset_guard() { impl_->divergence.reset(); }
 int Simulator::drift_streak() const { return impl_->divergence.streak(); }
 int Simulator::steps() const { return impl_->k; }
-const std::string& Simulator::scaling() const { return impl_->scaling; }
+UpdateScaling Simulator::scaling() const { return impl_->scaling; }
 Index Simulator::last_world_edges() const { return impl_->W; }
 const std::vector<SurfacePoint>& Simulator::last_contacts() const { return impl_->contacts; }
 const Network& Simulator::network() const { return impl_->net; }

@@ -59,7 +59,7 @@ struct Simulator::Impl {
     RestGeometry geo;
     MatX3 rest;
     SimulatorOptions options;
-    std::string scaling;
+    UpdateScaling scaling = UpdateScaling::Vertex;
     int k = 0;
     Index V = 0, E2 = 0, F = 0, C = 0;
     VecX scale;                              // (V) update scale S_i

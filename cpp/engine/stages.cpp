@@ -181,7 +181,7 @@ void Simulator::Impl::propagate() {
     }
     a = h0;
     const Index chunks = static_cast<Index>(edge_chunks.size()) - 1;
-    if (net.config.propagation == "gated") {
+    if (net.config.propagation == Propagation::Gated) {
         // gates once per frame: the edge latents do not change during propagation
         parallel_for(row_blocks(E2), [&](Index b, int) {
             const Index r0 = b * kBlockRows, n = std::min(kBlockRows, E2 - r0);

@@ -18,6 +18,38 @@
 #include "../io/h5_handle.hpp"
 
 namespace pb4u {
+
+const char* propagation_name(Propagation p) {
+    switch (p) {
+        case Propagation::Gated: return "gated";
+        case Propagation::EdgeMlp: return "edge_mlp";
+        case Propagation::None: return "none";
+    }
+    return "none";
+}
+
+Propagation parse_propagation(const std::string& name) {
+    if (name == "gated") return Propagation::Gated;
+    if (name == "edge_mlp") return Propagation::EdgeMlp;
+    if (name == "none") return Propagation::None;
+    fail("Unknown propagation '", name, "'; choose gated, edge_mlp or none.");
+}
+
+const char* scaling_name(UpdateScaling s) {
+    switch (s) {
+        case UpdateScaling::Vertex: return "vertex";
+        case UpdateScaling::Global: return "global";
+        case UpdateScaling::Off: return "off";
+    }
+    return "off";
+}
+
+UpdateScaling parse_scaling(const std::string& name) {
+    if (name == "vertex") return UpdateScaling::Vertex;
+    if (name == "global") return UpdateScaling::Global;
+    if (name == "off") return UpdateScaling::Off;
+    fail("Unknown update scaling '", name, "'; choose vertex, global or off.");
+}
 namespace {
 
 using Handle = detail::H5Handle;
@@ -183,13 +215,13 @@ std::map<std::string, std::vector<Index>> expected_tensors(const ModelConfig& c)
     add_mlp(out, "node_encoder", widths.node, C, H, C, true);
     add_mlp(out, "edge_encoder", widths.edge, C, H, C, true);
     add_mlp(out, "world_encoder", widths.world, C, H, C, true);
-    if (c.propagation == "gated") {
+    if (c.propagation == Propagation::Gated) {
         out["gate.weight"] = {C, C};
         out["gate.bias"] = {C};
-    } else if (c.propagation == "edge_mlp") {
+    } else if (c.propagation == Propagation::EdgeMlp) {
         add_mlp(out, "message", 3 * C, C, H, C, false);
     }
-    if (c.propagation != "none") {
+    if (c.propagation != Propagation::None) {
         out["propagation_norm.weight"] = {C};
         out["propagation_norm.bias"] = {C};
         add_mlp(out, "update", 2 * C, C, H, C, true);
@@ -274,8 +306,8 @@ Weights load_weights(const std::filesystem::path& path) {
     c.k_base = read_number_attribute<int>(root, "config.k_base", file);
     c.l_base = read_number_attribute<double>(root, "config.l_base", file);
     c.gamma = read_number_attribute<double>(root, "config.gamma", file);
-    c.propagation = read_string_attribute(root, "config.propagation", file);
-    c.scaling = read_string_attribute(root, "config.scaling", file);
+    const std::string propagation = read_string_attribute(root, "config.propagation", file);
+    const std::string scaling = read_string_attribute(root, "config.scaling", file);
     c.fixed_k = read_number_attribute<int>(root, "config.fixed_k", file);
     c.k_max = read_number_attribute<int>(root, "config.k_max", file);
     c.contact_radius = read_number_attribute<double>(root, "config.contact_radius", file);
@@ -295,10 +327,12 @@ Weights load_weights(const std::filesystem::path& path) {
                    c.mgn_layers <= 256 && c.k_base > 0 && c.l_base > 0 && std::isfinite(c.l_base),
                "'", file, "' has an impossible configuration (latent ", c.latent, ", hidden layers ", c.hidden_layers,
                ", MGN layers ", c.mgn_layers, ", k_base ", c.k_base, ", l_base ", c.l_base, ").");
-    PB4U_CHECK(c.propagation == "gated" || c.propagation == "edge_mlp" || c.propagation == "none", "'", file,
-               "' names an unknown propagation '", c.propagation, "'.");
-    PB4U_CHECK(c.scaling == "vertex" || c.scaling == "global" || c.scaling == "off", "'", file,
-               "' names an unknown update scaling '", c.scaling, "'.");
+    try {
+        c.propagation = parse_propagation(propagation);
+        c.scaling = parse_scaling(scaling);
+    } catch (const Error& e) {
+        fail("'", file, "': ", e.what());
+    }
     if (has_attribute(root, "training")) w.training = read_string_attribute(root, "training", file);
     const FeatureWidths widths = feature_widths(c);
     w.node = read_normalizer(root, "node", widths.node, file);

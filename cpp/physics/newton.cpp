@@ -466,14 +466,11 @@ NewtonSolver::NewtonSolver(ConstRef<MatX3> rest, ConstRef<MatX3i> faces)
 
 NewtonSolver::~NewtonSolver() = default;
 
-NewtonReport NewtonSolver::step(const MatX3d& x_t, const MatX3d& v_t, const Material& m, double dt,
-                                const Vec3d& acceleration, const EnergyConfig& config, const BodyQuery* body_next,
-                                const VertexContacts* contact_now, const std::vector<std::uint8_t>& pinned,
-                                const MatX3d* pin_targets, const NewtonOptions& options, MatX3d& x,
-                                const MatX3d* start) {
-    const Clock::time_point step_start = Clock::now();
-    Workspace& w = *work_;
-    const Index V = energy_.num_vertices();
+namespace {
+
+/// Throws pb4u::Error with a sentence for any input a Newton step cannot use.
+void check_step_inputs(Index V, const MatX3d& x_t, const MatX3d& v_t, const std::vector<std::uint8_t>& pinned,
+                       const MatX3d* pin_targets, const MatX3d* start, const MatX3d& x) {
     PB4U_CHECK(x_t.rows() == V && v_t.rows() == V, "Newton needs positions and velocities of ", V, " vertices.");
     const bool has_pins = !pinned.empty();
     PB4U_CHECK(!has_pins || (static_cast<Index>(pinned.size()) == V && pin_targets != nullptr),
@@ -483,6 +480,20 @@ NewtonReport NewtonSolver::step(const MatX3d& x_t, const MatX3d& v_t, const Mate
                start == nullptr ? 0 : start->rows(), ".");
     PB4U_CHECK(start == nullptr || start->allFinite(), "The start point has coordinates that are not finite.");
     PB4U_CHECK(&x != &x_t && &x != &v_t, "Newton writes its result into x, which must not be x_t or v_t.");
+}
+
+}  // namespace
+
+NewtonReport NewtonSolver::step(const MatX3d& x_t, const MatX3d& v_t, const Material& m, double dt,
+                                const Vec3d& acceleration, const EnergyConfig& config, const BodyQuery* body_next,
+                                const VertexContacts* contact_now, const std::vector<std::uint8_t>& pinned,
+                                const MatX3d* pin_targets, const NewtonOptions& options, MatX3d& x,
+                                const MatX3d* start) {
+    const Clock::time_point step_start = Clock::now();
+    Workspace& w = *work_;
+    const Index V = energy_.num_vertices();
+    check_step_inputs(V, x_t, v_t, pinned, pin_targets, start, x);
+    const bool has_pins = !pinned.empty();
     NewtonReport r;
     NewtonTimings& time = r.timings;
     double heaviest = 0;

@@ -93,6 +93,8 @@ struct MotionParams {
 std::string motion_name(MotionKind kind);
 /// Parses a motion name; throws pb4u::Error listing the valid names.
 MotionKind parse_motion(const std::string& name);
+/// The names parse_motion accepts, in MotionKind's order.
+std::vector<std::string> procedural_motion_names();
 /// Draws parameters for `kind` within the documented ranges, deterministically from `seed`.
 MotionParams random_motion_params(MotionKind kind, std::uint64_t seed);
 /// Builds a keyframed animation (keys at `key_rate` Hz) of a mannequin-named skeleton.

@@ -55,7 +55,7 @@ struct Network {
     Mlp decoder;
 
     Index latent() const { return config.latent; }
-    bool propagates() const { return config.propagation != "none"; }
+    bool propagates() const { return config.propagation != Propagation::None; }
     Index parameter_count() const;
 
     /// Builds the layers. Throws pb4u::Error when a tensor is missing (load_weights checks shapes).

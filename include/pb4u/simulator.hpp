@@ -5,6 +5,7 @@
 #include <array>
 #include <map>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -23,7 +24,7 @@ namespace pb4u {
 /// Choices that override the weight file's settings.
 struct SimulatorOptions {
     int k = 0;               ///< > 0 forces this many propagation steps
-    std::string scaling;     ///< "" keeps the weights' update scaling; else "vertex", "global" or "off"
+    std::optional<UpdateScaling> scaling;   ///< none keeps the weights' update scaling
     DivergenceLimits divergence;
 };
 
@@ -100,8 +101,8 @@ public:
     int drift_streak() const;
     /// Propagation steps K of this garment (0 without a propagation block).
     int steps() const;
-    /// The update scaling in use: "vertex", "global" or "off".
-    const std::string& scaling() const;
+    /// The update scaling in use.
+    UpdateScaling scaling() const;
     /// World edges (vertices in contact) of the last step.
     Index last_world_edges() const;
     /// The nearest body point of every vertex within the contact radius at the last step's start

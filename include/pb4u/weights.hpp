@@ -14,6 +14,18 @@ namespace pb4u {
 /// Version 2 holds a model of parametrisation 2; version 1 files hold parametrisation 1.
 inline constexpr int kWeightFormatVersion = 2;
 
+/// How messages travel before the update: gated sums of neighbours' latents, an edge MLP, or not at all.
+enum class Propagation { Gated, EdgeMlp, None };
+/// How each vertex's update is scaled: by its local edge length, by the mean edge length, or not.
+enum class UpdateScaling { Vertex, Global, Off };
+
+/// The names the weight files, the CLI and Python use: "gated", "edge_mlp", "none"; "vertex",
+/// "global", "off". The parsers throw pb4u::Error naming the choices for any other name.
+const char* propagation_name(Propagation p);
+Propagation parse_propagation(const std::string& name);
+const char* scaling_name(UpdateScaling s);
+UpdateScaling parse_scaling(const std::string& name);
+
 /// The model's hyper-parameters (ModelConfig of the torch reference).
 struct ModelConfig {
     int latent = 32;
@@ -22,8 +34,8 @@ struct ModelConfig {
     int k_base = 15;
     double l_base = 0.019;          ///< m
     double gamma = 0.9;
-    std::string propagation = "gated";  ///< "gated", "edge_mlp" or "none"
-    std::string scaling = "vertex";     ///< "vertex", "global" or "off"
+    Propagation propagation = Propagation::Gated;
+    UpdateScaling scaling = UpdateScaling::Vertex;
     int fixed_k = 0;                ///< > 0: always this K
     int k_max = 96;                 ///< largest K seen in training
     double contact_radius = 0.03;   ///< m

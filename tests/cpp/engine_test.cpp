@@ -56,11 +56,14 @@ TEST_CASE("the engine steps a sheet: K from the formula, finite positions, absen
 
 TEST_CASE("forced K and update scaling override the weights") {
     const Sheet s;
-    Simulator forced(default_weights(), s.v, s.f, SimulatorOptions{3, "global", {}});
+    Simulator forced(default_weights(), s.v, s.f, SimulatorOptions{3, UpdateScaling::Global, {}});
     CHECK(forced.steps() == 3);
-    CHECK(forced.scaling() == "global");
-    CHECK_THROWS_AS(Simulator(default_weights(), s.v, s.f, SimulatorOptions{0, "sideways", {}}), Error);
-    CHECK_THROWS_AS(Simulator(default_weights(), s.v, s.f, SimulatorOptions{-2, "", {}}), Error);
+    CHECK(forced.scaling() == UpdateScaling::Global);
+    CHECK_THROWS_WITH(parse_scaling("sideways"), Catch::Contains("choose vertex, global or off"));
+    CHECK_THROWS_WITH(parse_propagation("sideways"), Catch::Contains("choose gated, edge_mlp or none"));
+    CHECK(parse_scaling(scaling_name(UpdateScaling::Off)) == UpdateScaling::Off);
+    CHECK(parse_propagation(propagation_name(Propagation::EdgeMlp)) == Propagation::EdgeMlp);
+    CHECK_THROWS_AS(Simulator(default_weights(), s.v, s.f, SimulatorOptions{-2, std::nullopt, {}}), Error);
 }
 
 TEST_CASE("results do not depend on the number of threads") {

@@ -15,7 +15,7 @@ TEST_CASE("the shipped tiny weight file loads and matches its architecture", "[w
     const Weights w = load_weights(path);
     CHECK(w.config.latent == 8);
     CHECK(w.config.mgn_layers == 1);
-    CHECK(w.config.propagation == "gated");
+    CHECK(w.config.propagation == Propagation::Gated);
     const auto expected = expected_tensors(w.config);
     CHECK(w.tensors.size() == expected.size());
     Index parameters = 0;

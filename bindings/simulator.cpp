@@ -1,0 +1,329 @@
+// pb4u_cpp.Simulator, the inference engine: numpy float32 arrays in and out, without copies; the GIL is released while stepping.
+#include <pybind11/eigen.h>
+#include <pybind11/stl.h>
+#include <pybind11/stl/filesystem.h>
+
+#include <algorithm>
+#include <chrono>
+#include <filesystem>
+#include <sstream>
+
+#include "arrays.hpp"
+#include "pb4u/energy.hpp"
+#include "pb4u/block_descent.hpp"
+#include "pb4u/newton.hpp"
+#include "pb4u/simulator.hpp"
+
+namespace pb4u::py_bind {
+namespace {
+
+using StrictFloats = py::array_t<Scalar>;
+
+std::string describe(const py::array& a) {
+    std::ostringstream out;
+    out << "dtype " << std::string(py::str(a.dtype())) << ", shape (";
+    for (py::ssize_t d = 0; d < a.ndim(); ++d) out << (d ? ", " : "") << a.shape(d);
+    out << (a.ndim() == 1 ? ",)" : ")");
+    return out.str();
+}
+
+/// A float32 C-contiguous (rows×3) array, checked and viewed without a copy.
+py::array strict_points(const py::handle& obj, const char* name, py::ssize_t rows) {
+    if (!py::isinstance<py::array>(obj)) {
+        throw py::value_error(std::string(name) + " must be a numpy array of float32, shape (" + std::to_string(rows) +
+                              ", 3).");
+    }
+    py::array a = py::reinterpret_borrow<py::array>(obj);
+    const bool ok_type = a.dtype().is(py::dtype::of<Scalar>());
+    const bool ok_shape = a.ndim() == 2 && a.shape(1) == 3 && (rows < 0 || a.shape(0) == rows);
+    const bool ok_layout = (a.flags() & py::array::c_style) != 0;
+    if (!ok_type || !ok_shape || !ok_layout) {
+        std::string want = "float32, C-contiguous, shape (" + (rows < 0 ? std::string("N") : std::to_string(rows)) + ", 3)";
+        throw py::value_error(std::string(name) + " must be " + want + "; got " + describe(a) +
+                              (ok_layout ? "" : ", not C-contiguous") + ". Use np.ascontiguousarray(x, np.float32).");
+    }
+    return a;
+}
+
+Eigen::Map<const MatX3> view(const py::array& a) {
+    return {static_cast<const Scalar*>(a.data()), static_cast<Eigen::Index>(a.shape(0)), 3};
+}
+
+FrameParams frame_params(double dt, const std::array<double, 3>& acceleration, const Material& material,
+                         double friction) {
+    FrameParams p;
+    p.dt = dt;
+    p.acceleration = Vec3d(acceleration[0], acceleration[1], acceleration[2]);
+    p.material = material;
+    p.friction = friction;
+    return p;
+}
+
+Weights weights_of(const py::object& w) {
+    if (py::isinstance<Weights>(w)) return w.cast<Weights>();
+    return load_weights(py::cast<std::filesystem::path>(w));
+}
+
+py::dict timings_dict(const StageTimes& t) {
+    py::dict d;
+    for (int s = 0; s < kStageCount; ++s) {
+        if (t.ms[static_cast<size_t>(s)] >= 0) d[stage_name(static_cast<Stage>(s))] = t.ms[static_cast<size_t>(s)];
+    }
+    d["total"] = t.total_ms;
+    return d;
+}
+
+
+/// The Python Simulator: the engine, and with refine > 0 block descent sweeps after each of its
+/// steps on the potential pb4u_sim's solvers minimise (pb4u_sim --refine N).
+class PySimulator : public Simulator {
+public:
+    PySimulator(const Weights& weights, ConstRef<MatX3> rest, ConstRef<MatX3i> faces, const SimulatorOptions& options,
+                int refine)
+        : Simulator(weights, rest, faces, options), refine_(refine), radius_(weights.config.contact_radius) {
+        if (refine < 0) throw py::value_error("refine must not be negative, not " + std::to_string(refine) + ".");
+        if (refine > 0) vbd_ = std::make_unique<BlockDescent>(rest, faces);
+    }
+
+    int refine() const { return refine_; }
+
+    void pin(const std::vector<std::uint8_t>& mask, ConstRef<MatX3> targets) {
+        set_pins(mask, targets);
+        const bool any = std::any_of(mask.begin(), mask.end(), [](std::uint8_t m) { return m != 0; });
+        mask_ = any ? mask : std::vector<std::uint8_t>{};
+        targets_ = targets.cast<double>();
+    }
+
+    void move_pins(ConstRef<MatX3> targets) {
+        set_pin_targets(targets);
+        targets_ = targets.cast<double>();
+    }
+
+    /// One step of the network, then the sweeps (`body_next`: the body's positions at t+1 with a body).
+    void advance(ConstRef<MatX3> x_t, ConstRef<MatX3> x_prev, const FrameParams& p, const BodyFrame& frame,
+                 Eigen::Ref<MatX3> out) {
+        step(x_t, x_prev, p, frame, out);
+        if (refine_ == 0) return;
+        const BodyQuery* next = nullptr;
+        const VertexContacts* contacts = nullptr;
+        if (frame.now != nullptr) {
+            const auto body_next = frame.next_positions();
+            if (!next_) {
+                next_ = std::make_unique<BodyQuery>(body_next, frame.now->faces());
+            } else {
+                next_->update(body_next);
+            }
+            next = next_.get();
+            if (p.friction > 0) {
+                now_ = vertex_contacts(last_contacts(), num_vertices(), *frame.now, frame.now->vertices(), body_next);
+                contacts = &now_;
+            }
+        }
+        EnergyConfig config = EnergyConfig::solver();
+        config.friction = frame.now != nullptr ? p.friction : 0.0;
+        BlockDescentOptions options;
+        options.iterations = refine_;
+        options.contact_radius = radius_;
+        x_t_ = x_t.cast<double>();
+        v_t_ = (x_t - x_prev).cast<double>();
+        x_ = out.cast<double>();
+        vbd_->refine(x_t_, v_t_, p.material, p.dt, p.acceleration, config, next, contacts, mask_,
+                     mask_.empty() ? nullptr : &targets_, options, x_);
+        out = x_.cast<Scalar>();
+    }
+
+private:
+    int refine_;
+    double radius_;
+    std::unique_ptr<BlockDescent> vbd_;
+    std::unique_ptr<BodyQuery> next_;   ///< the body at t+1, refitted each step
+    VertexContacts now_;
+    std::vector<std::uint8_t> mask_;
+    MatX3d targets_, x_t_, v_t_, x_;
+};
+
+}  // namespace
+
+using SimulatorClass = py::class_<PySimulator>;
+
+/// What a simulator reports: its pins, trace, health, timings and sizes.
+void bind_simulator_state(SimulatorClass& cls) {
+    cls.def_property_readonly("has_pins", &Simulator::has_pins)
+        .def("set_trace", &Simulator::set_trace, py::arg("on"),
+             "Records each stage's intermediate result of the following steps (see trace).")
+        .def_property_readonly("trace",
+                               [](const PySimulator& s) {
+                                   py::dict d;
+                                   for (const auto& [name, mat] : s.trace()) d[py::str(name)] = MatR(mat);
+                                   return d;
+                               },
+                               "The last step's intermediate results by stage name (copies).")
+        .def_property_readonly("health",
+                               [](const PySimulator& s) {
+                                   py::dict d;
+                                   d["max_stretch"] = s.last_health().max_stretch;
+                                   d["max_speed"] = s.last_health().max_speed;
+                                   return d;
+                               },
+                               "The largest edge stretch and vertex speed (m/s) of the last step's result.")
+        .def("reset_guard", &Simulator::reset_guard,
+             "Clears the drift guard's count of stretched steps in a row (a new sequence starts; rollout does it).")
+        .def_property_readonly("drift_streak", &Simulator::drift_streak,
+                               "Steps in a row so far whose largest stretch is above drift_stretch.")
+        .def_property_readonly("timings", [](const PySimulator& s) { return timings_dict(s.last_timings()); },
+                               "Milliseconds of each stage of the last step that ran, and the total.")
+        .def_property_readonly("last_update", [](const PySimulator& s) { return s.last_update(); })
+        .def_property_readonly("k", &Simulator::steps, "Propagation steps K of this garment.")
+        .def_property_readonly("scaling", [](const PySimulator& s) { return std::string(scaling_name(s.scaling())); })
+        .def_property_readonly("num_vertices", &Simulator::num_vertices)
+        .def_property_readonly("world_edges", &Simulator::last_world_edges, "World edges of the last step.")
+        .def_property_readonly("parameter_count", [](const PySimulator& s) { return s.network().parameter_count(); })
+        .def_property_readonly("mean_edge_length", [](const PySimulator& s) { return s.rest_geometry().mean_edge_length; })
+        .def("dense_flops", &Simulator::dense_flops, py::arg("world_edges") = 0,
+             "Floating-point operations of one step's dense layers.");
+}
+
+/// Simulator.rollout: many frames in one call, the body given per frame.
+void bind_simulator_rollout(SimulatorClass& cls) {
+    cls.def("rollout",
+             [](PySimulator& s, const py::object& start, int frames, double dt, const std::array<double, 3>& acceleration,
+                const Material& material, double friction, const py::object& body_frames, const py::object& body_faces) {
+                 if (s.refine() > 0) {
+                     throw py::value_error("rollout runs the network alone; with refine, call step frame by frame.");
+                 }
+                 const py::array x0 = strict_points(start, "start", s.num_vertices());
+                 std::vector<MatX3> body;
+                 IndexArray faces_arr;
+                 MatX3i faces_mat(0, 3);
+                 if (!body_frames.is_none()) {
+                     const FloatArray b = FloatArray::ensure(body_frames);
+                     if (!b || b.ndim() != 3 || b.shape(2) != 3 || b.shape(0) < 1) {
+                         throw py::value_error("body_frames must have shape (T, Vb, 3).");
+                     }
+                     if (body_faces.is_none()) throw py::value_error("body_faces is needed with body_frames.");
+                     faces_arr = index_matrix(body_faces, "body_faces", 3);
+                     faces_mat = as_triangles(faces_arr);
+                     for (py::ssize_t t = 0; t < b.shape(0); ++t) {
+                         body.emplace_back(Eigen::Map<const MatX3>(b.data(t, 0, 0), b.shape(1), 3));
+                     }
+                 }
+                 const FrameParams p = frame_params(dt, acceleration, material, friction);
+                 Rollout r;
+                 {
+                     py::gil_scoped_release release;
+                     r = simulate(s, view(x0), frames, p, body, faces_mat);
+                 }
+                 py::array_t<Scalar> positions({static_cast<py::ssize_t>(r.positions.size()), static_cast<py::ssize_t>(s.num_vertices()),
+                                                py::ssize_t(3)});
+                 for (size_t t = 0; t < r.positions.size(); ++t) {
+                     std::copy(r.positions[t].data(), r.positions[t].data() + r.positions[t].size(),
+                               positions.mutable_data(static_cast<py::ssize_t>(t), 0, 0));
+                 }
+                 py::dict timings;
+                 for (int st = 0; st < kStageCount; ++st) {
+                     std::vector<double> v;
+                     for (const StageTimes& t : r.timings) v.push_back(t.ms[static_cast<size_t>(st)]);
+                     if (!v.empty() && v.front() >= 0) timings[stage_name(static_cast<Stage>(st))] = v;
+                 }
+                 std::vector<double> total;
+                 for (const StageTimes& t : r.timings) total.push_back(t.total_ms);
+                 timings["total"] = total;
+                 py::dict out;
+                 out["positions"] = positions;
+                 out["timings"] = timings;
+                 out["world_edges"] = r.world_edges;
+                 out["push_out"] = py::dict(py::arg("count") = r.push_out.count, py::arg("max_depth") = r.push_out.max_depth);
+                 return out;
+             },
+             py::arg("start"), py::arg("frames"), py::kw_only(), py::arg("dt") = 1.0 / 30.0,
+             py::arg("acceleration") = std::array<double, 3>{0.0, -9.81, 0.0}, py::arg("material") = Material(),
+             py::arg("friction") = defaults::kFriction, py::arg("body_frames") = py::none(), py::arg("body_faces") = py::none(),
+             "Simulates frames from start (pushed out of the body first). Returns positions (frames+1, V, 3),\n"
+             "per-stage timings per frame, world edges per frame and the push-out report.");;
+}
+
+void bind_simulator(py::module_& m) {
+    SimulatorClass cls(m, "Simulator",
+                          "The inference engine on one garment: Simulator(weights, rest, faces, k=0, scaling='',\n"
+                          "max_stretch=4, max_speed=50, drift_stretch=1.5, drift_frames=10, refine=None). weights is a\n"
+                          "pb4u_cpp.Weights or a path; k > 0 forces K; scaling overrides the weights'. A step whose\n"
+                          "result is not finite, stretches an edge past max_stretch times its rest length, moves a\n"
+                          "vertex faster than max_speed m/s, or ends the drift_frames-th step in a row with an edge\n"
+                          "past drift_stretch raises pb4u_cpp.DivergenceError (0 turns a limit off). refine > 0: each\n"
+                          "step's result is refined by that many block descent sweeps on the potential pb4u_sim's\n"
+                          "solvers minimise (pb4u_cpp.defaults.solver_collision_weight), as pb4u_sim --refine does; the guard\n"
+                          "checks the network's result. refine=None: the weights' own (the sweeps the network was\n"
+                          "trained with, Weights.config.refine); 0: the network alone.");
+    cls.def(py::init([](const py::object& weights, const py::object& rest, const py::object& faces, int k,
+                         const std::string& scaling, double max_stretch, double max_speed, double drift_stretch,
+                         int drift_frames, std::optional<int> refine) {
+                 const MeshArgs mesh(rest, faces, "rest");
+                 SimulatorOptions o;
+                 o.k = k;
+                 if (!scaling.empty()) o.scaling = parse_scaling(scaling);
+                 o.divergence.max_stretch = max_stretch;
+                 o.divergence.max_speed = max_speed;
+                 o.divergence.drift_stretch = drift_stretch;
+                 o.divergence.drift_frames = drift_frames;
+                 Weights w = weights_of(weights);
+                 const int sweeps = refine ? *refine : w.config.refine;
+                 return std::make_unique<PySimulator>(w, mesh.points(), mesh.triangles(), o, sweeps);
+             }),
+             py::arg("weights"), py::arg("rest"), py::arg("faces"), py::arg("k") = 0, py::arg("scaling") = "",
+             py::arg("max_stretch") = DivergenceLimits{}.max_stretch, py::arg("max_speed") = DivergenceLimits{}.max_speed,
+             py::arg("drift_stretch") = DivergenceLimits{}.drift_stretch,
+             py::arg("drift_frames") = DivergenceLimits{}.drift_frames, py::arg("refine") = py::none())
+        .def_property_readonly("refine", &PySimulator::refine, "Block descent sweeps after each step (0: the network alone).")
+        .def("step",
+             [](PySimulator& s, const py::object& x_t, const py::object& x_prev, double dt,
+                const std::array<double, 3>& acceleration, const Material& material, double friction,
+                const BodyQuery* body, const py::object& body_next, py::object out) {
+                 const py::ssize_t n = s.num_vertices();
+                 const py::array xt = strict_points(x_t, "x_t", n), xp = strict_points(x_prev, "x_prev", n);
+                 if (out.is_none()) out = StrictFloats({n, py::ssize_t(3)});
+                 py::array o = strict_points(out, "out", n);
+                 if (!o.writeable()) throw py::value_error("out must be writeable.");
+                 py::array next_body;
+                 BodyFrame frame;
+                 if (body != nullptr) {
+                     if (body_next.is_none()) throw py::value_error("body_next (the body's positions at t+1) is needed with body.");
+                     next_body = strict_points(body_next, "body_next", body->num_vertices());
+                     frame = BodyFrame(body, static_cast<const Scalar*>(next_body.data()), body->num_vertices());
+                 } else if (!body_next.is_none()) {
+                     throw py::value_error("body_next was given without body.");
+                 }
+                 const FrameParams p = frame_params(dt, acceleration, material, friction);
+                 Eigen::Map<MatX3> target(static_cast<Scalar*>(o.mutable_data()), n, 3);
+                 {
+                     py::gil_scoped_release release;
+                     s.advance(view(xt), view(xp), p, frame, target);
+                 }
+                 return o;
+             },
+             py::arg("x_t"), py::arg("x_prev"), py::kw_only(), py::arg("dt") = 1.0 / 30.0,
+             py::arg("acceleration") = std::array<double, 3>{0.0, -9.81, 0.0}, py::arg("material") = Material(),
+             py::arg("friction") = defaults::kFriction, py::arg("body") = nullptr, py::arg("body_next") = py::none(),
+             py::arg("out") = py::none(),
+             "One frame: positions at t+1 (V×3 float32) from those at t and t−1. With body (a BodyQuery at t)\n"
+             "and body_next (its positions at t+1), vertices near the body get world edges.")
+        .def("set_pins",
+             [](PySimulator& s, const py::object& mask, const py::object& targets) {
+                 const py::array_t<bool, py::array::c_style | py::array::forcecast> flags =
+                     py::array_t<bool, py::array::c_style | py::array::forcecast>::ensure(mask);
+                 if (!flags || flags.ndim() != 1 || flags.shape(0) != s.num_vertices()) {
+                     throw py::value_error("mask must be a boolean array of shape (" + std::to_string(s.num_vertices()) + ",).");
+                 }
+                 std::vector<std::uint8_t> v(flags.data(), flags.data() + flags.shape(0));
+                 s.pin(v, view(strict_points(targets, "targets", s.num_vertices())));
+             },
+             py::arg("mask"), py::arg("targets"), "Pins the vertices where mask is true to targets (V×3).")
+        .def("set_pin_targets",
+             [](PySimulator& s, const py::object& targets) {
+                 s.move_pins(view(strict_points(targets, "targets", s.num_vertices())));
+             },
+             py::arg("targets"));
+    bind_simulator_state(cls);
+    bind_simulator_rollout(cls);
+}
+
+}  // namespace pb4u::py_bind
