@@ -26,6 +26,7 @@ void bind_weights(py::module_& m) {
     py::class_<Weights>(m, "Weights", "A validated weight file.")
         .def_readonly("config", &Weights::config)
         .def_readonly("format_version", &Weights::format_version)
+        .def_readonly("source", &Weights::source, "The file the weights were loaded from.")
         .def_readonly("training", &Weights::training)
         .def_property_readonly("tensor_names", [](const Weights& w) {
             std::vector<std::string> names;

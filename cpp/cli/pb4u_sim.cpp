@@ -244,7 +244,7 @@ int run(const Options& o, const char* argv0) {
     if (o.max_speed) settings.options.divergence.max_speed = *o.max_speed;
     if (o.drift_stretch) settings.options.divergence.drift_stretch = *o.drift_stretch;
     if (o.drift_frames) settings.options.divergence.drift_frames = *o.drift_frames;
-    const std::string weights_name = (scene.weights.empty() ? default_weights(argv0) : scene.weights).filename().string();
+    const std::string weights_name = settings.weights.source.filename().string();
 
     std::signal(SIGINT, on_interrupt);
     std::signal(SIGTERM, on_interrupt);

@@ -347,6 +347,7 @@ Weights load_weights(const std::filesystem::path& path) {
                    "; the model needs ", shape_text(shape), ".");
         w.tensors.emplace(name, std::move(t));
     }
+    w.source = path;
     return w;
 }
 

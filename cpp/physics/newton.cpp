@@ -196,6 +196,20 @@ void accumulate(double* values, const int* slot, const Eigen::Matrix<double, N, 
 Vec3d row(const MatX3d& x, Index i) { return x.row(i).transpose(); }
 Vec3d row(const MatX3& x, Index i) { return x.row(i).transpose().cast<double>(); }
 
+/// Throws pb4u::Error with a sentence for any input a Newton step cannot use.
+void check_step_inputs(Index V, const MatX3d& x_t, const MatX3d& v_t, const std::vector<std::uint8_t>& pinned,
+                       const MatX3d* pin_targets, const MatX3d* start, const MatX3d& x) {
+    PB4U_CHECK(x_t.rows() == V && v_t.rows() == V, "Newton needs positions and velocities of ", V, " vertices.");
+    const bool has_pins = !pinned.empty();
+    PB4U_CHECK(!has_pins || (static_cast<Index>(pinned.size()) == V && pin_targets != nullptr),
+               "Pinned vertices need a mask of ", V, " entries and their targets.");
+    PB4U_CHECK(!has_pins || pin_targets->rows() == V, "Pin targets need one row for each of the ", V, " vertices.");
+    PB4U_CHECK(start == nullptr || start->rows() == V, "The start point needs positions of ", V, " vertices; got ",
+               start == nullptr ? 0 : start->rows(), ".");
+    PB4U_CHECK(start == nullptr || start->allFinite(), "The start point has coordinates that are not finite.");
+    PB4U_CHECK(&x != &x_t && &x != &v_t, "Newton writes its result into x, which must not be x_t or v_t.");
+}
+
 }  // namespace
 
 /// The rest constants of the garment (as Energy computes them), the lower triangle of the
@@ -465,24 +479,6 @@ NewtonSolver::NewtonSolver(ConstRef<MatX3> rest, ConstRef<MatX3i> faces)
     : energy_(rest, faces), work_(std::make_unique<Workspace>(rest, faces)) {}
 
 NewtonSolver::~NewtonSolver() = default;
-
-namespace {
-
-/// Throws pb4u::Error with a sentence for any input a Newton step cannot use.
-void check_step_inputs(Index V, const MatX3d& x_t, const MatX3d& v_t, const std::vector<std::uint8_t>& pinned,
-                       const MatX3d* pin_targets, const MatX3d* start, const MatX3d& x) {
-    PB4U_CHECK(x_t.rows() == V && v_t.rows() == V, "Newton needs positions and velocities of ", V, " vertices.");
-    const bool has_pins = !pinned.empty();
-    PB4U_CHECK(!has_pins || (static_cast<Index>(pinned.size()) == V && pin_targets != nullptr),
-               "Pinned vertices need a mask of ", V, " entries and their targets.");
-    PB4U_CHECK(!has_pins || pin_targets->rows() == V, "Pin targets need one row for each of the ", V, " vertices.");
-    PB4U_CHECK(start == nullptr || start->rows() == V, "The start point needs positions of ", V, " vertices; got ",
-               start == nullptr ? 0 : start->rows(), ".");
-    PB4U_CHECK(start == nullptr || start->allFinite(), "The start point has coordinates that are not finite.");
-    PB4U_CHECK(&x != &x_t && &x != &v_t, "Newton writes its result into x, which must not be x_t or v_t.");
-}
-
-}  // namespace
 
 NewtonReport NewtonSolver::step(const MatX3d& x_t, const MatX3d& v_t, const Material& m, double dt,
                                 const Vec3d& acceleration, const EnergyConfig& config, const BodyQuery* body_next,

@@ -67,6 +67,7 @@ struct Weights {
     std::string training;                       ///< JSON: how the weights were made
     NormalizerStats node, edge, world;
     std::map<std::string, Tensor> tensors;      ///< by torch parameter name
+    std::filesystem::path source;               ///< the file they were loaded from (empty: built in memory)
 
     /// The named tensor; throws pb4u::Error when absent.
     const Tensor& tensor(const std::string& name) const;

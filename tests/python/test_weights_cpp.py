@@ -21,6 +21,7 @@ def test_cpp_reads_what_torch_wrote(tmp_path, config):
     save_weights(model, tmp_path / "w.h5", {"note": "test"})
     w = pb4u_cpp.load_weights(tmp_path / "w.h5")
     assert w.format_version == 2 and w.config.parametrisation == 2
+    assert w.source == tmp_path / "w.h5"   # the CLI names outputs' weights from it
     assert w.config.latent == 8 and w.config.propagation == config.propagation
     assert sorted(w.tensor_names) == sorted(name for name, _ in model.named_parameters())
     for name, p in model.named_parameters():
