@@ -9,7 +9,6 @@
 #include "pb4u/error.hpp"
 #include "pb4u/skeleton.hpp"
 #include "pb4u/topology.hpp"
-#include "pb4u/version.hpp"
 
 namespace pb4u {
 namespace fs = std::filesystem;
@@ -260,15 +259,14 @@ public:
              RunResult& r) {
         const Index V = x.rows();
         double inside = 0;
-        std::optional<VertexContacts> c_next;
         if (body.present()) {
             body.query_next()->closest(next, radius_, after_);
-            c_next = vertex_contacts(after_, V);
+            next_contacts_ = vertex_contacts(after_, V);
             for (const SurfacePoint& p : after_) inside += p.found() && p.distance < 0 ? 1.0 : 0.0;
         }
-        const MatX3 v_t = x - prev;
-        const EnergyTerms e = energy_.terms(next, x, v_t, s_.material, params_.dt, params_.acceleration, config_,
-                                            c_next ? &*c_next : nullptr, now);
+        v_t_ = x - prev;   // the buffer is reused from frame to frame
+        const EnergyTerms e = energy_.terms(next, x, v_t_, s_.material, params_.dt, params_.acceleration, config_,
+                                            body.present() ? &next_contacts_ : nullptr, now);
         for (size_t k = 0; k < kEnergyTerms.size(); ++k) {
             const std::string term = kEnergyTerms[k];
             if (term == "gravity" && !gravity_or_wind_) continue;
@@ -287,6 +285,8 @@ private:
     EnergyConfig config_;
     bool friction_, gravity_or_wind_ = false;
     std::vector<SurfacePoint> after_;
+    VertexContacts next_contacts_;
+    MatX3 v_t_;
 };
 
 /// The run's result before its first frame: what it is, which effects are on.
