@@ -45,7 +45,7 @@ struct Options {
     std::string solver;
     int newton_iterations = 50;
     std::optional<int> vbd_iterations, refine, substeps;
-    std::string step_filter;
+    std::string step_filter, start_search;
     std::optional<double> fps, friction, scale, max_stretch, max_speed, drift_stretch;
     std::optional<int> drift_frames;
     std::string gravity, wind;
@@ -233,6 +233,7 @@ int run(const Options& o, const char* argv0) {
     if (o.refine) settings.refine = *o.refine;
     if (o.substeps) settings.substeps = *o.substeps;
     if (!o.step_filter.empty()) settings.step_filter = o.step_filter == "on";
+    if (!o.start_search.empty()) settings.start_search = o.start_search == "on";
     PB4U_CHECK(settings.substeps == 1 || settings.solver != pb4u::SolverKind::Network,
                "--substeps divides the frames of --solver newton or vbd; the network steps whole frames.");
     PB4U_CHECK(!o.vbd_iterations || settings.solver == pb4u::SolverKind::BlockDescent,
@@ -382,6 +383,10 @@ int main(int argc, char** argv) {
     app.add_option("--step-filter", o.step_filter,
                    "on (default) or off: after each Newton, block descent or refinement step, a garment vertex whose "
                    "path entered the body (continuous collision against its moving triangles) is put back on its surface")
+        ->check(CLI::IsMember({"on", "off"}));
+    app.add_option("--start-search", o.start_search,
+                   "on (default) or off: with --refine, start the sweeps from whichever of the network's step, the "
+                   "inertial prediction and their midpoint has the lowest potential")
         ->check(CLI::IsMember({"on", "off"}));
     app.add_option("--max-stretch", o.max_stretch,
                    "stop with an error when an edge stretches past this many times its rest length (default 4; 0: off)")

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 
 #include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
@@ -246,6 +247,34 @@ void BlockDescent::query_contacts(const Frame& f, const MatX3d& x) {
     f.body->closest(query_points_, static_cast<Scalar>(f.options.contact_radius), contacts_);
 }
 
+double BlockDescent::search_start(const Frame& f, const MatX3d* inertial, MatX3d& x) {
+    const Index V = energy_.num_vertices();
+    guess_ = x;
+    if (inertial != nullptr) {
+        coast_ = *inertial;
+    } else {
+        coast_ = *f.x_t + *f.v_t;
+    }
+    const std::vector<std::uint8_t>& pinned = *f.pinned;
+    if (!pinned.empty()) {   // pinned vertices sit at their targets at both ends (the guess's were set)
+        for (Index i = 0; i < V; ++i) {
+            if (pinned[static_cast<size_t>(i)]) coast_.row(i) = guess_.row(i);
+        }
+    }
+    double best_share = 1.0, best = std::numeric_limits<double>::infinity();
+    for (const double share : {1.0, 0.5, 0.0}) {
+        x = coast_ + share * (guess_ - coast_);
+        if (f.body != nullptr) query_contacts(f, x);
+        const double e = potential(f, x, delta_);
+        if (e < best) {   // a non-finite guess never wins
+            best = e;
+            best_share = share;
+        }
+    }
+    x = coast_ + best_share * (guess_ - coast_);
+    return best_share;
+}
+
 double BlockDescent::total_energy(const Frame& f, const MatX3d& x) const {
     VertexContacts next;
     if (f.body != nullptr) next = vertex_contacts(contacts_, energy_.num_vertices());
@@ -440,8 +469,10 @@ BlockDescentReport BlockDescent::refine(const MatX3d& x_t, const MatX3d& v_t, co
                                         const Vec3d& acceleration, const EnergyConfig& config,
                                         const BodyQuery* body_next, const VertexContacts* contact_now,
                                         const std::vector<std::uint8_t>& pinned, const MatX3d* pin_targets,
-                                        const BlockDescentOptions& options, MatX3d& x) {
+                                        const BlockDescentOptions& options, MatX3d& x, const MatX3d* inertial) {
     check_inputs(energy_.num_vertices(), x, x_t, v_t, dt, contact_now, pinned, pin_targets, options);
+    PB4U_CHECK(inertial == nullptr || (inertial->rows() == x.rows() && inertial->cols() == 3),
+               "The inertial start must be V×3 like the guess.");
     const Index V = energy_.num_vertices();
     const bool has_pins = !pinned.empty();
     BlockDescentReport report;
@@ -463,6 +494,7 @@ BlockDescentReport BlockDescent::refine(const MatX3d& x_t, const MatX3d& v_t, co
             if (pinned[static_cast<size_t>(i)]) x.row(i) = pin_targets->row(i);
         }
     }
+    if (options.start_search) report.start_share = search_start(f, inertial, x);
     if (body_next != nullptr) query_contacts(f, x);
     if (material.bending != 0.0) measure_hinges(x);
     if (options.record_energy) report.energy_history.push_back(total_energy(f, x));

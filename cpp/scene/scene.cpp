@@ -309,6 +309,7 @@ SceneSpecification load_scene(const fs::path& path) {
             sim->fail_at("substeps", "divides the frames of solver = \"newton\" or \"vbd\"; the network steps whole frames.");
         }
         scene.step_filter = sim->boolean("step_filter", scene.step_filter);
+        scene.start_search = sim->boolean("start_search", scene.start_search);
         sim->finish();
     }
     if (auto env = top.table("environment")) {

@@ -132,6 +132,7 @@ RunSettings settings_from_scene(const SceneSpecification& scene, const fs::path&
     s.vbd_iterations = scene.vbd_iterations;
     s.substeps = scene.substeps;
     s.step_filter = scene.step_filter;
+    s.start_search = scene.start_search;
     return s;
 }
 
@@ -316,7 +317,11 @@ RunResult run_simulation(const RunSettings& given, const std::function<bool(cons
     RunSettings s = given;
     s.refine = resolved_refine(given);
     check_settings(s);
-    Simulator sim(s.weights, s.garment.vertices, s.garment.faces, s.options);
+    // refined, the guard checks the refined result (the stepper's); the network's own step is only
+    // required to be finite, since the sweeps start from it
+    SimulatorOptions network_options = s.options;
+    if (s.refine > 0) network_options.divergence = DivergenceLimits{0.0, 0.0, 0.0, 0};
+    Simulator sim(s.weights, s.garment.vertices, s.garment.faces, network_options);
     const Index V = sim.num_vertices();
     const bool friction = s.body.has_value() && s.friction > 0;
     RunResult r = start_result(s, sim, friction);

@@ -105,6 +105,12 @@ std::string stats_json(const RunResult& r) {
         for (const int c : r.filter_corrections) total += c;
         j << "  \"step_filter_corrections\": " << total << ",\n";
     }
+    if (!r.start_shares.empty()) {   // the refinement's start search: frames started at each point
+        int network = 0, midpoint = 0, inertial = 0;
+        for (const double share : r.start_shares) (share == 1.0 ? network : share == 0.0 ? inertial : midpoint)++;
+        j << "  \"refine_starts\": {\"network\": " << network << ", \"midpoint\": " << midpoint
+          << ", \"inertial\": " << inertial << "},\n";
+    }
     if (r.solver == "newton") {
         std::vector<double> it(r.newton_iterations.begin(), r.newton_iterations.end());
         j << "  \"newton_iterations\": {\"median\": " << json_number(median(it)) << ", \"max\": "

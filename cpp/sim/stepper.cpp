@@ -30,6 +30,8 @@ struct PhysicsStep {
     /// (V×3) where the solve starts: the inertial prediction x_t + v_t or the network's step, with
     /// the step filter applied (no vertex's path from x_t to it enters the body)
     const MatX3d* start = nullptr;
+    /// (V×3) with a guess: the inertial prediction, filtered as the start is (null without a guess)
+    const MatX3d* inertial = nullptr;
 };
 
 /// What Newton and block descent share: the frame in double precision, divided into substeps with
@@ -100,21 +102,18 @@ public:
                 }
                 step.targets = &targets_;
             }
-            if (guess != nullptr && n == 1) {
+            const bool guessed = guess != nullptr && n == 1;
+            if (filter_) swept_->set_motion(*b_start, *b_end);
+            if (guessed) {
                 start_ = *guess;
             } else {
                 start_ = x_ + v_;
             }
-            if (!pinned_.empty()) {
-                for (Index i = 0; i < static_cast<Index>(pinned_.size()); ++i) {
-                    if (pinned_[static_cast<size_t>(i)]) start_.row(i) = targets_.row(i);
-                }
-            }
-            if (filter_) {
-                const auto t0 = Clock::now();
-                swept_->set_motion(*b_start, *b_end);
-                corrections_ += swept_->filter(x_, start_, kFilterMargin, 4, pinned_).corrected;
-                filter_ms_ += ms_since(t0);
+            prepare_start(start_);
+            if (guessed) {
+                inertial_ = x_ + v_;
+                prepare_start(inertial_);
+                step.inertial = &inertial_;
             }
             step.start = &start_;
             solve(step, out_);
@@ -155,6 +154,20 @@ private:
     /// A vertex the step filter puts back sits this far outside the body surface (m).
     static constexpr double kFilterMargin = 1e-3;
 
+    /// A solve's start: the pinned vertices at their targets, and the step filter from x_.
+    void prepare_start(MatX3d& start) {
+        if (!pinned_.empty()) {
+            for (Index i = 0; i < static_cast<Index>(pinned_.size()); ++i) {
+                if (pinned_[static_cast<size_t>(i)]) start.row(i) = targets_.row(i);
+            }
+        }
+        if (filter_) {
+            const auto t0 = Clock::now();
+            corrections_ += swept_->filter(x_, start, kFilterMargin, 4, pinned_).corrected;
+            filter_ms_ += ms_since(t0);
+        }
+    }
+
     /// The body at substep k's start and end, interpolated linearly between the frame's poses.
     void body_substep(const FrameInput& in, int k, const BodyQuery*& q_start, const BodyQuery*& q_end,
                       const MatX3*& b_start, const MatX3*& b_end) {
@@ -192,7 +205,7 @@ private:
     std::unique_ptr<SweptBody> swept_;
     Index corrections_ = 0;
     double filter_ms_ = 0.0;   ///< the step filter's share of the last frame
-    MatX3d x_, v_, start_, out_, pin_start_, frame_targets_, targets_;
+    MatX3d x_, v_, start_, inertial_, out_, pin_start_, frame_targets_, targets_;
     MatX3 xf_;
     std::vector<SurfacePoint> points_;
     VertexContacts now_;
@@ -223,6 +236,7 @@ public:
             physics_ = std::make_unique<PhysicsFrame>(s, sim.topology(), pinned, false, contact_radius, 1);
             vbd_ = std::make_unique<BlockDescent>(s.garment.vertices, s.garment.faces);
             options_ = vbd_options(refine_, contact_radius);
+            options_.start_search = s.start_search;
             config_ = physics_config(friction, s.friction);
             material_ = s.material;
         }
@@ -245,8 +259,10 @@ public:
             in, next,
             [&](const PhysicsStep& p, MatX3d& out) {
                 out = *p.start;
-                vbd_->refine(*p.x_t, *p.v_t, material_, p.dt, p.acceleration, config_, p.body_end, contacts_now(),
-                             physics_->pinned(), p.targets, options_, out);
+                const BlockDescentReport report =
+                    vbd_->refine(*p.x_t, *p.v_t, material_, p.dt, p.acceleration, config_, p.body_end, contacts_now(),
+                                 physics_->pinned(), p.targets, options_, out, p.inertial);
+                share_ = report.start_share;
             },
             &guess_);
         time("vbd", ms_since(t0));
@@ -256,7 +272,9 @@ public:
     const VertexContacts* contacts_now() const override { return has_now_ ? &now_ : nullptr; }
     const StepHealth& health() const override { return refine_ > 0 ? physics_->health() : sim_.last_health(); }
     void record(RunResult& r) const override {
-        if (physics_) physics_->record(r);
+        if (!physics_) return;
+        physics_->record(r);
+        if (options_.start_search) r.start_shares.push_back(share_);
     }
 
 private:
@@ -271,6 +289,7 @@ private:
     EnergyConfig config_;
     Material material_;
     MatX3d guess_;
+    double share_ = 1.0;
 };
 
 /// Vertex block descent from the inertial prediction.

@@ -37,6 +37,10 @@ struct BlockDescentOptions {
     /// Evaluate the whole potential after every sweep (a full evaluation each, with allocations):
     /// fills BlockDescentReport::energy_history.
     bool record_energy = false;
+    /// refine only: before the sweeps, compare the potential at the guess, at the inertial
+    /// prediction and at their midpoint (each with its own body contacts) and start from the lowest,
+    /// so that a guess worse than coasting costs no more than block descent from the inertial start.
+    bool start_search = false;
 };
 
 struct BlockDescentReport {
@@ -45,6 +49,9 @@ struct BlockDescentReport {
     Index rejected = 0;                   ///< vertex steps of the last sweep the energy check refused
     int accelerated = 0;                  ///< sweeps whose Chebyshev extrapolation was kept
     double largest_move = 0.0;            ///< m, the largest vertex displacement of the last sweep
+    /// refine with start_search: where the sweeps started on the segment from the inertial
+    /// prediction (0) to the guess (1); 1 without the search.
+    double start_share = 1.0;
 };
 
 class BlockDescent {
@@ -62,11 +69,14 @@ public:
                             const MatX3d* pin_targets, const BlockDescentOptions& options, MatX3d& x);
 
     /// The same sweeps from the guess already in x (V×3), e.g. the network's step; pinned vertices
-    /// are set to their targets first. With zero iterations x is left as it is.
+    /// are set to their targets first. With zero iterations x is left as it is. With
+    /// options.start_search, `inertial` (V×3, null: x_t + v_t with the pins at their targets) is the
+    /// other end of the searched segment, e.g. the inertial prediction after a step filter.
     BlockDescentReport refine(const MatX3d& x_t, const MatX3d& v_t, const Material& material, double dt,
                               const Vec3d& acceleration, const EnergyConfig& config, const BodyQuery* body_next,
                               const VertexContacts* contact_now, const std::vector<std::uint8_t>& pinned,
-                              const MatX3d* pin_targets, const BlockDescentOptions& options, MatX3d& x);
+                              const MatX3d* pin_targets, const BlockDescentOptions& options, MatX3d& x,
+                              const MatX3d* inertial = nullptr);
 
     const Energy& energy() const { return energy_; }
     int num_colours() const { return static_cast<int>(colour_start_.size()) - 1; }
@@ -83,6 +93,7 @@ private:
     double local_derivatives(const Frame& frame, const MatX3d& x, Index i, Vec3d& gradient,
                              Eigen::Matrix3d& hessian) const;
     void query_contacts(const Frame& frame, const MatX3d& x);
+    double search_start(const Frame& frame, const MatX3d* inertial, MatX3d& x);
     double total_energy(const Frame& frame, const MatX3d& x) const;
     double potential(const Frame& frame, const MatX3d& x, std::vector<double>& deltas);
     void measure_hinges(const MatX3d& x);
@@ -104,6 +115,7 @@ private:
     std::vector<double> delta_, delta_other_;
     std::vector<double> trial_delta_;                 ///< per hinge incidence (CSR): δ at a vertex's trial position
     MatX3d previous_, before_previous_, extrapolated_;   ///< (V×3) Chebyshev's iterates
+    MatX3d guess_, coast_;                            ///< (V×3) the start search's ends
 };
 
 /// Colours of a greedy colouring (V) of the graph in which two vertices are adjacent when they
