@@ -11,6 +11,7 @@
 #include "arrays.hpp"
 #include "pb4u/energy.hpp"
 #include "pb4u/block_descent.hpp"
+#include "pb4u/divergence.hpp"
 #include "pb4u/newton.hpp"
 #include "pb4u/simulator.hpp"
 
@@ -74,15 +75,28 @@ py::dict timings_dict(const StageTimes& t) {
 }
 
 
+/// The network's options when its steps are refined: the guard checks the refined result, so the
+/// network's own step is only required to be finite.
+SimulatorOptions network_options(SimulatorOptions o, int refine) {
+    if (refine > 0) o.divergence = DivergenceLimits{0.0, 0.0, 0.0, 0};
+    return o;
+}
+
 /// The Python Simulator: the engine, and with refine > 0 block descent sweeps after each of its
-/// steps on the potential pb4u_sim's solvers minimise (pb4u_sim --refine N).
+/// steps on the potential pb4u_sim's solvers minimise (pb4u_sim --refine N), started as pb4u_sim
+/// starts them (the lowest potential of the network's step, the inertial prediction and their
+/// midpoint, unless start_search is off) and guarded on the refined result.
 class PySimulator : public Simulator {
 public:
     PySimulator(const Weights& weights, ConstRef<MatX3> rest, ConstRef<MatX3i> faces, const SimulatorOptions& options,
-                int refine)
-        : Simulator(weights, rest, faces, options), refine_(refine), radius_(weights.config.contact_radius) {
+                int refine, bool start_search)
+        : Simulator(weights, rest, faces, network_options(options, refine)), refine_(refine),
+          start_search_(start_search), radius_(weights.config.contact_radius), guard_(options.divergence) {
         if (refine < 0) throw py::value_error("refine must not be negative, not " + std::to_string(refine) + ".");
-        if (refine > 0) vbd_ = std::make_unique<BlockDescent>(rest, faces);
+        if (refine > 0) {
+            vbd_ = std::make_unique<BlockDescent>(rest, faces);
+            edges_ = GuardEdges::of(rest, topology());
+        }
     }
 
     int refine() const { return refine_; }
@@ -124,17 +138,34 @@ public:
         BlockDescentOptions options;
         options.iterations = refine_;
         options.contact_radius = radius_;
+        options.start_search = start_search_;
         x_t_ = x_t.cast<double>();
         v_t_ = (x_t - x_prev).cast<double>();
         x_ = out.cast<double>();
-        vbd_->refine(x_t_, v_t_, p.material, p.dt, p.acceleration, config, next, contacts, mask_,
-                     mask_.empty() ? nullptr : &targets_, options, x_);
+        share_ = vbd_->refine(x_t_, v_t_, p.material, p.dt, p.acceleration, config, next, contacts, mask_,
+                              mask_.empty() ? nullptr : &targets_, options, x_)
+                     .start_share;
         out = x_.cast<Scalar>();
+        health_ = measure_step(edges_, out, x_t, p.dt);
+        guard_.check(health_);
     }
+
+    /// Where the last refined step's sweeps started: 0 the inertial prediction, 0.5 the midpoint, 1 the network's step.
+    double start_share() const { return share_; }
+    void reset_refined_guard() { guard_.reset(); }
+    /// What the guard measured on the last result: the refined one with refinement.
+    const StepHealth& last_health() const { return refine_ > 0 ? health_ : Simulator::last_health(); }
+    /// The drift guard's streak: the refined result's with refinement.
+    int streak() const { return refine_ > 0 ? guard_.streak() : drift_streak(); }
 
 private:
     int refine_;
+    bool start_search_;
     double radius_;
+    DivergenceGuard guard_;   ///< with refinement: on the refined result
+    GuardEdges edges_;
+    StepHealth health_;
+    double share_ = 1.0;
     std::unique_ptr<BlockDescent> vbd_;
     std::unique_ptr<BodyQuery> next_;   ///< the body at t+1, refitted each step
     VertexContacts now_;
@@ -166,9 +197,13 @@ void bind_simulator_state(SimulatorClass& cls) {
                                    return d;
                                },
                                "The largest edge stretch and vertex speed (m/s) of the last step's result.")
-        .def("reset_guard", &Simulator::reset_guard,
+        .def("reset_guard",
+             [](PySimulator& s) {
+                 s.reset_guard();
+                 s.reset_refined_guard();
+             },
              "Clears the drift guard's count of stretched steps in a row (a new sequence starts; rollout does it).")
-        .def_property_readonly("drift_streak", &Simulator::drift_streak,
+        .def_property_readonly("drift_streak", &PySimulator::streak,
                                "Steps in a row so far whose largest stretch is above drift_stretch.")
         .def_property_readonly("timings", [](const PySimulator& s) { return timings_dict(s.last_timings()); },
                                "Milliseconds of each stage of the last step that ran, and the total.")
@@ -251,12 +286,14 @@ void bind_simulator(py::module_& m) {
                           "vertex faster than max_speed m/s, or ends the drift_frames-th step in a row with an edge\n"
                           "past drift_stretch raises pb4u_cpp.DivergenceError (0 turns a limit off). refine > 0: each\n"
                           "step's result is refined by that many block descent sweeps on the potential pb4u_sim's\n"
-                          "solvers minimise (pb4u_cpp.defaults.solver_collision_weight), as pb4u_sim --refine does; the guard\n"
-                          "checks the network's result. refine=None: the weights' own (the sweeps the network was\n"
-                          "trained with, Weights.config.refine); 0: the network alone.");
+                          "solvers minimise (pb4u_cpp.defaults.solver_collision_weight), as pb4u_sim --refine does: the sweeps\n"
+                          "start from the lowest potential of the network's step, the inertial prediction and their midpoint\n"
+                          "(start_search=False: from the network's step), and the guard checks the refined result.\n"
+                          "refine=None: the weights' own (the sweeps the network was trained with, Weights.config.refine);\n"
+                          "0: the network alone.");
     cls.def(py::init([](const py::object& weights, const py::object& rest, const py::object& faces, int k,
                          const std::string& scaling, double max_stretch, double max_speed, double drift_stretch,
-                         int drift_frames, std::optional<int> refine) {
+                         int drift_frames, std::optional<int> refine, bool start_search) {
                  const MeshArgs mesh(rest, faces, "rest");
                  SimulatorOptions o;
                  o.k = k;
@@ -267,13 +304,17 @@ void bind_simulator(py::module_& m) {
                  o.divergence.drift_frames = drift_frames;
                  Weights w = weights_of(weights);
                  const int sweeps = refine ? *refine : w.config.refine;
-                 return std::make_unique<PySimulator>(w, mesh.points(), mesh.triangles(), o, sweeps);
+                 return std::make_unique<PySimulator>(w, mesh.points(), mesh.triangles(), o, sweeps, start_search);
              }),
              py::arg("weights"), py::arg("rest"), py::arg("faces"), py::arg("k") = 0, py::arg("scaling") = "",
              py::arg("max_stretch") = DivergenceLimits{}.max_stretch, py::arg("max_speed") = DivergenceLimits{}.max_speed,
              py::arg("drift_stretch") = DivergenceLimits{}.drift_stretch,
-             py::arg("drift_frames") = DivergenceLimits{}.drift_frames, py::arg("refine") = py::none())
+             py::arg("drift_frames") = DivergenceLimits{}.drift_frames, py::arg("refine") = py::none(),
+             py::arg("start_search") = true)
         .def_property_readonly("refine", &PySimulator::refine, "Block descent sweeps after each step (0: the network alone).")
+        .def_property_readonly("start_share", &PySimulator::start_share,
+                               "With refine: where the last step's sweeps started (0: the inertial prediction, 0.5: the "
+                               "midpoint, 1: the network's step).")
         .def("step",
              [](PySimulator& s, const py::object& x_t, const py::object& x_prev, double dt,
                 const std::array<double, 3>& acceleration, const Material& material, double friction,

@@ -217,6 +217,46 @@ TEST_CASE("Zero block descent sweeps change nothing", "[block-descent]") {
     CHECK((x.array() == predicted.array()).all());
 }
 
+TEST_CASE("The start search keeps a good guess and drops one worse than coasting", "[block-descent][start]") {
+    const PinnedSheet s;
+    const BodyQuery body(s.sphere_v, s.sphere_f);
+    BlockDescent vbd(s.rest, s.faces);
+    const MatX3d x_t = s.rest.cast<double>();
+    MatX3d v_t = MatX3d::Zero(s.rest.rows(), 3);
+    v_t.col(1).array() = -0.01;
+    BlockDescentOptions options;
+    options.iterations = 5;
+    options.start_search = true;
+    // a torn guess (every vertex thrown 5 cm): the sweeps start at the inertial prediction, and
+    // the result is block descent's own step, to the bit
+    MatX3d torn = x_t + v_t + 0.05 * MatX3d::Random(s.rest.rows(), 3), x = torn, plain;
+    const BlockDescentReport searched =
+        vbd.refine(x_t, v_t, s.cotton, s.dt, s.gravity, s.config, &body, nullptr, s.pinned, &s.targets, options, x);
+    CHECK(searched.start_share == 0.0);
+    BlockDescentOptions step_options = options;
+    step_options.start_search = false;
+    vbd.step(x_t, v_t, s.cotton, s.dt, s.gravity, s.config, &body, nullptr, s.pinned, &s.targets, step_options, plain);
+    CHECK((x.array() == plain.array()).all());
+    // the frame's optimum as the guess: kept
+    NewtonSolver newton(s.rest, s.faces);
+    NewtonOptions nopt;
+    nopt.tolerance = 1e-6;
+    nopt.max_iterations = 100;
+    MatX3d optimum;
+    REQUIRE(newton.step(x_t, v_t, s.cotton, s.dt, s.gravity, s.config, &body, nullptr, s.pinned, &s.targets, nopt,
+                        optimum)
+                .converged);
+    x = optimum;
+    CHECK(vbd.refine(x_t, v_t, s.cotton, s.dt, s.gravity, s.config, &body, nullptr, s.pinned, &s.targets, options, x)
+              .start_share == 1.0);
+    // without the search the torn guess is where the sweeps start
+    x = torn;
+    CHECK(vbd.refine(x_t, v_t, s.cotton, s.dt, s.gravity, s.config, &body, nullptr, s.pinned, &s.targets,
+                     step_options, x)
+              .start_share == 1.0);
+    CHECK_FALSE((x.array() == plain.array()).all());
+}
+
 TEST_CASE("Block descent gives the same result on one and two threads", "[block-descent][threads]") {
     const PinnedSheet s;
     const BodyQuery body(s.sphere_v, s.sphere_f);

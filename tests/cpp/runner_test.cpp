@@ -157,3 +157,20 @@ TEST_CASE("pins hold in a run, and bad settings get a sentence") {
     s.pins = {outside};
     CHECK_THROWS_WITH(run_simulation(s), Catch::Contains("is not a vertex of the garment"));
 }
+
+TEST_CASE("with refinement the guard checks the refined result and a torn network step is not kept", "[runner][start]") {
+    RunSettings s = sheet_on_sphere(6);
+    s.options.divergence = DivergenceLimits{};   // the guard at its defaults
+    s.weights.config.output_scale *= 1000.0;     // the network's step throws every vertex metres away
+    s.refine = 0;
+    CHECK_THROWS_WITH(run_simulation(s), Catch::Contains("diverged at frame 1"));
+    s.refine = 3;
+    const RunResult refined = run_simulation(s);
+    CHECK(refined.frames == 6);
+    REQUIRE(refined.start_shares.size() == 6);
+    for (const double share : refined.start_shares) CHECK(share == 0.0);
+    for (const double stretch : refined.stretch) CHECK(stretch < 1.5);
+    // without the search the sweeps start from the torn step and the refined result trips the guard
+    s.start_search = false;
+    CHECK_THROWS_WITH(run_simulation(s), Catch::Contains("diverged at frame 1"));
+}
