@@ -142,16 +142,16 @@ public:
         x_t_ = x_t.cast<double>();
         v_t_ = (x_t - x_prev).cast<double>();
         x_ = out.cast<double>();
-        share_ = vbd_->refine(x_t_, v_t_, p.material, p.dt, p.acceleration, config, next, contacts, mask_,
+        start_ = vbd_->refine(x_t_, v_t_, p.material, p.dt, p.acceleration, config, next, contacts, mask_,
                               mask_.empty() ? nullptr : &targets_, options, x_)
-                     .start_share;
+                     .start;
         out = x_.cast<Scalar>();
         health_ = measure_step(edges_, out, x_t, p.dt);
         guard_.check(health_);
     }
 
-    /// Where the last refined step's sweeps started: 0 the inertial prediction, 0.5 the midpoint, 1 the network's step.
-    double start_share() const { return share_; }
+    /// Where the last refined step's sweeps started.
+    const char* start() const { return start_ == BlockDescentStart::Guess ? "network" : start_name(start_); }
     void reset_refined_guard() { guard_.reset(); }
     /// What the guard measured on the last result: the refined one with refinement.
     const StepHealth& last_health() const { return refine_ > 0 ? health_ : Simulator::last_health(); }
@@ -165,7 +165,7 @@ private:
     DivergenceGuard guard_;   ///< with refinement: on the refined result
     GuardEdges edges_;
     StepHealth health_;
-    double share_ = 1.0;
+    BlockDescentStart start_ = BlockDescentStart::Guess;
     std::unique_ptr<BlockDescent> vbd_;
     std::unique_ptr<BodyQuery> next_;   ///< the body at t+1, refitted each step
     VertexContacts now_;
@@ -287,7 +287,8 @@ void bind_simulator(py::module_& m) {
                           "past drift_stretch raises pb4u_cpp.DivergenceError (0 turns a limit off). refine > 0: each\n"
                           "step's result is refined by that many block descent sweeps on the potential pb4u_sim's\n"
                           "solvers minimise (pb4u_cpp.defaults.solver_collision_weight), as pb4u_sim --refine does: the sweeps\n"
-                          "start from the lowest potential of the network's step, the inertial prediction and their midpoint\n"
+                          "start from the lowest potential of the network's step, the inertial prediction (with and without\n"
+                          "the external acceleration) and the midpoint of the first two\n"
                           "(start_search=False: from the network's step), and the guard checks the refined result.\n"
                           "refine=None: the weights' own (the sweeps the network was trained with, Weights.config.refine);\n"
                           "0: the network alone.");
@@ -312,9 +313,10 @@ void bind_simulator(py::module_& m) {
              py::arg("drift_frames") = DivergenceLimits{}.drift_frames, py::arg("refine") = py::none(),
              py::arg("start_search") = true)
         .def_property_readonly("refine", &PySimulator::refine, "Block descent sweeps after each step (0: the network alone).")
-        .def_property_readonly("start_share", &PySimulator::start_share,
-                               "With refine: where the last step's sweeps started (0: the inertial prediction, 0.5: the "
-                               "midpoint, 1: the network's step).")
+        .def_property_readonly("start", &PySimulator::start,
+                               "With refine: where the last step's sweeps started: 'network', 'midpoint' (between it and "
+                               "the inertial prediction), 'inertial' or 'accelerated' (the inertial prediction moved by "
+                               "the external acceleration).")
         .def("step",
              [](PySimulator& s, const py::object& x_t, const py::object& x_prev, double dt,
                 const std::array<double, 3>& acceleration, const Material& material, double friction,

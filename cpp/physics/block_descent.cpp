@@ -247,7 +247,17 @@ void BlockDescent::query_contacts(const Frame& f, const MatX3d& x) {
     f.body->closest(query_points_, static_cast<Scalar>(f.options.contact_radius), contacts_);
 }
 
-double BlockDescent::search_start(const Frame& f, const MatX3d* inertial, MatX3d& x) {
+const char* start_name(BlockDescentStart start) {
+    switch (start) {
+        case BlockDescentStart::Guess: return "guess";
+        case BlockDescentStart::Midpoint: return "midpoint";
+        case BlockDescentStart::Inertial: return "inertial";
+        case BlockDescentStart::Accelerated: return "accelerated";
+    }
+    return "guess";
+}
+
+BlockDescentStart BlockDescent::search_start(const Frame& f, const MatX3d* inertial, MatX3d& x) {
     const Index V = energy_.num_vertices();
     guess_ = x;
     if (inertial != nullptr) {
@@ -256,23 +266,35 @@ double BlockDescent::search_start(const Frame& f, const MatX3d* inertial, MatX3d
         coast_ = *f.x_t + *f.v_t;
     }
     const std::vector<std::uint8_t>& pinned = *f.pinned;
-    if (!pinned.empty()) {   // pinned vertices sit at their targets at both ends (the guess's were set)
-        for (Index i = 0; i < V; ++i) {
-            if (pinned[static_cast<size_t>(i)]) coast_.row(i) = guess_.row(i);
+    const Vec3d fall = (f.dt * f.dt) * f.acceleration;
+    auto candidate = [&](BlockDescentStart which) {
+        switch (which) {
+            case BlockDescentStart::Guess: x = guess_; break;
+            case BlockDescentStart::Midpoint: x = 0.5 * (guess_ + coast_); break;
+            case BlockDescentStart::Inertial: x = coast_; break;
+            case BlockDescentStart::Accelerated: x = coast_.rowwise() + fall.transpose(); break;
         }
-    }
-    double best_share = 1.0, best = std::numeric_limits<double>::infinity();
-    for (const double share : {1.0, 0.5, 0.0}) {
-        x = coast_ + share * (guess_ - coast_);
+        if (!pinned.empty()) {   // pinned vertices sit at their targets (the guess's were set)
+            for (Index i = 0; i < V; ++i) {
+                if (pinned[static_cast<size_t>(i)]) x.row(i) = guess_.row(i);
+            }
+        }
+    };
+    BlockDescentStart best_start = BlockDescentStart::Guess;
+    double best = std::numeric_limits<double>::infinity();
+    for (const BlockDescentStart which : {BlockDescentStart::Guess, BlockDescentStart::Midpoint,
+                                          BlockDescentStart::Inertial, BlockDescentStart::Accelerated}) {
+        if (which == BlockDescentStart::Accelerated && fall.squaredNorm() == 0.0) continue;
+        candidate(which);
         if (f.body != nullptr) query_contacts(f, x);
         const double e = potential(f, x, delta_);
         if (e < best) {   // a non-finite guess never wins
             best = e;
-            best_share = share;
+            best_start = which;
         }
     }
-    x = coast_ + best_share * (guess_ - coast_);
-    return best_share;
+    candidate(best_start);
+    return best_start;
 }
 
 double BlockDescent::total_energy(const Frame& f, const MatX3d& x) const {
@@ -494,7 +516,7 @@ BlockDescentReport BlockDescent::refine(const MatX3d& x_t, const MatX3d& v_t, co
             if (pinned[static_cast<size_t>(i)]) x.row(i) = pin_targets->row(i);
         }
     }
-    if (options.start_search) report.start_share = search_start(f, inertial, x);
+    if (options.start_search) report.start = search_start(f, inertial, x);
     if (body_next != nullptr) query_contacts(f, x);
     if (material.bending != 0.0) measure_hinges(x);
     if (options.record_energy) report.energy_history.push_back(total_energy(f, x));

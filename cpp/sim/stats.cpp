@@ -1,4 +1,5 @@
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <iomanip>
 #include <sstream>
@@ -105,11 +106,15 @@ std::string stats_json(const RunResult& r) {
         for (const int c : r.filter_corrections) total += c;
         j << "  \"step_filter_corrections\": " << total << ",\n";
     }
-    if (!r.start_shares.empty()) {   // the refinement's start search: frames started at each point
-        int network = 0, midpoint = 0, inertial = 0;
-        for (const double share : r.start_shares) (share == 1.0 ? network : share == 0.0 ? inertial : midpoint)++;
-        j << "  \"refine_starts\": {\"network\": " << network << ", \"midpoint\": " << midpoint
-          << ", \"inertial\": " << inertial << "},\n";
+    if (!r.starts.empty()) {   // the refinement's start search: frames started at each point
+        std::array<int, 4> count{};
+        for (const BlockDescentStart s : r.starts) ++count[static_cast<size_t>(s)];
+        j << "  \"refine_starts\": {";
+        for (size_t k = 0; k < count.size(); ++k) {
+            const char* name = k == 0 ? "network" : start_name(static_cast<BlockDescentStart>(k));
+            j << (k ? ", " : "") << json_string(name) << ": " << count[k];
+        }
+        j << "},\n";
     }
     if (r.solver == "newton") {
         std::vector<double> it(r.newton_iterations.begin(), r.newton_iterations.end());

@@ -262,7 +262,7 @@ public:
                 const BlockDescentReport report =
                     vbd_->refine(*p.x_t, *p.v_t, material_, p.dt, p.acceleration, config_, p.body_end, contacts_now(),
                                  physics_->pinned(), p.targets, options_, out, p.inertial);
-                share_ = report.start_share;
+                start_ = report.start;
             },
             &guess_);
         time("vbd", ms_since(t0));
@@ -274,7 +274,7 @@ public:
     void record(RunResult& r) const override {
         if (!physics_) return;
         physics_->record(r);
-        if (options_.start_search) r.start_shares.push_back(share_);
+        if (options_.start_search) r.starts.push_back(start_);
     }
 
 private:
@@ -289,7 +289,7 @@ private:
     EnergyConfig config_;
     Material material_;
     MatX3d guess_;
-    double share_ = 1.0;
+    BlockDescentStart start_ = BlockDescentStart::Guess;
 };
 
 /// Vertex block descent from the inertial prediction.

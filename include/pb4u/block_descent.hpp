@@ -37,11 +37,23 @@ struct BlockDescentOptions {
     /// Evaluate the whole potential after every sweep (a full evaluation each, with allocations):
     /// fills BlockDescentReport::energy_history.
     bool record_energy = false;
-    /// refine only: before the sweeps, compare the potential at the guess, at the inertial
-    /// prediction and at their midpoint (each with its own body contacts) and start from the lowest,
-    /// so that a guess worse than coasting costs no more than block descent from the inertial start.
+    /// refine only: before the sweeps, compare the potential at the guess, at the midpoint between
+    /// it and the inertial prediction, at the inertial prediction, and at the inertial prediction
+    /// moved by the external acceleration (x_t + v_t + dt²·a, VBD's own initialisation; each with its
+    /// own body contacts) and start from the lowest, so that a guess worse than these costs no more
+    /// than block descent from them.
     bool start_search = false;
 };
+
+/// Where refine's sweeps started (BlockDescentOptions::start_search).
+enum class BlockDescentStart {
+    Guess,         ///< the guess, e.g. the network's step
+    Midpoint,      ///< halfway between the guess and the inertial prediction
+    Inertial,      ///< the inertial prediction x_t + v_t
+    Accelerated,   ///< the inertial prediction moved by the external acceleration, x_t + v_t + dt²·a
+};
+/// "guess", "midpoint", "inertial" or "accelerated".
+const char* start_name(BlockDescentStart start);
 
 struct BlockDescentReport {
     int iterations = 0;                   ///< sweeps done
@@ -49,9 +61,8 @@ struct BlockDescentReport {
     Index rejected = 0;                   ///< vertex steps of the last sweep the energy check refused
     int accelerated = 0;                  ///< sweeps whose Chebyshev extrapolation was kept
     double largest_move = 0.0;            ///< m, the largest vertex displacement of the last sweep
-    /// refine with start_search: where the sweeps started on the segment from the inertial
-    /// prediction (0) to the guess (1); 1 without the search.
-    double start_share = 1.0;
+    /// refine with start_search: where the sweeps started (BlockDescentStart::Guess without it)
+    BlockDescentStart start = BlockDescentStart::Guess;
 };
 
 class BlockDescent {
@@ -71,7 +82,7 @@ public:
     /// The same sweeps from the guess already in x (V×3), e.g. the network's step; pinned vertices
     /// are set to their targets first. With zero iterations x is left as it is. With
     /// options.start_search, `inertial` (V×3, null: x_t + v_t with the pins at their targets) is the
-    /// other end of the searched segment, e.g. the inertial prediction after a step filter.
+    /// inertial prediction the search compares with, e.g. after a step filter.
     BlockDescentReport refine(const MatX3d& x_t, const MatX3d& v_t, const Material& material, double dt,
                               const Vec3d& acceleration, const EnergyConfig& config, const BodyQuery* body_next,
                               const VertexContacts* contact_now, const std::vector<std::uint8_t>& pinned,
@@ -93,7 +104,7 @@ private:
     double local_derivatives(const Frame& frame, const MatX3d& x, Index i, Vec3d& gradient,
                              Eigen::Matrix3d& hessian) const;
     void query_contacts(const Frame& frame, const MatX3d& x);
-    double search_start(const Frame& frame, const MatX3d* inertial, MatX3d& x);
+    BlockDescentStart search_start(const Frame& frame, const MatX3d* inertial, MatX3d& x);
     double total_energy(const Frame& frame, const MatX3d& x) const;
     double potential(const Frame& frame, const MatX3d& x, std::vector<double>& deltas);
     void measure_hinges(const MatX3d& x);

@@ -11,6 +11,7 @@
 #include <string>
 #include <vector>
 
+#include "pb4u/block_descent.hpp"
 #include "pb4u/energy.hpp"
 #include "pb4u/mesh.hpp"
 #include "pb4u/motion.hpp"
@@ -52,7 +53,8 @@ struct RunSettings {
     /// entered the body back on its surface (pb4u::SweptBody), so that none crosses it within a step.
     bool step_filter = true;
     /// The network refined by block descent: start the sweeps from the lowest potential of the
-    /// network's step, the inertial prediction and their midpoint (BlockDescentOptions::start_search),
+    /// network's step, the inertial prediction (with and without the external acceleration) and
+    /// the midpoint of the first two (BlockDescentOptions::start_search),
     /// so that a network step worse than coasting is not kept. With refinement the divergence guard
     /// checks the refined result, not the network's own step.
     bool start_search = true;
@@ -93,9 +95,8 @@ struct RunResult {
     int substeps = 1;                                    ///< solves per frame (Newton, block descent)
     bool step_filter = false;                            ///< whether the step filter ran
     std::vector<int> filter_corrections;                 ///< per frame with the filter: vertices it put back outside
-    /// per frame with refinement and its start search: where the sweeps started, from the inertial
-    /// prediction (0) through the midpoint (0.5) to the network's step (1)
-    std::vector<double> start_shares;
+    /// per frame with refinement and its start search: where the sweeps started
+    std::vector<BlockDescentStart> starts;
     std::vector<int> newton_iterations;                  ///< per frame, with the Newton solver
     int newton_unconverged = 0;                          ///< frames that hit the cap
     bool interrupted = false;                            ///< stopped early by the callback

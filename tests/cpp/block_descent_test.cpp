@@ -232,7 +232,7 @@ TEST_CASE("The start search keeps a good guess and drops one worse than coasting
     MatX3d torn = x_t + v_t + 0.05 * MatX3d::Random(s.rest.rows(), 3), x = torn, plain;
     const BlockDescentReport searched =
         vbd.refine(x_t, v_t, s.cotton, s.dt, s.gravity, s.config, &body, nullptr, s.pinned, &s.targets, options, x);
-    CHECK(searched.start_share == 0.0);
+    CHECK(searched.start == BlockDescentStart::Inertial);
     BlockDescentOptions step_options = options;
     step_options.start_search = false;
     vbd.step(x_t, v_t, s.cotton, s.dt, s.gravity, s.config, &body, nullptr, s.pinned, &s.targets, step_options, plain);
@@ -248,13 +248,20 @@ TEST_CASE("The start search keeps a good guess and drops one worse than coasting
                 .converged);
     x = optimum;
     CHECK(vbd.refine(x_t, v_t, s.cotton, s.dt, s.gravity, s.config, &body, nullptr, s.pinned, &s.targets, options, x)
-              .start_share == 1.0);
+              .start == BlockDescentStart::Guess);
     // without the search the torn guess is where the sweeps start
     x = torn;
     CHECK(vbd.refine(x_t, v_t, s.cotton, s.dt, s.gravity, s.config, &body, nullptr, s.pinned, &s.targets,
                      step_options, x)
-              .start_share == 1.0);
+              .start == BlockDescentStart::Guess);
     CHECK_FALSE((x.array() == plain.array()).all());
+    // in free space with no pins, the inertial prediction moved by gravity is the frame's optimum
+    x = torn;
+    const BlockDescentReport falling =
+        vbd.refine(x_t, v_t, s.cotton, s.dt, s.gravity, s.config, nullptr, nullptr, {}, nullptr, options, x);
+    CHECK(falling.start == BlockDescentStart::Accelerated);
+    const MatX3d fallen = (x_t + v_t).rowwise() + (s.dt * s.dt * s.gravity).transpose();
+    CHECK((x - fallen).cwiseAbs().maxCoeff() < 1e-9);
 }
 
 TEST_CASE("Block descent gives the same result on one and two threads", "[block-descent][threads]") {

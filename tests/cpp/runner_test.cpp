@@ -167,8 +167,8 @@ TEST_CASE("with refinement the guard checks the refined result and a torn networ
     s.refine = 3;
     const RunResult refined = run_simulation(s);
     CHECK(refined.frames == 6);
-    REQUIRE(refined.start_shares.size() == 6);
-    for (const double share : refined.start_shares) CHECK(share == 0.0);
+    REQUIRE(refined.starts.size() == 6);
+    for (const BlockDescentStart start : refined.starts) CHECK(start != BlockDescentStart::Guess);
     for (const double stretch : refined.stretch) CHECK(stretch < 1.5);
     // without the search the sweeps start from the torn step and the refined result trips the guard
     s.start_search = false;
