@@ -134,3 +134,47 @@ def test_simulator_refine_sweeps_each_step(root, body):
         refined.rollout(v, 2)
     with pytest.raises(ValueError, match="refine"):
         pb4u_cpp.Simulator(weights, v, f, refine=-1)
+
+
+def test_start_search_keeps_the_lowest_start(hanging):
+    """start_search: a torn guess is dropped for the inertial prediction (or it moved by gravity),
+    a guess close to the optimum is kept; without x0 it has nothing to compare."""
+    v, f, pinned = hanging
+    vbd = pb4u_cpp.BlockDescent(v, f)
+    rest = np.zeros_like(v)
+    torn = (v + np.random.default_rng(2).normal(0, 0.05, v.shape)).astype(np.float32)
+    _, report = vbd.step(v, rest, x0=torn, iterations=2, pinned=pinned, pin_targets=v, start_search=True)
+    assert report["start"] in ("inertial", "accelerated")
+    good, _ = vbd.step(v, rest, iterations=200, pinned=pinned, pin_targets=v)
+    _, report = vbd.step(v, rest, x0=good, iterations=2, pinned=pinned, pin_targets=v, start_search=True)
+    assert report["start"] == "guess"
+    _, report = vbd.step(v, rest, x0=torn, iterations=2, pinned=pinned, pin_targets=v)
+    assert report["start"] == "guess"
+    with pytest.raises(ValueError, match="x0"):
+        vbd.step(v, rest, iterations=2, start_search=True)
+
+
+def test_simulator_refined_guard_checks_the_refined_result(root, body):
+    """With refine, a network step that tears the garment is not where the sweeps start, and the
+    guard (at its defaults) checks the refined result: the frame passes and says where it started."""
+    from pb4u._paths import asset_path
+    import h5py
+    import shutil
+    import tempfile
+    bv, bf = body
+    mesh = pb4u_cpp.load_mesh(str(asset_path("shirt.obj")))
+    v, f = np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.int32)
+    query = pb4u_cpp.BodyQuery(bv, bf)
+    with tempfile.TemporaryDirectory() as tmp:
+        loud = f"{tmp}/loud.h5"
+        shutil.copy(asset_path("pb4u_default.h5"), loud)
+        with h5py.File(loud, "r+") as h:   # every update 1,000 times too large
+            h.attrs["config.output_scale"] = float(h.attrs["config.output_scale"]) * 1000
+        from pb4u.weights import seal
+        seal(loud)
+        with pytest.raises(pb4u_cpp.DivergenceError):
+            pb4u_cpp.Simulator(loud, v, f, refine=0).step(v, v, body=query, body_next=bv)
+        refined = pb4u_cpp.Simulator(loud, v, f, refine=3)
+        x = refined.step(v, v, body=query, body_next=bv)
+        assert refined.start != "network"
+        assert refined.health["max_stretch"] < 1.5 and np.isfinite(x).all()
