@@ -43,8 +43,9 @@ struct ModelConfig {
     /// 2: the update is the residual to the external acceleration, the inputs are invariant to a
     /// uniform velocity and carry log S_i and log m_i; 1: the original (docs/WEIGHTS.md).
     int parametrisation = 2;
-    /// Block descent sweeps the network was trained to be followed by (its training loop's): the
-    /// default of pb4u_sim --refine and of the Python Simulator's refine. 0: the network alone.
+    /// Block descent sweeps that follow the network by default (pb4u_sim --refine, the Python
+    /// Simulator's refine): those of its training loop, unless the export set others
+    /// (python -m pb4u.export --refine; the training record keeps the trained number). 0: the network alone.
     int refine = 0;
 };
 

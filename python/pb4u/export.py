@@ -1,7 +1,11 @@
 """Export a training checkpoint as a weight file.
 
     python -m pb4u.export --checkpoint runs/full/latest.pt --out assets/pb4u_default.h5
+    python -m pb4u.export --checkpoint runs/refine5/step_7500.pt --refine 20 --out assets/pb4u_default.h5
     python -m pb4u.export --random --out paper.h5 --latent 128 --mgn-layers 15 --hidden-layers 2
+
+--refine N sets the block descent sweeps that follow the network by default (pb4u_sim --refine,
+pb4u_cpp.Simulator's refine); without it, the sweeps the network was trained with.
 """
 from __future__ import annotations
 
@@ -26,7 +30,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--mgn-layers", type=int, default=4)
     p.add_argument("--hidden-layers", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--refine", type=int, default=None,
+                   help="block descent sweeps after each network step by default (default: those it was trained with)")
     args = p.parse_args(argv)
+    if args.refine is not None and args.refine < 0:
+        p.error(f"--refine must not be negative, not {args.refine}")
     try:
         if args.checkpoint:
             model, state = model_from_checkpoint(args.checkpoint)
@@ -40,6 +48,9 @@ def main(argv: list[str] | None = None) -> int:
             for parameter in model.decoder[-1].parameters():  # random but not zero, for timing
                 torch.nn.init.normal_(parameter, std=0.01)
             training = {"random": True, "seed": args.seed}
+        if args.refine is not None:
+            training["trained_refine"] = model.config.refine
+            model.config.refine = args.refine
         save_weights(model, args.out, training)
     except (OSError, KeyError, ValueError) as error:
         print(f"pb4u.export: error: {error}", file=sys.stderr)

@@ -56,8 +56,8 @@ class ModelConfig:
     contact_radius: float = 0.03     # m, body points farther away make no world edge
     output_scale: float = 0.01       # per unit of decoder output: m per frame (parametrisation 2), m/s² (1)
     parametrisation: int = 2         # 2: residual output, invariant inputs; 1: the original (module docstring)
-    refine: int = 0                  # block descent sweeps the network is trained to be followed by (its training
-                                     # loop's; the default of pb4u_sim --refine); 0: the network alone
+    refine: int = 0                  # block descent sweeps that follow the network by default (pb4u_sim --refine):
+                                     # its training loop's, unless `pb4u.export --refine` set others; 0: alone
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), sort_keys=True)

@@ -96,3 +96,21 @@ def test_a_weight_file_whose_version_and_parametrisation_disagree_is_refused(tmp
     from pb4u.weights import WeightFileError, load_weights
     with pytest.raises(WeightFileError, match="inconsistent"):
         load_weights(path)
+
+
+def test_export_sets_the_default_refinement_and_keeps_the_trained_one(tmp_path):
+    """python -m pb4u.export --refine N: the weights' default sweeps are N, the training record keeps
+    the sweeps the checkpoint was trained with."""
+    import json
+    from pb4u import export
+    model = Pb4uModel(ModelConfig(latent=8, hidden_layers=1, mgn_layers=1, refine=5))
+    torch.save({"model": model.state_dict(), "model_config": model.config.to_json(), "step": 3,
+                "log": [{"step": 3}]}, tmp_path / "c.pt")
+    assert export.main(["--checkpoint", str(tmp_path / "c.pt"), "--refine", "20", "--out", str(tmp_path / "w.h5")]) == 0
+    w = pb4u_cpp.load_weights(tmp_path / "w.h5")
+    assert w.config.refine == 20
+    assert json.loads(w.training)["trained_refine"] == 5
+    assert export.main(["--checkpoint", str(tmp_path / "c.pt"), "--out", str(tmp_path / "v.h5")]) == 0
+    assert pb4u_cpp.load_weights(tmp_path / "v.h5").config.refine == 5
+    with pytest.raises(SystemExit):
+        export.main(["--checkpoint", str(tmp_path / "c.pt"), "--refine", "-1", "--out", str(tmp_path / "x.h5")])
