@@ -96,9 +96,9 @@ void bind_block_descent(py::module_& m) {
              "contact_t the friction contacts at t (dict of point, normal, active, body_motion as for Energy.terms);\n"
              "pinned / pin_targets hold vertices; chebyshev_rho 0 turns the acceleration off. report: iterations,\n"
              "energy_history (with record_energy: the potential at the start and after each sweep), rejected,\n"
-             "accelerated, largest_move, start. start_search (with x0): start from the lowest potential of x0, its\n"
-             "midpoint with x_t + v_t, x_t + v_t, and x_t + v_t + dt²·acceleration; report['start'] names it\n"
-             "('guess', 'midpoint', 'inertial', 'accelerated').");
+             "accelerated, largest_move, start. start_search (with x0): start from the lowest potential of x0, x_t + v_t\n"
+             "and, clear of the body, x_t + v_t + dt²·acceleration; report['start'] names it ('guess', 'inertial',\n"
+             "'accelerated').");
 }
 
 }  // namespace pb4u::py_bind

@@ -84,8 +84,8 @@ SimulatorOptions network_options(SimulatorOptions o, int refine) {
 
 /// The Python Simulator: the engine, and with refine > 0 block descent sweeps after each of its
 /// steps on the potential pb4u_sim's solvers minimise (pb4u_sim --refine N), started as pb4u_sim
-/// starts them (the lowest potential of the network's step, the inertial prediction and their
-/// midpoint, unless start_search is off) and guarded on the refined result.
+/// starts them (BlockDescentOptions::start_search, unless start_search is off) and guarded on the
+/// refined result.
 class PySimulator : public Simulator {
 public:
     PySimulator(const Weights& weights, ConstRef<MatX3> rest, ConstRef<MatX3i> faces, const SimulatorOptions& options,
@@ -287,8 +287,8 @@ void bind_simulator(py::module_& m) {
                           "past drift_stretch raises pb4u_cpp.DivergenceError (0 turns a limit off). refine > 0: each\n"
                           "step's result is refined by that many block descent sweeps on the potential pb4u_sim's\n"
                           "solvers minimise (pb4u_cpp.defaults.solver_collision_weight), as pb4u_sim --refine does: the sweeps\n"
-                          "start from the lowest potential of the network's step, the inertial prediction (with and without\n"
-                          "the external acceleration) and the midpoint of the first two\n"
+                          "start from the lowest potential of the network's step and the inertial prediction (with the\n"
+                          "external acceleration too, on a garment clear of the body)\n"
                           "(start_search=False: from the network's step), and the guard checks the refined result.\n"
                           "refine=None: the weights' own (the sweeps the network was trained with, Weights.config.refine);\n"
                           "0: the network alone.");
@@ -314,9 +314,8 @@ void bind_simulator(py::module_& m) {
              py::arg("start_search") = true)
         .def_property_readonly("refine", &PySimulator::refine, "Block descent sweeps after each step (0: the network alone).")
         .def_property_readonly("start", &PySimulator::start,
-                               "With refine: where the last step's sweeps started: 'network', 'midpoint' (between it and "
-                               "the inertial prediction), 'inertial' or 'accelerated' (the inertial prediction moved by "
-                               "the external acceleration).")
+                               "With refine: where the last step's sweeps started: 'network', 'inertial' or 'accelerated' "
+                               "(the inertial prediction moved by the external acceleration).")
         .def("step",
              [](PySimulator& s, const py::object& x_t, const py::object& x_prev, double dt,
                 const std::array<double, 3>& acceleration, const Material& material, double friction,

@@ -385,8 +385,8 @@ int main(int argc, char** argv) {
                    "path entered the body (continuous collision against its moving triangles) is put back on its surface")
         ->check(CLI::IsMember({"on", "off"}));
     app.add_option("--start-search", o.start_search,
-                   "on (default) or off: with --refine, start the sweeps from whichever of the network's step, the "
-                   "inertial prediction and their midpoint has the lowest potential")
+                   "on (default) or off: with --refine, start the sweeps from whichever of the network's step and the "
+                   "inertial prediction (with gravity too, clear of the body) has the lowest potential")
         ->check(CLI::IsMember({"on", "off"}));
     app.add_option("--max-stretch", o.max_stretch,
                    "stop with an error when an edge stretches past this many times its rest length (default 4; 0: off)")

@@ -250,7 +250,6 @@ void BlockDescent::query_contacts(const Frame& f, const MatX3d& x) {
 const char* start_name(BlockDescentStart start) {
     switch (start) {
         case BlockDescentStart::Guess: return "guess";
-        case BlockDescentStart::Midpoint: return "midpoint";
         case BlockDescentStart::Inertial: return "inertial";
         case BlockDescentStart::Accelerated: return "accelerated";
     }
@@ -270,7 +269,6 @@ BlockDescentStart BlockDescent::search_start(const Frame& f, const MatX3d* inert
     auto candidate = [&](BlockDescentStart which) {
         switch (which) {
             case BlockDescentStart::Guess: x = guess_; break;
-            case BlockDescentStart::Midpoint: x = 0.5 * (guess_ + coast_); break;
             case BlockDescentStart::Inertial: x = coast_; break;
             case BlockDescentStart::Accelerated: x = coast_.rowwise() + fall.transpose(); break;
         }
@@ -282,11 +280,23 @@ BlockDescentStart BlockDescent::search_start(const Frame& f, const MatX3d* inert
     };
     BlockDescentStart best_start = BlockDescentStart::Guess;
     double best = std::numeric_limits<double>::infinity();
-    for (const BlockDescentStart which : {BlockDescentStart::Guess, BlockDescentStart::Midpoint,
-                                          BlockDescentStart::Inertial, BlockDescentStart::Accelerated}) {
-        if (which == BlockDescentStart::Accelerated && fall.squaredNorm() == 0.0) continue;
+    // the external acceleration is tried only on a garment clear of the body: where it rests on
+    // the body, that start lowers the potential of the frame (gravity's work on every free vertex)
+    // but sinks the garment by dt²·|a| into its supports, which a few sweeps do not lift back
+    bool clear = true;
+    // (a point between the guess and the inertial prediction was tried too: on the walking demo it
+    // won the comparison on most frames and let the shirt slide down the body, as the guess does)
+    for (const BlockDescentStart which :
+         {BlockDescentStart::Guess, BlockDescentStart::Inertial, BlockDescentStart::Accelerated}) {
+        if (which == BlockDescentStart::Accelerated && (fall.squaredNorm() == 0.0 || !clear)) continue;
         candidate(which);
-        if (f.body != nullptr) query_contacts(f, x);
+        if (f.body != nullptr) {
+            query_contacts(f, x);
+            if (which != BlockDescentStart::Accelerated) {
+                clear = clear && std::none_of(contacts_.begin(), contacts_.end(),
+                                              [](const SurfacePoint& c) { return c.found(); });
+            }
+        }
         const double e = potential(f, x, delta_);
         if (e < best) {   // a non-finite guess never wins
             best = e;

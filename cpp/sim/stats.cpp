@@ -107,7 +107,7 @@ std::string stats_json(const RunResult& r) {
         j << "  \"step_filter_corrections\": " << total << ",\n";
     }
     if (!r.starts.empty()) {   // the refinement's start search: frames started at each point
-        std::array<int, 4> count{};
+        std::array<int, 3> count{};
         for (const BlockDescentStart s : r.starts) ++count[static_cast<size_t>(s)];
         j << "  \"refine_starts\": {";
         for (size_t k = 0; k < count.size(); ++k) {

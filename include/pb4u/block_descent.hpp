@@ -37,22 +37,21 @@ struct BlockDescentOptions {
     /// Evaluate the whole potential after every sweep (a full evaluation each, with allocations):
     /// fills BlockDescentReport::energy_history.
     bool record_energy = false;
-    /// refine only: before the sweeps, compare the potential at the guess, at the midpoint between
-    /// it and the inertial prediction, at the inertial prediction, and at the inertial prediction
-    /// moved by the external acceleration (x_t + v_t + dt²·a, VBD's own initialisation; each with its
-    /// own body contacts) and start from the lowest, so that a guess worse than these costs no more
-    /// than block descent from them.
+    /// refine only: before the sweeps, compare the potential at the guess, at the inertial
+    /// prediction and, when no vertex of either is within the contact radius of the body, at the
+    /// inertial prediction moved by the external acceleration (x_t + v_t + dt²·a); each with its own
+    /// body contacts. The sweeps start from the lowest, so that a guess worse than coasting costs no
+    /// more than block descent from the inertial start, and free fall is exact.
     bool start_search = false;
 };
 
 /// Where refine's sweeps started (BlockDescentOptions::start_search).
 enum class BlockDescentStart {
     Guess,         ///< the guess, e.g. the network's step
-    Midpoint,      ///< halfway between the guess and the inertial prediction
     Inertial,      ///< the inertial prediction x_t + v_t
     Accelerated,   ///< the inertial prediction moved by the external acceleration, x_t + v_t + dt²·a
 };
-/// "guess", "midpoint", "inertial" or "accelerated".
+/// "guess", "inertial" or "accelerated".
 const char* start_name(BlockDescentStart start);
 
 struct BlockDescentReport {

@@ -53,8 +53,8 @@ struct RunSettings {
     /// entered the body back on its surface (pb4u::SweptBody), so that none crosses it within a step.
     bool step_filter = true;
     /// The network refined by block descent: start the sweeps from the lowest potential of the
-    /// network's step, the inertial prediction (with and without the external acceleration) and
-    /// the midpoint of the first two (BlockDescentOptions::start_search),
+    /// network's step and the inertial prediction (with the external acceleration too, on a
+    /// garment clear of the body; BlockDescentOptions::start_search),
     /// so that a network step worse than coasting is not kept. With refinement the divergence guard
     /// checks the refined result, not the network's own step.
     bool start_search = true;

@@ -65,7 +65,7 @@ struct SceneSpecification {
     int vbd_iterations = 20;                    ///< block descent iterations per frame (solver "vbd")
     int substeps = 1;                           ///< Newton and block descent: solves per frame, each of dt/substeps
     bool step_filter = true;                    ///< Newton, block descent and refinement: no vertex crosses the body within a step
-    bool start_search = true;                   ///< refinement: start from the network's step, the inertial prediction or their midpoint
+    bool start_search = true;                   ///< refinement: start from the network's step or the inertial prediction, whichever is lower
     std::filesystem::path weights;              ///< empty: the shipped default
     std::filesystem::path output;               ///< empty: no output file
     std::filesystem::path stats_json;
