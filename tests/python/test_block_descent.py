@@ -111,7 +111,7 @@ def test_simulator_refine_sweeps_each_step(root, body):
     v, f = np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.int32)
     query = pb4u_cpp.BodyQuery(bv, bf)
     weights = str(asset_path("pb4u_default.h5"))
-    plain = pb4u_cpp.Simulator(weights, v, f, max_stretch=0, max_speed=0, drift_stretch=0)
+    plain = pb4u_cpp.Simulator(weights, v, f, max_stretch=0, max_speed=0, drift_stretch=0, refine=0)
     refined = pb4u_cpp.Simulator(weights, v, f, max_stretch=0, max_speed=0, drift_stretch=0, refine=10)
     assert plain.refine == 0 and refined.refine == 10
     x_plain = plain.step(v, v, body=query, body_next=bv)

@@ -44,16 +44,21 @@ def run_scene(sim_binary, scene, tmp_path, *extra):
 def test_refine_zero_is_the_network_alone(sim_binary, root, small_garment, tmp_path):
     (tmp_path / "a").mkdir()
     (tmp_path / "b").mkdir()
-    plain, x_plain = simulate(sim_binary, root, small_garment, tmp_path / "a")
+    import pb4u_cpp
+    default, x_default = simulate(sim_binary, root, small_garment, tmp_path / "a")
     zero, x_zero = simulate(sim_binary, root, small_garment, tmp_path / "b", "--refine", 0)
-    assert np.array_equal(x_plain, x_zero)
-    assert plain["solver"] == zero["solver"] == "gnn" and "refine" not in zero and "vbd" not in zero["stage_ms"]
+    shipped = pb4u_cpp.load_weights(str(root / "assets" / "pb4u_default.h5")).config.refine
+    assert default["solver"] == zero["solver"] == "gnn" and "refine" not in zero and "vbd" not in zero["stage_ms"]
+    if shipped == 0:
+        assert np.array_equal(x_default, x_zero)
+    else:   # the shipped weights' own refinement is the default
+        assert default["refine"] == shipped and not np.array_equal(x_default[1:], x_zero[1:])
 
 
 def test_refine_lowers_the_networks_energy(sim_binary, root, small_garment, tmp_path):
     (tmp_path / "a").mkdir()
     (tmp_path / "b").mkdir()
-    plain, x_plain = simulate(sim_binary, root, small_garment, tmp_path / "a")
+    plain, x_plain = simulate(sim_binary, root, small_garment, tmp_path / "a", "--refine", 0)
     refined, x_refined = simulate(sim_binary, root, small_garment, tmp_path / "b", "--refine", 5)
     assert refined["solver"] == "gnn" and refined["refine"] == 5
     assert "vbd" in refined["stage_ms"] and "propagation" in refined["stage_ms"]
@@ -170,7 +175,7 @@ def test_divergence_names_the_solver(sim_binary, root, small_garment, tmp_path):
     """A run stopped by the guard says which solver diverged and what fits it."""
     for flags, needle in ((["--solver", "vbd", "--vbd-iters", 1], "Block descent (1 sweeps a frame"),
                           (["--refine", 1], "refined by 1 block descent"),
-                          ([], "The network cannot handle")):
+                          (["--refine", 0], "The network cannot handle")):
         result = run(sim_binary, "--garment", small_garment, "--body", root / "assets" / "body.obj", "--frames", 3,
                      "--threads", 1, "--max-stretch", 1.0001, "--out", tmp_path / "o.pc2", *flags)
         assert result.returncode == 1

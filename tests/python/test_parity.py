@@ -129,7 +129,7 @@ def compare(trace_cpp: dict, trace_torch: dict) -> dict[str, float]:
 def one_step(model, weights, rest, faces, body, forced_k, with_body, with_pins):
     x_t, x_prev = start_state(rest)
     graph = GarmentGraph.build(rest, faces)
-    sim = pb4u_cpp.Simulator(weights, rest, faces, k=forced_k, **GUARD_OFF)  # numbers, not stability
+    sim = pb4u_cpp.Simulator(weights, rest, faces, k=forced_k, refine=0, **GUARD_OFF)  # numbers, not stability
     assert sim.k == (forced_k or model.steps_for(graph))
     pinned = pin_mask(rest) if with_pins else np.zeros(len(rest), bool)
     targets = (rest + np.float32(0.001)).astype(np.float32)
@@ -209,7 +209,7 @@ def test_fifty_frames_match_torch(level, variant, models, garments, body):
     scene = SceneState(graph=GarmentGraph.build(rest, faces), body_frames=body_frames, body_faces=body[1],
                        pinned=None if pinned is None else torch.as_tensor(pinned))
     expected = rollout(model, scene, frames, losses=None, limits=None)["positions"].numpy()
-    sim = pb4u_cpp.Simulator(weights, rest, faces, **GUARD_OFF)
+    sim = pb4u_cpp.Simulator(weights, rest, faces, refine=0, **GUARD_OFF)
     if with_pins:
         sim.set_pins(pinned, rest)
     got = sim.rollout(rest, frames, body_frames=body_frames, body_faces=body[1])
@@ -226,7 +226,7 @@ def test_fifty_frames_match_torch(level, variant, models, garments, body):
 def test_bad_arrays_name_the_argument(models, garments):
     model, weights = models["default"]
     rest, faces = garments[1]
-    sim = pb4u_cpp.Simulator(weights, rest, faces)
+    sim = pb4u_cpp.Simulator(weights, rest, faces, refine=0)
     x = rest.copy()
     with pytest.raises(ValueError, match=r"x_t must be float32.*float64"):
         sim.step(x.astype(np.float64), x)

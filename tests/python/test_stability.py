@@ -35,7 +35,7 @@ def first_divergence_torch(model, scene, frames, limits):
 
 def first_divergence_cpp(weights, rest, faces, frames, limits, body):
     sim = pb4u_cpp.Simulator(weights, rest, faces, max_stretch=limits.max_stretch, max_speed=limits.max_speed,
-                             drift_stretch=limits.drift_stretch, drift_frames=limits.drift_frames)
+                             drift_stretch=limits.drift_stretch, drift_frames=limits.drift_frames, refine=0)
     try:
         sim.rollout(rest, frames, body_frames=None if body is None else body[0][None], body_faces=None if body is None else body[1])
     except pb4u_cpp.DivergenceError as e:
@@ -114,11 +114,12 @@ def test_torch_guard_measures_like_the_engine(shirt):
         with pytest.raises(pb4u_cpp.Error):
             pb4u_cpp.Simulator(str(asset_path("pb4u_default.h5")), rest, faces, drift_stretch=bad.drift_stretch,
                                drift_frames=bad.drift_frames)
-    sim = pb4u_cpp.Simulator(str(asset_path("pb4u_default.h5")), rest, faces)
+    sim = pb4u_cpp.Simulator(str(asset_path("pb4u_default.h5")), rest, faces, refine=0)   # the network's guard
     sim.step(rest, rest)
     assert set(sim.health) == {"max_stretch", "max_speed"}
     assert sim.drift_streak == 0   # one step from rest stays under 1.5
-    tight = pb4u_cpp.Simulator(str(asset_path("pb4u_default.h5")), rest, faces, drift_stretch=1.0, drift_frames=5)
+    tight = pb4u_cpp.Simulator(str(asset_path("pb4u_default.h5")), rest, faces, drift_stretch=1.0, drift_frames=5,
+                             refine=0)
     tight.step(rest, rest)
     assert tight.health["max_stretch"] > 1.0 and tight.drift_streak == 1
     tight.reset_guard()
@@ -126,8 +127,9 @@ def test_torch_guard_measures_like_the_engine(shirt):
 
 
 def test_cli_stops_a_diverging_run_with_one_line_and_no_output(sim_binary, shirt, tmp_path):
+    # the network alone (--refine 0), whose free fall stretches the shirt within a few frames
     out, stats = tmp_path / "run.h5", tmp_path / "stats.json"
-    p = subprocess.run([str(sim_binary), "--garment", str(asset_path("shirt.obj")), "--frames", "30", "--quiet",
+    p = subprocess.run([str(sim_binary), "--garment", str(asset_path("shirt.obj")), "--frames", "30", "--quiet", "--refine", "0",
                         "--max-stretch", "1.05", "--out", str(out), "--stats-json", str(stats)],
                        capture_output=True, text=True, timeout=120)
     assert p.returncode == 1
@@ -135,7 +137,7 @@ def test_cli_stops_a_diverging_run_with_one_line_and_no_output(sim_binary, shirt
     assert len(lines) == 1 and "diverged at frame" in lines[0] and "--max-stretch" in lines[0], p.stderr
     assert not out.exists() and not stats.exists() and not list(tmp_path.iterdir())
     # with the guard off the same run finishes (finite positions are all it then asks for)
-    p = subprocess.run([str(sim_binary), "--garment", str(asset_path("shirt.obj")), "--frames", "8", "--quiet",
+    p = subprocess.run([str(sim_binary), "--garment", str(asset_path("shirt.obj")), "--frames", "8", "--quiet", "--refine", "0",
                         "--max-stretch", "0", "--max-speed", "0", "--drift-frames", "0", "--stats-json", str(stats)],
                        capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
@@ -143,7 +145,7 @@ def test_cli_stops_a_diverging_run_with_one_line_and_no_output(sim_binary, shirt
     assert len(per_frame["stretch"]) == 8 and max(per_frame["stretch"]) > 1.05
     # the drift guard alone: stretched past 1.05 for 3 frames in a row
     p = subprocess.run([str(sim_binary), "--garment", str(asset_path("shirt.obj")), "--frames", "30", "--quiet",
-                        "--max-stretch", "0", "--max-speed", "0", "--drift-stretch", "1.05", "--drift-frames", "3",
+                        "--refine", "0", "--max-stretch", "0", "--max-speed", "0", "--drift-stretch", "1.05", "--drift-frames", "3",
                         "--out", str(out)], capture_output=True, text=True, timeout=120)
     assert p.returncode == 1 and "for 3 frames in a row" in p.stderr and "--drift-stretch" in p.stderr, p.stderr
     assert not out.exists()
