@@ -7,13 +7,10 @@ bash "$ROOT/tools/setup.sh"
 cd "$ROOT"
 mkdir -p out/demo
 echo "== pb4u_sim: assets/shirt.obj on assets/body.glb (its own 2 s walk, looped), 200 frames"
-# The shipped weights are not yet stable over long rollouts: with its divergence guard on,
-# pb4u_sim would stop this scene within its first frames (docs/STABILITY.md). The demo turns the
-# guard off so that all 200 frames are written and the drift can be seen.
-echo "   note: the shipped weights drift on this scene; the divergence guard is off for the demo (--max-stretch 0 --max-speed 0 --drift-frames 0)"
+# The shipped default: the network, then 20 block descent sweeps a frame (the weights' own
+# --refine), with the divergence guard at its defaults.
 build/bin/pb4u_sim --garment assets/shirt.obj --body assets/body.glb --body-motion skeleton --loop-motion \
-  --frames 200 --max-stretch 0 --max-speed 0 --drift-frames 0 --out out/demo/shirt.pc2 --out out/demo/shirt.h5 \
-  --stats-json out/demo/stats.json
+  --frames 200 --out out/demo/shirt.pc2 --out out/demo/shirt.h5 --stats-json out/demo/stats.json
 .venv/bin/python -m pb4u.preview --run out/demo/shirt.h5 --frames 0,30,100,200 --out out/demo/frames.png >/dev/null
 echo "demo: wrote, in $ROOT/out/demo/:"
 echo "  shirt.pc2 + shirt.obj  a point cache: in Blender import shirt.obj, add a Mesh Cache modifier on shirt.pc2"
