@@ -534,8 +534,7 @@ class Measure:
 
     # -- the engine's speed
     def speed(self):
-        sys.path.insert(0, str(ROOT / "tools"))   # the gate runs the engine benchmark's own worker
-        import bench_engine   # tools/bench_engine.py
+        from pb4u.bench import run_worker   # the engine benchmark's own worker (tools/bench_engine.py)
         import pb4u_cpp
         body = pb4u_cpp.load_mesh(str(ROOT / "assets" / "body.obj"))
         out = {}
@@ -544,10 +543,10 @@ class Measure:
             mesh = pb4u_cpp.load_mesh(str(self.inputs.level(level)))
             scene = self.sim.scratch / f"speed_lv{level}.npz"
             np.savez(scene, rest=mesh.vertices, faces=mesh.faces, body=body.vertices, body_faces=body.faces)
-            r = bench_engine.run_worker("cpp", options, scene=scene, weights=self.weights, refine=self.sim.refine)
+            r = run_worker("cpp", options, scene=scene, weights=self.weights, refine=self.sim.refine)
             out[f"lv{level}_ms"] = r["cpp_ms"]
             out[f"lv{level}_K"] = r["K"]
-        self.commands["speed"] = [f"tools/bench_engine.py --worker cpp --threads {self.sim.threads} --frames "
+        self.commands["speed"] = [f"python -m pb4u.bench --worker cpp --threads {self.sim.threads} --frames "
                                   f"{SPEED_FRAMES} --warmup {SPEED_WARMUP} --scene SCENE.npz --weights "
                                   f"{self.sim.shown_weights} --refine {self.sim.refine}",
                                   "SCENE: the t-shirt at Lv1, then at Lv4, on the still assets/body.obj; the gate "
