@@ -39,6 +39,15 @@ struct PinnedSheet {
     }
 };
 
+/// The sheet at its rest shape with every vertex moving 1 cm a frame downwards.
+struct FallingStart {
+    MatX3d x_t, v_t;
+    explicit FallingStart(const PinnedSheet& s)
+        : x_t(s.rest.cast<double>()), v_t(MatX3d::Zero(s.rest.rows(), 3)) {
+        v_t.col(1).array() = -0.01;
+    }
+};
+
 /// The incremental potential at x with the body contacts found at x (as both solvers see them).
 double potential(const Energy& energy, const BodyQuery* body, const PinnedSheet& s, const MatX3d& x,
                  const MatX3d& x_t, const MatX3d& v_t) {
@@ -221,9 +230,8 @@ TEST_CASE("The start search keeps a good guess and drops one worse than coasting
     const PinnedSheet s;
     const BodyQuery body(s.sphere_v, s.sphere_f);
     BlockDescent vbd(s.rest, s.faces);
-    const MatX3d x_t = s.rest.cast<double>();
-    MatX3d v_t = MatX3d::Zero(s.rest.rows(), 3);
-    v_t.col(1).array() = -0.01;
+    const FallingStart start(s);
+    const MatX3d &x_t = start.x_t, &v_t = start.v_t;
     BlockDescentOptions options;
     options.iterations = 5;
     options.start_search = true;
@@ -268,9 +276,8 @@ TEST_CASE("Block descent gives the same result on one and two threads", "[block-
     const PinnedSheet s;
     const BodyQuery body(s.sphere_v, s.sphere_f);
     BlockDescent vbd(s.rest, s.faces);
-    const MatX3d x_t = s.rest.cast<double>();
-    MatX3d v_t = MatX3d::Zero(s.rest.rows(), 3);
-    v_t.col(1).array() = -0.01;
+    const FallingStart start(s);
+    const MatX3d &x_t = start.x_t, &v_t = start.v_t;
     BlockDescentOptions options;
     options.iterations = 15;
     const int before = num_threads();
