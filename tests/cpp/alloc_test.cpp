@@ -71,7 +71,10 @@ int main() {
     for (const int threads : {1, 2}) {
         for (const char* propagation : {"weights", "forced"}) {
             set_num_threads(threads);
-            Simulator sim(weights, v, f, SimulatorOptions{std::strcmp(propagation, "forced") == 0 ? 5 : 0, std::nullopt, {}});
+            // allocations, not stability: the guard off
+            Simulator sim(weights, v, f,
+                          SimulatorOptions{std::strcmp(propagation, "forced") == 0 ? 5 : 0, std::nullopt,
+                                           DivergenceLimits{0.0, 0.0, 0.0, 0}});
             std::vector<std::uint8_t> mask(static_cast<size_t>(v.rows()), 0);
             mask[0] = 1;
             sim.set_pins(mask, v);

@@ -91,7 +91,8 @@ TEST_CASE("results do not depend on the number of threads") {
 
 TEST_CASE("pinned vertices follow their targets exactly") {
     const Sheet s;
-    Simulator sim(default_weights(), s.v, s.f);
+    // the pins, not the network's stability: the guard off
+    Simulator sim(default_weights(), s.v, s.f, SimulatorOptions{0, std::nullopt, DivergenceLimits{0.0, 0.0, 0.0, 0}});
     std::vector<std::uint8_t> mask(static_cast<size_t>(s.v.rows()), 0);
     for (Index i = 0; i <= 24; ++i) mask[static_cast<size_t>(i)] = 1;   // one edge of the sheet
     MatX3 targets = s.v;
