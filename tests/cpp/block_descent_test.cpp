@@ -48,6 +48,14 @@ struct FallingStart {
     }
 };
 
+/// The pinned sheet over its sphere, falling, and a solver for it.
+struct FallingSheet {
+    const PinnedSheet s;
+    const BodyQuery body{s.sphere_v, s.sphere_f};
+    BlockDescent vbd{s.rest, s.faces};
+    const FallingStart start{s};
+};
+
 /// The incremental potential at x with the body contacts found at x (as both solvers see them).
 double potential(const Energy& energy, const BodyQuery* body, const PinnedSheet& s, const MatX3d& x,
                  const MatX3d& x_t, const MatX3d& v_t) {
@@ -227,11 +235,11 @@ TEST_CASE("Zero block descent sweeps change nothing", "[block-descent]") {
 }
 
 TEST_CASE("The start search keeps a good guess and drops one worse than coasting", "[block-descent][start]") {
-    const PinnedSheet s;
-    const BodyQuery body(s.sphere_v, s.sphere_f);
-    BlockDescent vbd(s.rest, s.faces);
-    const FallingStart start(s);
-    const MatX3d &x_t = start.x_t, &v_t = start.v_t;
+    FallingSheet sheet;
+    const PinnedSheet& s = sheet.s;
+    const BodyQuery& body = sheet.body;
+    BlockDescent& vbd = sheet.vbd;
+    const MatX3d &x_t = sheet.start.x_t, &v_t = sheet.start.v_t;
     BlockDescentOptions options;
     options.iterations = 5;
     options.start_search = true;
@@ -273,19 +281,19 @@ TEST_CASE("The start search keeps a good guess and drops one worse than coasting
 }
 
 TEST_CASE("Block descent gives the same result on one and two threads", "[block-descent][threads]") {
-    const PinnedSheet s;
-    const BodyQuery body(s.sphere_v, s.sphere_f);
-    BlockDescent vbd(s.rest, s.faces);
-    const FallingStart start(s);
-    const MatX3d &x_t = start.x_t, &v_t = start.v_t;
+    FallingSheet f;
     BlockDescentOptions options;
     options.iterations = 15;
     const int before = num_threads();
     MatX3d one, two;
-    set_num_threads(1);
-    vbd.step(x_t, v_t, s.cotton, s.dt, s.gravity, s.config, &body, nullptr, s.pinned, &s.targets, options, one);
-    set_num_threads(2);
-    vbd.step(x_t, v_t, s.cotton, s.dt, s.gravity, s.config, &body, nullptr, s.pinned, &s.targets, options, two);
+    auto solve = [&](int threads, MatX3d& x) {
+        set_num_threads(threads);
+        const PinnedSheet& s = f.s;
+        f.vbd.step(f.start.x_t, f.start.v_t, s.cotton, s.dt, s.gravity, s.config, &f.body, nullptr, s.pinned,
+                   &s.targets, options, x);
+    };
+    solve(1, one);
+    solve(2, two);
     set_num_threads(before);
     CHECK((one.array() == two.array()).all());
 }
