@@ -284,8 +284,8 @@ BlockDescentStart BlockDescent::search_start(const Frame& f, const MatX3d* inert
     // the body, that start lowers the potential of the frame (gravity's work on every free vertex)
     // but sinks the garment by dt²·|a| into its supports, which a few sweeps do not lift back
     bool clear = true;
-    // (a point between the guess and the inertial prediction was tried too: on the walking demo it
-    // won the comparison on most frames and let the shirt slide down the body, as the guess does)
+    // (the point halfway between the guess and the inertial prediction was tried too: on the
+    // walking demo it won half the frames and let the shirt sink down the body)
     for (const BlockDescentStart which :
          {BlockDescentStart::Guess, BlockDescentStart::Inertial, BlockDescentStart::Accelerated}) {
         if (which == BlockDescentStart::Accelerated && (fall.squaredNorm() == 0.0 || !clear)) continue;
