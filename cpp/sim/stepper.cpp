@@ -50,12 +50,14 @@ public:
     }
 
     /// Runs the frame: `solve(step, out)` writes each step's result (V×3) into out, from step.start;
-    /// `guess` (V×3, one step only) replaces the inertial prediction as the start. The step filter
+    /// `guess` (V×3, one step only) replaces the inertial prediction as the start; with_inertial also
+    /// prepares the inertial prediction (PhysicsStep::inertial) for a start search. The step filter
     /// runs on the start (so that the solve sees vertices the body swept over on its surface, and
     /// pulls their neighbours along) and on the result. Throws DivergenceError when the frame's
     /// result fails the guard.
     template <class Solve>
-    void advance(const FrameInput& in, MatX3& next, Solve&& solve, const MatX3d* guess = nullptr) {
+    void advance(const FrameInput& in, MatX3& next, Solve&& solve, const MatX3d* guess = nullptr,
+                 bool with_inertial = false) {
         const int n = substeps_;
         const bool has_body = in.query_now != nullptr;
         const bool moving = has_body && in.body_next != in.body_now;
@@ -110,7 +112,7 @@ public:
                 start_ = x_ + v_;
             }
             prepare_start(start_);
-            if (guessed) {
+            if (guessed && with_inertial) {   // the start search's other end, filtered as the start is
                 inertial_ = x_ + v_;
                 prepare_start(inertial_);
                 step.inertial = &inertial_;
@@ -264,7 +266,7 @@ public:
                                  physics_->pinned(), p.targets, options_, out, p.inertial);
                 start_ = report.start;
             },
-            &guess_);
+            &guess_, options_.start_search);
         time("vbd", ms_since(t0));
         physics_->time_filter(time);
     }
