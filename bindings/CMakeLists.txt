@@ -7,6 +7,7 @@ pybind11_add_module(pb4u_cpp
   body.cpp
   motion.cpp
   scene.cpp
+  run.cpp
   weights.cpp
   energy.cpp
   newton.cpp

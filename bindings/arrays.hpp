@@ -66,6 +66,7 @@ void bind_topology(py::module_& m);
 void bind_body(py::module_& m);
 void bind_motion(py::module_& m);
 void bind_scene(py::module_& m);
+void bind_run(py::module_& m);
 void bind_weights(py::module_& m);
 void bind_energy(py::module_& m);
 void bind_newton(py::module_& m);

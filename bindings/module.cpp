@@ -54,6 +54,7 @@ PYBIND11_MODULE(pb4u_cpp, m) {
     pb4u::py_bind::bind_body(m);
     pb4u::py_bind::bind_motion(m);
     pb4u::py_bind::bind_scene(m);
+    pb4u::py_bind::bind_run(m);
     pb4u::py_bind::bind_weights(m);
     pb4u::py_bind::bind_energy(m);
     pb4u::py_bind::bind_newton(m);

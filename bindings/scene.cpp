@@ -5,7 +5,7 @@
 #include "arrays.hpp"
 #include "pb4u/material.hpp"
 #include "pb4u/pins.hpp"
-#include "pb4u/scene.hpp"
+#include "pb4u/run_settings.hpp"
 
 namespace pb4u::py_bind {
 
@@ -25,37 +25,12 @@ void bind_scene(py::module_& m) {
           "A preset name or explicit values 'mu=...,lambda=...,bending=...,density=...'.");
 
     py::enum_<PinFollow>(m, "PinFollow").value("SPACE", PinFollow::Space).value("BODY", PinFollow::Body);
-    py::class_<PinSpec>(m, "PinSpec")
-        .def_readonly("indices", &PinSpec::indices)
-        .def_readonly("box", &PinSpec::box)
-        .def_readonly("loop", &PinSpec::loop)
-        .def_readonly("follow", &PinSpec::follow);
-    py::class_<GarmentSpecification>(m, "GarmentSpecification")
-        .def_readonly("mesh", &GarmentSpecification::mesh)
-        .def_property_readonly("scale", [](const GarmentSpecification& g) { return g.load.scale; })
-        .def_readonly("material", &GarmentSpecification::material)
-        .def_readonly("pins", &GarmentSpecification::pins);
-    py::class_<BodySpecification>(m, "BodySpecification")
-        .def_readonly("mesh", &BodySpecification::mesh)
-        .def_readonly("motion", &BodySpecification::motion)
-        .def_readonly("motion_file", &BodySpecification::motion_file)
-        .def_readonly("motion_fps", &BodySpecification::motion_fps)
-        .def_readonly("motion_seed", &BodySpecification::motion_seed)
-        .def_readonly("loop", &BodySpecification::loop);
-    py::class_<SceneSpecification>(m, "SceneSpecification")
-        .def_readonly("garments", &SceneSpecification::garments)
-        .def_readonly("body", &SceneSpecification::body)
-        .def_readonly("gravity", &SceneSpecification::gravity)
-        .def_readonly("wind", &SceneSpecification::wind)
-        .def_readonly("friction", &SceneSpecification::friction)
-        .def_readonly("frames", &SceneSpecification::frames)
-        .def_readonly("fps", &SceneSpecification::fps)
-        .def_readonly("weights", &SceneSpecification::weights)
-        .def_readonly("output", &SceneSpecification::output)
-        .def_readonly("stats_json", &SceneSpecification::stats_json);
-    m.def("load_scene", &load_scene, py::arg("path"),
-          "Reads a TOML scene file; errors name the key and the file.");
-
+    py::class_<PinSpec>(m, "PinSpec", "Pinned vertices: exactly one of indices, box (min, max) or loop.")
+        .def(py::init<>())
+        .def_readwrite("indices", &PinSpec::indices)
+        .def_readwrite("box", &PinSpec::box)
+        .def_readwrite("loop", &PinSpec::loop, "highest, lowest or a loop index")
+        .def_readwrite("follow", &PinSpec::follow);
     m.def("pins_in_box", [](const py::object& positions, const Vec3& lo, const Vec3& hi) {
         const FloatArray p = float_matrix(positions, "positions", 3);
         return pins_in_box(as_points(p), lo, hi);

@@ -25,6 +25,7 @@ target_sources(pb4u PRIVATE
   engine/network.cpp
   engine/rollout.cpp
   sim/outputs.cpp
+  sim/run_settings.cpp
   sim/runner.cpp
   sim/stats.cpp
   sim/stepper.cpp

@@ -43,8 +43,7 @@ struct Options {
     std::vector<std::string> pins, out;
     std::optional<int> frames, k;
     std::string solver;
-    int newton_iterations = 50;
-    std::optional<int> vbd_iterations, refine, substeps;
+    std::optional<int> newton_iterations, vbd_iterations, refine, substeps;
     std::string step_filter, start_search;
     std::optional<double> fps, friction, scale, max_stretch, max_speed, drift_stretch;
     std::optional<int> drift_frames;
@@ -139,9 +138,9 @@ std::string join(const std::vector<std::string>& parts) {
     return out;
 }
 
-/// The scene of a run: the scene file's (if any), with the flags laid over it.
-pb4u::SceneSpecification scene_of(const Options& o) {
-    pb4u::SceneSpecification scene;
+/// The settings of a run: the scene file's (if any), with the flags laid over them.
+pb4u::RunSettings settings_of(const Options& o) {
+    pb4u::RunSettings scene;
     if (!o.scene.empty()) {
         scene = pb4u::load_scene(o.scene);
     } else {
@@ -150,48 +149,62 @@ pb4u::SceneSpecification scene_of(const Options& o) {
     pb4u::LoadOptions load;
     if (o.scale) load.scale = *o.scale;
     load.up = o.up == "z" ? pb4u::UpAxis::Z : pb4u::UpAxis::Y;
-    if (!o.garment.empty()) {
-        pb4u::GarmentSpecification g;
-        if (!scene.garments.empty()) g = scene.garments.front();
-        g.mesh = o.garment;
-        g.load = load;
-        scene.garments = {g};
-    }
+    if (!o.garment.empty()) scene.garment_file = pb4u::MeshFile{o.garment, load};
     if (!o.body.empty()) {
-        pb4u::BodySpecification b = scene.body.value_or(pb4u::BodySpecification{});
-        b.mesh = o.body;
-        b.load = load;
-        scene.body = b;
+        pb4u::BodyFile b = scene.body_file.value_or(pb4u::BodyFile{});
+        b.mesh = pb4u::MeshFile{o.body, load};
+        scene.body_file = b;
     }
     if (!o.body_motion.empty()) {
-        PB4U_CHECK(scene.body.has_value(), "--body-motion needs a body (--body FILE).");
+        PB4U_CHECK(scene.body_file.has_value(), "--body-motion needs a body (--body FILE).");
         const std::vector<std::string> named = motion_choices();
         if (std::find(named.begin(), named.end(), o.body_motion) != named.end()) {
-            scene.body->motion = o.body_motion;
+            scene.body_file->motion = o.body_motion;
         } else {
-            scene.body->motion = "file";
-            scene.body->motion_file = o.body_motion;
+            scene.body_file->motion = "file";
+            scene.body_file->motion_file = o.body_motion;
         }
     }
     if (o.loop_motion) {
-        PB4U_CHECK(scene.body.has_value(), "--loop-motion needs a body (--body FILE).");
-        scene.body->loop = true;
+        PB4U_CHECK(scene.body_file.has_value(), "--loop-motion needs a body (--body FILE).");
+        scene.body_file->loop = true;
     }
-    if (!o.material.empty()) scene.garments.front().material = pb4u::parse_material(o.material);
-    for (const std::string& p : o.pins) scene.garments.front().pins.push_back(parse_pin(p));
+    if (!o.material.empty()) scene.material = pb4u::parse_material(o.material);
+    for (const std::string& p : o.pins) scene.pins.push_back(parse_pin(p));
     if (!o.gravity.empty()) scene.gravity = parse_vec3(o.gravity, "--gravity");
     if (!o.wind.empty()) scene.wind = parse_vec3(o.wind, "--wind");
     if (o.friction) scene.friction = *o.friction;
     if (o.frames) scene.frames = *o.frames;
-    else if (o.scene.empty()) scene.frames = 100;
     if (o.fps) scene.fps = *o.fps;
-    if (!o.weights.empty()) scene.weights = o.weights;
+    if (!o.weights.empty()) scene.weights_file = o.weights;
+    // outputs: the flags' (each format once), else the scene file's
+    if (!o.out.empty()) scene.outputs.assign(o.out.begin(), o.out.end());
+    if (!o.stats_json.empty()) scene.stats_json = o.stats_json;
+    if (o.k) scene.options.k = *o.k;
+    if (!o.solver.empty()) scene.solver = pb4u::parse_solver(o.solver);
+    if (o.newton_iterations) scene.newton_iterations = *o.newton_iterations;
+    if (o.vbd_iterations) scene.vbd_iterations = *o.vbd_iterations;
+    if (o.refine) scene.refine = *o.refine;
+    if (o.substeps) scene.substeps = *o.substeps;
+    if (!o.step_filter.empty()) scene.step_filter = o.step_filter == "on";
+    if (!o.start_search.empty()) scene.start_search = o.start_search == "on";
+    PB4U_CHECK(scene.substeps == 1 || scene.solver != pb4u::SolverKind::Network,
+               "--substeps divides the frames of --solver newton or vbd; the network steps whole frames.");
+    PB4U_CHECK(!o.vbd_iterations || scene.solver == pb4u::SolverKind::BlockDescent,
+               "--vbd-iters sets the iterations of --solver vbd; use --refine N to refine the network's steps.");
+    PB4U_CHECK(scene.refine <= 0 || scene.solver == pb4u::SolverKind::Network, "--refine refines the network's "
+               "steps; it cannot be combined with --solver ", pb4u::solver_name(scene.solver), ".");
+    if (!o.scaling.empty()) scene.options.scaling = pb4u::parse_scaling(o.scaling);
+    if (o.max_stretch) scene.options.divergence.max_stretch = *o.max_stretch;
+    if (o.max_speed) scene.options.divergence.max_speed = *o.max_speed;
+    if (o.drift_stretch) scene.options.divergence.drift_stretch = *o.drift_stretch;
+    if (o.drift_frames) scene.options.divergence.drift_frames = *o.drift_frames;
+    scene.measure = o.measure;
     return scene;
 }
 
 /// The run's summary line and the files it wrote, on stderr.
-void print_summary(const pb4u::RunResult& result, const std::vector<fs::path>& outputs,
-                   const pb4u::SceneSpecification& scene) {
+void print_summary(const pb4u::RunResult& result, const pb4u::RunSettings& settings) {
     std::vector<double> ms = result.frame_ms;
     std::sort(ms.begin(), ms.end());
     const double median = ms.empty() ? 0.0 : ms[ms.size() / 2];
@@ -212,40 +225,18 @@ void print_summary(const pb4u::RunResult& result, const std::vector<fs::path>& o
     std::fprintf(stderr, "pb4u_sim: %d frames%s, %d vertices, K %d, %.1f ms/frame (median), %s, stretch max %.3f\n",
                  result.frames_done(), result.interrupted ? " (interrupted)" : "", result.vertices, result.k,
                  median, measured.c_str(), str);
-    for (const fs::path& out : outputs) std::fprintf(stderr, "pb4u_sim: wrote %s\n", out.string().c_str());
-    if (!scene.stats_json.empty()) std::fprintf(stderr, "pb4u_sim: wrote %s\n", scene.stats_json.string().c_str());
+    for (const fs::path& out : settings.outputs) std::fprintf(stderr, "pb4u_sim: wrote %s\n", out.string().c_str());
+    if (!settings.stats_json.empty()) {
+        std::fprintf(stderr, "pb4u_sim: wrote %s\n", settings.stats_json.string().c_str());
+    }
 }
 
 int run(const Options& o, const char* argv0) {
     if (o.threads > 0) pb4u::set_num_threads(o.threads);
-    pb4u::SceneSpecification scene = scene_of(o);
-    // outputs: the flags' (each format once), else the scene file's
-    std::vector<fs::path> outputs(o.out.begin(), o.out.end());
-    if (outputs.empty() && !scene.output.empty()) outputs.push_back(scene.output);
-    if (!o.stats_json.empty()) scene.stats_json = o.stats_json;
-    for (const fs::path& out : outputs) pb4u::check_output_path(out);
-
-    pb4u::RunSettings settings = pb4u::settings_from_scene(scene, default_weights(argv0));
-    if (o.k) settings.options.k = *o.k;
-    if (!o.solver.empty()) settings.solver = pb4u::parse_solver(o.solver);
-    settings.newton_iterations = o.newton_iterations;
-    if (o.vbd_iterations) settings.vbd_iterations = *o.vbd_iterations;
-    if (o.refine) settings.refine = *o.refine;
-    if (o.substeps) settings.substeps = *o.substeps;
-    if (!o.step_filter.empty()) settings.step_filter = o.step_filter == "on";
-    if (!o.start_search.empty()) settings.start_search = o.start_search == "on";
-    PB4U_CHECK(settings.substeps == 1 || settings.solver != pb4u::SolverKind::Network,
-               "--substeps divides the frames of --solver newton or vbd; the network steps whole frames.");
-    PB4U_CHECK(!o.vbd_iterations || settings.solver == pb4u::SolverKind::BlockDescent,
-               "--vbd-iters sets the iterations of --solver vbd; use --refine N to refine the network's steps.");
-    PB4U_CHECK(settings.refine <= 0 || settings.solver == pb4u::SolverKind::Network, "--refine refines the network's "
-               "steps; it cannot be combined with --solver ", pb4u::solver_name(settings.solver), ".");
-    if (!o.scaling.empty()) settings.options.scaling = pb4u::parse_scaling(o.scaling);
-    if (o.max_stretch) settings.options.divergence.max_stretch = *o.max_stretch;
-    if (o.max_speed) settings.options.divergence.max_speed = *o.max_speed;
-    if (o.drift_stretch) settings.options.divergence.drift_stretch = *o.drift_stretch;
-    if (o.drift_frames) settings.options.divergence.drift_frames = *o.drift_frames;
-    const std::string weights_name = settings.weights.source.filename().string();
+    const pb4u::RunSettings settings = settings_of(o);
+    for (const fs::path& out : settings.outputs) pb4u::check_output_path(out);
+    // the shipped default is looked up only when the run names no weights
+    const fs::path fallback = settings.weights_file.empty() ? default_weights(argv0) : fs::path();
 
     std::signal(SIGINT, on_interrupt);
     std::signal(SIGTERM, on_interrupt);
@@ -263,26 +254,9 @@ int run(const Options& o, const char* argv0) {
         }
         return !g_stop.load();
     };
-    // the frames stream into the outputs; energies and penetration only where an output wants them
-    settings.keep_frames = false;
-    settings.measure = o.measure || !scene.stats_json.empty() ||
-                       std::any_of(outputs.begin(), outputs.end(), [](const fs::path& p) {
-                           return pb4u::output_kind(p) == pb4u::OutputKind::H5;
-                       });
-    std::vector<std::unique_ptr<pb4u::FrameWriter>> writers;
-    std::vector<pb4u::FrameWriter*> sinks;
-    for (const fs::path& out : outputs) {
-        writers.push_back(pb4u::open_output(out, settings, weights_name));
-        sinks.push_back(writers.back().get());
-    }
-    const pb4u::RunResult result = pb4u::run_simulation(settings, progress, sinks);
+    const pb4u::RunResult result = pb4u::run(settings, fallback, progress);
     if (bar) std::fprintf(stderr, "\n");
-    if (!scene.stats_json.empty()) {
-        pb4u::AtomicFile file(scene.stats_json);
-        file.stream() << pb4u::stats_json(result);
-        file.commit();
-    }
-    if (!o.quiet) print_summary(result, outputs, scene);
+    if (!o.quiet) print_summary(result, settings);
     return result.interrupted ? 130 : 0;
 }
 
@@ -325,6 +299,9 @@ std::string number_text(double v) {
     out << v;
     return out.str();
 }
+/// The defaults the help states, read from the one description of a run.
+const pb4u::RunSettings kRun;
+const pb4u::DivergenceLimits kLimits;
 const CLI::Validator kPositiveWhole = whole_number(1, "a positive whole number");
 const CLI::Validator kWholeOrZero = whole_number(0, "a whole number, 0 or more");
 const CLI::Validator kPositive = number(false);
@@ -337,9 +314,9 @@ int main(int argc, char** argv) {
     Options o;
     app.add_option("--garment,-g", o.garment, "garment mesh (OBJ, PLY, STL, glTF/GLB, FBX, COLLADA)");
     app.add_option("--body,-b", o.body, "body mesh (optional; without it the garment is in free space)");
-    app.add_option("--frames,-n", o.frames, "frames to simulate (default 100, or the scene file's)")
+    app.add_option("--frames,-n", o.frames, "frames to simulate (default " + number_text(kRun.frames) + ", or the scene file's)")
         ->check(kPositiveWhole);
-    app.add_option("--fps", o.fps, "frames per second (default 30)")->check(kPositive);
+    app.add_option("--fps", o.fps, "frames per second (default " + number_text(kRun.fps) + ")")->check(kPositive);
     app.add_option("--weights,-w", o.weights, "weight file (default: the shipped pb4u_default.h5)");
     app.add_option("--scene,-s", o.scene, "scene file (TOML, see assets/scene.toml); flags override it");
     app.add_option("--body-motion", o.body_motion,
@@ -368,9 +345,10 @@ int main(int argc, char** argv) {
                    "method with CHOLMOD) or vbd (vertex block descent on that energy from the inertial prediction); "
                    "default: the scene file's, else gnn")
         ->check(CLI::IsMember({"gnn", "newton", "vbd"}));
-    app.add_option("--newton-iters", o.newton_iterations, "cap on Newton iterations per frame (default 50)")
+    app.add_option("--newton-iters", o.newton_iterations, "cap on Newton iterations per frame (default " + number_text(kRun.newton_iterations) + ")")
         ->check(kPositiveWhole);
-    app.add_option("--vbd-iters", o.vbd_iterations, "block descent iterations per frame with --solver vbd (default 20)")
+    app.add_option("--vbd-iters", o.vbd_iterations, "block descent iterations per frame with --solver vbd (default " +
+                       number_text(kRun.vbd_iterations) + ")")
         ->check(kPositiveWhole);
     app.add_option("--refine", o.refine,
                    "block descent iterations on the energy after each network step (default: the weights' own, "
@@ -389,15 +367,17 @@ int main(int argc, char** argv) {
                    "inertial prediction (with gravity too, clear of the body) has the lowest potential")
         ->check(CLI::IsMember({"on", "off"}));
     app.add_option("--max-stretch", o.max_stretch,
-                   "stop with an error when an edge stretches past this many times its rest length (default 4; 0: off)")
+                   "stop with an error when an edge stretches past this many times its rest length (default " +
+                       number_text(kLimits.max_stretch) + "; 0: off)")
         ->check(kPositiveOrZero);
-    app.add_option("--max-speed", o.max_speed, "stop with an error when a vertex moves faster, in m/s (default 50; 0: off)")
+    app.add_option("--max-speed", o.max_speed, "stop with an error when a vertex moves faster, in m/s (default " + number_text(kLimits.max_speed) +
+                       "; 0: off)")
         ->check(kPositiveOrZero);
     app.add_option("--drift-stretch", o.drift_stretch,
                    "stop with an error when the largest edge stays stretched past this many times its rest length "
-                   "for --drift-frames frames in a row (default 1.5; 0: off)")
+                   "for --drift-frames frames in a row (default " + number_text(kLimits.drift_stretch) + "; 0: off)")
         ->check(kPositiveOrZero);
-    app.add_option("--drift-frames", o.drift_frames, "frames in a row for --drift-stretch (default 10; 0: off)")
+    app.add_option("--drift-frames", o.drift_frames, "frames in a row for --drift-stretch (default " + number_text(kLimits.drift_frames) + "; 0: off)")
         ->check(kWholeOrZero);
     app.add_option("--out,-o", o.out,
                    "output: a folder or name_####.obj (OBJ sequence), .pc2 (point cache, first frame as .obj "

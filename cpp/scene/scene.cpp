@@ -204,20 +204,19 @@ PinSpec read_pin(TableReader& t) {
     return pin;
 }
 
-GarmentSpecification read_garment(TableReader& t) {
-    GarmentSpecification g;
-    g.mesh = t.path("mesh", true, true);
-    g.load = read_load_options(t);
-    g.material = read_material(t);
-    for (TableReader& p : t.tables("pin")) g.pins.push_back(read_pin(p));
+/// The [garment] table into the settings: its file, material and pins.
+void read_garment(TableReader& t, RunSettings& s) {
+    s.garment_file.path = t.path("mesh", true, true);
+    s.garment_file.load = read_load_options(t);
+    s.material = read_material(t);
+    for (TableReader& p : t.tables("pin")) s.pins.push_back(read_pin(p));
     t.finish();
-    return g;
 }
 
-BodySpecification read_body(TableReader& t) {
-    BodySpecification b;
-    b.mesh = t.path("mesh", true, true);
-    b.load = read_load_options(t);
+BodyFile read_body(TableReader& t) {
+    BodyFile b;
+    b.mesh.path = t.path("mesh", true, true);
+    b.mesh.load = read_load_options(t);
     b.motion = t.string("motion", "static");
     if (b.motion == "file") {
         b.motion_file = t.path("motion_file", true, true);
@@ -229,7 +228,7 @@ BodySpecification read_body(TableReader& t) {
                                 "torso_twist, squat, jump, spin), not \"", b.motion, "\".");
         }
     }
-    b.motion_fps = t.number("motion_fps", 30.0);
+    b.motion_fps = t.number("motion_fps", b.motion_fps);
     if (!(b.motion_fps > 0.0)) t.fail_at("motion_fps", "must be positive.");
     const std::int64_t seed = t.integer("motion_seed", 0);
     if (seed < 0) t.fail_at("motion_seed", "must not be negative.");
@@ -239,47 +238,25 @@ BodySpecification read_body(TableReader& t) {
     return b;
 }
 
-}  // namespace
-
-SolverKind parse_solver(const std::string& name) {
-    if (name == "gnn") return SolverKind::Network;
-    if (name == "newton") return SolverKind::Newton;
-    if (name == "vbd") return SolverKind::BlockDescent;
-    fail("Unknown solver '", name, "'; choose gnn, newton or vbd.");
-}
-
-const char* solver_name(SolverKind kind) {
-    switch (kind) {
-        case SolverKind::Network: return "gnn";
-        case SolverKind::Newton: return "newton";
-        case SolverKind::BlockDescent: return "vbd";
-    }
-    return "gnn";
-}
-
-SceneSpecification load_scene(const fs::path& path) {
-    std::error_code ec;
-    PB4U_CHECK(fs::is_regular_file(path, ec), "The scene file '", path.string(), "' does not exist.");
-    toml::table root;
-    try {
-        root = toml::parse_file(path.string());
-    } catch (const toml::parse_error& e) {
-        fail("The scene file '", path.string(), "' is not valid TOML (line ", e.source().begin.line, "): ",
-             e.description(), ".");
-    }
-    SceneSpecification scene;
+RunSettings read_scene(const toml::table& root, const fs::path& path) {
+    RunSettings scene;
     scene.source = path;
     TableReader top(root, "", path);
-    for (TableReader& g : top.tables("garment")) scene.garments.push_back(read_garment(g));
-    PB4U_CHECK(!scene.garments.empty(), "The scene file '", path.string(), "' names no garment: add a [garment] table.");
-    if (auto body = top.table("body")) scene.body = read_body(*body);
+    std::vector<TableReader> garments = top.tables("garment");
+    PB4U_CHECK(!garments.empty(), "The scene file '", path.string(), "' names no garment: add a [garment] table.");
+    if (garments.size() > 1) {
+        top.fail_at("garment", "names ", garments.size(), " garments; a run simulates one garment (give each its own "
+                    "scene file, or a catalogue with one run per garment).");
+    }
+    read_garment(garments.front(), scene);
+    if (auto body = top.table("body")) scene.body_file = read_body(*body);
     if (auto sim = top.table("simulation")) {
         const std::int64_t frames = sim->integer("frames", scene.frames);
         if (frames < 1 || frames > 10000000) sim->fail_at("frames", "must be between 1 and 10000000.");
         scene.frames = static_cast<int>(frames);
         scene.fps = sim->number("fps", scene.fps);
         if (!(scene.fps > 0.0)) sim->fail_at("fps", "must be positive.");
-        scene.weights = sim->path("weights", true, false);
+        scene.weights_file = sim->path("weights", true, false);
         const std::string solver = sim->string("solver", solver_name(scene.solver));
         try {
             scene.solver = parse_solver(solver);
@@ -296,9 +273,12 @@ SceneSpecification load_scene(const fs::path& path) {
         if (scene.refine > 0 && scene.solver != SolverKind::Network) {
             sim->fail_at("refine", "refines the network's steps; it needs solver = \"gnn\".");
         }
-        const std::int64_t k = sim->integer("k", scene.k);
+        const std::int64_t k = sim->integer("k", scene.options.k);
         if (k < 0 || k > 100000) sim->fail_at("k", "must be a whole number from 0 (K from the mesh) to 100000.");
-        scene.k = static_cast<int>(k);
+        scene.options.k = static_cast<int>(k);
+        const std::int64_t newton = sim->integer("newton_iterations", scene.newton_iterations);
+        if (newton < 1 || newton > 100000) sim->fail_at("newton_iterations", "must be between 1 and 100000.");
+        scene.newton_iterations = static_cast<int>(newton);
         const std::int64_t vbd = sim->integer("vbd_iterations", scene.vbd_iterations);
         if (vbd < 1 || vbd > 100000) sim->fail_at("vbd_iterations", "must be between 1 and 100000.");
         scene.vbd_iterations = static_cast<int>(vbd);
@@ -320,18 +300,43 @@ SceneSpecification load_scene(const fs::path& path) {
         env->finish();
     }
     if (auto out = top.table("output")) {
-        scene.output = out->path("path", false, false);
+        const fs::path output = out->path("path", false, false);
+        if (!output.empty()) scene.outputs.push_back(output);
         scene.stats_json = out->path("stats_json", false, false);
         out->finish();
     }
     top.finish();
-    for (const auto& g : scene.garments) {
-        for (const auto& p : g.pins) {
-            PB4U_CHECK(p.follow == PinFollow::Space || scene.body, "A pin in '", path.string(),
-                       "' follows the body, but the scene has no [body].");
-        }
+    for (const auto& p : scene.pins) {
+        PB4U_CHECK(p.follow == PinFollow::Space || scene.body_file, "A pin in '", path.string(),
+                   "' follows the body, but the scene has no [body].");
     }
     return scene;
+}
+
+}  // namespace
+
+RunSettings load_scene(const fs::path& path) {
+    std::error_code ec;
+    PB4U_CHECK(fs::is_regular_file(path, ec), "The scene file '", path.string(), "' does not exist.");
+    toml::table root;
+    try {
+        root = toml::parse_file(path.string());
+    } catch (const toml::parse_error& e) {
+        fail("The scene file '", path.string(), "' is not valid TOML (line ", e.source().begin.line, "): ",
+             e.description(), ".");
+    }
+    return read_scene(root, path);
+}
+
+RunSettings load_scene_text(const std::string& text, const fs::path& path) {
+    toml::table root;
+    try {
+        root = toml::parse(text, path.string());
+    } catch (const toml::parse_error& e) {
+        fail("The scene '", path.string(), "' is not valid TOML (line ", e.source().begin.line, "): ",
+             e.description(), ".");
+    }
+    return read_scene(root, path);
 }
 
 }  // namespace pb4u

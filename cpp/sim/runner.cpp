@@ -6,6 +6,7 @@
 #include <optional>
 
 #include "stepper.hpp"
+#include "pb4u/atomic_file.hpp"
 #include "pb4u/error.hpp"
 #include "pb4u/skeleton.hpp"
 #include "pb4u/topology.hpp"
@@ -17,21 +18,6 @@ namespace {
 using Clock = std::chrono::steady_clock;
 double ms_since(Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); }
 
-double diagonal(const MatX3& v) {
-    return static_cast<double>((v.colwise().maxCoeff() - v.colwise().minCoeff()).norm());
-}
-
-/// The garment and body must be in the same units: a garment far larger or smaller than its body
-/// is almost always a file in centimetres or millimetres next to one in metres.
-void check_units(const Mesh& garment, const Mesh& body) {
-    const double g = diagonal(garment.vertices), b = diagonal(body.vertices);
-    PB4U_CHECK(b > 0 && g > 0, "The garment or the body has no extent.");
-    const double ratio = g / b;
-    PB4U_CHECK(ratio <= 10.0 && ratio >= 0.01, "The garment is ", ratio,
-               " times the size of the body: the two files look like they are in different units. Scale one of "
-               "them (--scale, or scale = ... in the scene file).");
-}
-
 std::vector<Index> pin_vertices(const PinSpec& spec, const Topology& topo, const MatX3& x) {
     if (!spec.indices.empty()) {
         for (const Index i : spec.indices) {
@@ -42,31 +28,6 @@ std::vector<Index> pin_vertices(const PinSpec& spec, const Topology& topo, const
     }
     if (spec.box) return pins_in_box(x, spec.box->first, spec.box->second);
     return pins_on_loop(topo, x, spec.loop);
-}
-
-std::shared_ptr<const BodyMotion> motion_of(const BodySpecification& b, Mesh& body_mesh) {
-    if (b.motion == "static") {
-        body_mesh = load_mesh(b.mesh, b.load);
-        return nullptr;
-    }
-    if (b.motion == "file") {
-        body_mesh = load_mesh(b.mesh, b.load);
-        return std::shared_ptr<const BodyMotion>(
-            load_mesh_sequence(b.motion_file.string(), body_mesh.num_vertices(), b.motion_fps, b.loop));
-    }
-    auto skinned = std::make_shared<SkinnedBody>(load_skinned_body(b.mesh, b.load));
-    body_mesh = skinned->mesh;
-    if (b.motion == "skeleton") {
-        PB4U_CHECK(!skinned->animations.empty(), "The body file '", b.mesh.string(),
-                   "' has no animation; use a procedural motion (walk, arm_raise, ...) or a motion file.");
-        Animation animation = skinned->animations.front();
-        return std::make_shared<SkeletalMotion>(skinned, std::move(animation), b.loop);
-    }
-    const MotionKind kind = parse_motion(b.motion);
-    PB4U_CHECK(skinned->skeleton.num_joints() > 1, "The body file '", b.mesh.string(),
-               "' has no skeleton for the procedural motion '", b.motion, "'.");
-    Animation animation = procedural_motion(skinned->skeleton, random_motion_params(kind, b.motion_seed));
-    return std::make_shared<SkeletalMotion>(skinned, std::move(animation), b.loop);
 }
 
 /// The solver of a run and what to try when it diverges, for the divergence error.
@@ -106,58 +67,7 @@ std::string solver_advice(const RunSettings& s) {
 
 }  // namespace
 
-RunSettings settings_from_scene(const SceneSpecification& scene, const fs::path& default_weights) {
-    PB4U_CHECK(!scene.garments.empty(), "The scene has no garment.");
-    PB4U_CHECK(scene.garments.size() == 1, "The scene has ", scene.garments.size(),
-               " garments; pb4u_sim simulates one garment per run.");
-    RunSettings s;
-    const GarmentSpecification& g = scene.garments.front();
-    s.garment = load_mesh(g.mesh, g.load);
-    s.material = g.material;
-    s.pins = g.pins;
-    if (scene.body) {
-        Mesh body;
-        s.motion = motion_of(*scene.body, body);
-        s.body = std::move(body);
-    }
-    s.weights = load_weights(scene.weights.empty() ? default_weights : scene.weights);
-    s.gravity = scene.gravity;
-    s.wind = scene.wind;
-    s.friction = scene.friction;
-    s.frames = scene.frames;
-    s.fps = scene.fps;
-    s.solver = scene.solver;
-    s.refine = scene.refine;
-    s.options.k = scene.k;
-    s.vbd_iterations = scene.vbd_iterations;
-    s.substeps = scene.substeps;
-    s.step_filter = scene.step_filter;
-    s.start_search = scene.start_search;
-    return s;
-}
-
-int resolved_refine(const RunSettings& s) {
-    if (s.refine >= 0) return s.refine;
-    return s.solver == SolverKind::Network ? s.weights.config.refine : 0;
-}
-
 namespace {
-
-/// Throws pb4u::Error for settings no run can use.
-void check_settings(const RunSettings& s) {
-    PB4U_CHECK(s.frames >= 1, "The number of frames must be at least 1, not ", s.frames, ".");
-    PB4U_CHECK(s.fps > 0 && std::isfinite(s.fps), "The frame rate must be positive, not ", s.fps, ".");
-    PB4U_CHECK(s.friction >= 0 && std::isfinite(s.friction), "The friction coefficient must not be negative.");
-    PB4U_CHECK(s.gravity.allFinite() && s.wind.allFinite(), "Gravity and wind must be finite.");
-    s.material.validate();
-    if (s.body) {
-        check_units(s.garment, *s.body);
-        if (s.motion) {
-            PB4U_CHECK(s.motion->num_vertices() == s.body->num_vertices(), "The body motion moves ",
-                       s.motion->num_vertices(), " vertices; the body has ", s.body->num_vertices(), ".");
-        }
-    }
-}
 
 /// The body at t and t+1: one index for a still body, two refitted ones for a moving body.
 class BodyTrack {
@@ -398,6 +308,30 @@ RunResult run_simulation(const RunSettings& given, const std::function<bool(cons
     }
     for (FrameWriter* w : writers) w->finish(r);
     return r;
+}
+
+RunResult run(RunSettings s, const fs::path& default_weights, const std::function<bool(const FrameReport&)>& progress) {
+    for (const fs::path& out : s.outputs) check_output_path(out);
+    load_inputs(s, default_weights);
+    // the frames stream into the outputs; energies and penetration only where an output wants them
+    s.keep_frames = false;
+    s.measure = s.measure || !s.stats_json.empty() ||
+                std::any_of(s.outputs.begin(), s.outputs.end(),
+                            [](const fs::path& p) { return output_kind(p) == OutputKind::H5; });
+    const std::string weights_name = s.weights.source.filename().string();
+    std::vector<std::unique_ptr<FrameWriter>> writers;
+    std::vector<FrameWriter*> sinks;
+    for (const fs::path& out : s.outputs) {
+        writers.push_back(open_output(out, s, weights_name));
+        sinks.push_back(writers.back().get());
+    }
+    RunResult result = run_simulation(s, progress, sinks);
+    if (!s.stats_json.empty()) {
+        AtomicFile file(s.stats_json);
+        file.stream() << stats_json(result);
+        file.commit();
+    }
+    return result;
 }
 
 }  // namespace pb4u

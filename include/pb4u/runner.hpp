@@ -17,56 +17,11 @@
 #include "pb4u/motion.hpp"
 #include "pb4u/outputs.hpp"
 #include "pb4u/pins.hpp"
-#include "pb4u/scene.hpp"
+#include "pb4u/run_settings.hpp"
 #include "pb4u/simulator.hpp"
 #include "pb4u/weights.hpp"
 
 namespace pb4u {
-
-struct RunSettings {
-    Mesh garment;
-    Material material;
-    std::vector<PinSpec> pins;
-    std::optional<Mesh> body;                   ///< none: a garment in free space
-    std::shared_ptr<const BodyMotion> motion;   ///< null: the body stands still
-    Weights weights;
-    SimulatorOptions options;
-    Vec3 gravity = Vec3(0.f, -9.81f, 0.f);      ///< m/s²
-    Vec3 wind = Vec3::Zero();                   ///< m/s², an acceleration
-    double friction = defaults::kFriction;
-    int frames = 100;
-    double fps = 30.0;
-    /// The network; Newton (the minimum of each frame's incremental potential, with the training's
-    /// collision penalty, EnergyConfig::solver()); or vertex block descent on that potential from
-    /// the inertial prediction.
-    SolverKind solver = SolverKind::Network;
-    int newton_iterations = 50;   ///< the cap on Newton iterations per frame
-    int vbd_iterations = 20;      ///< block descent sweeps per frame (SolverKind::BlockDescent)
-    /// Block descent sweeps after each network step (0: the network alone); -1: the weights' own
-    /// (ModelConfig::refine) with the network, none with the other solvers.
-    int refine = -1;
-    /// Newton and block descent: solves per frame, each over dt/substeps with the body moved
-    /// linearly between its frames (1: one solve per frame).
-    int substeps = 1;
-    /// Newton, block descent and the network refined by it: after each solve, continuous collision
-    /// of every garment vertex's path against the body's moving triangles puts a vertex that
-    /// entered the body back on its surface (pb4u::SweptBody), so that none crosses it within a step.
-    bool step_filter = true;
-    /// The network refined by block descent: start the sweeps from the lowest potential of the
-    /// network's step and the inertial prediction (with the external acceleration too, on a
-    /// garment clear of the body; BlockDescentOptions::start_search),
-    /// so that a network step worse than coasting is not kept. With refinement the divergence guard
-    /// checks the refined result, not the network's own step.
-    bool start_search = true;
-    /// Measure each frame's six energies and the share of vertices inside the body (a second body
-    /// query of every vertex): RunResult::energy and ::penetration. Off, they are left empty and
-    /// the frames cost only what the solver does (the CLI turns it on for --stats-json, .h5
-    /// outputs and --measure).
-    bool measure = false;
-    /// Keep every frame in RunResult::garment and ::body. Off, the frames go only to the writers
-    /// given to run_simulation, and memory stays flat with the frame count.
-    bool keep_frames = true;
-};
 
 /// What one frame measured, handed to the progress callback.
 struct FrameReport {
@@ -105,13 +60,6 @@ struct RunResult {
     int frames_done() const { return frames; }
 };
 
-/// Builds the settings of a scene file (weights: the file's, or `default_weights` when it names none).
-RunSettings settings_from_scene(const SceneSpecification& scene, const std::filesystem::path& default_weights);
-
-/// The refinement a run uses: RunSettings::refine, or where it is -1 the weights' own with the
-/// network and none with the other solvers.
-int resolved_refine(const RunSettings& s);
-
 /// Runs the simulation. `progress` is called after every frame; returning false stops after it.
 /// Each frame, the start first, goes to every writer as it is simulated; the writers finish (and
 /// rename their files into place) when the run ends or is stopped, and remove them when it throws.
@@ -123,5 +71,12 @@ RunResult run_simulation(const RunSettings& settings,
 
 /// The summary of a run as JSON text (the --stats-json keys).
 std::string stats_json(const RunResult& result);
+
+/// Runs the settings as pb4u_sim does: reads what they name by file (load_inputs, with
+/// `default_weights` where they name no weights), streams the frames into RunSettings::outputs,
+/// measures what those and RunSettings::stats_json need, and writes the summary. Every file is
+/// written whole or not at all. The frames are not kept in the result (keep_frames is off).
+RunResult run(RunSettings settings, const std::filesystem::path& default_weights = {},
+              const std::function<bool(const FrameReport&)>& progress = nullptr);
 
 }  // namespace pb4u

@@ -9,6 +9,7 @@
 #include "pb4u/motion.hpp"
 #include "pb4u/outputs.hpp"
 #include "pb4u/runner.hpp"
+#include "pb4u/scene.hpp"
 #include "pb4u/weights.hpp"
 
 using namespace pb4u;
@@ -173,4 +174,42 @@ TEST_CASE("with refinement the guard checks the refined result and a torn networ
     // without the search the sweeps start from the torn step and the refined result trips the guard
     s.start_search = false;
     CHECK_THROWS_WITH(run_simulation(s), Catch::Contains("diverged at frame 1"));
+}
+
+TEST_CASE("pb4u::run reads the files a scene names, streams its outputs and writes its summary", "[runner][scene]") {
+    const fs::path dir = test::temp_dir("runner_run");
+    MatX3 v;
+    MatX3i f;
+    test::grid(8, 0.4, v, f);
+    save_obj(dir / "sheet.obj", v, f);
+    RunSettings s = load_scene_text("[garment]\nmesh = \"sheet.obj\"\n[simulation]\nframes = 3\nrefine = 0\n"
+                                    "[output]\npath = \"sheet.h5\"\nstats_json = \"stats.json\"\n",
+                                    dir / "scene.toml");
+    s.outputs.push_back(dir / "sheet.pc2");
+    CHECK_THROWS_WITH(run(s), Catch::Contains("no default weights"));
+    CHECK_FALSE(fs::exists(dir / "sheet.h5"));
+    const RunResult r = run(s, PB4U_SOURCE_DIR "/assets/pb4u_default.h5");
+    CHECK(r.frames_done() == 3);
+    CHECK(r.garment.empty());   // streamed, not kept
+    CHECK(r.measured);          // an .h5 and a summary ask for the energies
+    CHECK(read_pc2(dir / "sheet.pc2").frames.size() == 4);
+    CHECK(fs::file_size(dir / "sheet.h5") > 0);
+    CHECK(fs::file_size(dir / "stats.json") > 0);
+
+    // the same run given in memory is the same run
+    RunSettings memory;
+    memory.garment = load_mesh(dir / "sheet.obj");
+    memory.weights = load_weights(PB4U_SOURCE_DIR "/assets/pb4u_default.h5");
+    memory.frames = 3;
+    memory.refine = 0;
+    const RunResult kept = run_simulation(memory);
+    CHECK(read_pc2(dir / "sheet.pc2").frames.back() == kept.garment.back());
+
+    // an output that cannot be written is refused before anything runs
+    s.outputs = {dir / "sheet.xyz"};
+    CHECK_THROWS_AS(run(s, PB4U_SOURCE_DIR "/assets/pb4u_default.h5"), Error);
+    // settings that mean nothing are refused with a sentence
+    memory.solver = SolverKind::Newton;
+    memory.refine = 3;
+    CHECK_THROWS_WITH(run_simulation(memory), Catch::Contains("cannot be combined"));
 }

@@ -21,55 +21,81 @@ std::filesystem::path scene_file(const std::string& name, const std::string& tex
 }  // namespace
 
 TEST_CASE("the shipped example scene loads", "[scene][toml]") {
-    const SceneSpecification s = load_scene(kAssets / "scene.toml");
-    REQUIRE(s.garments.size() == 1);
-    CHECK(s.garments[0].mesh.filename() == "shirt.obj");
-    CHECK(s.garments[0].material.mu == Approx(23600));
-    REQUIRE(s.body);
-    CHECK(s.body->motion == "skeleton");
-    CHECK(s.body->loop);
+    const RunSettings s = load_scene(kAssets / "scene.toml");
+    CHECK(s.garment_file.path.filename() == "shirt.obj");
+    CHECK(s.garment.num_vertices() == 0);   // named, not yet read
+    CHECK(s.material.mu == Approx(23600));
+    REQUIRE(s.body_file);
+    CHECK(s.body_file->motion == "skeleton");
+    CHECK(s.body_file->loop);
     CHECK(s.frames == 200);
     CHECK(s.gravity.y() == Approx(-9.81));
-    CHECK(s.output.filename() == "shirt.pc2");
+    REQUIRE(s.outputs.size() == 1);
+    CHECK(s.outputs[0].filename() == "shirt.pc2");
+    CHECK(s.source == kAssets / "scene.toml");
 }
 
-TEST_CASE("scene values, several garments and pins", "[scene][toml][pins]") {
+TEST_CASE("scene values and pins", "[scene][toml][pins]") {
     const auto path = scene_file("full", R"(
 [simulation]
 frames = 12
 fps = 60
 k = 7
-[[garment]]
+solver = "vbd"
+vbd_iterations = 8
+newton_iterations = 9
+substeps = 2
+step_filter = false
+[garment]
 mesh = "shirt.obj"
-material = "denim,density=0.5"
+scale = 0.5
+[garment.material]
+preset = "denim"
+density = 0.5
 [[garment.pin]]
 indices = [3, 1, 2]
 [[garment.pin]]
 box = { min = [-1, 1.4, -1], max = [1, 2, 1] }
-[[garment]]
-mesh = "shirt.obj"
-scale = 0.5
-[garment.material]
-preset = "silk"
-bending = 1e-6
 [environment]
 wind = [1, 0, 0.5]
 friction = 0
 )");
-    const SceneSpecification s = load_scene(path);
-    REQUIRE(s.garments.size() == 2);
-    CHECK(s.garments[0].material.density == Approx(0.5));
-    CHECK(s.garments[0].material.mu == Approx(60000));
-    CHECK(s.garments[1].material.bending == Approx(1e-6));
-    CHECK(s.garments[1].load.scale == Approx(0.5));
-    REQUIRE(s.garments[0].pins.size() == 2);
-    CHECK(s.garments[0].pins[0].indices == std::vector<Index>{3, 1, 2});
-    CHECK(s.garments[0].pins[1].box->first.y() == Approx(1.4));
+    const RunSettings s = load_scene(path);
+    CHECK(s.material.density == Approx(0.5));
+    CHECK(s.material.mu == Approx(60000));
+    CHECK(s.garment_file.load.scale == Approx(0.5));
+    REQUIRE(s.pins.size() == 2);
+    CHECK(s.pins[0].indices == std::vector<Index>{3, 1, 2});
+    CHECK(s.pins[1].box->first.y() == Approx(1.4));
+    CHECK(s.frames == 12);
     CHECK(s.fps == 60.0);
-    CHECK(s.k == 7);
+    CHECK(s.options.k == 7);
+    CHECK(s.solver == SolverKind::BlockDescent);
+    CHECK(s.vbd_iterations == 8);
+    CHECK(s.newton_iterations == 9);
+    CHECK(s.substeps == 2);
+    CHECK_FALSE(s.step_filter);
+    CHECK(s.start_search);
+    CHECK(s.refine == -1);
     CHECK(s.wind.z() == Approx(0.5));
     CHECK(s.friction == 0.0);
-    CHECK_FALSE(s.body);
+    CHECK_FALSE(s.body_file);
+    CHECK(s.outputs.empty());
+}
+
+TEST_CASE("scene text reads like a scene file, relative to the folder it names", "[scene][toml]") {
+    const auto path = scene_file("text", "");
+    const RunSettings s = load_scene_text("[garment]\nmesh = \"shirt.obj\"\n[simulation]\nframes = 5\n", path);
+    CHECK(s.garment_file.path == path.parent_path() / "shirt.obj");
+    CHECK(s.frames == 5);
+    CHECK_THROWS_WITH(load_scene_text("[garment]\nmesh = \"shirt.obj\"\n[simulation]\nframes = 0\n", path),
+                      Contains("'simulation.frames'") && Contains(path.string()) && Contains("line 4"));
+}
+
+TEST_CASE("a scene of two garments is refused where it names the second", "[scene][toml][errors]") {
+    const auto path = scene_file("two", "[[garment]]\nmesh = \"shirt.obj\"\n[[garment]]\nmesh = \"shirt.obj\"\n");
+    CHECK_THROWS_WITH(load_scene(path), Contains("names 2 garments") && Contains("one garment") &&
+                                            Contains(path.string()));
 }
 
 TEST_CASE("bad scene files name the key and the file", "[scene][toml][errors]") {

@@ -12,8 +12,9 @@ import pb4u_cpp
 def test_example_scene():
     scene = pb4u_cpp.load_scene(pb4u.asset_path("scene.toml"))
     assert scene.frames == 200 and scene.fps == 30
-    assert scene.garments[0].mesh.name == "shirt.obj"
-    assert scene.body.motion == "skeleton" and scene.body.loop
+    assert scene.garment_file.path.name == "shirt.obj"
+    assert scene.body_file.motion == "skeleton" and scene.body_file.loop
+    assert [p.name for p in scene.outputs] == ["shirt.pc2"]
     assert list(scene.gravity) == pytest.approx([0, -9.81, 0])
 
 
@@ -44,3 +45,36 @@ def test_pins_on_loops():
     neck = pb4u_cpp.pins_on_loop(topo, shirt.vertices, "highest")
     hem = pb4u_cpp.pins_on_loop(topo, shirt.vertices, "lowest")
     assert shirt.vertices[neck, 1].min() > shirt.vertices[hem, 1].max()
+
+
+def test_run_simulation_is_the_cli_run(tmp_path, sim_binary):
+    """pb4u_cpp.run_simulation runs the one description of a run as pb4u_sim does: the same file, bit for bit."""
+    import subprocess
+
+    import numpy as np
+
+    shutil.copy(pb4u.asset_path("shirt.obj"), tmp_path / "shirt.obj")
+    text = "[garment]\nmesh = \"shirt.obj\"\n[simulation]\nframes = 2\nrefine = 0\n"
+    (tmp_path / "scene.toml").write_text(text)
+    settings = pb4u_cpp.load_scene_text(text, tmp_path / "scene.toml")
+    settings.outputs = [tmp_path / "bound.pc2"]
+    settings.stats_json = tmp_path / "bound.json"
+    seen = []
+    stats = pb4u_cpp.run_simulation(settings, pb4u.asset_path("pb4u_default.h5"),
+                                    progress=lambda frame, frames, ms, stretch: seen.append(frame))
+    assert seen == [1, 2]
+    assert stats["frames"] == 2 and (tmp_path / "bound.json").exists()
+    subprocess.run([str(sim_binary), "--scene", str(tmp_path / "scene.toml"), "--out",
+                    str(tmp_path / "cli.pc2"), "--quiet"], check=True)
+    a = pb4u_cpp.read_pc2(tmp_path / "bound.pc2")[0]
+    b = pb4u_cpp.read_pc2(tmp_path / "cli.pc2")[0]
+    assert a.shape[0] == 3 and np.array_equal(a, b)
+
+    # a progress callback that returns False stops the run after that frame
+    settings.outputs, settings.stats_json, settings.frames = [], "", 20
+    stats = pb4u_cpp.run_simulation(settings, pb4u.asset_path("pb4u_default.h5"),
+                                    progress=lambda frame, *rest: frame < 3)
+    assert stats["frames"] == 3
+    settings.weights_file = tmp_path / "missing.h5"
+    with pytest.raises(pb4u_cpp.Error, match="missing.h5"):
+        pb4u_cpp.run_simulation(settings)
