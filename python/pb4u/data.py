@@ -2,6 +2,7 @@
 
     python -m pb4u.data build --kind train --out data/train.h5 [--triangles 4000] [--motions-per-kind 4]
     python -m pb4u.data build --kind eval --out data/eval.h5 [--makehuman ../shared/data/makehuman]
+    python -m pb4u.data build ... --workers 8 | --address auto    (on Ray, as pb4u.batch runs)
     python -m pb4u.data info data/train.h5
 
 The layout is documented in docs/DATASETS.md. Bodies are stored once with their skin; each motion
@@ -42,6 +43,9 @@ class BuildConfig:
     levels: dict[int, int] = field(default_factory=dict)  # eval levels, default pb4u's Lv1–Lv4
     makehuman: Path | None = None              # folder of the MakeHuman meshes (eval only)
     max_frames: int | None = None              # cut motions short (tests)
+    workers: int = 1                           # > 1: computed on a local Ray with this many CPUs
+    address: str | None = None                 # a Ray cluster to compute on (auto or HOST:PORT)
+    quiet: bool = True                         # no progress bar
 
 
 def _write_body(group: h5py.Group, body) -> None:
@@ -54,17 +58,47 @@ def _write_body(group: h5py.Group, body) -> None:
     group.attrs["joint_parents"] = json.dumps(list(body.joint_parents))
 
 
-def _write_motion(group: h5py.Group, body, body_name: str, kind: str, seed: int, fps: float,
-                  max_frames: int | None) -> None:
+def _motion(body, kind: str, seed: int, fps: float, max_frames: int | None):
+    """(skinning matrices per frame, the motion's parameters, frames) of one procedural motion."""
     params = pb4u_cpp.random_motion_params(kind, seed)
     animation = pb4u_cpp.procedural_motion(body, params)
     frames = int(np.floor(animation.duration * fps)) + 1
     if max_frames is not None:
         frames = min(frames, max_frames)
     times = np.arange(frames) / fps
-    group["skinning"] = pb4u_cpp.skinning_matrices(body, animation, times.tolist())
+    return np.asarray(pb4u_cpp.skinning_matrices(body, animation, times.tolist())), params, frames
+
+
+def _store_motion(group: h5py.Group, body_name: str, kind: str, seed: int, fps: float, skinning, params: dict,
+                  frames: int) -> None:
+    group["skinning"] = skinning
     group.attrs.update({"body": body_name, "kind": kind, "seed": seed, "fps": fps, "frames": frames,
                         "params": json.dumps(params)})
+
+
+def _job(job: tuple):
+    """One piece of a data set, computed alone (in this process or a Ray worker): a motion of a
+    rigged body file ("glb", path, kind, seed, fps, max_frames), a generated garment ("make", type,
+    triangles) or a resampled garment file ("resample", path, triangles)."""
+    pb4u_cpp.set_num_threads(1)
+    if job[0] == "glb":
+        _, path, kind, seed, fps, max_frames = job
+        return _motion(pb4u_cpp.load_skinned_body(path), kind, seed, fps, max_frames)
+    if job[0] == "make":
+        from pb4u.assets.garments import make_garment
+        return make_garment(job[1], job[2])
+    from pb4u.assets.resample import resample
+    source = pb4u_cpp.load_mesh(job[1])
+    return resample(source.vertices, source.faces, job[2])
+
+
+def _compute(jobs: list, config: "BuildConfig") -> list:
+    """The jobs' results in order: in this process, or as Ray tasks with config.workers > 1 or a
+    cluster address (pb4u.batch.map_tasks, the batch runner's own)."""
+    if config.workers <= 1 and not config.address:
+        return [_job(j) for j in jobs]
+    from pb4u.batch import map_tasks
+    return map_tasks(_job, jobs, address=config.address, workers=config.workers, label="data", quiet=config.quiet)
 
 
 def _write_garment(group: h5py.Group, vertices, faces, stats: dict, **attrs) -> None:
@@ -80,8 +114,7 @@ def _mannequin():
 
 def build(config: BuildConfig, out: str | Path) -> dict:
     """Builds a data set into `out` (written whole or not at all) and returns a summary."""
-    from pb4u.assets.garments import HELD_OUT_TYPES, LEVELS, TRAINING_TYPES, make_garment
-    from pb4u.assets.resample import resample
+    from pb4u.assets.garments import HELD_OUT_TYPES, LEVELS, TRAINING_TYPES
     from pb4u.assets.rig import fit_skeleton, nearest_bone_weights, write_rigged_glb
 
     if config.kind not in ("train", "eval"):
@@ -97,19 +130,26 @@ def build(config: BuildConfig, out: str | Path) -> dict:
         bodies, motions, garments = h5.create_group("bodies"), h5.create_group("motions"), h5.create_group("garments")
         mannequin = _mannequin()
         _write_body(bodies.create_group("mannequin"), mannequin)
-        kinds_motions = []
+        kinds_motions, motion_jobs = [], []
         per_kind = config.motions_per_kind if config.kind == "train" else 1
         for k, kind in enumerate(MOTION_KINDS):
             for i in range(per_kind):
-                name = f"mannequin_{kind}_{i}"
-                _write_motion(motions.create_group(name), mannequin, "mannequin", kind, rng_base + 10 * k + i,
-                              config.fps, config.max_frames)
-                kinds_motions.append(name)
+                kinds_motions.append(f"mannequin_{kind}_{i}")
+                motion_jobs.append(("glb", str(asset_path("body.glb")), kind, rng_base + 10 * k + i, config.fps,
+                                    config.max_frames))
         types = config.garment_types or (TRAINING_TYPES if config.kind == "train" else TRAINING_TYPES + HELD_OUT_TYPES)
         levels = {0: config.train_triangles} if config.kind == "train" else (config.levels or LEVELS)
+        garment_jobs = [("make", garment_type, triangles) for garment_type in types
+                        for triangles in levels.values()]
+        # the garments and motions are computed as tasks (pb4u.batch.map_tasks: here, or on Ray)
+        results = _compute(motion_jobs + garment_jobs, config)
+        motion_results, garment_results = results[:len(motion_jobs)], results[len(motion_jobs):]
+        for name, job, (skinning, params, frames) in zip(kinds_motions, motion_jobs, motion_results):
+            _store_motion(motions.create_group(name), "mannequin", job[2], job[3], config.fps, skinning, params, frames)
+        g = iter(garment_results)
         for garment_type in types:
             for level, triangles in levels.items():
-                v, f, stats = make_garment(garment_type, triangles)
+                v, f, stats = next(g)
                 name = f"{garment_type}/lv{level}"
                 _write_garment(garments.create_group(name), v, f, stats, type=garment_type, level=level,
                                requested_triangles=triangles, body="mannequin",
@@ -123,19 +163,26 @@ def build(config: BuildConfig, out: str | Path) -> dict:
                 write_rigged_glb(glb, body_mesh.vertices, body_mesh.faces, joints,
                                  nearest_bone_weights(body_mesh.vertices, joints))
                 body = pb4u_cpp.load_skinned_body(glb)
-                glb.unlink()
                 body_name = f"makehuman_{sex}"
                 _write_body(bodies.create_group(body_name), body)
+                jobs = [("glb", str(glb), kind, rng_base + 100 + k, config.fps, config.max_frames)
+                        for k, kind in enumerate(EVAL_MAKEHUMAN_MOTIONS)]
+                eval_levels = config.levels or LEVELS
+                jobs += [("resample", str(Path(config.makehuman) / f"{garment_name}.obj"), triangles)
+                         for garment_name in names for triangles in eval_levels.values()]
+                results = _compute(jobs, config)
+                glb.unlink()
                 body_motions = []
                 for k, kind in enumerate(EVAL_MAKEHUMAN_MOTIONS):
                     name = f"{body_name}_{kind}"
-                    _write_motion(motions.create_group(name), body, body_name, kind, rng_base + 100 + k,
-                                  config.fps, config.max_frames)
+                    skinning, params, frames = results[k]
+                    _store_motion(motions.create_group(name), body_name, kind, rng_base + 100 + k, config.fps,
+                                  skinning, params, frames)
                     body_motions.append(name)
+                g = iter(results[len(EVAL_MAKEHUMAN_MOTIONS):])
                 for garment_name in names:
-                    source = pb4u_cpp.load_mesh(Path(config.makehuman) / f"{garment_name}.obj")
-                    for level, triangles in (config.levels or LEVELS).items():
-                        v, f, stats = resample(source.vertices, source.faces, triangles)
+                    for level, triangles in eval_levels.items():
+                        v, f, stats = next(g)
                         name = f"makehuman/{garment_name}/lv{level}"
                         _write_garment(garments.create_group(name), v, f, stats, type=garment_name, level=level,
                                        requested_triangles=triangles, body=body_name, held_out=True)
@@ -220,6 +267,8 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--levels", default="", help="eval levels as LEVEL=TRIANGLES,... (default 1=11000,...,4=38000)")
     b.add_argument("--makehuman", default="", help="folder of the MakeHuman meshes (eval); empty: none")
     b.add_argument("--max-frames", type=int, default=None)
+    b.add_argument("--workers", type=int, default=1, help="> 1: compute on a local Ray with this many CPUs")
+    b.add_argument("--address", default=None, help="compute on the Ray cluster at auto or HOST:PORT")
     i = sub.add_parser("info", help="print a data set's counts")
     i.add_argument("path")
     args = parser.parse_args(argv)
@@ -231,7 +280,8 @@ def main(argv: list[str] | None = None) -> int:
         config = BuildConfig(kind=args.kind, seed=args.seed, fps=args.fps, train_triangles=args.triangles,
                              motions_per_kind=args.motions_per_kind,
                              garment_types=tuple(g for g in args.garments.split(",") if g), levels=levels,
-                             makehuman=Path(args.makehuman) if args.makehuman else None, max_frames=args.max_frames)
+                             makehuman=Path(args.makehuman) if args.makehuman else None, max_frames=args.max_frames,
+                             workers=args.workers, address=args.address, quiet=not sys.stderr.isatty())
         print(json.dumps(build(config, args.out)))
     except (ValueError, OSError, pb4u_cpp.Error) as error:
         print(f"pb4u.data: error: {error}", file=sys.stderr)
