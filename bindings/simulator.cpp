@@ -13,7 +13,10 @@
 #include "pb4u/block_descent.hpp"
 #include "pb4u/divergence.hpp"
 #include "pb4u/newton.hpp"
+#include "pb4u/run_settings.hpp"
 #include "pb4u/simulator.hpp"
+// the runner's steppers (cpp/sim, internal): the refined step is pb4u_sim's own
+#include "stepper.hpp"
 
 namespace pb4u::py_bind {
 namespace {
@@ -82,21 +85,23 @@ SimulatorOptions network_options(SimulatorOptions o, int refine) {
     return o;
 }
 
-/// The Python Simulator: the engine, and with refine > 0 block descent sweeps after each of its
-/// steps on the potential pb4u_sim's solvers minimise (pb4u_sim --refine N), started as pb4u_sim
-/// starts them (BlockDescentOptions::start_search, unless start_search is off) and guarded on the
-/// refined result.
+/// The Python Simulator: the engine, and with refine > 0 the refined step of pb4u_sim --refine N
+/// itself (the runner's stepper: block descent sweeps on the solvers' potential from the network's
+/// step, the start search, the step filter and the guard on the refined result).
 class PySimulator : public Simulator {
 public:
     PySimulator(const Weights& weights, ConstRef<MatX3> rest, ConstRef<MatX3i> faces, const SimulatorOptions& options,
-                int refine, bool start_search)
+                int refine, bool start_search, bool step_filter)
         : Simulator(weights, rest, faces, network_options(options, refine)), refine_(refine),
-          start_search_(start_search), radius_(weights.config.contact_radius), guard_(options.divergence) {
+          radius_(weights.config.contact_radius) {
         if (refine < 0) throw py::value_error("refine must not be negative, not " + std::to_string(refine) + ".");
-        if (refine > 0) {
-            vbd_ = std::make_unique<BlockDescent>(rest, faces);
-            edges_ = GuardEdges::of(rest, topology());
-        }
+        settings_.garment.vertices = rest;
+        settings_.garment.faces = faces;
+        settings_.refine = refine;
+        settings_.start_search = start_search;
+        settings_.step_filter = step_filter;
+        settings_.options = options;
+        next_.resize(rest.rows(), 3);
     }
 
     int refine() const { return refine_; }
@@ -105,72 +110,95 @@ public:
         set_pins(mask, targets);
         const bool any = std::any_of(mask.begin(), mask.end(), [](std::uint8_t m) { return m != 0; });
         mask_ = any ? mask : std::vector<std::uint8_t>{};
-        targets_ = targets.cast<double>();
+        targets_ = targets;
+        stepper_.reset();   // the stepper holds the mask
     }
 
     void move_pins(ConstRef<MatX3> targets) {
         set_pin_targets(targets);
-        targets_ = targets.cast<double>();
+        targets_ = targets;
     }
 
-    /// One step of the network, then the sweeps (`body_next`: the body's positions at t+1 with a body).
+    /// One step of the network, then with refinement the sweeps (`frame`: the body at t and t+1).
     void advance(ConstRef<MatX3> x_t, ConstRef<MatX3> x_prev, const FrameParams& p, const BodyFrame& frame,
                  Eigen::Ref<MatX3> out) {
-        step(x_t, x_prev, p, frame, out);
-        if (refine_ == 0) return;
-        const BodyQuery* next = nullptr;
-        const VertexContacts* contacts = nullptr;
-        if (frame.now != nullptr) {
-            const auto body_next = frame.next_positions();
-            if (!next_) {
-                next_ = std::make_unique<BodyQuery>(body_next, frame.now->faces());
-            } else {
-                next_->update(body_next);
-            }
-            next = next_.get();
-            if (p.friction > 0) {
-                now_ = vertex_contacts(last_contacts(), num_vertices(), *frame.now, frame.now->vertices(), body_next);
-                contacts = &now_;
-            }
+        if (refine_ == 0) {
+            step(x_t, x_prev, p, frame, out);
+            return;
         }
-        EnergyConfig config = EnergyConfig::solver();
-        config.friction = frame.now != nullptr ? p.friction : 0.0;
-        BlockDescentOptions options;
-        options.iterations = refine_;
-        options.contact_radius = radius_;
-        options.start_search = start_search_;
-        x_t_ = x_t.cast<double>();
-        v_t_ = (x_t - x_prev).cast<double>();
-        x_ = out.cast<double>();
-        start_ = vbd_->refine(x_t_, v_t_, p.material, p.dt, p.acceleration, config, next, contacts, mask_,
-                              mask_.empty() ? nullptr : &targets_, options, x_)
-                     .start;
-        out = x_.cast<Scalar>();
-        health_ = measure_step(edges_, out, x_t, p.dt);
-        guard_.check(health_);
+        x_ = x_t;
+        prev_ = x_prev;
+        detail::FrameInput in;
+        in.x = &x_;
+        in.prev = &prev_;
+        in.params = p;
+        in.body = frame;
+        if (frame.now != nullptr) {
+            body_next_ = frame.next_positions();
+            if (!query_next_ || query_next_->num_vertices() != body_next_.rows()) {
+                query_next_ = std::make_unique<BodyQuery>(body_next_, frame.now->faces());
+            } else {
+                query_next_->update(body_next_);
+            }
+            in.query_now = frame.now;
+            in.query_next = query_next_.get();
+            in.body_now = &frame.now->vertices();
+            in.body_next = &body_next_;
+        }
+        if (!mask_.empty()) in.pin_targets = &targets_;
+        prepare(frame, p);
+        stepper_->step(in, next_, [](const std::string&, double) {});
+        out = next_;
     }
 
     /// Where the last refined step's sweeps started.
-    const char* start() const { return start_ == BlockDescentStart::Guess ? "network" : start_name(start_); }
-    void reset_refined_guard() { guard_.reset(); }
+    const char* start() const {
+        const BlockDescentStart s = stepper_ ? stepper_->start() : BlockDescentStart::Guess;
+        return s == BlockDescentStart::Guess ? "network" : start_name(s);
+    }
+    void reset_refined_guard() {
+        if (stepper_) stepper_->reset_guard();
+    }
     /// What the guard measured on the last result: the refined one with refinement.
-    const StepHealth& last_health() const { return refine_ > 0 ? health_ : Simulator::last_health(); }
+    const StepHealth& last_health() const {
+        return refine_ > 0 && stepper_ ? stepper_->health() : Simulator::last_health();
+    }
     /// The drift guard's streak: the refined result's with refinement.
-    int streak() const { return refine_ > 0 ? guard_.streak() : drift_streak(); }
+    int streak() const { return refine_ > 0 && stepper_ ? stepper_->drift_streak() : drift_streak(); }
 
 private:
+    /// The runner's stepper for this step's scene, built again only when the body (its size and
+    /// triangles), friction or the pins change.
+    void prepare(const BodyFrame& frame, const FrameParams& p) {
+        std::size_t key = frame.now == nullptr ? 0 : 1 + static_cast<std::size_t>(frame.now->num_vertices()) * 31u;
+        if (frame.now != nullptr) {
+            const MatX3i& f = frame.now->faces();
+            key ^= static_cast<std::size_t>(f.sum()) * 1000003u + static_cast<std::size_t>(f.rows());
+        }
+        const bool friction = frame.now != nullptr && p.friction > 0;
+        key = key * 2 + (friction ? 1 : 0);
+        if (stepper_ && key == key_) return;
+        if (frame.now != nullptr) {
+            Mesh body;
+            body.vertices = frame.now->vertices();
+            body.faces = frame.now->faces();
+            settings_.body = std::move(body);
+        } else {
+            settings_.body.reset();
+        }
+        settings_.friction = p.friction;
+        stepper_ = detail::make_stepper(settings_, *this, mask_, friction, radius_);
+        key_ = key;
+    }
+
     int refine_;
-    bool start_search_;
     double radius_;
-    DivergenceGuard guard_;   ///< with refinement: on the refined result
-    GuardEdges edges_;
-    StepHealth health_;
-    BlockDescentStart start_ = BlockDescentStart::Guess;
-    std::unique_ptr<BlockDescent> vbd_;
-    std::unique_ptr<BodyQuery> next_;   ///< the body at t+1, refitted each step
-    VertexContacts now_;
+    RunSettings settings_;
     std::vector<std::uint8_t> mask_;
-    MatX3d targets_, x_t_, v_t_, x_;
+    MatX3 targets_, x_, prev_, next_, body_next_;
+    std::unique_ptr<BodyQuery> query_next_;   ///< the body at t+1, refitted each step
+    std::unique_ptr<detail::Stepper> stepper_;
+    std::size_t key_ = 0;
 };
 
 }  // namespace
@@ -289,12 +317,13 @@ void bind_simulator(py::module_& m) {
                           "solvers minimise (pb4u_cpp.defaults.solver_collision_weight), as pb4u_sim --refine does: the sweeps\n"
                           "start from the lowest potential of the network's step and the inertial prediction (with the\n"
                           "external acceleration too, on a garment clear of the body)\n"
-                          "(start_search=False: from the network's step), and the guard checks the refined result.\n"
+                          "(start_search=False: from the network's step), no vertex crosses the body within the step\n"
+                          "(step_filter=False: off), and the guard checks the refined result: the step is pb4u_sim's own.\n"
                           "refine=None: the weights' own (the sweeps the network was trained with, Weights.config.refine);\n"
                           "0: the network alone.");
     cls.def(py::init([](const py::object& weights, const py::object& rest, const py::object& faces, int k,
                          const std::string& scaling, double max_stretch, double max_speed, double drift_stretch,
-                         int drift_frames, std::optional<int> refine, bool start_search) {
+                         int drift_frames, std::optional<int> refine, bool start_search, bool step_filter) {
                  const MeshArgs mesh(rest, faces, "rest");
                  SimulatorOptions o;
                  o.k = k;
@@ -305,13 +334,14 @@ void bind_simulator(py::module_& m) {
                  o.divergence.drift_frames = drift_frames;
                  Weights w = weights_of(weights);
                  const int sweeps = refine ? *refine : w.config.refine;
-                 return std::make_unique<PySimulator>(w, mesh.points(), mesh.triangles(), o, sweeps, start_search);
+                 return std::make_unique<PySimulator>(w, mesh.points(), mesh.triangles(), o, sweeps, start_search,
+                                                      step_filter);
              }),
              py::arg("weights"), py::arg("rest"), py::arg("faces"), py::arg("k") = 0, py::arg("scaling") = "",
              py::arg("max_stretch") = DivergenceLimits{}.max_stretch, py::arg("max_speed") = DivergenceLimits{}.max_speed,
              py::arg("drift_stretch") = DivergenceLimits{}.drift_stretch,
              py::arg("drift_frames") = DivergenceLimits{}.drift_frames, py::arg("refine") = py::none(),
-             py::arg("start_search") = true)
+             py::arg("start_search") = true, py::arg("step_filter") = true)
         .def_property_readonly("refine", &PySimulator::refine, "Block descent sweeps after each step (0: the network alone).")
         .def_property_readonly("start", &PySimulator::start,
                                "With refine: where the last step's sweeps started: 'network', 'inertial' or 'accelerated' "

@@ -104,12 +104,57 @@ def task_seconds(out: Path) -> list[float]:
     return [json.loads(p.read_text())["seconds"] for p in out.glob("*.json")]
 
 
+def render(result: dict, md: Path) -> None:
+    med, runs, repeats = result["seconds"], result["runs"], result["repeats"]
+    tiny_runs = 32
+    table = [
+        "| way | wall s (median) | runs / minute | speed against the loop | wall s less the Ray start |",
+        "|---|---|---|---|---|",
+    ]
+    start = {"loop": 0.0, "batch-1": med["ray-start-1"], "batch-2": med["ray-start-2"]}
+    for k, label in (("loop", "sequential loop of `pb4u_sim`"), ("batch-1", "`pb4u.batch --workers 1`"),
+                     ("batch-2", "`pb4u.batch --workers 2`")):
+        ratio = med["loop"] / med[k]
+        table.append(f"| {label} | {med[k]:.1f} | {60 * runs / med[k]:.1f} | {ratio:.2f}× | {med[k] - start[k]:.1f} |")
+    text = f"""# Batch runs: Ray against a loop of pb4u_sim
+
+Measured with `.venv/bin/python tools/bench_batch.py --repeats {repeats}` on {result['machine']},
+{result['date']}, with nothing else running. Medians of {repeats} repeats.
+
+The catalogue: the sample shirt (assets/shirt.obj, 5,537 vertices) on the sample body (assets/body.glb),
+walk, squat, arm_raise and jump × the network with 5 and with 10 block descent sweeps a frame, 5 frames
+each: {runs} runs, each with one thread. Every way starts from an empty output folder and writes one
+.h5 per run; the batch times include starting a local Ray.
+
+{chr(10).join(table)}
+
+- Starting and stopping a local Ray alone: {med['ray-start-1']:.1f} s with 1 CPU, {med['ray-start-2']:.1f} s with 2.
+- Overhead per task: {result['overhead_per_task_ms']:.0f} ms. A catalogue of 32 one-frame runs of a 25-vertex sheet took
+  {med['tiny-batch-1']:.1f} s with one worker; less the Ray start, that is
+  {1000 * (med['tiny-batch-1'] - med['ray-start-1']) / tiny_runs:.0f} ms a run, of which the run itself (its record's
+  time: reading the scene and the weights, the frame, the .h5) is {1000 * med['tiny-task']:.0f} ms.
+
+What it means: the batch pays the Ray start once (about 6 s here) and a fixed cost per task. On this
+2-core machine 2 workers run {result['ratio_to_loop']['batch-2']:.2f}× as many runs a minute as the loop, start included, and
+{med['loop'] / (med['batch-2'] - med['ray-start-2']):.2f}× less the start: short of 2× because Ray's own processes (its
+scheduler and object store) share the two cores with the runs. A catalogue of longer runs or a machine with
+more cores pays the start less; on a cluster the runs spread over its nodes the same way (README, "Catalogues").
+"""
+    md.write_text(text)
+    print(text)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--json", help="also write the numbers here")
     parser.add_argument("--md", default=str(ROOT / "docs" / "BATCH.md"))
+    parser.add_argument("--render", help="only write the document again from this --json file")
     args = parser.parse_args()
+    if args.render:
+        result = json.loads(Path(args.render).read_text())
+        render(result, Path(args.md))
+        return 0
     work = Path(tempfile.mkdtemp(prefix="pb4u_bench_batch_"))
     main_cat, tiny_cat = write_catalogs(work)
     runs = 8
@@ -135,38 +180,7 @@ def main() -> int:
         "ratio_to_loop": {k: med["loop"] / med[k] for k in ("batch-1", "batch-2")},
         "overhead_per_task_ms": 1000.0 * overhead,
     }
-    table = [
-        "| way | wall s (median) | runs / minute | speed against the loop |",
-        "|---|---|---|---|",
-    ]
-    for k, label in (("loop", "sequential loop of `pb4u_sim`"), ("batch-1", "`pb4u.batch --workers 1`"),
-                     ("batch-2", "`pb4u.batch --workers 2`")):
-        ratio = med["loop"] / med[k]
-        table.append(f"| {label} | {med[k]:.1f} | {60 * runs / med[k]:.1f} | {ratio:.2f}× |")
-    text = f"""# Batch runs: Ray against a loop of pb4u_sim
-
-Measured with `.venv/bin/python tools/bench_batch.py --repeats {args.repeats}` on {result['machine']},
-{result['date']}, with nothing else running. Medians of {args.repeats} repeats.
-
-The catalogue: the sample shirt (assets/shirt.obj, 5,537 vertices) on the sample body (assets/body.glb),
-walk, squat, arm_raise and jump × the network with 5 and with 10 block descent sweeps a frame, 5 frames
-each: {runs} runs, each with one thread. Every way starts from an empty output folder and writes one
-.h5 per run; the batch times include starting a local Ray.
-
-{chr(10).join(table)}
-
-- Starting and stopping a local Ray alone: {med['ray-start-1']:.1f} s with 1 CPU, {med['ray-start-2']:.1f} s with 2.
-- Overhead per task: {result['overhead_per_task_ms']:.0f} ms. A catalogue of 32 one-frame runs of a 25-vertex sheet took
-  {med['tiny-batch-1']:.1f} s with one worker; less the Ray start, that is
-  {1000 * (med['tiny-batch-1'] - med['ray-start-1']) / tiny_runs:.0f} ms a run, of which the run itself (its record's
-  time: reading the scene and the weights, the frame, the .h5) is {1000 * med['tiny-task']:.0f} ms.
-
-What it means: on a machine of {os.cpu_count()} cores the batch pays the Ray start once and a fixed cost
-per task; with 2 workers it runs {result['ratio_to_loop']['batch-2']:.2f}× as many runs a minute as the loop.
-On a cluster the runs spread over its nodes the same way (README, "Catalogues").
-"""
-    Path(args.md).write_text(text)
-    print(text)
+    render(result, Path(args.md))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=1) + "\n")
     shutil.rmtree(work, ignore_errors=True)

@@ -138,6 +138,8 @@ public:
     }
 
     const std::vector<std::uint8_t>& pinned() const { return pinned_; }
+    DivergenceGuard& guard() { return guard_; }
+    const DivergenceGuard& guard() const { return guard_; }
     /// The friction contacts at the start of the frame's last step (null without friction).
     const VertexContacts* now() const { return has_now_ ? &now_ : nullptr; }
     const EnergyConfig& config() const { return config_; }
@@ -239,8 +241,6 @@ public:
             vbd_ = std::make_unique<BlockDescent>(s.garment.vertices, s.garment.faces);
             options_ = vbd_options(refine_, contact_radius);
             options_.start_search = s.start_search;
-            config_ = physics_config(friction, s.friction);
-            material_ = s.material;
         }
     }
 
@@ -257,13 +257,15 @@ public:
         if (refine_ == 0) return;
         const auto t0 = Clock::now();
         guess_ = next.cast<double>();
+        // the frame's own material and friction (a run's are its settings'; pb4u_cpp.Simulator's each step's)
+        const EnergyConfig config = physics_config(friction_, in.params.friction);
         physics_->advance(
             in, next,
             [&](const PhysicsStep& p, MatX3d& out) {
                 out = *p.start;
                 const BlockDescentReport report =
-                    vbd_->refine(*p.x_t, *p.v_t, material_, p.dt, p.acceleration, config_, p.body_end, contacts_now(),
-                                 physics_->pinned(), p.targets, options_, out, p.inertial);
+                    vbd_->refine(*p.x_t, *p.v_t, in.params.material, p.dt, p.acceleration, config, p.body_end,
+                                 contacts_now(), physics_->pinned(), p.targets, options_, out, p.inertial);
                 start_ = report.start;
             },
             &guess_, options_.start_search);
@@ -278,6 +280,12 @@ public:
         physics_->record(r);
         if (options_.start_search) r.starts.push_back(start_);
     }
+    BlockDescentStart start() const override { return start_; }
+    int drift_streak() const override { return physics_ ? physics_->guard().streak() : sim_.drift_streak(); }
+    void reset_guard() override {
+        if (physics_) physics_->guard().reset();
+        sim_.reset_guard();
+    }
 
 private:
     Simulator& sim_;
@@ -288,8 +296,6 @@ private:
     std::unique_ptr<PhysicsFrame> physics_;
     std::unique_ptr<BlockDescent> vbd_;
     BlockDescentOptions options_;
-    EnergyConfig config_;
-    Material material_;
     MatX3d guess_;
     BlockDescentStart start_ = BlockDescentStart::Guess;
 };

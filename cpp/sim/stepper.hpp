@@ -41,6 +41,12 @@ public:
     virtual const StepHealth& health() const = 0;
     /// Adds the last step's solver statistics to the run's result.
     virtual void record(RunResult&) const {}
+    /// With refinement and its start search: where the last step's sweeps started.
+    virtual BlockDescentStart start() const { return BlockDescentStart::Guess; }
+    /// The divergence guard's count of stretched steps in a row so far.
+    virtual int drift_streak() const { return 0; }
+    /// A new sequence starts: the guard's count is cleared.
+    virtual void reset_guard() {}
 };
 
 /// The stepper of the settings' solver (with refinement when settings.refine > 0). `pinned` (V,

@@ -136,6 +136,35 @@ def test_simulator_refine_sweeps_each_step(root, body):
         pb4u_cpp.Simulator(weights, v, f, refine=-1)
 
 
+def test_simulator_refine_is_the_runs_own_step(tmp_path, root):
+    """Stepped frame by frame, pb4u_cpp.Simulator(refine=N) computes what pb4u_sim --refine N does
+    (the runner's stepper: start search, step filter, guard), bit for bit, pins included."""
+    from pb4u._paths import asset_path
+    text = (f'[garment]\nmesh = "{asset_path("shirt.obj")}"\n[[garment.pin]]\nloop = "highest"\n'
+            f'[body]\nmesh = "{asset_path("body.obj")}"\n[simulation]\nframes = 3\nrefine = 2\n')
+    settings = pb4u_cpp.load_scene_text(text, tmp_path / "scene.toml")
+    settings.outputs = [tmp_path / "run.pc2"]
+    pb4u_cpp.run_simulation(settings, asset_path("pb4u_default.h5"))
+    frames = pb4u_cpp.read_pc2(tmp_path / "run.pc2")[0]
+
+    shirt = pb4u_cpp.load_mesh(asset_path("shirt.obj"))
+    body = pb4u_cpp.load_mesh(asset_path("body.obj"))
+    bv = np.asarray(body.vertices, np.float32)
+    query = pb4u_cpp.BodyQuery(bv, body.faces)
+    x, _ = pb4u_cpp.push_out(query, np.asarray(shirt.vertices, np.float32))
+    sim = pb4u_cpp.Simulator(asset_path("pb4u_default.h5"), shirt.vertices, shirt.faces, refine=2)
+    mask = np.zeros(len(x), bool)
+    mask[pb4u_cpp.pins_on_loop(pb4u_cpp.build_topology(shirt), x, "highest")] = True
+    sim.set_pins(mask, x)
+    gravity = [0.0, float(np.float32(-9.81)), 0.0]   # the scene's gravity is single precision
+    prev = x.copy()
+    assert np.array_equal(frames[0], x)
+    for t in range(3):
+        nxt = sim.step(x, prev, acceleration=gravity, body=query, body_next=bv)
+        prev, x = x, nxt
+        assert np.array_equal(frames[t + 1], x), t
+
+
 def test_start_search_keeps_the_lowest_start(hanging):
     """start_search: a torn guess is dropped for the inertial prediction (or it moved by gravity),
     a guess close to the optimum is kept; without x0 it has nothing to compare."""
