@@ -8,5 +8,5 @@ status=0
 echo "== C++ tests (ctest)"
 ctest --test-dir build --output-on-failure || status=1
 echo "== Python tests (pytest)"
-.venv/bin/python -m pytest -q tests/python || status=1
+.venv/bin/python -m pytest -q --durations=15 tests/python || status=1
 exit $status
