@@ -95,6 +95,8 @@ public:
         : Simulator(weights, rest, faces, network_options(options, refine)), refine_(refine),
           radius_(weights.config.contact_radius) {
         if (refine < 0) throw py::value_error("refine must not be negative, not " + std::to_string(refine) + ".");
+        // the limits are checked now, though with refinement the guard is built at the first step
+        (void)DivergenceGuard(options.divergence);
         settings_.garment.vertices = rest;
         settings_.garment.faces = faces;
         settings_.refine = refine;
