@@ -5,6 +5,7 @@
 #include <chrono>
 #include <cmath>
 
+#include "../core/clock.hpp"
 #include "pb4u/error.hpp"
 #include "pb4u/simulator.hpp"
 #include "pb4u/threads.hpp"
@@ -13,12 +14,11 @@
 namespace pb4u {
 namespace engine_detail {
 
-using Clock = std::chrono::steady_clock;
+using detail::Clock;
+using detail::ms_since;
 
 /// Rows per block of a dense layer: the blocks' GEMM buffers stay on the stack (no allocation).
 constexpr Index kBlockRows = 256;
-
-inline double ms_since(Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); }
 
 using detail::parallel_for;
 

@@ -44,7 +44,7 @@ bool rubbing(const BlockDescent::Frame& f, Index i) {
 }
 
 /// Projects a symmetric 3×3 matrix to positive semi-definite (negative eigenvalues to zero).
-Eigen::Matrix3d project_psd(const Eigen::Matrix3d& h) {
+Eigen::Matrix3d project_psd3(const Eigen::Matrix3d& h) {
     Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig;
     eig.computeDirect(h);
     return eig.eigenvectors() * eig.eigenvalues().cwiseMax(0.0).asDiagonal() * eig.eigenvectors().transpose();
@@ -398,7 +398,7 @@ void BlockDescent::update_vertex(const Frame& f, MatX3d& x, Index i) {
     const double mass = f.material.density * energy_.vertex_area()[i];
     const Eigen::Matrix3d inertia = (mass * f.inv_dt2) * Eigen::Matrix3d::Identity();
     Eigen::LLT<Eigen::Matrix3d> llt(h + inertia);
-    if (llt.info() != Eigen::Success) llt.compute(project_psd(h) + inertia);
+    if (llt.info() != Eigen::Success) llt.compute(project_psd3(h) + inertia);
     const Vec3d dx = -llt.solve(g);
     if (!dx.allFinite()) return;
     const Vec3d xi = row_of(x, i);

@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <cmath>
 
+#include <Eigen/Eigenvalues>
 #include <unsupported/Eigen/AutoDiff>
 
 #include "pb4u/energy.hpp"
@@ -78,6 +79,14 @@ Eigen::Matrix<T, 12, 1> dihedral_gradient(const V3<T>& x0, const V3<T>& x1, cons
 
 /// True when both faces of the hinge have area (relative to the edge): only then are the
 /// dihedral angle's derivatives defined.
+/// The closest positive semi-definite matrix to a symmetric one (negative eigenvalues to zero).
+template <int N>
+Eigen::Matrix<double, N, N> project_psd(const Eigen::Matrix<double, N, N>& h) {
+    const Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, N, N>> eig(h);
+    const Eigen::Matrix<double, N, 1> clamped = eig.eigenvalues().cwiseMax(0.0);
+    return eig.eigenvectors() * clamped.asDiagonal() * eig.eigenvectors().transpose();
+}
+
 inline bool hinge_has_area(const Vec3d& x0, const Vec3d& x1, const Vec3d& x2, const Vec3d& x3) {
     const Vec3d e = x1 - x0;
     const double a0 = e.cross(x2 - x0).squaredNorm(), a1 = (x3 - x0).cross(e).squaredNorm();

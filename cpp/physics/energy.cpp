@@ -14,6 +14,7 @@ namespace pb4u {
 namespace {
 
 using detail::V3;
+using detail::project_psd;
 using detail::bend_element;
 using detail::dihedral;
 using detail::dihedral_gradient;
@@ -250,12 +251,6 @@ void accumulate(std::vector<double>& out, const int* slot, const Eigen::Matrix<d
                 for (int j = 0; j < 3; ++j) out[static_cast<size_t>(slot[k++])] += h(3 * a + i, 3 * b + j);
 }
 
-template <int N>
-Eigen::Matrix<double, N, N> project_psd(const Eigen::Matrix<double, N, N>& h) {
-    const Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, N, N>> eig(h);
-    const Eigen::Matrix<double, N, 1> clamped = eig.eigenvalues().cwiseMax(0.0);
-    return eig.eigenvectors() * clamped.asDiagonal() * eig.eigenvectors().transpose();
-}
 
 
 /// The bending Hessian of one hinge (12×12): E = ½ k w δ², so ∇²E = k w (∇θ ∇θᵀ + δ ∇²θ), with ∇²θ

@@ -8,6 +8,7 @@
 #include <Eigen/Eigenvalues>
 #include <unsupported/Eigen/AutoDiff>
 
+#include "../core/clock.hpp"
 #include "pb4u/error.hpp"
 #include "pb4u/threads.hpp"
 #include "../core/parallel.hpp"
@@ -16,11 +17,9 @@
 namespace pb4u {
 namespace {
 
-using Clock = std::chrono::steady_clock;
-
-double ms_since(Clock::time_point start) {
-    return std::chrono::duration<double, std::milli>(Clock::now() - start).count();
-}
+using detail::Clock;
+using detail::ms_since;
+using detail::project_psd;
 
 // The element formulas are those of the energy (cpp/physics/elements.hpp); the tests check the
 // gradient and Hessian assembled here against Energy entry by entry.
@@ -47,13 +46,6 @@ Eigen::Matrix<double, 12, 12> bend_hessian(const std::array<Vec3d, 4>& p, double
     }
     const double d = bend_delta(p[0], p[1], p[2], p[3], rest_angle);
     return kw * (gv * gv.transpose() + d * 0.5 * (J + J.transpose()));
-}
-
-template <int N>
-Eigen::Matrix<double, N, N> project_psd(const Eigen::Matrix<double, N, N>& h) {
-    const Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, N, N>> eig(h);
-    const Eigen::Matrix<double, N, 1> clamped = eig.eigenvalues().cwiseMax(0.0);
-    return eig.eigenvectors() * clamped.asDiagonal() * eig.eigenvectors().transpose();
 }
 
 /// The closest PSD matrix to a hinge Hessian (12×12). A hinge's energy does not change when its

@@ -5,6 +5,7 @@
 #include <cmath>
 #include <optional>
 
+#include "../core/clock.hpp"
 #include "stepper.hpp"
 #include "pb4u/atomic_file.hpp"
 #include "pb4u/error.hpp"
@@ -15,8 +16,8 @@ namespace pb4u {
 namespace fs = std::filesystem;
 namespace {
 
-using Clock = std::chrono::steady_clock;
-double ms_since(Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); }
+using detail::Clock;
+using detail::ms_since;
 
 std::vector<Index> pin_vertices(const PinSpec& spec, const Topology& topo, const MatX3& x) {
     if (!spec.indices.empty()) {

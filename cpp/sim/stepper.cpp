@@ -2,14 +2,15 @@
 
 #include <chrono>
 
+#include "../core/clock.hpp"
 #include "pb4u/error.hpp"
 #include "pb4u/swept_body.hpp"
 
 namespace pb4u::detail {
 namespace {
 
-using Clock = std::chrono::steady_clock;
-double ms_since(Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); }
+using detail::Clock;
+using detail::ms_since;
 
 /// The training's incremental potential, which Newton and block descent minimise.
 EnergyConfig physics_config(bool friction, double coefficient) {
