@@ -25,6 +25,14 @@ def sim_binary() -> Path:
 
 
 @pytest.fixture(scope="session")
+def tshirt_levels() -> dict:
+    """The t-shirt at the four resolution levels, {level: (vertices, faces, stats)}, generated once
+    for the session (the asset and parity tests both use them; they take about 40 s to make)."""
+    from pb4u.assets.garments import LEVELS, make_garment
+    return {level: make_garment("tshirt", n) for level, n in LEVELS.items()}
+
+
+@pytest.fixture(scope="session")
 def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.skip(f"third-party meshes not found at {SHARED_DATA}")

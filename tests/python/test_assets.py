@@ -46,8 +46,9 @@ def test_shipped_shirt_sits_outside_the_body():
     assert (np.einsum("ij,ij->i", normals, shirt.vertices - near["point"]) > 0).mean() > 0.9  # faces out
 
 
-def test_tshirt_levels():
-    check_levels({level: make_garment("tshirt", n) for level, n in LEVELS.items()}, loops=4)
+def test_tshirt_levels(tshirt_levels):
+    assert set(tshirt_levels) == set(LEVELS)
+    check_levels(tshirt_levels, loops=4)
 
 
 @pytest.mark.parametrize("kind", sorted(GARMENTS))

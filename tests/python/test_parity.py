@@ -36,14 +36,10 @@ def threads():
 
 
 @pytest.fixture(scope="module")
-def garments():
+def garments(tshirt_levels):
     """The t-shirt at the four resolution levels (docs/ASSET_LEVELS.md)."""
-    from pb4u.assets.garments import LEVELS as TRIANGLES, make_garment
-    out = {}
-    for level in LEVELS:
-        v, f, _ = make_garment("tshirt", TRIANGLES[level])
-        out[level] = (np.ascontiguousarray(v, np.float32), np.asarray(f, np.int32))
-    return out
+    return {level: (np.ascontiguousarray(tshirt_levels[level][0], np.float32),
+                    np.asarray(tshirt_levels[level][1], np.int32)) for level in LEVELS}
 
 
 def random_model(tmp_path_factory, name: str, decoder_scale: float = 1.0, **changes) -> tuple[Pb4uModel, str]:
