@@ -233,8 +233,7 @@ void print_summary(const pb4u::RunResult& result, const pb4u::RunSettings& setti
 
 int run(const Options& o, const char* argv0) {
     if (o.threads > 0) pb4u::set_num_threads(o.threads);
-    const pb4u::RunSettings settings = settings_of(o);
-    for (const fs::path& out : settings.outputs) pb4u::check_output_path(out);
+    const pb4u::RunSettings settings = settings_of(o);   // pb4u::run checks the outputs before anything runs
     // the shipped default is looked up only when the run names no weights
     const fs::path fallback = settings.weights_file.empty() ? default_weights(argv0) : fs::path();
 

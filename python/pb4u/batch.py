@@ -161,14 +161,19 @@ def _summary(stats: dict) -> dict:
             "solver": stats.get("solver"), "refine": stats.get("refine", 0)}
 
 
-def _done_record(out: Path, run: Run, hash_: str, fmt: str, retry_failed: bool) -> dict | None:
-    """The record of a run already done with these settings (whose outputs are all there), else None."""
-    path = out / f"{run.name}.json"
+def _record(out: Path, name: str, hash_: str) -> dict | None:
+    """The record a run with these settings left in `out`, else None."""
     try:
-        record = json.loads(path.read_text())
+        record = json.loads((out / f"{name}.json").read_text())
     except (OSError, ValueError):
         return None
-    if record.get("hash") != hash_:
+    return record if record.get("hash") == hash_ else None
+
+
+def _done_record(out: Path, run: Run, hash_: str, fmt: str, retry_failed: bool) -> dict | None:
+    """The record of a run already done with these settings (whose outputs are all there), else None."""
+    record = _record(out, run.name, hash_)
+    if record is None:
         return None
     if record.get("status") == "done":
         wanted = [out / f"{run.name}.h5"] + ([out / f"{run.name}.usdc"] if fmt == "usd" else [])
@@ -237,13 +242,9 @@ def run_batch(catalog_path: str | Path, out: str | Path, *, address: str | None 
         remove_partial(out)   # what the runs stopped in flight were writing
         # runs that finished while the batch was stopping have their records on disk
         for task in tasks:
-            if task["name"] not in records:
-                try:
-                    record = json.loads((out / f"{task['name']}.json").read_text())
-                except (OSError, ValueError):
-                    continue
-                if record.get("hash") == task["hash"]:
-                    records[task["name"]] = record
+            record = None if task["name"] in records else _record(out, task["name"], task["hash"])
+            if record is not None:
+                records[task["name"]] = record
     summary = _write_summary(out, catalog, records)
     failed = sum(1 for r in records.values() if r.get("status") != "done")
     result = {"runs": len(catalog.runs), "done": len(records) - failed, "failed": failed, "skipped": skipped,
