@@ -84,17 +84,29 @@ void bind_body(py::module_& m) {
             const FloatArray v = float_matrix(vertices, "vertices", 3);
             q.update(as_points(v));
         }, py::arg("vertices"), "Moves the body (same topology) and refits the BVH.")
-        .def("closest", [](const BodyQuery& q, const py::object& points, Scalar radius) {
+        .def("closest", [](const BodyQuery& q, const py::object& points, Scalar radius, const py::object& hint) {
             const FloatArray p = float_matrix(points, "points", 3);
             std::vector<SurfacePoint> out;
-            {
+            if (hint.is_none()) {
                 py::gil_scoped_release release;
                 q.closest(as_points(p), radius, out);
+            } else {
+                const auto faces = py::array_t<Index, py::array::c_style | py::array::forcecast>::ensure(hint);
+                if (!faces || faces.ndim() != 1 || faces.shape(0) != p.shape(0)) {
+                    throw py::value_error("hint must be an integer array of shape (" + std::to_string(p.shape(0)) +
+                                          ",): a body face per point, -1 for none.");
+                }
+                out.resize(static_cast<size_t>(p.shape(0)));
+                for (py::ssize_t i = 0; i < p.shape(0); ++i) out[static_cast<size_t>(i)].face = faces.data()[i];
+                py::gil_scoped_release release;
+                q.closest_near(as_points(p), radius, out);
             }
             return surface_points(out);
-        }, py::arg("points"), py::arg("radius") = std::numeric_limits<Scalar>::infinity(),
+        }, py::arg("points"), py::arg("radius") = std::numeric_limits<Scalar>::infinity(), py::arg("hint") = py::none(),
            "Nearest surface points within radius: dict of face (-1: none), point, barycentric, normal, distance "
-           "(signed, negative inside).")
+           "(signed, negative inside). hint (N, int): a body face per point to try first (-1: none), e.g. the "
+           "faces of an earlier query of nearby points; it makes the query faster and leaves the answer the "
+           "nearest point.")
         .def("interpolate", [](const BodyQuery& q, const py::object& per_vertex, const py::object& face,
                                 const py::object& barycentric) {
             const FloatArray values = float_matrix(per_vertex, "per_vertex", 3);

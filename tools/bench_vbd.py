@@ -18,6 +18,7 @@ import argparse
 import datetime
 import json
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -71,6 +72,38 @@ def time_step(vbd, x_t, v_t, query, sweeps: int, rho: float, repeats: int) -> fl
     return float(np.median(times))
 
 
+def worker(args) -> int:
+    """--worker NPZ: times a whole Chebyshev step of --sweeps sweeps of the frame in NPZ with the
+    pb4u_cpp this interpreter imports (--threads of it, --repeats runs); prints the median ms."""
+    import pb4u_cpp
+    z = np.load(args.worker)
+    pb4u_cpp.set_num_threads(int(args.threads))
+    query = pb4u_cpp.BodyQuery(z["body_vertices"], z["body_faces"])
+    vbd = pb4u_cpp.BlockDescent(z["rest"], z["faces"])
+    rho = pb4u_cpp.BlockDescent.default_chebyshev_rho
+    time_step(vbd, z["x_t"], z["v_t"], query, args.sweeps, rho, 1)
+    print(json.dumps({"step_ms": time_step(vbd, z["x_t"], z["v_t"], query, args.sweeps, rho, args.repeats)}))
+    return 0
+
+
+def compare_with_baseline(frame: Path, threads: int, args) -> tuple[float, float]:
+    """Median ms of a whole Chebyshev step with the baseline's pb4u_cpp and with this one, each in its
+    own process, taken in turns (three rounds) so that both see the same machine."""
+    def run(pythonpath: str) -> float:
+        env = dict(os.environ, PYTHONPATH=pythonpath + os.pathsep + str(ROOT / "python"))
+        out = subprocess.run([sys.executable, __file__, "--worker", str(frame), "--threads", str(threads),
+                              "--sweeps", str(args.sweeps), "--repeats", str(args.repeats)],
+                             env=env, check=True, capture_output=True, text=True).stdout
+        return json.loads(out.strip().splitlines()[-1])["step_ms"]
+    import pb4u_cpp
+    ours = str(Path(pb4u_cpp.__file__).resolve().parent)
+    base, new = [], []
+    for _ in range(3):
+        base.append(run(args.baseline))
+        new.append(run(ours))
+    return float(np.median(base)), float(np.median(new))
+
+
 def bench_level(level: int, threads: list[int], body, args) -> list[dict]:
     import pb4u_cpp
     rho_default = pb4u_cpp.BlockDescent.default_chebyshev_rho
@@ -100,6 +133,12 @@ def bench_level(level: int, threads: list[int], body, args) -> list[dict]:
             long = time_step(vbd, x_t, v_t, query, 2 * args.sweeps, rho, args.repeats)
             row[f"{name}_sweep_ms"] = (long - short) / args.sweeps
             row[f"{name}_step_ms"] = short
+        if args.baseline:
+            with tempfile.TemporaryDirectory() as tmp:
+                frame = Path(tmp) / "frame.npz"
+                np.savez(frame, rest=rest, faces=faces, x_t=x_t, v_t=v_t, body_vertices=body[0], body_faces=body[1])
+                row["baseline_step_ms"], row["compared_step_ms"] = compare_with_baseline(frame, n, args)
+                row["baseline"] = args.baseline_label or args.baseline
         rows.append(row)
         print(f"Lv{level} V {row['vertices']:6d} colours {row['colours']:2d} threads {n}: sweep "
               f"{row['plain_sweep_ms']:.2f} ms (Chebyshev {row['chebyshev_sweep_ms']:.2f}), step of {args.sweeps} "
@@ -129,6 +168,16 @@ def write_markdown(rows, args, path: Path, command: str, load: tuple[str, str], 
         lines.append(f"| Lv{r['level']} | {r['vertices']} | {r['colours']} | {r['threads']} | {r['plain_sweep_ms']:.2f} | "
                      f"{r['chebyshev_sweep_ms']:.2f} | {r['chebyshev_step_ms']:.1f} | "
                      f"{r['chebyshev_step_ms'] / r['sweeps']:.2f} | " + (f"{target:.1f}" if target else "–") + " |")
+    if any("baseline_step_ms" in r for r in rows):
+        base = next(r for r in rows if "baseline_step_ms" in r)
+        lines += ["", f"Against the baseline build `{base.get('baseline', '?')}`: a whole Chebyshev step of "
+                  f"{args.sweeps} sweeps with its pb4u_cpp and with this one, each in its own process, taken in "
+                  f"turns (median of three rounds of {args.repeats} runs' medians):", "",
+                  "| level | threads | baseline step ms | this step ms | speed-up |", "|---|---|---|---|---|"]
+        for r in rows:
+            if "baseline_step_ms" in r:
+                lines.append(f"| Lv{r['level']} | {r['threads']} | {r['baseline_step_ms']:.1f} | "
+                             f"{r['compared_step_ms']:.1f} | {r['baseline_step_ms'] / r['compared_step_ms']:.2f}× |")
     lines += ["", "On a loaded machine the difference of two medians (*sweep*) is noisy; *step ms / sweeps* (a whole "
               "step with its conversions and body queries, divided by its sweeps) is an upper bound that noise "
               "disturbs less, and it is what the targets below are held against."]
@@ -184,7 +233,14 @@ def main(argv=None) -> int:
     p.add_argument("--json", help="write one row per level and thread count")
     p.add_argument("--out", default=str(ROOT / "docs" / "BLOCK_DESCENT.md"))
     p.add_argument("--render", metavar="JSON", help="only write the document again from a --json file")
+    p.add_argument("--baseline", metavar="DIR",
+                   help="a folder holding another build's pb4u_cpp module (e.g. build/python of an earlier commit): "
+                        "its whole step is timed beside this one's, in turns, and the speed-up reported")
+    p.add_argument("--baseline-label", help="how the document names the baseline (default: its folder)")
+    p.add_argument("--worker", metavar="NPZ", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.worker:
+        return worker(args)
     if args.render:
         data = json.loads(Path(args.render).read_text())
         meta, rows = data["meta"], data["rows"]

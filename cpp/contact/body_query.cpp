@@ -24,6 +24,9 @@ struct BodyQuery::Impl {
     MatX3i faces;                         ///< (F×3)
     MatX3i face_edges;                    ///< (F×3) edge id of sides 01, 12, 20
     MatX3 face_normals, edge_normals, vertex_normals;  ///< unit pseudo-normals, (F|E|V)×3
+    /// (F×4) a sphere around each face, centre and radius: a query skips a face whose sphere is
+    /// farther than the nearest point found so far
+    RowMat<double, 4> face_spheres;
 
     ~Impl() {
         if (scene) rtcReleaseScene(scene);
@@ -33,6 +36,13 @@ struct BodyQuery::Impl {
     Vec3d corner(Index face, int c) const { return vertices.row(faces(face, c)).transpose().cast<double>(); }
 
     void compute_pseudo_normals() {
+        face_spheres.resize(faces.rows(), 4);
+        for (Index f = 0; f < static_cast<Index>(faces.rows()); ++f) {
+            const Vec3d centre = (corner(f, 0) + corner(f, 1) + corner(f, 2)) / 3.0;
+            double r = 0.0;
+            for (int c = 0; c < 3; ++c) r = std::max(r, (corner(f, c) - centre).norm());
+            face_spheres.row(f) << centre.transpose(), r * (1.0 + 1e-9) + 1e-12;   // a margin for rounding
+        }
         face_normals.setZero(faces.rows(), 3);
         edge_normals.setZero(face_edges.maxCoeff() + 1, 3);
         vertex_normals.setZero(vertices.rows(), 3);
@@ -88,17 +98,30 @@ struct QueryState {
     Index face = -1;
     Vec3d bary = Vec3d::Zero();
     TriangleRegion region = TriangleRegion::Face;
+    double best = std::numeric_limits<double>::infinity();   ///< distance to `face`, or the radius
 };
+
+/// The smallest float not below d: a query radius that keeps a triangle at distance d.
+float radius_above(double d) {
+    const float r = static_cast<float>(d);
+    return static_cast<double>(r) >= d ? r : std::nextafter(r, std::numeric_limits<float>::infinity());
+}
 
 bool visit_triangle(RTCPointQueryFunctionArguments* args) {
     auto* q = static_cast<QueryState*>(args->userPtr);
     const Index f = static_cast<Index>(args->primID);
+    const double reach = q->body->face_spheres(f, 3) + q->best;   // no point of the face is nearer than best beyond it
+    if (std::isfinite(reach)) {
+        const Vec3d centre = q->body->face_spheres.row(f).head<3>().transpose();
+        if ((q->p - centre).squaredNorm() > reach * reach) return false;
+    }
     Vec3d bary;
     const Vec3d a = q->body->corner(f, 0), b = q->body->corner(f, 1), c = q->body->corner(f, 2);
     const TriangleRegion region = closest_point_on_triangle(q->p, a, b, c, bary);
     const double d = (q->p - (bary[0] * a + bary[1] * b + bary[2] * c)).norm();
-    if (d < static_cast<double>(args->query->radius)) {
-        args->query->radius = static_cast<float>(d);
+    if (d < q->best) {
+        q->best = d;
+        args->query->radius = radius_above(d);
         q->face = f;
         q->bary = bary;
         q->region = region;
@@ -163,16 +186,33 @@ void BodyQuery::update(ConstRef<MatX3> vertices) {
     impl_->compute_pseudo_normals();
 }
 
-SurfacePoint BodyQuery::closest(const Vec3& p, Scalar radius) const {
+SurfacePoint BodyQuery::closest(const Vec3& p, Scalar radius) const { return closest(p, radius, -1); }
+
+SurfacePoint BodyQuery::closest(const Vec3& p, Scalar radius, Index hint) const {
     QueryState state;
     state.body = impl_.get();
     state.p = p.cast<double>();
+    state.best = static_cast<double>(radius);
     RTCPointQuery query;
     query.x = p.x();
     query.y = p.y();
     query.z = p.z();
     query.time = 0.f;
     query.radius = radius;
+    if (hint >= 0 && hint < impl_->faces.rows()) {
+        // the hint's distance bounds the nearest one: the search need look no further
+        Vec3d bary;
+        const Vec3d a = impl_->corner(hint, 0), b = impl_->corner(hint, 1), c = impl_->corner(hint, 2);
+        const TriangleRegion region = closest_point_on_triangle(state.p, a, b, c, bary);
+        const double d = (state.p - (bary[0] * a + bary[1] * b + bary[2] * c)).norm();
+        if (d < state.best) {
+            state.best = d;
+            state.face = hint;
+            state.bary = bary;
+            state.region = region;
+            query.radius = radius_above(d);
+        }
+    }
     RTCPointQueryContext context;
     rtcInitPointQueryContext(&context);
     rtcPointQuery(impl_->scene, &query, &context, visit_triangle, &state);
@@ -194,6 +234,16 @@ void BodyQuery::closest(ConstRef<MatX3> points, Scalar radius, std::vector<Surfa
     const Eigen::Index n = points.rows();
     detail::parallel_for_dynamic(n, 256, [&](Eigen::Index i, int) {
         out[static_cast<size_t>(i)] = closest(points.row(i).transpose(), radius);
+    });
+}
+
+void BodyQuery::closest_near(ConstRef<MatX3> points, Scalar radius, std::vector<SurfacePoint>& contacts) const {
+    PB4U_CHECK(contacts.size() == static_cast<size_t>(points.rows()), "closest_near needs one earlier contact per point (",
+               points.rows(), "), not ", contacts.size(), ".");
+    const Eigen::Index n = points.rows();
+    detail::parallel_for_dynamic(n, 256, [&](Eigen::Index i, int) {
+        SurfacePoint& c = contacts[static_cast<size_t>(i)];
+        c = closest(points.row(i).transpose(), radius, c.face);
     });
 }
 

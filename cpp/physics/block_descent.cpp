@@ -101,33 +101,57 @@ BlockDescent::BlockDescent(ConstRef<MatX3> rest, ConstRef<MatX3i> faces) : energ
     const Index V = energy_.num_vertices();
     const MatX3i& F = energy_.faces();
     const MatX4i& H = energy_.hinges();
-    // each vertex's incident elements, as element·corners + corner (CSR)
-    auto incidence = [V](const auto& elements, int corners, std::vector<Index>& start, std::vector<Index>& items) {
+    // each vertex's incident elements (CSR), packed with what its solve reads of them
+    auto count = [V](const auto& elements, int corners, std::vector<Index>& start) {
         start.assign(static_cast<size_t>(V) + 1, 0);
         for (Eigen::Index e = 0; e < elements.rows(); ++e)
             for (int c = 0; c < corners; ++c) ++start[static_cast<size_t>(elements(e, c)) + 1];
         for (Index i = 0; i < V; ++i) start[static_cast<size_t>(i) + 1] += start[static_cast<size_t>(i)];
-        items.assign(static_cast<size_t>(start.back()), 0);
-        std::vector<Index> fill(start.begin(), start.end() - 1);
-        for (Eigen::Index e = 0; e < elements.rows(); ++e)
-            for (int c = 0; c < corners; ++c)
-                items[static_cast<size_t>(fill[static_cast<size_t>(elements(e, c))]++)] =
-                    static_cast<Index>(corners * e + c);
+        return std::vector<Index>(start.begin(), start.end() - 1);
     };
-    incidence(F, 3, face_start_, face_corner_);
-    incidence(H, 4, hinge_start_, hinge_corner_);
+    std::vector<Index> fill = count(F, 3, face_start_);
+    face_corners_.assign(static_cast<size_t>(face_start_.back()), FaceCorner{});
+    for (Eigen::Index face = 0; face < F.rows(); ++face) {
+        const Eigen::Matrix<double, 2, 3> d = detail::corner_vectors(energy_.dm_inverse()[static_cast<size_t>(face)]);
+        const double area = energy_.face_area()[static_cast<Index>(face)];
+        for (int c = 0; c < 3; ++c) {
+            const int a = (c + 1) % 3, b = (c + 2) % 3;
+            FaceCorner& fc = face_corners_[static_cast<size_t>(fill[static_cast<size_t>(F(face, c))]++)];
+            fc.a = F(face, a);
+            fc.b = F(face, b);
+            for (int r = 0; r < 2; ++r) {
+                fc.da[r] = d(r, a);
+                fc.db[r] = d(r, b);
+                fc.di[r] = d(r, c);
+            }
+            fc.area_thickness = area * kThickness;
+        }
+    }
+    fill = count(H, 4, hinge_start_);
+    hinge_corners_.assign(static_cast<size_t>(hinge_start_.back()), HingeCorner{});
+    for (Eigen::Index h = 0; h < H.rows(); ++h) {
+        for (int c = 0; c < 4; ++c) {
+            HingeCorner& hc = hinge_corners_[static_cast<size_t>(fill[static_cast<size_t>(H(h, c))]++)];
+            for (int k = 0; k < 4; ++k) hc.v[k] = H(h, k);
+            hc.hinge = static_cast<Index>(h);
+            hc.corner = c;
+            hc.weight = energy_.hinge_weight()[static_cast<Index>(h)];
+            hc.rest_angle = energy_.hinge_rest_angle()[static_cast<Index>(h)];
+        }
+    }
     colour_ = colour_vertices(V, F, H);
     const int colours = V == 0 ? 0 : *std::max_element(colour_.begin(), colour_.end()) + 1;
     colour_start_.assign(static_cast<size_t>(colours) + 1, 0);
     for (const int c : colour_) ++colour_start_[static_cast<size_t>(c) + 1];
     for (int c = 0; c < colours; ++c) colour_start_[static_cast<size_t>(c) + 1] += colour_start_[static_cast<size_t>(c)];
     colour_vertices_.assign(static_cast<size_t>(V), 0);
-    std::vector<Index> fill(colour_start_.begin(), colour_start_.end() - 1);
+    fill.assign(colour_start_.begin(), colour_start_.end() - 1);
     for (Index i = 0; i < V; ++i) colour_vertices_[static_cast<size_t>(fill[static_cast<size_t>(colour_[static_cast<size_t>(i)])]++)] = i;
     query_points_.resize(V, 3);
     delta_.assign(static_cast<size_t>(H.rows()), 0.0);
     delta_other_.assign(static_cast<size_t>(H.rows()), 0.0);
-    trial_delta_.assign(hinge_corner_.size(), 0.0);
+    trial_delta_.assign(hinge_corners_.size(), 0.0);
+    hinge_angle_.assign(2 * hinge_corners_.size(), 0.0);
 }
 
 double BlockDescent::vertex_energy(const Frame& f, Index i, const Vec3d& xi) const {
@@ -151,33 +175,91 @@ double BlockDescent::vertex_energy(const Frame& f, Index i, const Vec3d& xi) con
     return e;
 }
 
-double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, const Vec3d& xi, double* deltas) const {
+namespace {
+
+/// The membrane energy A·h·(μ‖G‖² + ½λ tr(G)²) of a face from its columns F0, F1 of F, with
+/// G = ½(FᵀF − I); writes G's entries for the caller.
+inline double membrane(const Vec3d& F0, const Vec3d& F1, double mu, double lambda, double area_thickness,
+                       double& g00, double& g01, double& g11) {
+    g00 = 0.5 * (F0.squaredNorm() - 1.0);
+    g01 = 0.5 * F0.dot(F1);
+    g11 = 0.5 * (F1.squaredNorm() - 1.0);
+    const double tr = g00 + g11;
+    return area_thickness * (mu * (g00 * g00 + 2.0 * g01 * g01 + g11 * g11) + 0.5 * lambda * tr * tr);
+}
+
+/// atan2(y, x): for |y| ≤ x/8 by its series, to the power whose remainder is below 1e-18 of
+/// the result (t⁵ for |t| < 1e-3, t⁹ for |t| < 0.02, t¹⁷ up to 1/8), else by std::atan2. A
+/// vertex's trial step turns most of its hinges by far less than a degree.
+inline double turn(double y, double x) {
+    if (!(x > 0.0) || !(std::abs(y) <= 0.125 * x)) return std::atan2(y, x);
+    const double t = y / x, t2 = t * t;
+    if (t2 < 1e-6) return t * (1.0 + t2 * (-1.0 / 3.0 + t2 * (1.0 / 5.0)));
+    if (t2 < 4e-4) return t * (1.0 + t2 * (-1.0 / 3.0 + t2 * (1.0 / 5.0 + t2 * (-1.0 / 7.0 + t2 * (1.0 / 9.0)))));
+    double p = 1.0 / 17.0;
+    for (const double c : {-1.0 / 15.0, 1.0 / 13.0, -1.0 / 11.0, 1.0 / 9.0, -1.0 / 7.0, 1.0 / 5.0, -1.0 / 3.0, 1.0})
+        p = p * t2 + c;
+    return t * p;
+}
+
+/// Copies the upper triangle of a 3×3 matrix into its lower one.
+inline void mirror_upper(Eigen::Matrix3d& h) {
+    h(1, 0) = h(0, 1);
+    h(2, 0) = h(0, 2);
+    h(2, 1) = h(1, 2);
+}
+
+}  // namespace
+
+double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, const Vec3d& xi, const double* angles,
+                                  double* deltas) const {
     const Material& m = f.material;
     double e = vertex_energy(f, i, xi);
-    const MatX3i& F = energy_.faces();
-    for (Index k = face_start_[static_cast<size_t>(i)]; k < face_start_[static_cast<size_t>(i) + 1]; ++k) {
-        const Index face = face_corner_[static_cast<size_t>(k)] / 3;
-        const double area = energy_.face_area()[face];
-        if (area == 0.0) continue;
-        const detail::StvkState st =
-            detail::stvk_state(corner_at(x, F(face, 0), i, xi), corner_at(x, F(face, 1), i, xi),
-                               corner_at(x, F(face, 2), i, xi), energy_.dm_inverse()[static_cast<size_t>(face)], m.mu, m.lambda);
-        e += detail::stvk_energy(st, m.mu, m.lambda, area);
+    const size_t i0 = static_cast<size_t>(i), i1 = i0 + 1;
+    for (size_t k = static_cast<size_t>(face_start_[i0]); k < static_cast<size_t>(face_start_[i1]); ++k) {
+        const FaceCorner& c = face_corners_[k];
+        if (c.area_thickness == 0.0) continue;
+        const Vec3d ea = row_of(x, c.a) - xi, eb = row_of(x, c.b) - xi;
+        const Vec3d F0 = c.da[0] * ea + c.db[0] * eb, F1 = c.da[1] * ea + c.db[1] * eb;
+        double g00, g01, g11;
+        e += membrane(F0, F1, m.mu, m.lambda, c.area_thickness, g00, g01, g11);
     }
     if (m.bending == 0.0) return e;
-    const MatX4i& H = energy_.hinges();
-    for (Index k = hinge_start_[static_cast<size_t>(i)]; k < hinge_start_[static_cast<size_t>(i) + 1]; ++k) {
-        const Index h = hinge_corner_[static_cast<size_t>(k)] / 4;
-        const double d = detail::bend_delta(corner_at(x, H(h, 0), i, xi), corner_at(x, H(h, 1), i, xi),
-                                            corner_at(x, H(h, 2), i, xi), corner_at(x, H(h, 3), i, xi),
-                                            energy_.hinge_rest_angle()[h]);
-        deltas[k - hinge_start_[static_cast<size_t>(i)]] = d;
-        e += 0.5 * m.bending * energy_.hinge_weight()[h] * d * d;
+    for (size_t k = static_cast<size_t>(hinge_start_[i0]); k < static_cast<size_t>(hinge_start_[i1]); ++k) {
+        const HingeCorner& c = hinge_corners_[k];
+        Vec3d q[4];
+        for (int v = 0; v < 4; ++v) q[v] = row_of(x, c.v[v]);
+        q[c.corner] = xi;
+        const double* now = angles + 2 * (k - static_cast<size_t>(hinge_start_[i0]));
+        double d;
+        if (std::isnan(now[0])) {
+            d = detail::bend_delta(q[0], q[1], q[2], q[3], c.rest_angle);
+        } else {
+            // the angle turned from its value at x: θ' = θ + atan2(sin(θ' − θ), cos(θ' − θ)),
+            // with the sine and cosine of the difference from the two (unnormalised) pairs
+            // (sine, cosine) scaled by |e|: (n0 × n1)·e and (n0·n1)|e|, as `now` holds them
+            const Vec3d edge = q[1] - q[0];
+            const Vec3d n0 = edge.cross(q[2] - q[0]), n1 = (q[3] - q[0]).cross(edge);
+            const double len = std::max(edge.norm(), 1e-30);
+            const double sine = n0.cross(n1).dot(edge), cosine = n0.dot(n1) * len;
+            if (sine * sine + cosine * cosine <= 1e-40 * len * len) {
+                d = detail::bend_delta(q[0], q[1], q[2], q[3], c.rest_angle);
+            } else {
+                d = delta_[static_cast<size_t>(c.hinge)] +
+                    turn(sine * now[1] - cosine * now[0], cosine * now[1] + sine * now[0]);
+                constexpr double pi = 3.14159265358979323846;
+                if (d > pi) d -= 2.0 * pi;
+                else if (d <= -pi) d += 2.0 * pi;
+            }
+        }
+        *deltas++ = d;
+        e += 0.5 * m.bending * c.weight * d * d;
     }
     return e;
 }
 
-double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i, Vec3d& g, Eigen::Matrix3d& hess) const {
+double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i, Vec3d& g, Eigen::Matrix3d& hess,
+                                       double* angles) const {
     const Material& m = f.material;
     const double mass = m.density * energy_.vertex_area()[i];
     const Vec3d xi = row_of(x, i), xt = row_of(*f.x_t, i);
@@ -207,44 +289,101 @@ double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i,
         g += k * tangential / smooth;
         hess += k * (P / smooth - tangential * tangential.transpose() / (smooth * smooth * smooth));
     }
-    const MatX3i& F = energy_.faces();
-    for (Index k = face_start_[static_cast<size_t>(i)]; k < face_start_[static_cast<size_t>(i) + 1]; ++k) {
-        const Index face = face_corner_[static_cast<size_t>(k)] / 3;
-        const int corner = face_corner_[static_cast<size_t>(k)] % 3;
-        const double area = energy_.face_area()[face];
-        if (area == 0.0) continue;
-        const Eigen::Matrix2d& dmi = energy_.dm_inverse()[static_cast<size_t>(face)];
-        const Vec3d p0 = row_of(x, F(face, 0)), p1 = row_of(x, F(face, 1)), p2 = row_of(x, F(face, 2));
-        const detail::StvkState st = detail::stvk_state(p0, p1, p2, dmi, m.mu, m.lambda);
-        e += detail::stvk_energy(st, m.mu, m.lambda, area);
-        // ∂E/∂x_c = A·h·F·S·d_c and the corner's diagonal block of the face's Hessian
-        const Eigen::Vector2d d = detail::corner_vectors(dmi).col(corner);
-        g += (area * kThickness) * (st.F * (st.S * d));
-        hess += detail::stvk_corner_hessian(st, d, m.mu, m.lambda, area);
+    const double mu = m.mu, lambda = m.lambda;
+    const size_t i0 = static_cast<size_t>(i), i1 = i0 + 1;
+    for (size_t k = static_cast<size_t>(face_start_[i0]); k < static_cast<size_t>(face_start_[i1]); ++k) {
+        const FaceCorner& c = face_corners_[k];
+        if (c.area_thickness == 0.0) continue;
+        const Vec3d ea = row_of(x, c.a) - xi, eb = row_of(x, c.b) - xi;
+        const Vec3d F0 = c.da[0] * ea + c.db[0] * eb, F1 = c.da[1] * ea + c.db[1] * eb;
+        double g00, g01, g11;
+        e += membrane(F0, F1, mu, lambda, c.area_thickness, g00, g01, g11);
+        // S = 2μG + λ tr(G) I; ∂E/∂x_i = A·h·F·S·d_i and the corner's block of the face's Hessian,
+        // A·h·((d_iᵀSd_i) I + (μ + λ)(Fd_i)(Fd_i)ᵀ + μ|d_i|² FFᵀ)
+        const double tr = g00 + g11;
+        const double s00 = 2.0 * mu * g00 + lambda * tr, s01 = 2.0 * mu * g01, s11 = 2.0 * mu * g11 + lambda * tr;
+        const double d0 = c.di[0], d1 = c.di[1];
+        const double sd0 = s00 * d0 + s01 * d1, sd1 = s01 * d0 + s11 * d1;
+        g += c.area_thickness * (sd0 * F0 + sd1 * F1);
+        const Vec3d fd = d0 * F0 + d1 * F1;
+        const double a = c.area_thickness;
+        const double diagonal = a * (d0 * sd0 + d1 * sd1), along = a * (mu + lambda), across = a * mu * (d0 * d0 + d1 * d1);
+        for (int r = 0; r < 3; ++r) {
+            for (int q = r; q < 3; ++q) {
+                hess(r, q) += along * fd[r] * fd[q] + across * (F0[r] * F0[q] + F1[r] * F1[q]);
+            }
+            hess(r, r) += diagonal;
+        }
     }
-    if (m.bending == 0.0) return e;
-    const MatX4i& H = energy_.hinges();
-    for (Index k = hinge_start_[static_cast<size_t>(i)]; k < hinge_start_[static_cast<size_t>(i) + 1]; ++k) {
-        const Index h = hinge_corner_[static_cast<size_t>(k)] / 4;
-        const int corner = hinge_corner_[static_cast<size_t>(k)] % 4;
-        const Vec3d q0 = row_of(x, H(h, 0)), q1 = row_of(x, H(h, 1)), q2 = row_of(x, H(h, 2)), q3 = row_of(x, H(h, 3));
-        const double weight = energy_.hinge_weight()[h];
-        const double delta = delta_[static_cast<size_t>(h)];   // bend_delta at x, kept up to date
-        e += 0.5 * m.bending * weight * delta * delta;
-        if (weight == 0.0 || !detail::hinge_has_area(q0, q1, q2, q3)) continue;
+    if (m.bending == 0.0) {
+        mirror_upper(hess);
+        return e;
+    }
+    for (size_t k = static_cast<size_t>(hinge_start_[i0]); k < static_cast<size_t>(hinge_start_[i1]); ++k) {
+        const HingeCorner& c = hinge_corners_[k];
+        const double delta = delta_[static_cast<size_t>(c.hinge)];   // bend_delta at x, kept up to date
+        e += 0.5 * m.bending * c.weight * delta * delta;
+        double* angle = angles + 2 * (k - static_cast<size_t>(hinge_start_[i0]));
+        angle[0] = angle[1] = std::numeric_limits<double>::quiet_NaN();   // local_energy: measure afresh
+        if (c.weight == 0.0) continue;
+        const Vec3d q0 = row_of(x, c.v[0]), q1 = row_of(x, c.v[1]), q2 = row_of(x, c.v[2]), q3 = row_of(x, c.v[3]);
+        const Vec3d edge = q1 - q0;
+        const Vec3d n0 = edge.cross(q2 - q0), n1 = (q3 - q0).cross(edge);
+        const double len2 = edge.squaredNorm(), a0 = n0.squaredNorm(), a1 = n1.squaredNorm();
+        const double len = std::sqrt(len2);
+        // the dihedral angle's unnormalised sine and cosine at x (detail::dihedral's, times |e|),
+        // from which local_energy measures how far a trial position turns it
+        const double clamped = std::max(len, 1e-30);
+        const double sine = n0.cross(n1).dot(edge), cosine = n0.dot(n1) * clamped;
+        if (sine * sine + cosine * cosine > 1e-40 * clamped * clamped) {
+            angle[0] = sine;
+            angle[1] = cosine;
+        }
+        // ∇θ of the corner (detail::dihedral_gradient), where both faces have area
+        const double scale = std::max(len2, 1e-30);
+        if (!(a0 > 1e-24 * scale * scale && a1 > 1e-24 * scale * scale)) continue;
+        Vec3d gc;
+        if (c.corner == 2) {
+            gc = (-len / a0) * n0;
+        } else if (c.corner == 3) {
+            gc = (-len / a1) * n1;
+        } else {
+            const Vec3d g2 = (-len / a0) * n0, g3 = (-len / a1) * n1;
+            const double inv_len2 = 1.0 / len2;
+            const Vec3d g0 = ((q2 - q1).dot(edge) * inv_len2) * g2 + ((q3 - q1).dot(edge) * inv_len2) * g3;
+            gc = c.corner == 0 ? g0 : Vec3d(-g0 - g2 - g3);
+        }
         // E = ½ k w δ²: ∇E = k w δ ∇θ; the Hessian's Gauss–Newton part k w ∇θ ∇θᵀ (its δ ∇²θ
         // part, indefinite, is what a projection would mostly remove)
-        const Vec3d gc = detail::dihedral_gradient<double>(q0, q1, q2, q3).segment<3>(3 * corner);
-        const double kw = m.bending * weight;
-        g += kw * delta * gc;
-        hess += kw * gc * gc.transpose();
+        const double kw = m.bending * c.weight;
+        g += (kw * delta) * gc;
+        for (int r = 0; r < 3; ++r) {
+            for (int q = r; q < 3; ++q) hess(r, q) += kw * gc[r] * gc[q];
+        }
     }
+    mirror_upper(hess);
     return e;
 }
 
-void BlockDescent::query_contacts(const Frame& f, const MatX3d& x) {
-    query_points_ = x.cast<Scalar>();
-    f.body->closest(query_points_, static_cast<Scalar>(f.options.contact_radius), contacts_);
+void BlockDescent::query_contacts(const Frame& f, const MatX3d& x, bool near) {
+    const Scalar radius = static_cast<Scalar>(f.options.contact_radius);
+    if (!near) {
+        query_points_ = x.cast<Scalar>();
+        f.body->closest(query_points_, radius, contacts_);
+        return;
+    }
+    // a vertex that moved by less than 5% of its distance to the body (of the contact radius,
+    // where none was found) since its last query keeps its contact: its nearest body point moved
+    // by no more than that; the others are queried again, from their earlier body face
+    const Index V = energy_.num_vertices();
+    detail::parallel_for_dynamic(V, 256, [&](Index i, int) {
+        const Vec3 p = x.row(i).transpose().cast<Scalar>();
+        SurfacePoint& c = contacts_[static_cast<size_t>(i)];
+        const Scalar reach = c.found() ? std::abs(c.distance) : radius;
+        if ((p - query_points_.row(i).transpose()).norm() <= Scalar(0.05) * reach) return;
+        query_points_.row(i) = p.transpose();
+        c = f.body->closest(p, radius, c.face);
+    });
 }
 
 const char* start_name(BlockDescentStart start) {
@@ -291,7 +430,7 @@ BlockDescentStart BlockDescent::search_start(const Frame& f, const MatX3d* inert
         if (which == BlockDescentStart::Accelerated && (fall.squaredNorm() == 0.0 || !clear)) continue;
         candidate(which);
         if (f.body != nullptr) {
-            query_contacts(f, x);
+            query_contacts(f, x, which != BlockDescentStart::Guess);
             if (which != BlockDescentStart::Accelerated) {
                 clear = clear && std::none_of(contacts_.begin(), contacts_.end(),
                                               [](const SurfacePoint& c) { return c.found(); });
@@ -393,7 +532,8 @@ void BlockDescent::measure_hinges(const MatX3d& x) {
 void BlockDescent::update_vertex(const Frame& f, MatX3d& x, Index i) {
     Vec3d g;
     Eigen::Matrix3d h;
-    const double e0 = local_derivatives(f, x, i, g, h);
+    double* angles = hinge_angle_.data() + 2 * hinge_start_[static_cast<size_t>(i)];
+    const double e0 = local_derivatives(f, x, i, g, h, angles);
     if (!(g.squaredNorm() > 0.0) || !g.allFinite()) return;
     const double mass = f.material.density * energy_.vertex_area()[i];
     const Eigen::Matrix3d inertia = (mass * f.inv_dt2) * Eigen::Matrix3d::Identity();
@@ -421,11 +561,11 @@ void BlockDescent::update_vertex(const Frame& f, MatX3d& x, Index i) {
     for (int ls = 0; ls < f.options.line_search_steps; ++ls, alpha *= 0.5) {
         const Vec3d trial = xi + alpha * dx;
         double* deltas = trial_delta_.data() + hinge_start_[static_cast<size_t>(i)];
-        const double e = local_energy(f, x, i, trial, deltas);
+        const double e = local_energy(f, x, i, trial, angles, deltas);
         if (e <= e0) {
             x.row(i) = trial.transpose();
             for (Index k = hinge_start_[static_cast<size_t>(i)]; k < hinge_start_[static_cast<size_t>(i) + 1]; ++k) {
-                delta_[static_cast<size_t>(hinge_corner_[static_cast<size_t>(k)] / 4)] = *deltas++;
+                delta_[static_cast<size_t>(hinge_corners_[static_cast<size_t>(k)].hinge)] = *deltas++;
             }
             gain_[static_cast<size_t>(i)] = e - e0;
             move_[static_cast<size_t>(i)] = alpha * dx.norm();
@@ -527,7 +667,7 @@ BlockDescentReport BlockDescent::refine(const MatX3d& x_t, const MatX3d& v_t, co
         }
     }
     if (options.start_search) report.start = search_start(f, inertial, x);
-    if (body_next != nullptr) query_contacts(f, x);
+    if (body_next != nullptr) query_contacts(f, x, options.start_search);
     if (material.bending != 0.0) measure_hinges(x);
     if (options.record_energy) report.energy_history.push_back(total_energy(f, x));
     const double rho = options.chebyshev_rho;
@@ -543,7 +683,7 @@ BlockDescentReport BlockDescent::refine(const MatX3d& x_t, const MatX3d& v_t, co
     bool energy_known = false;
     for (int k = 0; k < options.iterations; ++k) {
         if (k > 0 && k < options.requery_iterations && body_next != nullptr) {
-            query_contacts(f, x);
+            query_contacts(f, x, true);
             energy_known = false;
         }
         if (rho > 0) {

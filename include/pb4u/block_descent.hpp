@@ -23,7 +23,9 @@ struct BlockDescentOptions {
     double contact_radius = 0.03;     ///< m, body points within it enter the collision term
     /// Body contacts (nearest point and normal per vertex) are queried before each of the first
     /// this many sweeps (at least the first), then held: a contact moved by a re-query changes the
-    /// potential by its float rounding, more than the last sweeps gain.
+    /// potential by its float rounding, more than the last sweeps gain. A re-query asks again only
+    /// for the vertices that moved by more than 5% of their distance to the body (of the contact
+    /// radius where none was found) since their last query, from their earlier body face.
     int requery_iterations = 8;
     int line_search_steps = 8;        ///< halvings of a vertex's step before it stays put
     /// Chebyshev acceleration (VBD §3.8) with this estimate of the sweeps' spectral radius, in
@@ -99,10 +101,12 @@ private:
     void sweep(const Frame& frame, MatX3d& x, BlockDescentReport& report);
     void update_vertex(const Frame& frame, MatX3d& x, Index i);
     double vertex_energy(const Frame& frame, Index i, const Vec3d& xi) const;
-    double local_energy(const Frame& frame, const MatX3d& x, Index i, const Vec3d& xi, double* deltas) const;
-    double local_derivatives(const Frame& frame, const MatX3d& x, Index i, Vec3d& gradient,
-                             Eigen::Matrix3d& hessian) const;
-    void query_contacts(const Frame& frame, const MatX3d& x);
+    double local_energy(const Frame& frame, const MatX3d& x, Index i, const Vec3d& xi, const double* angles,
+                        double* deltas) const;
+    double local_derivatives(const Frame& frame, const MatX3d& x, Index i, Vec3d& gradient, Eigen::Matrix3d& hessian,
+                             double* angles) const;
+    /// The body contacts of x; `near`: from this step's earlier ones (BodyQuery::closest_near).
+    void query_contacts(const Frame& frame, const MatX3d& x, bool near);
     BlockDescentStart search_start(const Frame& frame, const MatX3d* inertial, MatX3d& x);
     double total_energy(const Frame& frame, const MatX3d& x) const;
     double potential(const Frame& frame, const MatX3d& x, std::vector<double>& deltas);
@@ -110,9 +114,25 @@ private:
     bool within_contact_bound(const Frame& frame, Index i, const Vec3d& from, const Vec3d& to) const;
     bool accelerate(const Frame& frame, double omega, double swept_energy, MatX3d& x, double& energy);
 
+    /// One face seen from one of its corners i, packed for the per-vertex solve: with a and b the
+    /// other two corners, F = (x_a − x_i)·d_aᵀ + (x_b − x_i)·d_bᵀ, and d_i = −d_a − d_b.
+    struct FaceCorner {
+        Index a = 0, b = 0;
+        double da[2] = {0, 0}, db[2] = {0, 0}, di[2] = {0, 0};
+        double area_thickness = 0.0;   ///< A·h; 0 for a face without area (skipped)
+    };
+    /// One hinge seen from one of its four corners.
+    struct HingeCorner {
+        Index v[4] = {0, 0, 0, 0};
+        Index hinge = 0;
+        int corner = 0;
+        double weight = 0.0, rest_angle = 0.0;
+    };
+
     Energy energy_;
-    std::vector<Index> face_start_, face_corner_;     ///< CSR per vertex: incident faces as 3·face + corner
-    std::vector<Index> hinge_start_, hinge_corner_;   ///< CSR per vertex: incident hinges as 4·hinge + corner
+    std::vector<Index> face_start_, hinge_start_;   ///< CSR per vertex over face_corners_ and hinge_corners_
+    std::vector<FaceCorner> face_corners_;          ///< each vertex's incident faces
+    std::vector<HingeCorner> hinge_corners_;        ///< each vertex's incident hinges
     std::vector<int> colour_;                         ///< (V)
     std::vector<Index> colour_start_, colour_vertices_;   ///< CSR per colour: its vertices, ascending
     MatX3 query_points_;                              ///< (V×3) float positions for the body queries
@@ -124,6 +144,8 @@ private:
     /// vertex's derivatives need no dihedral angle; the other one is filled by a Chebyshev trial
     std::vector<double> delta_, delta_other_;
     std::vector<double> trial_delta_;                 ///< per hinge incidence (CSR): δ at a vertex's trial position
+    /// per hinge incidence (CSR), two each: the dihedral angle's sine and cosine at x (NaN: none)
+    std::vector<double> hinge_angle_;
     MatX3d previous_, before_previous_, extrapolated_;   ///< (V×3) Chebyshev's iterates
     MatX3d guess_, coast_;                            ///< (V×3) the start search's ends
 };

@@ -42,8 +42,16 @@ public:
     /// The nearest surface point to p within `radius` metres (unsigned distance).
     SurfacePoint closest(const Vec3& p, Scalar radius = std::numeric_limits<Scalar>::infinity()) const;
 
+    /// The same, with a body face to try first (-1: none): its distance bounds the search, so a
+    /// hint near the answer makes the query faster. The answer is the nearest point either way; of
+    /// two faces at exactly the same distance (a point nearest to an edge or a vertex), the hint
+    /// may be the one returned.
+    SurfacePoint closest(const Vec3& p, Scalar radius, Index hint) const;
     /// Nearest surface points of (N×3) points, in parallel; `out` is resized to N.
     void closest(ConstRef<MatX3> points, Scalar radius, std::vector<SurfacePoint>& out) const;
+    /// Nearest surface points of (N×3) points that moved a little since `contacts` (N) was filled:
+    /// each earlier face is the hint of its point's query, and the answers replace them.
+    void closest_near(ConstRef<MatX3> points, Scalar radius, std::vector<SurfacePoint>& contacts) const;
 
     /// Interpolates per-vertex (V×3) values (e.g. body velocities) at a surface point.
     Vec3 interpolate(ConstRef<MatX3> per_vertex, const SurfacePoint& at) const;

@@ -80,6 +80,40 @@ TEST_CASE("body queries are exact and signed", "[contact][body-query]") {
     CHECK(body.closest(Vec3(0.5f, 0, 0), 0.25f).found());
 }
 
+TEST_CASE("a hinted query still finds the nearest point", "[contact][body-query][hint]") {
+    MatX3 v;
+    MatX3i f;
+    test::sphere(0.3, 24, 48, v, f);
+    const BodyQuery body(v, f);
+    std::mt19937 rng(5);
+    std::uniform_real_distribution<double> u(-0.6, 0.6);
+    std::uniform_int_distribution<Index> any_face(0, static_cast<Index>(f.rows()) - 1);
+    MatX3 points(200, 3);
+    for (Eigen::Index i = 0; i < points.rows(); ++i)
+        points.row(i) << static_cast<Scalar>(u(rng)), static_cast<Scalar>(u(rng)), static_cast<Scalar>(u(rng));
+    std::vector<SurfacePoint> exact;
+    body.closest(points, 0.2f, exact);
+    // hints: the answer itself, a random face (usually far away), none, and faces that do not exist
+    for (int kind = 0; kind < 4; ++kind) {
+        std::vector<SurfacePoint> hinted(exact.size());
+        for (size_t i = 0; i < hinted.size(); ++i) {
+            hinted[i].face = kind == 0 ? exact[i].face : kind == 1 ? any_face(rng) : kind == 2 ? -1 : Index(f.rows()) + 3;
+        }
+        body.closest_near(points, 0.2f, hinted);
+        for (size_t i = 0; i < hinted.size(); ++i) {
+            REQUIRE(hinted[i].found() == exact[i].found());
+            if (!exact[i].found()) continue;
+            CHECK(std::abs(hinted[i].distance) ==
+                  Approx(brute_force_distance(v, f, points.row(Eigen::Index(i)).transpose().cast<double>())).margin(1e-6));
+            CHECK((hinted[i].point - exact[i].point).norm() < 1e-6f);
+        }
+    }
+    // a hint beyond the radius finds nothing when nothing is within it
+    CHECK_FALSE(body.closest(Vec3(1.0f, 0, 0), 0.5f, 0).found());
+    std::vector<SurfacePoint> wrong(3);
+    CHECK_THROWS_AS(body.closest_near(points, 0.2f, wrong), Error);
+}
+
 TEST_CASE("a moving body refits and interpolates its velocity", "[contact][body-query][update]") {
     MatX3 v;
     MatX3i f;

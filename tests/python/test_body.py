@@ -35,6 +35,14 @@ def test_nearest_points_are_exact_and_signed():
     assert sign_agrees.mean() > 0.95  # the remeshed surface is within millimetres of the implicit one
     far = query.closest(points, radius=1e-4)
     assert (far["face"] == -1).mean() > 0.9
+    # a hint (a face per point to try first) leaves the answer the nearest point, whatever it is
+    for hint in (near["face"], rng.integers(0, len(body.faces), len(points)), np.full(len(points), -1)):
+        hinted = query.closest(points + np.float32(1e-3), hint=hint)
+        plain = query.closest(points + np.float32(1e-3))
+        np.testing.assert_allclose(hinted["distance"], plain["distance"], atol=1e-6)
+        np.testing.assert_allclose(hinted["point"], plain["point"], atol=1e-6)
+    with pytest.raises(ValueError, match="hint must be"):
+        query.closest(points, hint=near["face"][:3])
 
 
 @pytest.mark.parametrize("garment, share, depth", [("female_tshirt", 0.15, 0.010), ("female_leggings", 0.11, 0.005),

@@ -17,10 +17,12 @@ def test_pip_install_builds_both_modules(root, tmp_path):
     """`pip install .` builds libpb4u into pb4u_cpp with scikit-build-core and installs pb4u."""
     target = tmp_path / "site"
     env = dict(os.environ, PIP_DISABLE_PIP_VERSION_CHECK="1", CMAKE_BUILD_PARALLEL_LEVEL="2")
-    # one translation unit per batch of sources (CMake's unity build): the same code, built in
-    # about 60% of the time, since the packaging is under test here and ctest checks the library
-    unity = "--config-settings=cmake.define.CMAKE_UNITY_BUILD=ON"
-    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-build-isolation", "--no-deps", unity,
+    # the packaging is under test here, and ctest checks the library: one translation unit per batch
+    # of sources (CMake's unity build), unoptimised and without the release build's link-time
+    # optimisation, the same code built in a fraction of the time
+    quick = ["--config-settings=cmake.define.CMAKE_UNITY_BUILD=ON", "--config-settings=cmake.build-type=Debug",
+             "--config-settings=cmake.define.CMAKE_CXX_FLAGS_DEBUG=-O0"]
+    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-build-isolation", "--no-deps", *quick,
                     "--target", str(target), str(root)], check=True, env=env, timeout=1200)
     probe = ("import pb4u, pb4u_cpp; "
              "print(pb4u_cpp.__file__); print(pb4u.__file__); "
