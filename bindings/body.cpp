@@ -80,6 +80,8 @@ void bind_body(py::module_& m) {
                  return BodyQuery(mesh.points(), mesh.triangles());
              }),
              py::arg("vertices"), py::arg("faces"))
+        .def_property_readonly("inside_out", &BodyQuery::inside_out,
+                               "True when the body's faces wind inward; its normals were turned outward.")
         .def("update", [](BodyQuery& q, const py::object& vertices) {
             const FloatArray v = float_matrix(vertices, "vertices", 3);
             q.update(as_points(v));

@@ -27,6 +27,8 @@ struct BodyQuery::Impl {
     /// (F×4) a sphere around each face, centre and radius: a query skips a face whose sphere is
     /// farther than the nearest point found so far
     RowMat<double, 4> face_spheres;
+    /// −1 where the faces wind inward (an inside-out body): every normal is turned outward
+    double orientation = 1.0;
 
     ~Impl() {
         if (scene) rtcReleaseScene(scene);
@@ -51,7 +53,7 @@ struct BodyQuery::Impl {
             const Vec3d cross = (p[1] - p[0]).cross(p[2] - p[0]);
             const double len = cross.norm();
             if (!(len > 0.0)) continue;  // a degenerate face votes for nothing
-            const Vec3d n = cross / len;
+            const Vec3d n = orientation * cross / len;
             face_normals.row(f) = n.transpose().cast<Scalar>();
             for (int c = 0; c < 3; ++c) {
                 edge_normals.row(face_edges(f, c)) += n.transpose().cast<Scalar>();
@@ -148,12 +150,30 @@ MatX3i face_edge_ids(const Topology& topo) {
 
 }  // namespace
 
+bool winds_inward(ConstRef<MatX3> vertices, ConstRef<MatX3i> faces) {
+    if (vertices.rows() == 0 || faces.rows() == 0) return false;
+    // the volume the faces enclose, signed by their winding, about the vertices' centroid, so that
+    // an open sheet (a floor) encloses about none wherever it lies
+    const Vec3d centre = vertices.cast<double>().colwise().mean().transpose();
+    const Vec3d lo = vertices.cast<double>().colwise().minCoeff().transpose();
+    const Vec3d hi = vertices.cast<double>().colwise().maxCoeff().transpose();
+    double volume = 0.0;
+    for (Eigen::Index f = 0; f < faces.rows(); ++f) {
+        const Vec3d a = vertices.row(faces(f, 0)).transpose().cast<double>() - centre;
+        const Vec3d b = vertices.row(faces(f, 1)).transpose().cast<double>() - centre;
+        const Vec3d c = vertices.row(faces(f, 2)).transpose().cast<double>() - centre;
+        volume += a.dot(b.cross(c)) / 6.0;
+    }
+    return volume < -0.01 * (hi - lo).prod();
+}
+
 BodyQuery::BodyQuery(ConstRef<MatX3> vertices, ConstRef<MatX3i> faces) : impl_(std::make_unique<Impl>()) {
     validate_mesh(vertices, faces, "body");
     Impl& s = *impl_;
     s.vertices = vertices;
     s.faces = faces;
     s.face_edges = face_edge_ids(build_topology(static_cast<Index>(vertices.rows()), faces));
+    s.orientation = winds_inward(vertices, faces) ? -1.0 : 1.0;
     s.device = rtcNewDevice("threads=1");
     PB4U_CHECK(s.device != nullptr, "Embree could not start (rtcNewDevice failed).");
     s.scene = rtcNewScene(s.device);
@@ -257,6 +277,8 @@ Vec3 BodyQuery::interpolate(ConstRef<MatX3> per_vertex, const SurfacePoint& at) 
 }
 
 const MatX3& BodyQuery::vertices() const { return impl_->vertices; }
+bool BodyQuery::inside_out() const { return impl_->orientation < 0.0; }
+
 const MatX3i& BodyQuery::faces() const { return impl_->faces; }
 Index BodyQuery::num_vertices() const { return static_cast<Index>(impl_->vertices.rows()); }
 Index BodyQuery::num_faces() const { return static_cast<Index>(impl_->faces.rows()); }

@@ -56,6 +56,10 @@ public:
     /// Interpolates per-vertex (V×3) values (e.g. body velocities) at a surface point.
     Vec3 interpolate(ConstRef<MatX3> per_vertex, const SurfacePoint& at) const;
 
+    /// True when the faces wind inward (the volume they enclose is negative, beyond 1% of the
+    /// bounding box's): the body was built with every normal turned outward, so that signed
+    /// distances are negative inside all the same. Decided once, at construction.
+    bool inside_out() const;
     const MatX3& vertices() const;
     const MatX3i& faces() const;
     Index num_vertices() const;
@@ -66,6 +70,10 @@ public:
 private:
     std::unique_ptr<Impl> impl_;
 };
+
+/// True when a mesh's faces wind inward: the volume they enclose about the vertices' centroid is
+/// negative by more than 1% of their bounding box's (an open sheet encloses about none).
+bool winds_inward(ConstRef<MatX3> vertices, ConstRef<MatX3i> faces);
 
 /// Garment vertices inside the body.
 struct PenetrationReport {

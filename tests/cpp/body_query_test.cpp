@@ -114,6 +114,30 @@ TEST_CASE("a hinted query still finds the nearest point", "[contact][body-query]
     CHECK_THROWS_AS(body.closest_near(points, 0.2f, wrong), Error);
 }
 
+TEST_CASE("an inside-out body is turned outward", "[contact][body-query][orientation]") {
+    MatX3 v;
+    MatX3i f;
+    test::sphere(0.3, 16, 32, v, f);
+    const MatX3i flipped = f(Eigen::all, std::vector<int>{0, 2, 1});
+    const BodyQuery body(v, f), inside_out(v, flipped);
+    CHECK_FALSE(body.inside_out());
+    CHECK(inside_out.inside_out());
+    for (const Vec3 p : {Vec3(0.5f, 0, 0), Vec3(0.1f, 0.1f, 0), Vec3(0, -0.29f, 0.05f)}) {
+        const SurfacePoint a = body.closest(p), b = inside_out.closest(p);
+        CHECK(b.distance == Approx(a.distance).margin(1e-6));
+        CHECK((b.normal - a.normal).norm() < 1e-5f);
+    }
+    // an open sheet, whichever way it winds and wherever it lies, is left as it is
+    MatX3 sheet(4, 3);
+    sheet << -1, -1, 0, 1, -1, 0, 1, 1, 0, -1, 1, 0;
+    sheet.col(2).array() -= 2.0f;
+    MatX3i two(2, 3);
+    two << 0, 1, 2, 0, 2, 3;
+    CHECK_FALSE(winds_inward(sheet, two));
+    CHECK_FALSE(winds_inward(sheet, two(Eigen::all, std::vector<int>{0, 2, 1})));
+    CHECK(BodyQuery(sheet, two).closest(Vec3(0, 0, -1.5f)).distance == Approx(0.5));
+}
+
 TEST_CASE("a moving body refits and interpolates its velocity", "[contact][body-query][update]") {
     MatX3 v;
     MatX3i f;
