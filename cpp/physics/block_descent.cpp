@@ -211,6 +211,12 @@ inline void mirror_upper(Eigen::Matrix3d& h) {
 
 }  // namespace
 
+void BlockDescent::FaceCorner::deformation(const MatX3d& x, const Vec3d& xi, Vec3d& F0, Vec3d& F1) const {
+    const Vec3d ea = row_of(x, a) - xi, eb = row_of(x, b) - xi;
+    F0 = da[0] * ea + db[0] * eb;
+    F1 = da[1] * ea + db[1] * eb;
+}
+
 double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, const Vec3d& xi, const double* angles,
                                   double* deltas) const {
     const Material& m = f.material;
@@ -219,8 +225,8 @@ double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, cons
     for (size_t k = static_cast<size_t>(face_start_[i0]); k < static_cast<size_t>(face_start_[i1]); ++k) {
         const FaceCorner& c = face_corners_[k];
         if (c.area_thickness == 0.0) continue;
-        const Vec3d ea = row_of(x, c.a) - xi, eb = row_of(x, c.b) - xi;
-        const Vec3d F0 = c.da[0] * ea + c.db[0] * eb, F1 = c.da[1] * ea + c.db[1] * eb;
+        Vec3d F0, F1;
+        c.deformation(x, xi, F0, F1);
         double g00, g01, g11;
         e += membrane(F0, F1, m.mu, m.lambda, c.area_thickness, g00, g01, g11);
     }
@@ -294,8 +300,8 @@ double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i,
     for (size_t k = static_cast<size_t>(face_start_[i0]); k < static_cast<size_t>(face_start_[i1]); ++k) {
         const FaceCorner& c = face_corners_[k];
         if (c.area_thickness == 0.0) continue;
-        const Vec3d ea = row_of(x, c.a) - xi, eb = row_of(x, c.b) - xi;
-        const Vec3d F0 = c.da[0] * ea + c.db[0] * eb, F1 = c.da[1] * ea + c.db[1] * eb;
+        Vec3d F0, F1;
+        c.deformation(x, xi, F0, F1);
         double g00, g01, g11;
         e += membrane(F0, F1, mu, lambda, c.area_thickness, g00, g01, g11);
         // S = 2μG + λ tr(G) I; ∂E/∂x_i = A·h·F·S·d_i and the corner's block of the face's Hessian,
