@@ -188,8 +188,9 @@ pb4u::RunSettings settings_of(const Options& o) {
     if (o.substeps) scene.substeps = *o.substeps;
     if (!o.step_filter.empty()) scene.step_filter = o.step_filter == "on";
     if (!o.start_search.empty()) scene.start_search = o.start_search == "on";
-    PB4U_CHECK(scene.substeps == 1 || scene.solver != pb4u::SolverKind::Network,
-               "--substeps divides the frames of --solver newton or vbd; the network steps whole frames.");
+    PB4U_CHECK(scene.substeps == 1 || scene.solver != pb4u::SolverKind::Network || scene.refine != 0,
+               "--substeps divides the frames of --solver newton or vbd and of the network's refinement "
+               "(--refine N); the network alone (--refine 0) steps whole frames.");
     PB4U_CHECK(!o.vbd_iterations || scene.solver == pb4u::SolverKind::BlockDescent,
                "--vbd-iters sets the iterations of --solver vbd; use --refine N to refine the network's steps.");
     PB4U_CHECK(scene.refine <= 0 || scene.solver == pb4u::SolverKind::Network, "--refine refines the network's "
@@ -354,8 +355,9 @@ int main(int argc, char** argv) {
                    "those the network was trained with; 0: the network alone)")
         ->check(kWholeOrZero);
     app.add_option("--substeps", o.substeps,
-                   "with --solver newton or vbd: solves per frame, each over 1/N of it with the body moved linearly "
-                   "between frames (default 1)")
+                   "with --solver newton or vbd, or the network with --refine N: solves per frame, each over 1/N of "
+                   "it with the body moved linearly between frames; refined, each substep starts from its share of "
+                   "the network's step (default 1)")
         ->check(whole_number(1, "a positive whole number"));
     app.add_option("--step-filter", o.step_filter,
                    "on (default) or off: after each Newton, block descent or refinement step, a garment vertex whose "

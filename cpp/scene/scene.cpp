@@ -285,8 +285,9 @@ RunSettings read_scene(const toml::table& root, const fs::path& path) {
         const std::int64_t substeps = sim->integer("substeps", scene.substeps);
         if (substeps < 1 || substeps > 1000) sim->fail_at("substeps", "must be between 1 and 1000.");
         scene.substeps = static_cast<int>(substeps);
-        if (scene.substeps > 1 && scene.solver == SolverKind::Network) {
-            sim->fail_at("substeps", "divides the frames of solver = \"newton\" or \"vbd\"; the network steps whole frames.");
+        if (scene.substeps > 1 && scene.solver == SolverKind::Network && scene.refine == 0) {
+            sim->fail_at("substeps", "divides the frames of solver = \"newton\" or \"vbd\" and the network's refinement "
+                                     "(refine = N); the network alone (refine = 0) steps whole frames.");
         }
         scene.step_filter = sim->boolean("step_filter", scene.step_filter);
         scene.start_search = sim->boolean("start_search", scene.start_search);

@@ -98,8 +98,9 @@ void check_settings(const RunSettings& s) {
     PB4U_CHECK(s.newton_iterations >= 1 && s.vbd_iterations >= 1 && s.substeps >= 1,
                "Newton iterations, block descent sweeps and substeps must each be at least 1.");
     PB4U_CHECK(s.options.k >= 0, "K must be 0 (from the mesh) or more, not ", s.options.k, ".");
-    PB4U_CHECK(s.substeps == 1 || s.solver != SolverKind::Network,
-               "Substeps divide the frames of the Newton and block descent solvers; the network steps whole frames.");
+    PB4U_CHECK(s.substeps == 1 || s.solver != SolverKind::Network || s.refine != 0,
+               "Substeps divide the frames of the Newton and block descent solvers and of the network's refinement; "
+               "the network alone (refine 0) steps whole frames.");
     PB4U_CHECK(s.refine <= 0 || s.solver == SolverKind::Network, "Refinement refines the network's steps; it cannot "
                "be combined with the solver ", solver_name(s.solver), ".");
     s.material.validate();

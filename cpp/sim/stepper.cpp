@@ -51,7 +51,8 @@ public:
     }
 
     /// Runs the frame: `solve(step, out)` writes each step's result (V×3) into out, from step.start;
-    /// `guess` (V×3, one step only) replaces the inertial prediction as the start; with_inertial also
+    /// `guess` (V×3, x_{t+1}) replaces the inertial prediction as the start (with substeps, each
+    /// substep's start moves by its share of the guess's displacement); with_inertial also
     /// prepares the inertial prediction (PhysicsStep::inertial) for a start search. The step filter
     /// runs on the start (so that the solve sees vertices the body swept over on its surface, and
     /// pulls their neighbours along) and on the result. Throws DivergenceError when the frame's
@@ -76,6 +77,7 @@ public:
         }
         corrections_ = 0;
         filter_ms_ = 0.0;
+        if (guess != nullptr && n > 1) guess_step_ = (*guess - x_) / static_cast<double>(n);
         for (int k = 0; k < n; ++k) {
             // the body at this step's ends: the frame's own indexes, or interpolated ones for substeps
             const BodyQuery* q_start = in.query_now;
@@ -105,10 +107,12 @@ public:
                 }
                 step.targets = &targets_;
             }
-            const bool guessed = guess != nullptr && n == 1;
+            const bool guessed = guess != nullptr;
             if (filter_) swept_->set_motion(*b_start, *b_end);
-            if (guessed) {
+            if (guessed && n == 1) {
                 start_ = *guess;
+            } else if (guessed) {
+                start_ = x_ + guess_step_;
             } else {
                 start_ = x_ + v_;
             }
@@ -211,6 +215,7 @@ private:
     Index corrections_ = 0;
     double filter_ms_ = 0.0;   ///< the step filter's share of the last frame
     MatX3d x_, v_, start_, inertial_, out_, pin_start_, frame_targets_, targets_;
+    MatX3d guess_step_;   ///< with a guess and substeps: each substep's share of its displacement
     MatX3 xf_;
     std::vector<SurfacePoint> points_;
     VertexContacts now_;
@@ -238,7 +243,9 @@ public:
                    double contact_radius)
         : sim_(sim), friction_(friction), refine_(s.refine) {
         if (refine_ > 0) {
-            physics_ = std::make_unique<PhysicsFrame>(s, sim.topology(), pinned, false, contact_radius, 1);
+            // one step: the network's own friction contacts at t; substeps: each substep's own
+            physics_ = std::make_unique<PhysicsFrame>(s, sim.topology(), pinned, friction && s.substeps > 1,
+                                                      contact_radius, s.substeps);
             vbd_ = std::make_unique<BlockDescent>(s.garment.vertices, s.garment.faces);
             options_ = vbd_options(refine_, contact_radius);
             options_.start_search = s.start_search;
@@ -266,7 +273,8 @@ public:
                 out = *p.start;
                 const BlockDescentReport report =
                     vbd_->refine(*p.x_t, *p.v_t, in.params.material, p.dt, p.acceleration, config, p.body_end,
-                                 contacts_now(), physics_->pinned(), p.targets, options_, out, p.inertial);
+                                 p.now != nullptr ? p.now : contacts_now(), physics_->pinned(), p.targets, options_,
+                                 out, p.inertial);
                 start_ = report.start;
             },
             &guess_, options_.start_search);
@@ -380,8 +388,9 @@ std::unique_ptr<Stepper> make_stepper(const RunSettings& s, Simulator& network, 
                                       bool friction, double contact_radius) {
     PB4U_CHECK(s.refine >= 0, "The number of refinement iterations must not be negative, not ", s.refine, ".");
     PB4U_CHECK(s.substeps >= 1, "The number of substeps must be at least 1, not ", s.substeps, ".");
-    PB4U_CHECK(s.substeps == 1 || s.solver != SolverKind::Network,
-               "Substeps divide the frames of the Newton and block descent solvers; the network steps whole frames.");
+    PB4U_CHECK(s.substeps == 1 || s.solver != SolverKind::Network || s.refine > 0,
+               "Substeps divide the frames of the Newton and block descent solvers and of the network's refinement; "
+               "the network alone (refine 0) steps whole frames.");
     PB4U_CHECK(s.refine == 0 || s.solver == SolverKind::Network,
                "Refinement (--refine) refines the network's steps; it cannot be combined with the ",
                solver_name(s.solver), " solver.");

@@ -94,8 +94,9 @@ struct RunSettings {
     /// Block descent sweeps after each network step (0: the network alone); -1: the weights' own
     /// (ModelConfig::refine) with the network, none with the other solvers.
     int refine = -1;
-    /// Newton and block descent: solves per frame, each over dt/substeps with the body moved
-    /// linearly between its frames (1: one solve per frame).
+    /// Newton, block descent and the network's refinement: solves per frame, each over dt/substeps
+    /// with the body moved linearly between its frames (1: one solve per frame). Refined, each
+    /// substep's sweeps start from its share of the network's step for the frame.
     int substeps = 1;
     /// Newton, block descent and the network refined by it: after each solve, continuous collision
     /// of every garment vertex's path against the body's moving triangles puts a vertex that

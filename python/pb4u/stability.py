@@ -51,7 +51,7 @@ def solver_args(spec: str) -> tuple[list[str], bool]:
 
     gnn: the network; gnn+vbd:N: the network refined by N block descent sweeps; vbd:N: block descent
     alone, N sweeps a frame; newton: Newton's method (at most 20 iterations a frame). A suffix @S
-    divides each frame into S substeps (newton and vbd), and a trailing ! turns the step filter off.
+    divides each frame into S substeps (newton, vbd and gnn+vbd), and a trailing ! turns the step filter off.
     """
     body, nofilter = (spec[:-1], True) if spec.endswith("!") else (spec, False)
     body, _, sub = body.partition("@")
@@ -67,8 +67,8 @@ def solver_args(spec: str) -> tuple[list[str], bool]:
     else:
         raise ValueError(f"unknown solver spec {spec!r}: use gnn, gnn+vbd:N, vbd:N or newton, with @S and !")
     if sub:
-        if body == "gnn" or body.startswith("gnn+"):
-            raise ValueError(f"{spec!r}: substeps apply to newton and vbd only")
+        if body == "gnn":
+            raise ValueError(f"{spec!r}: substeps apply to newton, vbd and gnn+vbd only (the network alone steps whole frames)")
         args += ["--substeps", str(int(sub))]
     if nofilter:
         args += ["--step-filter", "off"]

@@ -152,7 +152,7 @@ def test_the_step_filter_keeps_a_fast_body_from_passing_through_the_garment(sim_
 
 
 @pytest.mark.parametrize("flags, needle", [
-    (["--substeps", "2"], "--substeps"),
+    (["--substeps", "2", "--refine", "0"], "--substeps"),
     (["--substeps", "0", "--solver", "vbd"], "--substeps"),
     (["--step-filter", "maybe", "--solver", "vbd"], "--step-filter"),
 ])
@@ -167,8 +167,20 @@ def test_scene_file_sets_substeps_and_the_filter(sim_binary, root, small_garment
     scene = write_scene(tmp_path, small_garment, 'solver = "vbd"\nvbd_iterations = 3\nsubsteps = 2\nstep_filter = false', body)
     stats = run_scene(sim_binary, scene, tmp_path)
     assert stats["substeps"] == 2 and "step_filter_corrections" not in stats
-    result = run(sim_binary, "--scene", write_scene(tmp_path, small_garment, "substeps = 2"))
+    result = run(sim_binary, "--scene", write_scene(tmp_path, small_garment, "substeps = 2\nrefine = 0"))
     assert result.returncode == 1 and "substeps" in result.stderr
+
+
+def test_refinement_divides_into_substeps(sim_binary, root, small_garment, tmp_path):
+    """--refine N --substeps S: each substep's sweeps start from its share of the network's step."""
+    for name in ("one", "three"):
+        (tmp_path / name).mkdir()
+    one, x1 = simulate(sim_binary, root, small_garment, tmp_path / "one", "--refine", 3, "--friction", 0.5)
+    three, x3 = simulate(sim_binary, root, small_garment, tmp_path / "three", "--refine", 3, "--friction", 0.5,
+                         "--substeps", 3)
+    assert one.get("substeps", 1) == 1 and three["substeps"] == 3
+    assert np.isfinite(x3).all() and three["stretch_max"] < 1.5
+    assert not np.array_equal(x1, x3)
 
 
 def test_divergence_names_the_solver(sim_binary, root, small_garment, tmp_path):
