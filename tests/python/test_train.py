@@ -112,6 +112,7 @@ def test_the_refiner_is_block_descent_from_the_networks_result(scene):
                                       seq.next, contact_t)
     direct, report = pb4u_cpp.BlockDescent(graph.rest.numpy(), graph.faces.numpy().astype(np.int32)).step(
         seq.x.numpy(), np.zeros_like(seq.x.numpy()), x0=guess.numpy(), material=seq.material.to_cpp(),
+        acceleration=[float(a) for a in seq.acceleration],   # the sequence's gravity, rounded to float32 as the refiner's
         body_next=seq.next, contact_t=contact_dict(contact_t), iterations=4, contact_radius=0.03)
     assert report["iterations"] == 4
     np.testing.assert_array_equal(refined.numpy(), direct)
