@@ -179,7 +179,7 @@ namespace {
 
 /// The membrane energy A·h·(μ‖G‖² + ½λ tr(G)²) of a face from its columns F0, F1 of F, with
 /// G = ½(FᵀF − I); writes G's entries for the caller.
-inline double membrane(const Vec3d& F0, const Vec3d& F1, double mu, double lambda, double area_thickness,
+inline double membrane_energy(const Vec3d& F0, const Vec3d& F1, double mu, double lambda, double area_thickness,
                        double& g00, double& g01, double& g11) {
     g00 = 0.5 * (F0.squaredNorm() - 1.0);
     g01 = 0.5 * F0.dot(F1);
@@ -211,10 +211,12 @@ inline void mirror_upper(Eigen::Matrix3d& h) {
 
 }  // namespace
 
-void BlockDescent::FaceCorner::deformation(const MatX3d& x, const Vec3d& xi, Vec3d& F0, Vec3d& F1) const {
+double BlockDescent::FaceCorner::membrane(const MatX3d& x, const Vec3d& xi, double mu, double lambda, Vec3d& F0,
+                                          Vec3d& F1, double* g) const {
     const Vec3d ea = row_of(x, a) - xi, eb = row_of(x, b) - xi;
     F0 = da[0] * ea + db[0] * eb;
     F1 = da[1] * ea + db[1] * eb;
+    return membrane_energy(F0, F1, mu, lambda, area_thickness, g[0], g[1], g[2]);
 }
 
 double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, const Vec3d& xi, const double* angles,
@@ -226,9 +228,8 @@ double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, cons
         const FaceCorner& c = face_corners_[k];
         if (c.area_thickness == 0.0) continue;
         Vec3d F0, F1;
-        c.deformation(x, xi, F0, F1);
-        double g00, g01, g11;
-        e += membrane(F0, F1, m.mu, m.lambda, c.area_thickness, g00, g01, g11);
+        double strain[3];
+        e += c.membrane(x, xi, m.mu, m.lambda, F0, F1, strain);
     }
     if (m.bending == 0.0) return e;
     for (size_t k = static_cast<size_t>(hinge_start_[i0]); k < static_cast<size_t>(hinge_start_[i1]); ++k) {
@@ -301,9 +302,9 @@ double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i,
         const FaceCorner& c = face_corners_[k];
         if (c.area_thickness == 0.0) continue;
         Vec3d F0, F1;
-        c.deformation(x, xi, F0, F1);
-        double g00, g01, g11;
-        e += membrane(F0, F1, mu, lambda, c.area_thickness, g00, g01, g11);
+        double strain[3];
+        e += c.membrane(x, xi, mu, lambda, F0, F1, strain);
+        const double g00 = strain[0], g01 = strain[1], g11 = strain[2];
         // S = 2μG + λ tr(G) I; ∂E/∂x_i = A·h·F·S·d_i and the corner's block of the face's Hessian,
         // A·h·((d_iᵀSd_i) I + (μ + λ)(Fd_i)(Fd_i)ᵀ + μ|d_i|² FFᵀ)
         const double tr = g00 + g11;

@@ -120,8 +120,10 @@ private:
         Index a = 0, b = 0;
         double da[2] = {0, 0}, db[2] = {0, 0}, di[2] = {0, 0};
         double area_thickness = 0.0;   ///< A·h; 0 for a face without area (skipped)
-        /// F's two columns with this corner at xi and the other two where x has them.
-        void deformation(const MatX3d& x, const Vec3d& xi, Vec3d& F0, Vec3d& F1) const;
+        /// The face's membrane energy with this corner at xi and the other two where x has them;
+        /// writes F's two columns and G = ½(FᵀF − I) as (G00, G01, G11).
+        double membrane(const MatX3d& x, const Vec3d& xi, double mu, double lambda, Vec3d& F0, Vec3d& F1,
+                        double* g) const;
     };
     /// One hinge seen from one of its four corners.
     struct HingeCorner {
