@@ -149,11 +149,14 @@ def bench_level(level: int, threads: list[int], body, args) -> list[dict]:
     return rows
 
 
-def write_markdown(rows, args, path: Path, command: str, load: tuple[str, str], when: tuple[str, str]) -> None:
+def write_markdown(rows, args, path: Path, command: str, load: tuple[str, str], when: tuple[str, str],
+                   stolen: float | None = None) -> None:
     lines = [
         "# Vertex block descent: time per sweep and distance to the optimum", "",
         f"Measured {when[0]} on {when[1]}, with `{command}`; load average "
-        f"{load[0]} before and {load[1]} after (the machine was shared: timings are upper bounds).", "",
+        f"{load[0]} before and {load[1]} after (the machine was shared: timings are upper bounds)"
+        + (f"; the hypervisor took {100 * stolen:.1f}% of the CPU time during the run." if stolen is not None else ".")
+        + "", "",
         "The t-shirt at each level on the still sample body, 30 fps, gravity, cotton, the training's collision "
         f"penalty ({defaults.text(defaults.SOLVER_COLLISION_WEIGHT)}, ε = 2 mm), no friction; the frame after one converged Newton frame from rest. "
         f"*Sweep* is the median over {args.repeats} runs of (time of {2 * args.sweeps} sweeps − time of "
@@ -248,7 +251,7 @@ def main(argv=None) -> int:
             r["gap"] = {name: {int(k): v for k, v in g.items()} for name, g in r["gap"].items()}
         args.sweeps, args.repeats = rows[0]["sweeps"], rows[0].get("repeats", 5)
         write_markdown(rows, args, Path(args.out), meta["command"], tuple(meta["load_average"]),
-                       (meta["date"], meta["machine"]))
+                       (meta["date"], meta["machine"]), meta.get("stolen"))
         print(f"wrote {args.out}")
         return 0
     import pb4u_cpp
@@ -258,15 +261,17 @@ def main(argv=None) -> int:
     levels = [int(x) for x in args.levels.split(",") if x]
     threads = [int(x) for x in args.threads.split(",") if x]
     command = "tools/bench_vbd.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    load_before = load_average()
+    from pb4u.machine import cpu_ticks, stolen_share
+    load_before, ticks_before = load_average(), cpu_ticks()
     rows = [row for level in levels for row in bench_level(level, threads, body, args)]
     load = (load_before, load_average())
+    stolen = stolen_share(ticks_before, cpu_ticks())
     when = (datetime.date.today().isoformat(), machine())
-    write_markdown(rows, args, Path(args.out), command, load, when)
+    write_markdown(rows, args, Path(args.out), command, load, when, stolen)
     for line in targets(rows):
         print(line)
     if args.json:
-        meta = {"date": when[0], "machine": when[1], "command": command, "load_average": list(load)}
+        meta = {"date": when[0], "machine": when[1], "command": command, "load_average": list(load), "stolen": stolen}
         write_whole(Path(args.json), json.dumps({"meta": meta, "rows": rows}, indent=1) + "\n")
     print(f"wrote {args.out}" + (f" and {args.json}" if args.json else ""))
     return 0

@@ -57,3 +57,14 @@ def test_each_shared_default_is_defined_once(root):
     assert TrainConfig().teacher_collision == defaults.SOLVER_COLLISION_WEIGHT
     help_text = subprocess.run([str(root / "build" / "bin" / "pb4u_sim"), "--help"], capture_output=True, text=True).stdout
     assert "(default 0.5; 0 turns it off)" in help_text
+
+
+def test_the_machine_reports_its_stolen_cpu_time():
+    """pb4u.machine.stolen_share: the share of CPU time between two /proc/stat readings that the
+    hypervisor gave away, which the benchmark documents print beside their timings."""
+    from pb4u.machine import cpu_ticks, stolen_share
+    assert stolen_share((10, 1000), (40, 1300)) == 0.1
+    assert stolen_share(None, (40, 1300)) is None and stolen_share((10, 1000), (10, 1000)) is None
+    ticks = cpu_ticks()
+    if ticks is not None:   # Linux
+        assert 0 <= ticks[0] <= ticks[1]
