@@ -109,6 +109,21 @@ float radius_above(double d) {
     return static_cast<double>(r) >= d ? r : std::nextafter(r, std::numeric_limits<float>::infinity());
 }
 
+/// Takes face f as the query's answer when it is nearer than the best so far; shrinks `radius`.
+bool try_face(QueryState& q, Index f, float& radius) {
+    Vec3d bary;
+    const Vec3d a = q.body->corner(f, 0), b = q.body->corner(f, 1), c = q.body->corner(f, 2);
+    const TriangleRegion region = closest_point_on_triangle(q.p, a, b, c, bary);
+    const double d = (q.p - (bary[0] * a + bary[1] * b + bary[2] * c)).norm();
+    if (!(d < q.best)) return false;
+    q.best = d;
+    radius = radius_above(d);
+    q.face = f;
+    q.bary = bary;
+    q.region = region;
+    return true;
+}
+
 bool visit_triangle(RTCPointQueryFunctionArguments* args) {
     auto* q = static_cast<QueryState*>(args->userPtr);
     const Index f = static_cast<Index>(args->primID);
@@ -117,19 +132,7 @@ bool visit_triangle(RTCPointQueryFunctionArguments* args) {
         const Vec3d centre = q->body->face_spheres.row(f).head<3>().transpose();
         if ((q->p - centre).squaredNorm() > reach * reach) return false;
     }
-    Vec3d bary;
-    const Vec3d a = q->body->corner(f, 0), b = q->body->corner(f, 1), c = q->body->corner(f, 2);
-    const TriangleRegion region = closest_point_on_triangle(q->p, a, b, c, bary);
-    const double d = (q->p - (bary[0] * a + bary[1] * b + bary[2] * c)).norm();
-    if (d < q->best) {
-        q->best = d;
-        args->query->radius = radius_above(d);
-        q->face = f;
-        q->bary = bary;
-        q->region = region;
-        return true;
-    }
-    return false;
+    return try_face(*q, f, args->query->radius);
 }
 
 MatX3i face_edge_ids(const Topology& topo) {
@@ -219,20 +222,8 @@ SurfacePoint BodyQuery::closest(const Vec3& p, Scalar radius, Index hint) const 
     query.z = p.z();
     query.time = 0.f;
     query.radius = radius;
-    if (hint >= 0 && hint < impl_->faces.rows()) {
-        // the hint's distance bounds the nearest one: the search need look no further
-        Vec3d bary;
-        const Vec3d a = impl_->corner(hint, 0), b = impl_->corner(hint, 1), c = impl_->corner(hint, 2);
-        const TriangleRegion region = closest_point_on_triangle(state.p, a, b, c, bary);
-        const double d = (state.p - (bary[0] * a + bary[1] * b + bary[2] * c)).norm();
-        if (d < state.best) {
-            state.best = d;
-            state.face = hint;
-            state.bary = bary;
-            state.region = region;
-            query.radius = radius_above(d);
-        }
-    }
+    // the hint's distance bounds the nearest one: the search need look no further
+    if (hint >= 0 && hint < impl_->faces.rows()) try_face(state, hint, query.radius);
     RTCPointQueryContext context;
     rtcInitPointQueryContext(&context);
     rtcPointQuery(impl_->scene, &query, &context, visit_triangle, &state);
