@@ -61,6 +61,9 @@ void bind_run(py::module_& m) {
         .def_readwrite("vbd_iterations", &RunSettings::vbd_iterations)
         .def_readwrite("refine", &RunSettings::refine, "-1: the weights' own")
         .def_readwrite("substeps", &RunSettings::substeps)
+        .def_readwrite("substep_motion", &RunSettings::substep_motion,
+                       "m of body motion near the garment per substep (automatic substeps; 0: off)")
+        .def_readwrite("max_substeps", &RunSettings::max_substeps)
         .def_readwrite("step_filter", &RunSettings::step_filter)
         .def_readwrite("start_search", &RunSettings::start_search)
         .def_readwrite("outputs", &RunSettings::outputs)

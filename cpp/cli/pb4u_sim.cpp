@@ -43,7 +43,8 @@ struct Options {
     std::vector<std::string> pins, out;
     std::optional<int> frames, k;
     std::string solver;
-    std::optional<int> newton_iterations, vbd_iterations, refine, substeps;
+    std::optional<int> newton_iterations, vbd_iterations, refine, substeps, max_substeps;
+    std::optional<double> substep_motion;
     std::string step_filter, start_search;
     std::optional<double> fps, friction, scale, max_stretch, max_speed, drift_stretch;
     std::optional<int> drift_frames;
@@ -186,6 +187,8 @@ pb4u::RunSettings settings_of(const Options& o) {
     if (o.vbd_iterations) scene.vbd_iterations = *o.vbd_iterations;
     if (o.refine) scene.refine = *o.refine;
     if (o.substeps) scene.substeps = *o.substeps;
+    if (o.substep_motion) scene.substep_motion = *o.substep_motion;
+    if (o.max_substeps) scene.max_substeps = *o.max_substeps;
     if (!o.step_filter.empty()) scene.step_filter = o.step_filter == "on";
     if (!o.start_search.empty()) scene.start_search = o.start_search == "on";
     PB4U_CHECK(scene.substeps == 1 || scene.solver != pb4u::SolverKind::Network || scene.refine != 0,
@@ -358,6 +361,16 @@ int main(int argc, char** argv) {
                    "with --solver newton or vbd, or the network with --refine N: solves per frame, each over 1/N of "
                    "it with the body moved linearly between frames; refined, each substep starts from its share of "
                    "the network's step (default 1)")
+        ->check(whole_number(1, "a positive whole number"));
+    app.add_option("--substep-motion", o.substep_motion,
+                   "automatic substeps for --solver newton or vbd and the refinement: each frame takes as many "
+                   "substeps as keep every body vertex near the garment within this many metres of motion per "
+                   "substep, at least --substeps and at most --max-substeps (0: off; default " +
+                       number_text(kRun.substep_motion) + ")")
+        ->check(kPositiveOrZero);
+    app.add_option("--max-substeps", o.max_substeps,
+                   "the most substeps a frame takes with --substep-motion, --substeps where that is more (default " +
+                       number_text(kRun.max_substeps) + ")")
         ->check(whole_number(1, "a positive whole number"));
     app.add_option("--step-filter", o.step_filter,
                    "on (default) or off: after each Newton, block descent or refinement step, a garment vertex whose "

@@ -285,6 +285,14 @@ RunSettings read_scene(const toml::table& root, const fs::path& path) {
         const std::int64_t substeps = sim->integer("substeps", scene.substeps);
         if (substeps < 1 || substeps > 1000) sim->fail_at("substeps", "must be between 1 and 1000.");
         scene.substeps = static_cast<int>(substeps);
+        const double motion = sim->number("substep_motion", scene.substep_motion);
+        if (!(motion >= 0.0 && motion <= 100.0)) {
+            sim->fail_at("substep_motion", "must be 0 (no automatic substeps) or a distance in metres up to 100.");
+        }
+        scene.substep_motion = motion;
+        const std::int64_t most = sim->integer("max_substeps", scene.max_substeps);
+        if (most < 1 || most > 1000) sim->fail_at("max_substeps", "must be between 1 and 1000.");
+        scene.max_substeps = static_cast<int>(most);
         if (scene.substeps > 1 && scene.solver == SolverKind::Network && scene.refine == 0) {
             sim->fail_at("substeps", "divides the frames of solver = \"newton\" or \"vbd\" and the network's refinement "
                                      "(refine = N); the network alone (refine = 0) steps whole frames.");

@@ -97,6 +97,11 @@ void check_settings(const RunSettings& s) {
     PB4U_CHECK(s.gravity.allFinite() && s.wind.allFinite(), "Gravity and wind must be finite.");
     PB4U_CHECK(s.newton_iterations >= 1 && s.vbd_iterations >= 1 && s.substeps >= 1,
                "Newton iterations, block descent sweeps and substeps must each be at least 1.");
+    PB4U_CHECK(s.substep_motion >= 0 && std::isfinite(s.substep_motion),
+               "The substep motion must be 0 (no automatic substeps) or a positive distance in metres, not ",
+               s.substep_motion, ".");
+    PB4U_CHECK(s.max_substeps >= 1 && s.max_substeps <= 1000, "The most substeps a frame may take must be between 1 "
+               "and 1000, not ", s.max_substeps, ".");
     PB4U_CHECK(s.options.k >= 0, "K must be 0 (from the mesh) or more, not ", s.options.k, ".");
     PB4U_CHECK(s.substeps == 1 || s.solver != SolverKind::Network || s.refine != 0,
                "Substeps divide the frames of the Newton and block descent solvers and of the network's refinement; "

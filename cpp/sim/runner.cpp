@@ -4,6 +4,7 @@
 #include <chrono>
 #include <cmath>
 #include <optional>
+#include <sstream>
 
 #include "../core/clock.hpp"
 #include "stepper.hpp"
@@ -34,7 +35,12 @@ std::vector<Index> pin_vertices(const PinSpec& spec, const Topology& topo, const
 /// The solver of a run and what to try when it diverges, for the divergence error.
 std::string solver_advice(const RunSettings& s) {
     const std::string limits = " (the limits are --max-stretch, --max-speed, --drift-stretch and --drift-frames)";
-    const std::string sub = s.substeps > 1 ? ", " + std::to_string(s.substeps) + " substeps a frame" : "";
+    std::ostringstream motion;
+    motion << s.substep_motion * 100.0;
+    const std::string sub = s.substep_motion > 0.0
+                                ? ", up to " + std::to_string(s.max_substeps) + " substeps a frame (one per " +
+                                      motion.str() + " cm of body motion)"
+                                : s.substeps > 1 ? ", " + std::to_string(s.substeps) + " substeps a frame" : "";
     const std::string filter = s.step_filter ? "" : "; turn the step filter back on (--step-filter on)";
     switch (s.solver) {
         case SolverKind::Network:

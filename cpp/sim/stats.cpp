@@ -2,6 +2,7 @@
 #include <array>
 #include <cmath>
 #include <iomanip>
+#include <map>
 #include <sstream>
 
 #include "pb4u/runner.hpp"
@@ -101,6 +102,17 @@ std::string stats_json(const RunResult& r) {
     if (r.refine > 0) j << "  \"refine\": " << r.refine << ",\n";
     if (r.vbd_iterations > 0) j << "  \"vbd_iterations\": " << r.vbd_iterations << ",\n";
     if (r.substeps > 1) j << "  \"substeps\": " << r.substeps << ",\n";
+    if (!r.frame_substeps.empty()) {   // automatic substeps: frames that took each count
+        std::map<int, int> count;
+        for (const int n : r.frame_substeps) ++count[n];
+        j << "  \"frame_substeps\": {";
+        bool first_n = true;
+        for (const auto& [n, frames] : count) {
+            j << (first_n ? "" : ", ") << json_string(std::to_string(n)) << ": " << frames;
+            first_n = false;
+        }
+        j << "},\n";
+    }
     if (r.step_filter) {
         long total = 0;
         for (const int c : r.filter_corrections) total += c;

@@ -1,6 +1,8 @@
 #include "stepper.hpp"
 
+#include <algorithm>
 #include <chrono>
+#include <cmath>
 
 #include "../core/clock.hpp"
 #include "pb4u/error.hpp"
@@ -36,18 +38,52 @@ struct PhysicsStep {
 };
 
 /// What Newton and block descent share: the frame in double precision, divided into substeps with
-/// the body moved linearly between its frames; the pins; the friction contacts at each step's
+/// the body moved linearly between its frames (a fixed count, or as many as the body's motion near
+/// the garment needs: RunSettings::substep_motion); the pins; the friction contacts at each step's
 /// start; the step filter (continuous collision against the body's moving triangles) after each
 /// solve; and a divergence guard on the frame's result (the network guards its own steps).
 class PhysicsFrame {
 public:
+    /// `friction`: the friction term is on; `own_friction_alone`: the solver's own friction contacts
+    /// only on frames divided into substeps (the refinement's single step uses the network's).
     PhysicsFrame(const RunSettings& s, const Topology& topology, const std::vector<std::uint8_t>& pinned, bool friction,
-                 double contact_radius, int substeps)
-        : pinned_(pinned), friction_(friction), radius_(static_cast<Scalar>(contact_radius)), substeps_(substeps),
-          filter_(s.step_filter && s.body.has_value()), config_(physics_config(friction, s.friction)),
-          edges_(GuardEdges::of(s.garment.vertices, topology)), guard_(s.options.divergence) {
+                 bool own_friction_alone, double contact_radius)
+        : pinned_(pinned), friction_(friction), substep_friction_only_(own_friction_alone),
+          radius_(static_cast<Scalar>(contact_radius)), substeps_(s.substeps),
+          max_substeps_(std::max(s.max_substeps, s.substeps)),
+          substep_motion_(s.substep_motion), filter_(s.step_filter && s.body.has_value()),
+          config_(physics_config(friction, s.friction)), edges_(GuardEdges::of(s.garment.vertices, topology)),
+          guard_(s.options.divergence) {
         PB4U_CHECK(substeps_ >= 1, "The number of substeps must be at least 1, not ", substeps_, ".");
         if (filter_) swept_ = std::make_unique<SweptBody>(s.body->faces, s.body->num_vertices());
+    }
+
+    /// The substeps of this frame: the fixed count, or with automatic substeps as many as keep every
+    /// body vertex near the garment (inside the garment's bounding box at t grown by the contact
+    /// radius, at the frame's start or end) within substep_motion of its path's start per substep.
+    int frame_substeps(const FrameInput& in) const {
+        if (substep_motion_ <= 0.0 || in.body_now == nullptr || in.body_next == nullptr || in.body_now == in.body_next) {
+            return substeps_;
+        }
+        const MatX3& x = *in.x;
+        if (x.rows() == 0) return substeps_;
+        const Vec3 lo = x.colwise().minCoeff().transpose() - Vec3::Constant(radius_);
+        const Vec3 hi = x.colwise().maxCoeff().transpose() + Vec3::Constant(radius_);
+        const auto inside = [&](const auto& p) {
+            return p(0) >= lo(0) && p(0) <= hi(0) && p(1) >= lo(1) && p(1) <= hi(1) && p(2) >= lo(2) && p(2) <= hi(2);
+        };
+        const MatX3& a = *in.body_now;
+        const MatX3& b = *in.body_next;
+        Scalar far = 0;
+        for (Index j = 0; j < a.rows(); ++j) {
+            const auto pa = a.row(j);
+            const auto pb = b.row(j);
+            if (inside(pa) || inside(pb)) far = std::max(far, (pb - pa).squaredNorm());
+        }
+        const double motion = std::sqrt(static_cast<double>(far));
+        const double need = std::ceil(motion / substep_motion_ - 1e-6);   // float noise does not add one
+        if (!(need > substeps_)) return substeps_;
+        return need >= max_substeps_ ? max_substeps_ : static_cast<int>(need);
     }
 
     /// Runs the frame: `solve(step, out)` writes each step's result (V×3) into out, from step.start;
@@ -60,13 +96,15 @@ public:
     template <class Solve>
     void advance(const FrameInput& in, MatX3& next, Solve&& solve, const MatX3d* guess = nullptr,
                  bool with_inertial = false) {
-        const int n = substeps_;
+        const int n = frame_substeps(in);
+        frame_n_ = n;
         const bool has_body = in.query_now != nullptr;
         const bool moving = has_body && in.body_next != in.body_now;
         x_ = in.x->cast<double>();
-        // with substeps, the velocity is the last substep's (when this frame starts where the last ended)
-        if (n > 1 && has_last_ && last_out_.rows() == in.x->rows() && last_out_ == *in.x) {
-            v_ = last_v_;
+        // with substeps, the velocity is the last substep's, over this frame's substep (when this
+        // frame starts where the last ended)
+        if ((n > 1 || last_n_ > 1) && has_last_ && last_out_.rows() == in.x->rows() && last_out_ == *in.x) {
+            v_ = last_v_ * (static_cast<double>(last_n_) / n);
         } else {
             v_ = (*in.x - *in.prev).cast<double>() / static_cast<double>(n);
         }
@@ -85,7 +123,7 @@ public:
             const MatX3* b_start = in.body_now;
             const MatX3* b_end = in.body_next;
             if (moving && n > 1) {
-                body_substep(in, k, q_start, q_end, b_start, b_end);
+                body_substep(in, k, n, q_start, q_end, b_start, b_end);
             }
             PhysicsStep step;
             step.x_t = &x_;
@@ -93,7 +131,7 @@ public:
             step.dt = in.params.dt / n;
             step.acceleration = in.params.acceleration;
             step.body_end = q_end;
-            has_now_ = friction_ && has_body;
+            has_now_ = friction_ && has_body && (n > 1 || !substep_friction_only_);
             if (has_now_) {
                 xf_ = x_.cast<Scalar>();
                 q_start->closest(xf_, radius_, points_);
@@ -133,9 +171,10 @@ public:
             x_.swap(out_);
         }
         next = x_.cast<Scalar>();
-        if (n > 1) {
+        if (n > 1 || substep_motion_ > 0.0) {
             last_out_ = next;
             last_v_ = v_;
+            last_n_ = n;
             has_last_ = true;
         }
         health_ = measure_step(edges_, next, *in.x, in.params.dt);
@@ -154,7 +193,8 @@ public:
         if (filter_) time("step_filter", filter_ms_);
     }
     void record(RunResult& r) const {
-        r.substeps = substeps_;
+        r.substeps = std::max(r.substeps, frame_n_);
+        if (substep_motion_ > 0.0) r.frame_substeps.push_back(frame_n_);
         r.step_filter = filter_;
         if (filter_) r.filter_corrections.push_back(static_cast<int>(corrections_));
     }
@@ -178,9 +218,8 @@ private:
     }
 
     /// The body at substep k's start and end, interpolated linearly between the frame's poses.
-    void body_substep(const FrameInput& in, int k, const BodyQuery*& q_start, const BodyQuery*& q_end,
+    void body_substep(const FrameInput& in, int k, int n, const BodyQuery*& q_start, const BodyQuery*& q_end,
                       const MatX3*& b_start, const MatX3*& b_end) {
-        const int n = substeps_;
         auto pose = [&](int j, MatX3& into) {
             const float share = static_cast<float>(j) / static_cast<float>(n);
             into = *in.body_now + share * (*in.body_next - *in.body_now);
@@ -205,8 +244,13 @@ private:
 
     const std::vector<std::uint8_t>& pinned_;
     bool friction_;
+    bool substep_friction_only_;
     Scalar radius_;
-    int substeps_;
+    int substeps_;         ///< the fixed count, or the least with automatic substeps
+    int max_substeps_;
+    double substep_motion_;   ///< m, 0: a fixed count
+    int frame_n_ = 1;         ///< the last frame's substeps
+    int last_n_ = 1;          ///< the substeps of the frame that last_v_ ends
     bool filter_;
     EnergyConfig config_;
     GuardEdges edges_;
@@ -244,8 +288,7 @@ public:
         : sim_(sim), friction_(friction), refine_(s.refine) {
         if (refine_ > 0) {
             // one step: the network's own friction contacts at t; substeps: each substep's own
-            physics_ = std::make_unique<PhysicsFrame>(s, sim.topology(), pinned, friction && s.substeps > 1,
-                                                      contact_radius, s.substeps);
+            physics_ = std::make_unique<PhysicsFrame>(s, sim.topology(), pinned, friction, true, contact_radius);
             vbd_ = std::make_unique<BlockDescent>(s.garment.vertices, s.garment.faces);
             options_ = vbd_options(refine_, contact_radius);
             options_.start_search = s.start_search;
@@ -314,7 +357,7 @@ class BlockDescentStepper final : public Stepper {
 public:
     BlockDescentStepper(const RunSettings& s, const Topology& topology, const std::vector<std::uint8_t>& pinned,
                         bool friction, double contact_radius)
-        : physics_(s, topology, pinned, friction, contact_radius, s.substeps), vbd_(s.garment.vertices, s.garment.faces),
+        : physics_(s, topology, pinned, friction, false, contact_radius), vbd_(s.garment.vertices, s.garment.faces),
           options_(vbd_options(s.vbd_iterations, contact_radius)), material_(s.material) {}
 
     void step(const FrameInput& in, MatX3& next, const StageTime& time) override {
@@ -344,7 +387,7 @@ class NewtonStepper final : public Stepper {
 public:
     NewtonStepper(const RunSettings& s, const Topology& topology, const std::vector<std::uint8_t>& pinned,
                   bool friction, double contact_radius)
-        : physics_(s, topology, pinned, friction, contact_radius, s.substeps), newton_(s.garment.vertices, s.garment.faces),
+        : physics_(s, topology, pinned, friction, false, contact_radius), newton_(s.garment.vertices, s.garment.faces),
           material_(s.material) {
         options_.max_iterations = s.newton_iterations;
         options_.contact_radius = contact_radius;

@@ -98,6 +98,15 @@ struct RunSettings {
     /// with the body moved linearly between its frames (1: one solve per frame). Refined, each
     /// substep's sweeps start from its share of the network's step for the frame.
     int substeps = 1;
+    /// Automatic substeps (m; 0 turns them off): each frame of Newton, block descent or the
+    /// refinement takes as many substeps as it needs for no body vertex near the garment (inside its
+    /// bounding box grown by the contact radius, at either end of the frame) to move further than
+    /// this within one substep: at least `substeps`, at most `max_substeps`. A slow body costs
+    /// nothing more; a fast one (a spin, a swinging arm) gets the substeps its contact needs. The
+    /// network alone steps whole frames and ignores it.
+    double substep_motion = 0.025;
+    /// The most substeps a frame takes with automatic substeps (`substeps` where that is more).
+    int max_substeps = 16;
     /// Newton, block descent and the network refined by it: after each solve, continuous collision
     /// of every garment vertex's path against the body's moving triangles puts a vertex that
     /// entered the body back on its surface (pb4u::SweptBody), so that none crosses it within a step.

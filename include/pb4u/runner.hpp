@@ -47,7 +47,8 @@ struct RunResult {
     std::string solver = "gnn";                          ///< solver_name() of the solver
     int refine = 0;                                      ///< block descent sweeps after each network step
     int vbd_iterations = 0;                              ///< block descent sweeps per frame (solver vbd)
-    int substeps = 1;                                    ///< solves per frame (Newton, block descent)
+    int substeps = 1;                                    ///< the most solves a frame took (Newton, block descent)
+    std::vector<int> frame_substeps;                     ///< per frame with automatic substeps: its solves
     bool step_filter = false;                            ///< whether the step filter ran
     std::vector<int> filter_corrections;                 ///< per frame with the filter: vertices it put back outside
     /// per frame with refinement and its start search: where the sweeps started

@@ -50,8 +50,10 @@ def solver_args(spec: str) -> tuple[list[str], bool]:
     """pb4u_sim flags of a solver spec, and whether its runs are capped like Newton's.
 
     gnn: the network; gnn+vbd:N: the network refined by N block descent sweeps; vbd:N: block descent
-    alone, N sweeps a frame; newton: Newton's method (at most 20 iterations a frame). A suffix @S
-    divides each frame into S substeps (newton, vbd and gnn+vbd), and a trailing ! turns the step filter off.
+    alone, N sweeps a frame; newton: Newton's method (at most 20 iterations a frame). Without a
+    suffix a run takes pb4u_sim's automatic substeps (as many as the body's motion near the garment
+    needs); a suffix @S divides each frame into exactly S substeps instead (newton, vbd and gnn+vbd;
+    @1: one solve a frame), and a trailing ! turns the step filter off.
     """
     body, nofilter = (spec[:-1], True) if spec.endswith("!") else (spec, False)
     body, _, sub = body.partition("@")
@@ -69,7 +71,7 @@ def solver_args(spec: str) -> tuple[list[str], bool]:
     if sub:
         if body == "gnn":
             raise ValueError(f"{spec!r}: substeps apply to newton, vbd and gnn+vbd only (the network alone steps whole frames)")
-        args += ["--substeps", str(int(sub))]
+        args += ["--substeps", str(int(sub)), "--substep-motion", "0"]
     if nofilter:
         args += ["--step-filter", "off"]
     return args, body == "newton"
@@ -348,7 +350,10 @@ def render(rows: list[dict], meta: dict) -> str:
         "**Fail**: anything else (a finished run outside the bounds, a crash, another error, an output left behind). "
         f"Newton runs take the first {NEWTON_FRAMES} frames, at most 20 iterations per frame; block descent alone "
         f"(`vbd:N`, N sweeps a frame) the first {VBD_FRAMES}. `gnn+vbd:N` is the network refined by N sweeps a frame; "
-        "`@S` divides each frame into S substeps; `!` marks a run without the step filter (continuous collision "
+        "`@S` divides each frame into exactly S substeps; without it a run takes pb4u_sim's automatic substeps "
+        "(one per 2.5 cm that the body moves near the garment within a frame, `--substep-motion`), which came on "
+        "2026-12-21: the newton, vbd and gnn+vbd rows on moving bodies measured before then (all but the gnn+vbd:20 "
+        "rows of spin_3_turns, sudden_stop, fps_10, material_soft and material_stiff) ran one solve a frame; `!` marks a run without the step filter (continuous collision "
         "against the body's moving triangles, on by default for every solver but the network alone). The ms/frame column is "
         "the wall time of this run, which shared the machine with other jobs: a sanity figure, not a benchmark "
         "(docs/BENCHMARKS.md has those).",

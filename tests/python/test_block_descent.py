@@ -2,6 +2,8 @@
 Newton's optimum, pins held exactly, zero iterations doing nothing, and ValueError on bad shapes."""
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -163,6 +165,46 @@ def test_simulator_refine_is_the_runs_own_step(tmp_path, root):
         nxt = sim.step(x, prev, acceleration=gravity, body=query, body_next=bv)
         prev, x = x, nxt
         assert np.array_equal(frames[t + 1], x), t
+
+
+def test_simulator_refine_takes_the_runs_automatic_substeps(tmp_path, root):
+    """On a body moving 9 cm a frame, pb4u_cpp.Simulator(refine=N) takes pb4u_sim's automatic
+    substeps (4 a frame), to 1e-7 m (a fresh body index each frame here, the run's updated one);
+    substep_motion=0 (one solve a step) gives other frames."""
+    from pb4u._paths import asset_path
+    body = pb4u_cpp.load_mesh(asset_path("body.obj"))
+    bv = np.asarray(body.vertices, np.float32)
+    poses = np.stack([bv + np.float32([0.09 * t, 0.0, 0.0]) for t in range(4)])
+    motion = tmp_path / "sideways.pc2"
+    pb4u_cpp.write_pc2(str(motion), poses)
+    text = (f'[garment]\nmesh = "{asset_path("shirt.obj")}"\n[body]\nmesh = "{asset_path("body.obj")}"\n'
+            f'motion = "file"\nmotion_file = "{motion}"\n[simulation]\nframes = 3\nrefine = 2\n')
+    settings = pb4u_cpp.load_scene_text(text, tmp_path / "scene.toml")
+    settings.outputs = [tmp_path / "run.pc2"]
+    settings.stats_json = tmp_path / "run.json"
+    pb4u_cpp.run_simulation(settings, asset_path("pb4u_default.h5"))
+    frames = pb4u_cpp.read_pc2(tmp_path / "run.pc2")[0]
+    assert json.loads((tmp_path / "run.json").read_text())["frame_substeps"] == {"4": 3}
+
+    shirt = pb4u_cpp.load_mesh(asset_path("shirt.obj"))
+    gravity = [0.0, float(np.float32(-9.81)), 0.0]
+    results = {}
+    for motion_per_substep in (0.025, 0.0):
+        sim = pb4u_cpp.Simulator(asset_path("pb4u_default.h5"), shirt.vertices, shirt.faces, refine=2,
+                                 max_stretch=0, max_speed=0, drift_stretch=0, substep_motion=motion_per_substep)
+        x, _ = pb4u_cpp.push_out(pb4u_cpp.BodyQuery(poses[0], body.faces), np.asarray(shirt.vertices, np.float32))
+        prev = x.copy()
+        out = [x]
+        for t in range(3):
+            nxt = sim.step(x, prev, acceleration=gravity, body=pb4u_cpp.BodyQuery(poses[t], body.faces),
+                           body_next=poses[t + 1])
+            prev, x = x, nxt
+            out.append(x)
+        results[motion_per_substep] = np.stack(out)
+    assert np.allclose(results[0.025], frames, rtol=0, atol=1e-7)
+    assert not np.allclose(results[0.0][1:], frames[1:], rtol=0, atol=1e-4)
+    with pytest.raises(ValueError, match="substep_motion"):
+        pb4u_cpp.Simulator(asset_path("pb4u_default.h5"), shirt.vertices, shirt.faces, refine=2, substep_motion=-1)
 
 
 def test_start_search_keeps_the_lowest_start(hanging):

@@ -137,7 +137,7 @@ def test_the_step_filter_keeps_a_fast_body_from_passing_through_the_garment(sim_
     pb4u_cpp.write_pc2(str(motion), frames)   # one sample a frame
     common = ["--garment", small_garment, "--body", root / "assets" / "body.obj", "--body-motion", motion,
               "--frames", 4, "--threads", 1, "--solver", "vbd", "--vbd-iters", 10, "--max-stretch", 0,
-              "--drift-stretch", 0, "--max-speed", 0]
+              "--drift-stretch", 0, "--max-speed", 0, "--substep-motion", 0]   # one solve a frame: the filter alone
     inside = {}
     for mode in ("on", "off"):
         stats_path = tmp_path / f"{mode}.json"
@@ -181,6 +181,80 @@ def test_refinement_divides_into_substeps(sim_binary, root, small_garment, tmp_p
     assert one.get("substeps", 1) == 1 and three["substeps"] == 3
     assert np.isfinite(x3).all() and three["stretch_max"] < 1.5
     assert not np.array_equal(x1, x3)
+
+
+def sideways_body(root, tmp_path, step, frames=3):
+    """A point cache of the shipped body moving sideways by `step` metres a frame."""
+    import pb4u_cpp
+    bv = np.asarray(pb4u_cpp.load_mesh(str(root / "assets" / "body.obj")).vertices, np.float32)
+    path = tmp_path / "sideways.pc2"
+    pb4u_cpp.write_pc2(str(path), np.stack([bv + np.float32([step * t, 0.0, 0.0]) for t in range(frames + 1)]))
+    return path
+
+
+def test_automatic_substeps_follow_the_bodys_motion(sim_binary, root, small_garment, tmp_path):
+    """Each frame takes one substep per --substep-motion metres that the body moves near the garment
+    (default 2.5 cm), at least --substeps and at most --max-substeps; a still body takes one."""
+    motion = sideways_body(root, tmp_path, 0.09)   # 9 cm a frame: 4 substeps of 2.25 cm
+    free = ["--max-stretch", 0, "--drift-stretch", 0, "--max-speed", 0]
+
+    def substeps(*flags, solver=("--solver", "vbd", "--vbd-iters", 2), moving=True):
+        path = tmp_path / "s.json"
+        result = run(sim_binary, "--garment", small_garment, "--body", root / "assets" / "body.obj",
+                     *(["--body-motion", motion] if moving else []), "--frames", 3, "--threads", 1,
+                     "--stats-json", path, *solver, *free, *flags)
+        assert result.returncode == 0, result.stderr
+        stats = json.loads(path.read_text())
+        return stats.get("frame_substeps"), stats.get("substeps", 1)
+
+    assert substeps() == ({"4": 3}, 4)
+    assert substeps(solver=("--refine", 2)) == ({"4": 3}, 4)
+    assert substeps(solver=("--solver", "newton", "--newton-iters", 2)) == ({"4": 3}, 4)
+    assert substeps("--substep-motion", 0.05) == ({"2": 3}, 2)
+    assert substeps("--max-substeps", 3) == ({"3": 3}, 3)
+    assert substeps("--substeps", 6) == ({"6": 3}, 6)
+    assert substeps("--substep-motion", 0) == (None, 1)
+    assert substeps(moving=False) == ({"1": 3}, 1)
+    assert substeps(solver=("--refine", 0)) == (None, 1)   # the network alone steps whole frames
+
+
+def test_automatic_substeps_hold_a_fast_body(sim_binary, root, small_garment, tmp_path):
+    """The body jumps sideways to 3 m/s (0.1 m a frame) inside the garment: with one block descent
+    solve a frame an edge stretches past 2 (2.26 when written); with the automatic substeps (4 a
+    frame) none passes 1.5 (1.40)."""
+    motion = sideways_body(root, tmp_path, 0.1, frames=4)
+    common = ["--garment", small_garment, "--body", root / "assets" / "body.obj", "--body-motion", motion,
+              "--frames", 4, "--threads", 1, "--solver", "vbd", "--vbd-iters", 10]
+    stretch = {}
+    for name, flags in (("one", ["--substep-motion", 0]), ("auto", [])):
+        path = tmp_path / f"{name}.json"
+        result = run(sim_binary, *common, "--max-stretch", 0, "--drift-stretch", 0, "--max-speed", 0,
+                     "--stats-json", path, *flags)
+        assert result.returncode == 0, result.stderr
+        stretch[name] = json.loads(path.read_text())["stretch_max"]
+    assert stretch["auto"] < 1.5 and stretch["one"] > 2.0, stretch
+
+
+def test_scene_file_sets_automatic_substeps(sim_binary, root, small_garment, tmp_path):
+    body = root / "assets" / "body.obj"
+    motion = sideways_body(root, tmp_path, 0.09)
+    scene = write_scene(tmp_path, small_garment, 'solver = "vbd"\nvbd_iterations = 2\nsubstep_motion = 0.05\n'
+                        'max_substeps = 16', body)
+    scene.write_text(scene.read_text() + f'motion = "file"\nmotion_file = "{motion}"\n')
+    assert run_scene(sim_binary, scene, tmp_path)["frame_substeps"] == {"2": 2}
+    for line, needle in (("substep_motion = -1", "substep_motion"), ("max_substeps = 0", "max_substeps")):
+        result = run(sim_binary, "--scene", write_scene(tmp_path, small_garment, line, body))
+        assert result.returncode == 1 and needle in result.stderr, result.stderr
+
+
+@pytest.mark.parametrize("flags, needle", [
+    (["--max-substeps", "0", "--solver", "vbd"], "--max-substeps"),
+    (["--substep-motion", "-0.1", "--solver", "vbd"], "--substep-motion"),
+])
+def test_bad_automatic_substep_flags(sim_binary, small_garment, tmp_path, flags, needle):
+    result = run(sim_binary, "--garment", small_garment, "--frames", 2, "--out", tmp_path / "o.pc2", *flags)
+    assert result.returncode != 0 and needle in result.stderr
+    assert not (tmp_path / "o.pc2").exists()
 
 
 def test_divergence_names_the_solver(sim_binary, root, small_garment, tmp_path):
