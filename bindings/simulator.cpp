@@ -165,6 +165,8 @@ public:
         const BlockDescentStart s = stepper_ ? stepper_->start() : BlockDescentStart::Guess;
         return s == BlockDescentStart::Guess ? "network" : start_name(s);
     }
+    /// The substeps the last refined step took (1 without refinement).
+    int substeps() const { return stepper_ ? stepper_->substeps() : 1; }
     void reset_refined_guard() {
         if (stepper_) stepper_->reset_guard();
     }
@@ -356,6 +358,8 @@ void bind_simulator(py::module_& m) {
              py::arg("start_search") = true, py::arg("step_filter") = true,
              py::arg("substep_motion") = RunSettings{}.substep_motion, py::arg("max_substeps") = RunSettings{}.max_substeps)
         .def_property_readonly("refine", &PySimulator::refine, "Block descent sweeps after each step (0: the network alone).")
+        .def_property_readonly("substeps", &PySimulator::substeps,
+                               "With refine: the substeps the last step took (automatic substeps: substep_motion).")
         .def_property_readonly("start", &PySimulator::start,
                                "With refine: where the last step's sweeps started: 'network', 'inertial' or 'accelerated' "
                                "(the inertial prediction moved by the external acceleration).")

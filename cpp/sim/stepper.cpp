@@ -58,30 +58,42 @@ public:
         if (filter_) swept_ = std::make_unique<SweptBody>(s.body->faces, s.body->num_vertices());
     }
 
-    /// The substeps of this frame: the fixed count, or with automatic substeps as many as keep every
-    /// body vertex near the garment (inside the garment's bounding box at t grown by the contact
-    /// radius, at the frame's start or end) within substep_motion of its path's start per substep.
+    /// The substeps of this frame: the fixed count, or with automatic substeps as many as keep the
+    /// motion near the contact within substep_motion per substep: that of every body vertex near the
+    /// garment (inside the garment's bounding box at t grown by the contact radius, at the frame's
+    /// start or end) and, since the last frame's motion carries on, that of every garment vertex near
+    /// the body (inside the body's box, at t and t+1, grown by the contact radius) over the last frame.
+    /// A garment falling freely clear of the body, or resting on a still one, takes one.
     int frame_substeps(const FrameInput& in) const {
-        if (substep_motion_ <= 0.0 || in.body_now == nullptr || in.body_next == nullptr || in.body_now == in.body_next) {
-            return substeps_;
-        }
+        if (substep_motion_ <= 0.0 || in.body_now == nullptr || in.x->rows() == 0) return substeps_;
         const MatX3& x = *in.x;
-        if (x.rows() == 0) return substeps_;
-        const Vec3 lo = x.colwise().minCoeff().transpose() - Vec3::Constant(radius_);
-        const Vec3 hi = x.colwise().maxCoeff().transpose() + Vec3::Constant(radius_);
-        const auto inside = [&](const auto& p) {
+        const MatX3& prev = *in.prev;
+        const MatX3& a = *in.body_now;
+        const MatX3& b = in.body_next != nullptr ? *in.body_next : a;
+        const Vec3 grow = Vec3::Constant(radius_);
+        const Vec3 g_lo = x.colwise().minCoeff().transpose() - grow;
+        const Vec3 g_hi = x.colwise().maxCoeff().transpose() + grow;
+        const Vec3 b_lo = a.colwise().minCoeff().transpose().cwiseMin(b.colwise().minCoeff().transpose()) - grow;
+        const Vec3 b_hi = a.colwise().maxCoeff().transpose().cwiseMax(b.colwise().maxCoeff().transpose()) + grow;
+        const auto in_box = [](const auto& p, const Vec3& lo, const Vec3& hi) {
             return p(0) >= lo(0) && p(0) <= hi(0) && p(1) >= lo(1) && p(1) <= hi(1) && p(2) >= lo(2) && p(2) <= hi(2);
         };
-        const MatX3& a = *in.body_now;
-        const MatX3& b = *in.body_next;
         Scalar far = 0;
-        for (Index j = 0; j < a.rows(); ++j) {
-            const auto pa = a.row(j);
-            const auto pb = b.row(j);
-            if (inside(pa) || inside(pb)) far = std::max(far, (pb - pa).squaredNorm());
+        if (&a != &b) {
+            for (Index j = 0; j < a.rows(); ++j) {
+                const auto pa = a.row(j);
+                const auto pb = b.row(j);
+                if (in_box(pa, g_lo, g_hi) || in_box(pb, g_lo, g_hi)) far = std::max(far, (pb - pa).squaredNorm());
+            }
+        }
+        if (prev.rows() == x.rows()) {
+            for (Index i = 0; i < x.rows(); ++i) {
+                if (in_box(x.row(i), b_lo, b_hi)) far = std::max(far, (x.row(i) - prev.row(i)).squaredNorm());
+            }
         }
         const double motion = std::sqrt(static_cast<double>(far));
-        const double need = std::ceil(motion / substep_motion_ - 1e-6);   // float noise does not add one
+        // 0.1% of slack: single-precision positions do not turn 4 substeps' worth of motion into 5
+        const double need = std::ceil(motion / substep_motion_ * (1.0 - 1e-3));
         if (!(need > substeps_)) return substeps_;
         return need >= max_substeps_ ? max_substeps_ : static_cast<int>(need);
     }
@@ -188,6 +200,7 @@ public:
     const VertexContacts* now() const { return has_now_ ? &now_ : nullptr; }
     const EnergyConfig& config() const { return config_; }
     const StepHealth& health() const { return health_; }
+    int substeps() const { return frame_n_; }
     /// Reports the step filter's milliseconds of the last frame (as its own stage, inside the solver's).
     void time_filter(const StageTime& time) const {
         if (filter_) time("step_filter", filter_ms_);
@@ -333,6 +346,7 @@ public:
         if (options_.start_search) r.starts.push_back(start_);
     }
     BlockDescentStart start() const override { return start_; }
+    int substeps() const override { return physics_ ? physics_->substeps() : 1; }
     int drift_streak() const override { return physics_ ? physics_->guard().streak() : sim_.drift_streak(); }
     void reset_guard() override {
         if (physics_) physics_->guard().reset();
@@ -374,6 +388,7 @@ public:
     const VertexContacts* contacts_now() const override { return physics_.now(); }
     const StepHealth& health() const override { return physics_.health(); }
     void record(RunResult& r) const override { physics_.record(r); }
+    int substeps() const override { return physics_.substeps(); }
 
 private:
     PhysicsFrame physics_;
@@ -410,6 +425,7 @@ public:
 
     const VertexContacts* contacts_now() const override { return physics_.now(); }
     const StepHealth& health() const override { return physics_.health(); }
+    int substeps() const override { return physics_.substeps(); }
     void record(RunResult& r) const override {
         r.newton_iterations.push_back(iterations_);
         if (!converged_) ++r.newton_unconverged;

@@ -43,6 +43,8 @@ public:
     virtual void record(RunResult&) const {}
     /// With refinement and its start search: where the last step's sweeps started.
     virtual BlockDescentStart start() const { return BlockDescentStart::Guess; }
+    /// The solves the last step took (its substeps; 1 for the network alone).
+    virtual int substeps() const { return 1; }
     /// The divergence guard's count of stretched steps in a row so far.
     virtual int drift_streak() const { return 0; }
     /// A new sequence starts: the guard's count is cleared.

@@ -169,7 +169,7 @@ def test_simulator_refine_is_the_runs_own_step(tmp_path, root):
 
 def test_simulator_refine_takes_the_runs_automatic_substeps(tmp_path, root):
     """On a body moving 9 cm a frame, pb4u_cpp.Simulator(refine=N) takes pb4u_sim's automatic
-    substeps (4 a frame), to 1e-7 m (a fresh body index each frame here, the run's updated one);
+    substeps (at least 4 a frame), to 1e-7 m (a fresh body index each frame here, the run's updated one);
     substep_motion=0 (one solve a step) gives other frames."""
     from pb4u._paths import asset_path
     body = pb4u_cpp.load_mesh(asset_path("body.obj"))
@@ -184,7 +184,8 @@ def test_simulator_refine_takes_the_runs_automatic_substeps(tmp_path, root):
     settings.stats_json = tmp_path / "run.json"
     pb4u_cpp.run_simulation(settings, asset_path("pb4u_default.h5"))
     frames = pb4u_cpp.read_pc2(tmp_path / "run.pc2")[0]
-    assert json.loads((tmp_path / "run.json").read_text())["frame_substeps"] == {"4": 3}
+    counts = json.loads((tmp_path / "run.json").read_text())["frame_substeps"]   # 4 from the body, more as the
+    assert sum(counts.values()) == 3 and min(map(int, counts)) == 4              # garment follows it
 
     shirt = pb4u_cpp.load_mesh(asset_path("shirt.obj"))
     gravity = [0.0, float(np.float32(-9.81)), 0.0]
@@ -205,6 +206,24 @@ def test_simulator_refine_takes_the_runs_automatic_substeps(tmp_path, root):
     assert not np.allclose(results[0.0][1:], frames[1:], rtol=0, atol=1e-4)
     with pytest.raises(ValueError, match="substep_motion"):
         pb4u_cpp.Simulator(asset_path("pb4u_default.h5"), shirt.vertices, shirt.faces, refine=2, substep_motion=-1)
+
+
+def test_automatic_substeps_follow_the_garments_motion_near_the_body(root):
+    """A garment moving 9 cm a frame on a still body takes 4 substeps (its motion carries on into the
+    frame); the same garment at rest takes one, and so does one falling 9 cm a frame clear of the body."""
+    from pb4u._paths import asset_path
+    body = pb4u_cpp.load_mesh(asset_path("body.obj"))
+    bv = np.asarray(body.vertices, np.float32)
+    query = pb4u_cpp.BodyQuery(bv, body.faces)
+    shirt = pb4u_cpp.load_mesh(asset_path("shirt.obj"))
+    x, _ = pb4u_cpp.push_out(query, np.asarray(shirt.vertices, np.float32))
+    lifted = x + np.float32([0.0, 2.0, 0.0])
+    sim = pb4u_cpp.Simulator(asset_path("pb4u_default.h5"), shirt.vertices, shirt.faces, refine=1,
+                             max_stretch=0, max_speed=0, drift_stretch=0)
+    for start, prev, substeps in ((x, x - np.float32([0.0, 0.0, 0.09]), 4), (x, x, 1),
+                                  (lifted, lifted + np.float32([0.0, 0.09, 0.0]), 1)):
+        sim.step(start, prev, body=query, body_next=bv)
+        assert sim.substeps == substeps
 
 
 def test_start_search_keeps_the_lowest_start(hanging):

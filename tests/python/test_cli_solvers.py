@@ -194,27 +194,28 @@ def sideways_body(root, tmp_path, step, frames=3):
 
 def test_automatic_substeps_follow_the_bodys_motion(sim_binary, root, small_garment, tmp_path):
     """Each frame takes one substep per --substep-motion metres that the body moves near the garment
-    (default 2.5 cm), at least --substeps and at most --max-substeps; a still body takes one."""
+    (default 2.5 cm), at least --substeps and at most --max-substeps; a still body takes one. One
+    frame from rest, so that only the body moves (later frames count the garment's motion too)."""
     motion = sideways_body(root, tmp_path, 0.09)   # 9 cm a frame: 4 substeps of 2.25 cm
     free = ["--max-stretch", 0, "--drift-stretch", 0, "--max-speed", 0]
 
     def substeps(*flags, solver=("--solver", "vbd", "--vbd-iters", 2), moving=True):
         path = tmp_path / "s.json"
         result = run(sim_binary, "--garment", small_garment, "--body", root / "assets" / "body.obj",
-                     *(["--body-motion", motion] if moving else []), "--frames", 3, "--threads", 1,
+                     *(["--body-motion", motion] if moving else []), "--frames", 1, "--threads", 1,
                      "--stats-json", path, *solver, *free, *flags)
         assert result.returncode == 0, result.stderr
         stats = json.loads(path.read_text())
         return stats.get("frame_substeps"), stats.get("substeps", 1)
 
-    assert substeps() == ({"4": 3}, 4)
-    assert substeps(solver=("--refine", 2)) == ({"4": 3}, 4)
-    assert substeps(solver=("--solver", "newton", "--newton-iters", 2)) == ({"4": 3}, 4)
-    assert substeps("--substep-motion", 0.05) == ({"2": 3}, 2)
-    assert substeps("--max-substeps", 3) == ({"3": 3}, 3)
-    assert substeps("--substeps", 6) == ({"6": 3}, 6)
+    assert substeps() == ({"4": 1}, 4)
+    assert substeps(solver=("--refine", 2)) == ({"4": 1}, 4)
+    assert substeps(solver=("--solver", "newton", "--newton-iters", 2)) == ({"4": 1}, 4)
+    assert substeps("--substep-motion", 0.05) == ({"2": 1}, 2)
+    assert substeps("--max-substeps", 3) == ({"3": 1}, 3)
+    assert substeps("--substeps", 6) == ({"6": 1}, 6)
     assert substeps("--substep-motion", 0) == (None, 1)
-    assert substeps(moving=False) == ({"1": 3}, 1)
+    assert substeps(moving=False) == ({"1": 1}, 1)
     assert substeps(solver=("--refine", 0)) == (None, 1)   # the network alone steps whole frames
 
 
@@ -241,7 +242,8 @@ def test_scene_file_sets_automatic_substeps(sim_binary, root, small_garment, tmp
     scene = write_scene(tmp_path, small_garment, 'solver = "vbd"\nvbd_iterations = 2\nsubstep_motion = 0.05\n'
                         'max_substeps = 16', body)
     scene.write_text(scene.read_text() + f'motion = "file"\nmotion_file = "{motion}"\n')
-    assert run_scene(sim_binary, scene, tmp_path)["frame_substeps"] == {"2": 2}
+    counts = run_scene(sim_binary, scene, tmp_path)["frame_substeps"]   # 2 from the body, more as the garment follows
+    assert sum(counts.values()) == 2 and min(map(int, counts)) == 2
     for line, needle in (("substep_motion = -1", "substep_motion"), ("max_substeps = 0", "max_substeps")):
         result = run(sim_binary, "--scene", write_scene(tmp_path, small_garment, line, body))
         assert result.returncode == 1 and needle in result.stderr, result.stderr
