@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """What substeps and the step filter cost: the demo scene (assets/shirt.obj on assets/body.glb's own
 walk, looped) through `pb4u_sim` with block descent, Newton and the network refined by block
-descent, each with and without the step filter and at several substep counts.
+descent, each with and without the step filter, at several fixed substep counts and with the automatic ones.
 
     .venv/bin/python tools/bench_contact.py [--frames 60] [--threads 2] [--json docs/contact.json]
 
@@ -26,17 +26,21 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 #: (label, pb4u_sim flags, frames or 0 for --frames)
+ONE = ["--substep-motion", "0"]   # automatic substeps off: the count given (1 unless --substeps says more)
 RUNS = (
     ("network alone", ["--refine", "0"], 0),
-    ("network + 10 sweeps, filter off", ["--refine", "10", "--step-filter", "off"], 0),
-    ("network + 10 sweeps", ["--refine", "10"], 0),
-    ("vbd 10 sweeps, filter off", ["--solver", "vbd", "--vbd-iters", "10", "--step-filter", "off"], 0),
-    ("vbd 10 sweeps", ["--solver", "vbd", "--vbd-iters", "10"], 0),
-    ("vbd 10 sweeps × 2 substeps", ["--solver", "vbd", "--vbd-iters", "10", "--substeps", "2"], 0),
-    ("vbd 10 sweeps × 4 substeps", ["--solver", "vbd", "--vbd-iters", "10", "--substeps", "4"], 0),
-    ("newton, filter off", ["--solver", "newton", "--newton-iters", "20", "--step-filter", "off"], 10),
-    ("newton", ["--solver", "newton", "--newton-iters", "20"], 10),
-    ("newton × 4 substeps", ["--solver", "newton", "--newton-iters", "20", "--substeps", "4"], 10),
+    ("network + 20 sweeps (the default: automatic substeps)", ["--refine", "20"], 0),
+    ("network + 20 sweeps, one solve a frame", ["--refine", "20", *ONE], 0),
+    ("network + 10 sweeps, filter off", ["--refine", "10", "--step-filter", "off", *ONE], 0),
+    ("network + 10 sweeps", ["--refine", "10", *ONE], 0),
+    ("vbd 10 sweeps, filter off", ["--solver", "vbd", "--vbd-iters", "10", "--step-filter", "off", *ONE], 0),
+    ("vbd 10 sweeps", ["--solver", "vbd", "--vbd-iters", "10", *ONE], 0),
+    ("vbd 10 sweeps, automatic substeps", ["--solver", "vbd", "--vbd-iters", "10"], 0),
+    ("vbd 10 sweeps × 2 substeps", ["--solver", "vbd", "--vbd-iters", "10", "--substeps", "2", *ONE], 0),
+    ("vbd 10 sweeps × 4 substeps", ["--solver", "vbd", "--vbd-iters", "10", "--substeps", "4", *ONE], 0),
+    ("newton, filter off", ["--solver", "newton", "--newton-iters", "20", "--step-filter", "off", *ONE], 10),
+    ("newton", ["--solver", "newton", "--newton-iters", "20", *ONE], 10),
+    ("newton × 4 substeps", ["--solver", "newton", "--newton-iters", "20", "--substeps", "4", *ONE], 10),
 )
 
 
@@ -61,7 +65,16 @@ def run(binary: Path, flags: list[str], frames: int, threads: int, work: Path) -
     return {"ms_per_frame": s["ms_per_frame"]["median"],
             "filter_ms": stage["median"] if isinstance(stage, dict) else stage,
             "stretch_max": s["stretch_max"], "penetration_max": s["penetration_max"],
-            "corrections": s.get("step_filter_corrections"), "frames": s["frames"]}
+            "corrections": s.get("step_filter_corrections"), "frames": s["frames"],
+            "substeps": substeps_mean(s)}
+
+
+def substeps_mean(stats: dict) -> float:
+    """The mean solves a frame took: automatic substeps count each frame's, a fixed count is one number."""
+    counts = stats.get("frame_substeps")
+    if counts:
+        return sum(int(n) * k for n, k in counts.items()) / sum(counts.values())
+    return float(stats.get("substeps", 1))
 
 
 def render(rows: list[dict], meta: dict) -> str:
@@ -73,15 +86,19 @@ def render(rows: list[dict], meta: dict) -> str:
              "the median time of the step filter in a frame (continuous collision of every vertex's path against "
              "the body's moving triangles, on each solve's start and result; it is part of the frame's time); "
              "*stretch* and *inside*: the largest edge stretch and share of vertices inside the body over the run; "
-             "*corrected*: vertex positions the filter put back outside, over the run.", "",
-             "| run | ms/frame | filter ms | stretch max | inside max | corrected |", "|---|---|---|---|---|---|"]
+             "*corrected*: vertex positions the filter put back outside, over the run; *solves*: the mean solves "
+             "a frame took (automatic substeps: one per 2.5 cm that the body, or the garment near it, moves in "
+             "the frame).", "",
+             "| run | ms/frame | solves | filter ms | stretch max | inside max | corrected |",
+             "|---|---|---|---|---|---|---|"]
     for r in rows:
         if "error" in r:
-            lines.append(f"| {r['label']} | failed: {r['error']} | | | | |")
+            lines.append(f"| {r['label']} | failed: {r['error']} | | | | | |")
             continue
         fms = "–" if r["filter_ms"] is None else f"{r['filter_ms']:.2f}"
         corr = "–" if r["corrections"] is None else str(r["corrections"])
-        lines.append(f"| {r['label']} | {r['ms_per_frame']:.1f} | {fms} | {r['stretch_max']:.3f} | "
+        solves = f"{r['substeps']:.2f}" if r.get("substeps") is not None else "–"
+        lines.append(f"| {r['label']} | {r['ms_per_frame']:.1f} | {solves} | {fms} | {r['stretch_max']:.3f} | "
                      f"{r['penetration_max']:.2%} | {corr} |")
     return "\n".join(lines) + "\n"
 
@@ -106,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
             r = run(Path(args.binary), flags, frames or args.frames, args.threads, Path(tmp))
             r["label"] = label
             rows.append(r)
-            print(f"{label:36s} " + (r["error"] if "error" in r else
+            print(f"{label:56s} " + (r["error"] if "error" in r else
                                      f"{r['ms_per_frame']:8.1f} ms/frame  filter {r['filter_ms']}  "
                                      f"stretch {r['stretch_max']:.3f}  inside {r['penetration_max']:.2%}"), flush=True)
     meta = {"date": datetime.date.today().isoformat(), "machine": machine(), "threads": args.threads,
