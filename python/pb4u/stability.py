@@ -351,9 +351,10 @@ def render(rows: list[dict], meta: dict) -> str:
         f"Newton runs take the first {NEWTON_FRAMES} frames, at most 20 iterations per frame; block descent alone "
         f"(`vbd:N`, N sweeps a frame) the first {VBD_FRAMES}. `gnn+vbd:N` is the network refined by N sweeps a frame; "
         "`@S` divides each frame into exactly S substeps; without it a run takes pb4u_sim's automatic substeps "
-        "(one per 2.5 cm that the body moves near the garment within a frame, `--substep-motion`), which came on "
-        "2026-12-21: the newton, vbd and gnn+vbd rows on moving bodies measured before then (all but the gnn+vbd:20 "
-        "rows of spin_3_turns, sudden_stop, fps_10, material_soft and material_stiff) ran one solve a frame; `!` marks a run without the step filter (continuous collision "
+        "(one solve per 2.5 cm that the body, or the garment near it, moves within a frame, `--substep-motion`), "
+        "pb4u_sim's default since 2026-12-21: the rows without @ of the commands dated earlier above took one solve "
+        "a frame (where neither the body nor the garment near it moves 2.5 cm in a frame the two are the same); "
+        "`!` marks a run without the step filter (continuous collision "
         "against the body's moving triangles, on by default for every solver but the network alone). The ms/frame column is "
         "the wall time of this run, which shared the machine with other jobs: a sanity figure, not a benchmark "
         "(docs/BENCHMARKS.md has those).",
