@@ -9,8 +9,8 @@ largest edge stretch, the incremental potential, and how far the result is from 
         [--threads 2] [--json docs/sweep_convergence.json] [--md docs/SWEEP_CONVERGENCE.md]
 
 The solves use pb4u_cpp.BlockDescent and pb4u_cpp.Newton on the potential pb4u_sim's solvers
-minimise (pb4u.gap.TRAINING: collision 5e5, 2 mm), with the friction contacts at t and the body at
-t+1 from the run's own output. Run it with nothing else on the machine (the times are wall times).
+minimise (pb4u.gap.TRAINING: the solvers' collision weight and distance), with the friction
+contacts at t and the body at t+1 from the run's own output. Run it with nothing else on the machine (the times are wall times).
 """
 from __future__ import annotations
 
