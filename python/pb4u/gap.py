@@ -120,8 +120,9 @@ class GnnMethod:
 
 class BlockDescentMethod:
     """Vertex block descent (pb4u_cpp.BlockDescent) on the frame's potential: `iterations` sweeps
-    from the inertial prediction, or, given a GnnMethod, from the network's result (refinement:
-    its time includes the network's)."""
+    from the inertial prediction, or, given a GnnMethod, from the lowest potential of the network's
+    result and the inertial prediction, as pb4u_sim --refine N starts (refinement: its time includes
+    the network's)."""
 
     def __init__(self, name: str, rest, faces, iterations: int, gnn: GnnMethod | None = None):
         self.name, self.iterations, self.gnn, self.trained = name, iterations, gnn, True
@@ -136,7 +137,7 @@ class BlockDescentMethod:
         started = time.perf_counter()
         x, _ = self.solver.step(frame.x_t, frame.v_t, x0=x0, dt=dt, acceleration=GRAVITY, friction=FRICTION,
                                 body_next=frame.query_next, contact_t=frame.contact_t, iterations=self.iterations,
-                                contact_radius=RADIUS, **TRAINING)
+                                contact_radius=RADIUS, start_search=x0 is not None, **TRAINING)
         return np.array(x), ms + 1000.0 * (time.perf_counter() - started)
 
 

@@ -119,6 +119,12 @@ def test_block_descent_methods_approach_the_optimum(study, scene):
     assert ms >= 123.0
     e = study.energy(energy, frame, x, dt, study.TRAINING)
     assert study.relative_gap(e, e_star, e_zero) < 1e-3
+    # a guess worse than coasting is not kept: the sweeps start from the inertial prediction, as
+    # pb4u_sim's start search does, and end where block descent alone ends
+    bad = (np.asarray(frame.x_t + frame.v_t, np.float32) + np.float32([0.05, 0.0, 0.05]), 7.0)   # slid sideways
+    x_bad, _ = study.BlockDescentMethod("gnn+vbd 5", v, f, 5, gnn=object()).step(frame, dt, bad)
+    x_alone, _ = study.BlockDescentMethod("vbd 5", v, f, 5).step(frame, dt)
+    assert np.abs(np.asarray(x_bad) - np.asarray(x_alone)).max() < 1e-6
 
 
 def test_the_fastest_method_to_each_gap(study):
@@ -146,9 +152,21 @@ def test_the_fastest_method_to_each_gap(study):
 def test_the_readme_table_of_methods(study):
     rows = [{"set": "project", "level": lv, "method": m, "ms_per_frame": ms, "relative_gap": gap, "trained": True}
             for lv, m, ms, gap in ((1, "gnn (formula K=27)", 26.0, 0.27), (4, "gnn (formula K=54)", 90.0, 0.2),
-                                   (1, "gnn+vbd 2 sweeps", 49.2, 0.013), (1, "newton converged", 2563.7, 0.0))]
+                                   (1, "gnn+vbd 2 sweeps", 49.2, 0.013), (4, "gnn+vbd 20 sweeps", 794.0, 0.004),
+                                   (1, "newton converged", 2563.7, 0.0))]
     text = study.methods_table(rows)
-    assert "| network (shipped weights) | 26 | 0.27 | 90 | 0.2 |" in text
+    assert "| network alone (shipped weights, --refine 0) | 26 | 0.27 | 90 | 0.2 |" in text
+    assert "| network + 20 sweeps (the shipped default) | – | – | 794 | 0.004 |" in text
     assert "| network + 2 sweeps | 49 | 0.013 | – | – |" in text
     assert "| newton converged | 2564 | 0 | – | – |" in text
     assert "vbd 10 sweeps" not in text   # no row without a measurement
+
+
+def test_the_study_runs_the_sets_and_levels_asked_for(study):
+    from types import SimpleNamespace as NS
+    assert study.selection(NS(quick=False, sets="project", levels="4,1")) == (["project"], [1, 4])
+    assert study.selection(NS(quick=True, sets="project", levels="4")) == (list(study.SETS), [1, 2])
+    assert study.selection(NS(quick=False, sets=",".join(study.SETS), levels="1,2,3,4"))[1] == [1, 2, 3, 4]
+    for sets, levels in (("shirts", "1"), ("project", "5"), ("project", "one"), ("", "1")):
+        with pytest.raises(SystemExit, match="accuracy_vs_time"):
+            study.selection(NS(quick=False, sets=sets, levels=levels))

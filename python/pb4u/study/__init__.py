@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from pb4u.study.measure import *  # noqa: F401,F403
-from pb4u.study.measure import ROOT, convergence, probe, study
+from pb4u.study.measure import ROOT, SETS, convergence, probe, selection, study
 from pb4u.study.report import *  # noqa: F401,F403
 from pb4u.study.measure import write_json
 from pb4u.study.report import publish
@@ -23,6 +23,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--data", default=str(ROOT / "data" / "eval.h5"))
     p.add_argument("--quick", action="store_true", help="Lv1 and Lv2, 2 frame starts: a few minutes")
     p.add_argument("--json", help="also write one row per level and method here")
+    p.add_argument("--levels", default="1,2,3,4", help="levels to study, comma-separated (default all four)")
+    p.add_argument("--sets", default=",".join(SETS), help=f"garment sets to study, comma-separated ({', '.join(SETS)})")
     p.add_argument("--warmup", type=int, default=4, help="Newton frames simulated before the first frame start")
     p.add_argument("--frames", type=int, default=4, help="frame starts per level")
     p.add_argument("--threads", type=int, default=2)
@@ -82,6 +84,11 @@ def main(argv: list[str] | None = None) -> int:
     else:
         meta["weights"] = default_weights_note(meta["date"])
         result = study(args) | {"meta": meta}
+        sets, levels = selection(args)
+        left_out = [[s, lv] for s in SETS for lv in (1, 2, 3, 4) if s not in sets or lv not in levels]
+        if left_out and not args.quick:
+            result |= {"missing": left_out, "missing_reason": "not run: this study was limited to "
+                       f"--sets {','.join(sets)} --levels {','.join(map(str, levels))}."}
         Path(args.partial).unlink(missing_ok=True)
         conv = publish(result, args, study_path, conv_path, docs)
     write_document(result or {}, conv, (result or {}).get("meta", meta), docs / "ACCURACY_VS_TIME.md")

@@ -152,15 +152,33 @@ def resume_point(path: Path, key: dict, resume: bool) -> tuple[list, list, list]
     return [], [], []
 
 
+def selection(args) -> tuple[list[str], list[int]]:
+    """The garment sets and levels a study runs (--quick: Lv1 and Lv2 of both sets)."""
+    if args.quick:
+        return list(SETS), [1, 2]
+    sets = [s.strip() for s in str(getattr(args, "sets", ",".join(SETS))).split(",") if s.strip()]
+    unknown = [s for s in sets if s not in SETS]
+    if unknown or not sets:
+        raise SystemExit(f"accuracy_vs_time: unknown garment set {', '.join(unknown) or '(none)'}; "
+                         f"choose from {', '.join(SETS)}")
+    try:
+        levels = sorted({int(v) for v in str(getattr(args, "levels", "1,2,3,4")).split(",") if v.strip()})
+    except ValueError:
+        raise SystemExit(f"accuracy_vs_time: --levels takes levels 1 to 4, comma-separated, not {args.levels!r}")
+    if not levels or any(lv not in (1, 2, 3, 4) for lv in levels):
+        raise SystemExit(f"accuracy_vs_time: --levels takes levels 1 to 4, comma-separated, not {args.levels!r}")
+    return sets, levels
+
+
 def study(args) -> dict:
     """Every method at every level of both garment sets. After each level the rows so far are saved
     under runs/accuracy_vs_time/ (`--resume` goes on from there when the settings are the same)."""
     data = Dataset(args.data)
     dt = 1.0 / data.fps
-    levels = (1, 2) if args.quick else (1, 2, 3, 4)
+    sets, levels = selection(args)
     warmup, frames = (2, 2) if args.quick else (args.warmup, args.frames)
     partial = Path(args.partial)
-    key = {"data": str(Path(args.data).resolve()), "levels": list(levels),
+    key = {"data": str(Path(args.data).resolve()), "levels": list(levels), "sets": sets,
            "weights": hashlib.sha256(asset_path("pb4u_default.h5").read_bytes()).hexdigest(),
            "warmup": warmup, "frames": frames, "peer": not args.no_peer, "threads": args.threads}
     rows, checks, done = resume_point(partial, key, args.resume)
@@ -170,6 +188,8 @@ def study(args) -> dict:
         weights = make_weights(Path(tmp))
         peers = load_peers() if not args.no_peer else []
         for set_name, (garment, motion) in SETS.items():
+            if set_name not in sets:
+                continue
             for level in levels:
                 if (set_name, level) in done:
                     continue

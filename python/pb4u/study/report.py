@@ -89,7 +89,7 @@ def fastest_section(rows: list[dict], levels: list[int]) -> list[str]:
 
 def methods_table(rows: list[dict], set_name: str = "project", levels: tuple[int, ...] = (1, 4)) -> str:
     """The README's table of methods: median ms per frame and mean relative gap at two levels."""
-    names = ["gnn (formula", "gnn+vbd 2 sweeps", "gnn+vbd 10 sweeps", "vbd 1 sweeps", "vbd 2 sweeps", "vbd 10 sweeps",
+    names = ["gnn (formula", "gnn+vbd 2 sweeps", "gnn+vbd 10 sweeps", "gnn+vbd 20 sweeps", "vbd 1 sweeps", "vbd 2 sweeps", "vbd 10 sweeps",
              "newton 1 it", "newton 2 it", "newton 5 it", "newton converged", "peer VBD (10 substeps"]
     head = "| method | " + " | ".join(f"Lv{lv} ms | Lv{lv} gap" for lv in levels) + " |"
     lines = [head, "|---|" + "---|---|" * len(levels)]
@@ -104,7 +104,9 @@ def methods_table(rows: list[dict], set_name: str = "project", levels: tuple[int
             label = label or r["method"]
             cells += [f"{r['ms_per_frame']:.0f}", f"{r['relative_gap']:.2g}"]
         if label is not None:
-            label = "network (shipped weights)" if label.startswith("gnn (formula") else label.replace("gnn+vbd", "network +")
+            label = ("network alone (shipped weights, --refine 0)" if label.startswith("gnn (formula")
+                     else "network + 20 sweeps (the shipped default)" if label == "gnn+vbd 20 sweeps"
+                     else label.replace("gnn+vbd", "network +"))
             lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
