@@ -74,7 +74,9 @@ def label(spec: str) -> str:
         return f"network + {n} sweeps" + (" (the shipped default)" if n == "20" else "")
     if name == "vbd":
         return f"block descent alone, {n} sweeps"
-    return "Newton, converged (the reference)" if n == "converged" else f"Newton, at most {n} iterations"
+    if n == "converged":
+        return "Newton, converged (the reference)"
+    return f"Newton, at most {n} iteration{'' if n == '1' else 's'}"
 
 
 def run(binary: Path, garment: Path, spec: str, frames: int, threads: int, work: Path) -> dict:

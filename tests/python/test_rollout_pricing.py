@@ -24,6 +24,7 @@ def test_method_specs(pricing):
     assert pricing.method_args("newton:2") == ["--solver", "newton", "--newton-iters", "2"]
     assert pricing.method_args(pricing.REFERENCE)[-1] == str(pricing.REFERENCE_CAP)
     assert "shipped default" in pricing.label("gnn+vbd:20")
+    assert pricing.label("newton:1") == "Newton, at most 1 iteration"
     for bad in ("gnn:3", "vbd", "vbd:many", "newton:", "pbd:10"):
         with pytest.raises(SystemExit, match="unknown method"):
             pricing.method_args(bad)
