@@ -103,7 +103,7 @@ def run(binary: Path, garment: Path, spec: str, frames: int, threads: int, work:
             "stats": json.loads(stats.read_text())}
 
 
-def price(result: dict, reference: np.ndarray, stretch, vertices: int) -> dict:
+def price(result: dict, reference: np.ndarray, stretch) -> dict:
     """The rollout's figures against the reference rollout (frame 0, the shared start, left out)."""
     x = result["positions"].astype(np.float64)
     n = min(len(x), len(reference))
@@ -186,11 +186,11 @@ def main(argv: list[str] | None = None) -> int:
     if "error" in reference:
         raise SystemExit(f"rollout_pricing: the reference rollout failed: {reference['error']}")
     ref_positions = reference["positions"].astype(np.float64)
-    ref_row = price(reference, ref_positions, stretch, len(v))
+    ref_row = price(reference, ref_positions, stretch)
     rows = []
     for spec in args.methods:
         r = run(binary, garment, spec, args.frames, args.threads, work)
-        rows.append(r if "error" in r else price(r, ref_positions, stretch, len(v)))
+        rows.append(r if "error" in r else price(r, ref_positions, stretch))
         if "error" not in r:
             print(f"   {spec}: {rows[-1]['ms_per_frame']:.0f} ms/frame, mean {rows[-1]['mean_mm']:.1f} mm, "
                   f"p99 {rows[-1]['p99_stretch_max']:.3f}", file=sys.stderr, flush=True)

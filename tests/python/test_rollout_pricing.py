@@ -41,12 +41,12 @@ def test_a_rollout_is_priced_against_the_reference(pricing):
     moved[2, 3, 0] += np.float32(0.5)   # one frame with a stretched edge
     result = {"spec": "vbd:20", "command": "pb4u_sim ...", "positions": moved,
               "penetration": np.array([0.0, 0.01, 0.0, 0.0]), "stats": {"ms_per_frame": {"median": 12.5}}}
-    row = pricing.price(result, reference, edge_stretch(rest, faces), len(rest))
+    row = pricing.price(result, reference, edge_stretch(rest, faces))
     assert row["frames"] == 4 and row["ms_per_frame"] == 12.5
     assert row["last_mm"] == pytest.approx(4.0, rel=1e-4)
     assert row["max_mm"] == pytest.approx((2.0 * 3 + np.hypot(2.0, 500.0)) / 4, rel=1e-4)
     assert row["p99_stretch_max"] > 1.3 and row["inside_max"] == 0.01
-    same = pricing.price(dict(result, positions=frames), reference, edge_stretch(rest, faces), len(rest))
+    same = pricing.price(dict(result, positions=frames), reference, edge_stretch(rest, faces))
     assert same["mean_mm"] == 0.0 and same["p99_stretch_max"] == pytest.approx(1.0)
 
 
