@@ -55,6 +55,11 @@ target_link_libraries(pb4u
   PUBLIC Eigen3::Eigen pb4u_arch
   PRIVATE assimp::assimp tinyobjloader::tinyobjloader nanoflann::nanoflann embree tomlplusplus::tomlplusplus HDF5::HDF5 ZLIB::ZLIB SuiteSparse::CHOLMOD
           $<BUILD_INTERFACE:pb4u_warnings>)
+# Square roots without errno (nothing here reads it): otherwise a possible errno store keeps the
+# per-element loops that block descent runs in vector lanes scalar.
+if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
+  target_compile_options(pb4u PRIVATE -fno-math-errno)
+endif()
 # Every GEMM runs inside the engine's own parallel regions; Eigen must not start threads of its own.
 target_compile_definitions(pb4u PRIVATE EIGEN_DONT_PARALLELIZE)
 if(PB4U_USE_OPENMP)

@@ -33,8 +33,6 @@ namespace {
 Vec3d row_of(const MatX3d& x, Index i) { return x.row(i).transpose(); }
 Vec3d row_of(const MatX3& x, Index i) { return x.row(i).transpose().cast<double>(); }
 
-/// Position of vertex v with vertex i moved to xi.
-Vec3d corner_at(const MatX3d& x, Index v, Index i, const Vec3d& xi) { return v == i ? xi : row_of(x, v); }
 
 /// The friction contact of vertex i at t, when it is close enough to the body to rub on it.
 bool rubbing(const BlockDescent::Frame& f, Index i) {
@@ -48,6 +46,85 @@ Eigen::Matrix3d project_psd3(const Eigen::Matrix3d& h) {
     Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig;
     eig.computeDirect(h);
     return eig.eigenvectors() * eig.eigenvalues().cwiseMax(0.0).asDiagonal() * eig.eigenvectors().transpose();
+}
+
+#if defined(_OPENMP)
+#define PB4U_LANES _Pragma("omp simd")
+#else
+#define PB4U_LANES
+#endif
+
+/// A vertex's faces and hinges are measured kLanes at a time, one per lane of loops that the
+/// compiler turns into vector instructions (gathers of the corners, no branches); each lane sums
+/// its elements, and the lanes are added up in a fixed order at the end, the same in the
+/// derivatives and in the energy checks, so that the two agree to the last bit at the vertex's
+/// own position. A vertex's elements fill whole blocks of kLanes slots; the slots past them are
+/// padding whose corners are the vertex itself, with weight 0.
+constexpr int kLanes = 8;
+
+/// Rounds up to whole blocks of lanes.
+inline Index whole_blocks(Index n) { return (n + kLanes - 1) / kLanes * kLanes; }
+
+/// The StVK membrane energy A·h·(μ‖G‖² + ½λ tr(G)²) of a face seen from a corner, with
+/// F = (x_a − x_i)·d_aᵀ + (x_b − x_i)·d_bᵀ: its columns (f0, f1) and G = ½(FᵀF − I).
+struct FaceLane {
+    double f0x, f0y, f0z, f1x, f1y, f1z, g00, g01, g11, energy;
+};
+inline FaceLane face_lane(double ax, double ay, double az, double bx, double by, double bz, double da0, double da1,
+                          double db0, double db1, double area_thickness, double mu, double lambda) {
+    FaceLane r;
+    r.f0x = da0 * ax + db0 * bx;
+    r.f0y = da0 * ay + db0 * by;
+    r.f0z = da0 * az + db0 * bz;
+    r.f1x = da1 * ax + db1 * bx;
+    r.f1y = da1 * ay + db1 * by;
+    r.f1z = da1 * az + db1 * bz;
+    r.g00 = 0.5 * (r.f0x * r.f0x + r.f0y * r.f0y + r.f0z * r.f0z - 1.0);
+    r.g01 = 0.5 * (r.f0x * r.f1x + r.f0y * r.f1y + r.f0z * r.f1z);
+    r.g11 = 0.5 * (r.f1x * r.f1x + r.f1y * r.f1y + r.f1z * r.f1z - 1.0);
+    const double tr = r.g00 + r.g11;
+    r.energy = area_thickness * (mu * (r.g00 * r.g00 + 2.0 * r.g01 * r.g01 + r.g11 * r.g11) + 0.5 * lambda * tr * tr);
+    return r;
+}
+
+/// ½ k w δ², a hinge's bending energy.
+inline double hinge_lane_energy(double bending, double weight, double delta) { return 0.5 * bending * weight * delta * delta; }
+
+/// The lanes' sum, in lane order.
+inline double lane_sum(const double* v) {
+    double sum = 0.0;
+    for (int l = 0; l < kLanes; ++l) sum += v[l];
+    return sum;
+}
+
+/// Copies the corners a and b of the faces in slots [s0, s0 + kLanes) into q (coordinate-major):
+/// gathers by scalar loads, which are faster here than vector gathers.
+template <class Slots>
+inline void gather_faces(const Slots& fs, const double* X, Index s0, double (*q)[kLanes]) {
+    for (int l = 0; l < kLanes; ++l) {
+        const size_t k = static_cast<size_t>(s0 + l);
+        const double* a = X + 3 * static_cast<size_t>(fs.a[k]);
+        const double* b = X + 3 * static_cast<size_t>(fs.b[k]);
+        for (int c = 0; c < 3; ++c) {
+            q[c][l] = a[c];
+            q[3 + c][l] = b[c];
+        }
+    }
+}
+
+/// The same for the four corners of the hinges in slots [s0, s0 + kLanes); with `at`, the
+/// vertex's own corner is taken from there (its trial position).
+template <class Slots>
+inline void gather_hinges(const Slots& hs, const double* X, const double* at, Index s0, double (*q)[kLanes]) {
+    for (int l = 0; l < kLanes; ++l) {
+        const size_t k = static_cast<size_t>(s0 + l);
+        const Index v[4] = {hs.v0[k], hs.v1[k], hs.v2[k], hs.v3[k]};
+        const int own = static_cast<int>(hs.corner[k]);
+        for (int corner = 0; corner < 4; ++corner) {
+            const double* p = at != nullptr && corner == own ? at : X + 3 * static_cast<size_t>(v[corner]);
+            for (int c = 0; c < 3; ++c) q[3 * corner + c][l] = p[c];
+        }
+    }
 }
 
 }  // namespace
@@ -150,8 +227,61 @@ BlockDescent::BlockDescent(ConstRef<MatX3> rest, ConstRef<MatX3i> faces) : energ
     query_points_.resize(V, 3);
     delta_.assign(static_cast<size_t>(H.rows()), 0.0);
     delta_other_.assign(static_cast<size_t>(H.rows()), 0.0);
-    trial_delta_.assign(hinge_corners_.size(), 0.0);
-    hinge_angle_.assign(2 * hinge_corners_.size(), 0.0);
+    // the same, in blocks of lanes (see kLanes)
+    face_slot_.assign(static_cast<size_t>(V), SlotRange{});
+    hinge_slot_.assign(static_cast<size_t>(V), SlotRange{});
+    Index face_end = 0, hinge_end = 0;
+    for (const Index i : colour_vertices_) {   // in the sweeps' order, so that they read the slots in turn
+        const size_t u = static_cast<size_t>(i);
+        face_slot_[u] = {face_end, face_end + whole_blocks(face_start_[u + 1] - face_start_[u])};
+        hinge_slot_[u] = {hinge_end, hinge_end + whole_blocks(hinge_start_[u + 1] - hinge_start_[u])};
+        face_end = face_slot_[u].end;
+        hinge_end = hinge_slot_[u].end;
+    }
+    const size_t nfs = static_cast<size_t>(face_end), nhs = static_cast<size_t>(hinge_end);
+    FaceSlots& fs = face_slots_;
+    for (std::vector<Index>* v : {&fs.a, &fs.b}) v->assign(nfs, 0);
+    for (std::vector<double>* v : {&fs.da0, &fs.da1, &fs.db0, &fs.db1, &fs.di0, &fs.di1, &fs.area_thickness}) v->assign(nfs, 0.0);
+    HingeSlots& hs = hinge_slots_;
+    for (std::vector<Index>* v : {&hs.v0, &hs.v1, &hs.v2, &hs.v3, &hs.hinge}) v->assign(nhs, 0);
+    for (std::vector<double>* v : {&hs.corner, &hs.weight}) v->assign(nhs, 0.0);
+    for (Index i = 0; i < V; ++i) {
+        const size_t u = static_cast<size_t>(i);
+        for (Index s = face_slot_[u].begin; s < face_slot_[u].end; ++s) {
+            const size_t k = static_cast<size_t>(s);
+            const Index c = face_start_[u] + (s - face_slot_[u].begin);
+            fs.a[k] = fs.b[k] = i;   // padding: a face of weight 0 at the vertex
+            if (c >= face_start_[u + 1]) continue;
+            const FaceCorner& fc = face_corners_[static_cast<size_t>(c)];
+            if (fc.area_thickness == 0.0) continue;   // no area at rest: no membrane energy
+            fs.a[k] = fc.a;
+            fs.b[k] = fc.b;
+            fs.da0[k] = fc.da[0];
+            fs.da1[k] = fc.da[1];
+            fs.db0[k] = fc.db[0];
+            fs.db1[k] = fc.db[1];
+            fs.di0[k] = fc.di[0];
+            fs.di1[k] = fc.di[1];
+            fs.area_thickness[k] = fc.area_thickness;
+        }
+        for (Index s = hinge_slot_[u].begin; s < hinge_slot_[u].end; ++s) {
+            const size_t k = static_cast<size_t>(s);
+            const Index c = hinge_start_[u] + (s - hinge_slot_[u].begin);
+            hs.v0[k] = hs.v1[k] = hs.v2[k] = hs.v3[k] = i;   // padding: a hinge of weight 0 at the vertex
+            if (c >= hinge_start_[u + 1]) continue;
+            const HingeCorner& hc = hinge_corners_[static_cast<size_t>(c)];
+            hs.v0[k] = hc.v[0];
+            hs.v1[k] = hc.v[1];
+            hs.v2[k] = hc.v[2];
+            hs.v3[k] = hc.v[3];
+            hs.hinge[k] = hc.hinge;
+            hs.corner[k] = hc.corner;
+            hs.weight[k] = hc.weight;
+        }
+    }
+    trial_delta_.assign(nhs, 0.0);
+    angle_sine_.assign(nhs, 0.0);
+    angle_cosine_.assign(nhs, 0.0);
 }
 
 double BlockDescent::vertex_energy(const Frame& f, Index i, const Vec3d& xi) const {
@@ -177,30 +307,6 @@ double BlockDescent::vertex_energy(const Frame& f, Index i, const Vec3d& xi) con
 
 namespace {
 
-/// The membrane energy A·h·(μ‖G‖² + ½λ tr(G)²) of a face from its columns F0, F1 of F, with
-/// G = ½(FᵀF − I); writes G's entries for the caller.
-inline double membrane_energy(const Vec3d& F0, const Vec3d& F1, double mu, double lambda, double area_thickness,
-                       double& g00, double& g01, double& g11) {
-    g00 = 0.5 * (F0.squaredNorm() - 1.0);
-    g01 = 0.5 * F0.dot(F1);
-    g11 = 0.5 * (F1.squaredNorm() - 1.0);
-    const double tr = g00 + g11;
-    return area_thickness * (mu * (g00 * g00 + 2.0 * g01 * g01 + g11 * g11) + 0.5 * lambda * tr * tr);
-}
-
-/// atan2(y, x): for |y| ≤ x/8 by its series, to the power whose remainder is below 1e-18 of
-/// the result (t⁵ for |t| < 1e-3, t⁹ for |t| < 0.02, t¹⁷ up to 1/8), else by std::atan2. A
-/// vertex's trial step turns most of its hinges by far less than a degree.
-inline double turn(double y, double x) {
-    if (!(x > 0.0) || !(std::abs(y) <= 0.125 * x)) return std::atan2(y, x);
-    const double t = y / x, t2 = t * t;
-    if (t2 < 1e-6) return t * (1.0 + t2 * (-1.0 / 3.0 + t2 * (1.0 / 5.0)));
-    if (t2 < 4e-4) return t * (1.0 + t2 * (-1.0 / 3.0 + t2 * (1.0 / 5.0 + t2 * (-1.0 / 7.0 + t2 * (1.0 / 9.0)))));
-    double p = 1.0 / 17.0;
-    for (const double c : {-1.0 / 15.0, 1.0 / 13.0, -1.0 / 11.0, 1.0 / 9.0, -1.0 / 7.0, 1.0 / 5.0, -1.0 / 3.0, 1.0})
-        p = p * t2 + c;
-    return t * p;
-}
 
 /// Copies the upper triangle of a 3×3 matrix into its lower one.
 inline void mirror_upper(Eigen::Matrix3d& h) {
@@ -209,64 +315,116 @@ inline void mirror_upper(Eigen::Matrix3d& h) {
     h(2, 1) = h(1, 2);
 }
 
+
 }  // namespace
 
-double BlockDescent::FaceCorner::membrane(const MatX3d& x, const Vec3d& xi, double mu, double lambda, Vec3d& F0,
-                                          Vec3d& F1, double* g) const {
-    const Vec3d ea = row_of(x, a) - xi, eb = row_of(x, b) - xi;
-    F0 = da[0] * ea + db[0] * eb;
-    F1 = da[1] * ea + db[1] * eb;
-    return membrane_energy(F0, F1, mu, lambda, area_thickness, g[0], g[1], g[2]);
-}
-
-double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, const Vec3d& xi, const double* angles,
-                                  double* deltas) const {
+double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, const Vec3d& xi) {
     const Material& m = f.material;
     double e = vertex_energy(f, i, xi);
-    const size_t i0 = static_cast<size_t>(i), i1 = i0 + 1;
-    for (size_t k = static_cast<size_t>(face_start_[i0]); k < static_cast<size_t>(face_start_[i1]); ++k) {
-        const FaceCorner& c = face_corners_[k];
-        if (c.area_thickness == 0.0) continue;
-        Vec3d F0, F1;
-        double strain[3];
-        e += c.membrane(x, xi, m.mu, m.lambda, F0, F1, strain);
-    }
-    if (m.bending == 0.0) return e;
-    for (size_t k = static_cast<size_t>(hinge_start_[i0]); k < static_cast<size_t>(hinge_start_[i1]); ++k) {
-        const HingeCorner& c = hinge_corners_[k];
-        Vec3d q[4];
-        for (int v = 0; v < 4; ++v) q[v] = row_of(x, c.v[v]);
-        q[c.corner] = xi;
-        const double* now = angles + 2 * (k - static_cast<size_t>(hinge_start_[i0]));
-        double d;
-        if (std::isnan(now[0])) {
-            d = detail::bend_delta(q[0], q[1], q[2], q[3], c.rest_angle);
-        } else {
-            // the angle turned from its value at x: θ' = θ + atan2(sin(θ' − θ), cos(θ' − θ)),
-            // with the sine and cosine of the difference from the two (unnormalised) pairs
-            // (sine, cosine) scaled by |e|: (n0 × n1)·e and (n0·n1)|e|, as `now` holds them
-            const Vec3d edge = q[1] - q[0];
-            const Vec3d n0 = edge.cross(q[2] - q[0]), n1 = (q[3] - q[0]).cross(edge);
-            const double len = std::max(edge.norm(), 1e-30);
-            const double sine = n0.cross(n1).dot(edge), cosine = n0.dot(n1) * len;
-            if (sine * sine + cosine * cosine <= 1e-40 * len * len) {
-                d = detail::bend_delta(q[0], q[1], q[2], q[3], c.rest_angle);
-            } else {
-                d = delta_[static_cast<size_t>(c.hinge)] +
-                    turn(sine * now[1] - cosine * now[0], cosine * now[1] + sine * now[0]);
-                constexpr double pi = 3.14159265358979323846;
-                if (d > pi) d -= 2.0 * pi;
-                else if (d <= -pi) d += 2.0 * pi;
+    const double* X = x.data();
+    const double px = xi[0], py = xi[1], pz = xi[2];
+    {
+        alignas(64) double sum[kLanes] = {};
+        const FaceSlots& fs = face_slots_;
+        for (Index s0 = face_slot_[static_cast<size_t>(i)].begin; s0 < face_slot_[static_cast<size_t>(i)].end; s0 += kLanes) {
+            alignas(64) double q[6][kLanes];   // corners a and b, coordinate-major
+            gather_faces(fs, X, s0, q);
+            PB4U_LANES
+            for (int l = 0; l < kLanes; ++l) {
+                const size_t k = static_cast<size_t>(s0 + l);
+                const FaceLane r = face_lane(q[0][l] - px, q[1][l] - py, q[2][l] - pz, q[3][l] - px, q[4][l] - py,
+                                             q[5][l] - pz, fs.da0[k], fs.da1[k], fs.db0[k], fs.db1[k],
+                                             fs.area_thickness[k], m.mu, m.lambda);
+                sum[l] += r.energy;
             }
         }
-        *deltas++ = d;
-        e += 0.5 * m.bending * c.weight * d * d;
+        e += lane_sum(sum);
     }
-    return e;
+    if (m.bending == 0.0) return e;
+    // each hinge's angle turned from its value at x, θ' = θ + atan2(sin(θ' − θ), cos(θ' − θ)),
+    // with the sine and cosine of the difference from the two (unnormalised) pairs (sine,
+    // cosine), scaled by |e|: (n0 × n1)·e and (n0·n1)|e|, as local_derivatives kept them; the
+    // arctangent by its series to t¹⁷ (remainder below 1e-18 of the result) where |t| = |y/x| ≤
+    // 1/8, which covers nearly every trial; the other hinges by std::atan2 or, where no angle was
+    // kept or the hinge is degenerate, measured afresh
+    constexpr double pi = 3.14159265358979323846;
+    const HingeSlots& hs = hinge_slots_;
+    const Index first = hinge_slot_[static_cast<size_t>(i)].begin, last = hinge_slot_[static_cast<size_t>(i)].end;
+    const Index real_end = first + (hinge_start_[static_cast<size_t>(i) + 1] - hinge_start_[static_cast<size_t>(i)]);
+    alignas(64) double sum[kLanes] = {};
+    alignas(64) double y[kLanes], xx[kLanes], energy[kLanes];
+    alignas(64) int route[kLanes];   // 0: series, 1: std::atan2, 2: measured afresh
+    for (Index s0 = first; s0 < last; s0 += kLanes) {
+        double* trial = trial_delta_.data() + s0;
+        alignas(64) double q[12][kLanes];   // the four corners, coordinate-major, the vertex at xi
+        gather_hinges(hs, X, xi.data(), s0, q);
+        PB4U_LANES
+        for (int l = 0; l < kLanes; ++l) {
+            const size_t k = static_cast<size_t>(s0 + l);
+            const double x0 = q[0][l], y0 = q[1][l], z0 = q[2][l], x1 = q[3][l], y1 = q[4][l], z1 = q[5][l];
+            const double x2 = q[6][l], y2 = q[7][l], z2 = q[8][l], x3 = q[9][l], y3 = q[10][l], z3 = q[11][l];
+            const double ex = x1 - x0, ey = y1 - y0, ez = z1 - z0;
+            const double ax = x2 - x0, ay = y2 - y0, az = z2 - z0;
+            const double bx = x3 - x0, by = y3 - y0, bz = z3 - z0;
+            const double n0x = ey * az - ez * ay, n0y = ez * ax - ex * az, n0z = ex * ay - ey * ax;
+            const double n1x = by * ez - bz * ey, n1y = bz * ex - bx * ez, n1z = bx * ey - by * ex;
+            const double len = std::max(std::sqrt(ex * ex + ey * ey + ez * ez), 1e-30);
+            const double cx = n0y * n1z - n0z * n1y, cy = n0z * n1x - n0x * n1z, cz = n0x * n1y - n0y * n1x;
+            const double sine = cx * ex + cy * ey + cz * ez;
+            const double cosine = (n0x * n1x + n0y * n1y + n0z * n1z) * len;
+            const double s0v = angle_sine_[k], c0v = angle_cosine_[k];
+            const bool fresh = !(s0v == s0v) | !(sine * sine + cosine * cosine > 1e-40 * len * len);
+            const double yy = sine * c0v - cosine * s0v, xv = cosine * c0v + sine * s0v;
+            const bool series = (xv > 0.0) & (std::abs(yy) <= 0.125 * xv);
+            const double t = series ? yy / xv : 0.0, t2 = t * t;
+            double p = 1.0 / 17.0;
+            p = p * t2 - 1.0 / 15.0;
+            p = p * t2 + 1.0 / 13.0;
+            p = p * t2 - 1.0 / 11.0;
+            p = p * t2 + 1.0 / 9.0;
+            p = p * t2 - 1.0 / 7.0;
+            p = p * t2 + 1.0 / 5.0;
+            p = p * t2 - 1.0 / 3.0;
+            p = p * t2 + 1.0;
+            double dl = delta_[static_cast<size_t>(hs.hinge[k])] + t * p;
+            dl = dl > pi ? dl - 2.0 * pi : dl;
+            dl = dl <= -pi ? dl + 2.0 * pi : dl;
+            trial[l] = dl;
+            energy[l] = hinge_lane_energy(m.bending, hs.weight[k], dl);
+            y[l] = yy;
+            xx[l] = xv;
+            const int r = fresh ? 2 : series ? 0 : 1;
+            route[l] = r;
+        }
+        int slow = 0;
+        for (int l = 0; l < kLanes; ++l) slow |= route[l];
+        if (slow != 0) {
+            const int n = static_cast<int>(std::min<Index>(kLanes, real_end - s0));
+            for (int l = 0; l < n; ++l) {
+                if (route[l] == 0) continue;
+                const size_t k = static_cast<size_t>(s0 + l);
+                const HingeCorner& hc = hinge_corners_[static_cast<size_t>(hinge_start_[static_cast<size_t>(i)] + (s0 + l - first))];
+                double dl;
+                if (route[l] == 2) {
+                    Vec3d p[4];
+                    for (int v = 0; v < 4; ++v) p[v] = row_of(x, hc.v[v]);
+                    p[hc.corner] = xi;
+                    dl = detail::bend_delta(p[0], p[1], p[2], p[3], hc.rest_angle);
+                } else {
+                    dl = delta_[static_cast<size_t>(hc.hinge)] + std::atan2(y[l], xx[l]);
+                    if (dl > pi) dl -= 2.0 * pi;
+                    else if (dl <= -pi) dl += 2.0 * pi;
+                }
+                trial[l] = dl;
+                energy[l] = hinge_lane_energy(m.bending, hs.weight[k], dl);
+            }
+        }
+        for (int l = 0; l < kLanes; ++l) sum[l] += energy[l];
+    }
+    return e + lane_sum(sum);
 }
 
-double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i, Vec3d& g, Eigen::Matrix3d& hess,
-                                       double* angles) const {
+double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i, Vec3d& g, Eigen::Matrix3d& hess) {
     const Material& m = f.material;
     const double mass = m.density * energy_.vertex_area()[i];
     const Vec3d xi = row_of(x, i), xt = row_of(*f.x_t, i);
@@ -297,77 +455,115 @@ double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i,
         hess += k * (P / smooth - tangential * tangential.transpose() / (smooth * smooth * smooth));
     }
     const double mu = m.mu, lambda = m.lambda;
-    const size_t i0 = static_cast<size_t>(i), i1 = i0 + 1;
-    for (size_t k = static_cast<size_t>(face_start_[i0]); k < static_cast<size_t>(face_start_[i1]); ++k) {
-        const FaceCorner& c = face_corners_[k];
-        if (c.area_thickness == 0.0) continue;
-        Vec3d F0, F1;
-        double strain[3];
-        e += c.membrane(x, xi, mu, lambda, F0, F1, strain);
-        const double g00 = strain[0], g01 = strain[1], g11 = strain[2];
-        // S = 2μG + λ tr(G) I; ∂E/∂x_i = A·h·F·S·d_i and the corner's block of the face's Hessian,
-        // A·h·((d_iᵀSd_i) I + (μ + λ)(Fd_i)(Fd_i)ᵀ + μ|d_i|² FFᵀ)
-        const double tr = g00 + g11;
-        const double s00 = 2.0 * mu * g00 + lambda * tr, s01 = 2.0 * mu * g01, s11 = 2.0 * mu * g11 + lambda * tr;
-        const double d0 = c.di[0], d1 = c.di[1];
-        const double sd0 = s00 * d0 + s01 * d1, sd1 = s01 * d0 + s11 * d1;
-        g += c.area_thickness * (sd0 * F0 + sd1 * F1);
-        const Vec3d fd = d0 * F0 + d1 * F1;
-        const double a = c.area_thickness;
-        const double diagonal = a * (d0 * sd0 + d1 * sd1), along = a * (mu + lambda), across = a * mu * (d0 * d0 + d1 * d1);
-        for (int r = 0; r < 3; ++r) {
-            for (int q = r; q < 3; ++q) {
-                hess(r, q) += along * fd[r] * fd[q] + across * (F0[r] * F0[q] + F1[r] * F1[q]);
+    const double* X = x.data();
+    const double px = xi[0], py = xi[1], pz = xi[2];
+    // per lane: energy, gradient (3) and the upper triangle of the Hessian (6)
+    alignas(64) double acc[10][kLanes] = {};
+    {
+        // per face, S = 2μG + λ tr(G) I; ∂E/∂x_i = A·h·F·S·d_i and the corner's block of the face's
+        // Hessian, A·h·((d_iᵀSd_i) I + (μ + λ)(Fd_i)(Fd_i)ᵀ + μ|d_i|² FFᵀ)
+        const FaceSlots& fs = face_slots_;
+        for (Index s0 = face_slot_[static_cast<size_t>(i)].begin; s0 < face_slot_[static_cast<size_t>(i)].end; s0 += kLanes) {
+            alignas(64) double q[6][kLanes];
+            gather_faces(fs, X, s0, q);
+            PB4U_LANES
+            for (int l = 0; l < kLanes; ++l) {
+                const size_t k = static_cast<size_t>(s0 + l);
+                const double at = fs.area_thickness[k];
+                const FaceLane r = face_lane(q[0][l] - px, q[1][l] - py, q[2][l] - pz, q[3][l] - px, q[4][l] - py,
+                                             q[5][l] - pz, fs.da0[k], fs.da1[k], fs.db0[k], fs.db1[k], at, mu, lambda);
+                const double tr = r.g00 + r.g11;
+                const double s00 = 2.0 * mu * r.g00 + lambda * tr, s01 = 2.0 * mu * r.g01, s11 = 2.0 * mu * r.g11 + lambda * tr;
+                const double d0 = fs.di0[k], d1 = fs.di1[k];
+                const double sd0 = s00 * d0 + s01 * d1, sd1 = s01 * d0 + s11 * d1;
+                const double fdx = d0 * r.f0x + d1 * r.f1x, fdy = d0 * r.f0y + d1 * r.f1y, fdz = d0 * r.f0z + d1 * r.f1z;
+                const double diagonal = at * (d0 * sd0 + d1 * sd1), along = at * (mu + lambda);
+                const double across = at * mu * (d0 * d0 + d1 * d1);
+                acc[0][l] += r.energy;
+                acc[1][l] += at * (sd0 * r.f0x + sd1 * r.f1x);
+                acc[2][l] += at * (sd0 * r.f0y + sd1 * r.f1y);
+                acc[3][l] += at * (sd0 * r.f0z + sd1 * r.f1z);
+                acc[4][l] += along * fdx * fdx + across * (r.f0x * r.f0x + r.f1x * r.f1x) + diagonal;
+                acc[5][l] += along * fdx * fdy + across * (r.f0x * r.f0y + r.f1x * r.f1y);
+                acc[6][l] += along * fdx * fdz + across * (r.f0x * r.f0z + r.f1x * r.f1z);
+                acc[7][l] += along * fdy * fdy + across * (r.f0y * r.f0y + r.f1y * r.f1y) + diagonal;
+                acc[8][l] += along * fdy * fdz + across * (r.f0y * r.f0z + r.f1y * r.f1z);
+                acc[9][l] += along * fdz * fdz + across * (r.f0z * r.f0z + r.f1z * r.f1z) + diagonal;
             }
-            hess(r, r) += diagonal;
         }
+        e += lane_sum(acc[0]);
     }
-    if (m.bending == 0.0) {
-        mirror_upper(hess);
-        return e;
+    if (m.bending != 0.0) {
+        // per hinge, E = ½ k w δ²: ∇E = k w δ ∇θ and the Hessian's Gauss–Newton part k w ∇θ ∇θᵀ
+        // (its δ ∇²θ part, indefinite, is what a projection would mostly remove), with ∇θ of the
+        // corner (detail::dihedral_gradient) where both faces have area; and the dihedral angle's
+        // unnormalised sine and cosine at x (detail::dihedral's, times |e|), from which
+        // local_energy measures how far a trial position turns it (NaN: measure afresh)
+        const double nan = std::numeric_limits<double>::quiet_NaN();
+        const HingeSlots& hs = hinge_slots_;
+        alignas(64) double sum[kLanes] = {};
+        for (Index s0 = hinge_slot_[static_cast<size_t>(i)].begin; s0 < hinge_slot_[static_cast<size_t>(i)].end; s0 += kLanes) {
+            alignas(64) double q[12][kLanes];
+            gather_hinges(hs, X, nullptr, s0, q);
+            PB4U_LANES
+            for (int l = 0; l < kLanes; ++l) {
+                const size_t k = static_cast<size_t>(s0 + l);
+                const double x0 = q[0][l], y0 = q[1][l], z0 = q[2][l], x1 = q[3][l], y1 = q[4][l], z1 = q[5][l];
+                const double x2 = q[6][l], y2 = q[7][l], z2 = q[8][l], x3 = q[9][l], y3 = q[10][l], z3 = q[11][l];
+                const double ex = x1 - x0, ey = y1 - y0, ez = z1 - z0;
+                const double ax = x2 - x0, ay = y2 - y0, az = z2 - z0;
+                const double bx = x3 - x0, by = y3 - y0, bz = z3 - z0;
+                const double n0x = ey * az - ez * ay, n0y = ez * ax - ex * az, n0z = ex * ay - ey * ax;
+                const double n1x = by * ez - bz * ey, n1y = bz * ex - bx * ez, n1z = bx * ey - by * ex;
+                const double len2 = ex * ex + ey * ey + ez * ez;
+                const double a0 = n0x * n0x + n0y * n0y + n0z * n0z, a1 = n1x * n1x + n1y * n1y + n1z * n1z;
+                const double len = std::sqrt(len2);
+                const double clamped = std::max(len, 1e-30);
+                const double cx = n0y * n1z - n0z * n1y, cy = n0z * n1x - n0x * n1z, cz = n0x * n1y - n0y * n1x;
+                const double sine = cx * ex + cy * ey + cz * ez;
+                const double cosine = (n0x * n1x + n0y * n1y + n0z * n1z) * clamped;
+                const bool angle = sine * sine + cosine * cosine > 1e-40 * clamped * clamped;
+                angle_sine_[k] = angle ? sine : nan;
+                angle_cosine_[k] = angle ? cosine : nan;
+                const double w = hs.weight[k], kw = m.bending * w;
+                const double scale = std::max(len2, 1e-30), least = 1e-24 * scale * scale;
+                const bool ok = (a0 > least) & (a1 > least) & (kw != 0.0);
+                const double w2 = -len / (ok ? a0 : 1.0), w3 = -len / (ok ? a1 : 1.0);
+                const double inv_len2 = ok ? 1.0 / len2 : 0.0;
+                const double g2x = w2 * n0x, g2y = w2 * n0y, g2z = w2 * n0z;
+                const double g3x = w3 * n1x, g3y = w3 * n1y, g3z = w3 * n1z;
+                const double p2 = ((x2 - x1) * ex + (y2 - y1) * ey + (z2 - z1) * ez) * inv_len2;
+                const double p3 = ((x3 - x1) * ex + (y3 - y1) * ey + (z3 - z1) * ez) * inv_len2;
+                const double g0x = p2 * g2x + p3 * g3x, g0y = p2 * g2y + p3 * g3y, g0z = p2 * g2z + p3 * g3z;
+                const double c = hs.corner[k];
+                const double ux = c == 0.0 ? g0x : c == 1.0 ? -g0x - g2x - g3x : c == 2.0 ? g2x : g3x;
+                const double uy = c == 0.0 ? g0y : c == 1.0 ? -g0y - g2y - g3y : c == 2.0 ? g2y : g3y;
+                const double uz = c == 0.0 ? g0z : c == 1.0 ? -g0z - g2z - g3z : c == 2.0 ? g2z : g3z;
+                const double delta = delta_[static_cast<size_t>(hs.hinge[k])];   // bend_delta at x, kept up to date
+                const double force = ok ? kw * delta : 0.0, stiff = ok ? kw : 0.0;
+                sum[l] += hinge_lane_energy(m.bending, w, delta);
+                acc[1][l] += force * ux;
+                acc[2][l] += force * uy;
+                acc[3][l] += force * uz;
+                acc[4][l] += stiff * ux * ux;
+                acc[5][l] += stiff * ux * uy;
+                acc[6][l] += stiff * ux * uz;
+                acc[7][l] += stiff * uy * uy;
+                acc[8][l] += stiff * uy * uz;
+                acc[9][l] += stiff * uz * uz;
+            }
+        }
+        e += lane_sum(sum);
     }
-    for (size_t k = static_cast<size_t>(hinge_start_[i0]); k < static_cast<size_t>(hinge_start_[i1]); ++k) {
-        const HingeCorner& c = hinge_corners_[k];
-        const double delta = delta_[static_cast<size_t>(c.hinge)];   // bend_delta at x, kept up to date
-        e += 0.5 * m.bending * c.weight * delta * delta;
-        double* angle = angles + 2 * (k - static_cast<size_t>(hinge_start_[i0]));
-        angle[0] = angle[1] = std::numeric_limits<double>::quiet_NaN();   // local_energy: measure afresh
-        if (c.weight == 0.0) continue;
-        const Vec3d q0 = row_of(x, c.v[0]), q1 = row_of(x, c.v[1]), q2 = row_of(x, c.v[2]), q3 = row_of(x, c.v[3]);
-        const Vec3d edge = q1 - q0;
-        const Vec3d n0 = edge.cross(q2 - q0), n1 = (q3 - q0).cross(edge);
-        const double len2 = edge.squaredNorm(), a0 = n0.squaredNorm(), a1 = n1.squaredNorm();
-        const double len = std::sqrt(len2);
-        // the dihedral angle's unnormalised sine and cosine at x (detail::dihedral's, times |e|),
-        // from which local_energy measures how far a trial position turns it
-        const double clamped = std::max(len, 1e-30);
-        const double sine = n0.cross(n1).dot(edge), cosine = n0.dot(n1) * clamped;
-        if (sine * sine + cosine * cosine > 1e-40 * clamped * clamped) {
-            angle[0] = sine;
-            angle[1] = cosine;
-        }
-        // ∇θ of the corner (detail::dihedral_gradient), where both faces have area
-        const double scale = std::max(len2, 1e-30);
-        if (!(a0 > 1e-24 * scale * scale && a1 > 1e-24 * scale * scale)) continue;
-        Vec3d gc;
-        if (c.corner == 2) {
-            gc = (-len / a0) * n0;
-        } else if (c.corner == 3) {
-            gc = (-len / a1) * n1;
-        } else {
-            const Vec3d g2 = (-len / a0) * n0, g3 = (-len / a1) * n1;
-            const double inv_len2 = 1.0 / len2;
-            const Vec3d g0 = ((q2 - q1).dot(edge) * inv_len2) * g2 + ((q3 - q1).dot(edge) * inv_len2) * g3;
-            gc = c.corner == 0 ? g0 : Vec3d(-g0 - g2 - g3);
-        }
-        // E = ½ k w δ²: ∇E = k w δ ∇θ; the Hessian's Gauss–Newton part k w ∇θ ∇θᵀ (its δ ∇²θ
-        // part, indefinite, is what a projection would mostly remove)
-        const double kw = m.bending * c.weight;
-        g += (kw * delta) * gc;
-        for (int r = 0; r < 3; ++r) {
-            for (int q = r; q < 3; ++q) hess(r, q) += kw * gc[r] * gc[q];
-        }
-    }
+    g[0] += lane_sum(acc[1]);
+    g[1] += lane_sum(acc[2]);
+    g[2] += lane_sum(acc[3]);
+    hess(0, 0) += lane_sum(acc[4]);
+    hess(0, 1) += lane_sum(acc[5]);
+    hess(0, 2) += lane_sum(acc[6]);
+    hess(1, 1) += lane_sum(acc[7]);
+    hess(1, 2) += lane_sum(acc[8]);
+    hess(2, 2) += lane_sum(acc[9]);
     mirror_upper(hess);
     return e;
 }
@@ -539,8 +735,7 @@ void BlockDescent::measure_hinges(const MatX3d& x) {
 void BlockDescent::update_vertex(const Frame& f, MatX3d& x, Index i) {
     Vec3d g;
     Eigen::Matrix3d h;
-    double* angles = hinge_angle_.data() + 2 * hinge_start_[static_cast<size_t>(i)];
-    const double e0 = local_derivatives(f, x, i, g, h, angles);
+    const double e0 = local_derivatives(f, x, i, g, h);
     if (!(g.squaredNorm() > 0.0) || !g.allFinite()) return;
     const double mass = f.material.density * energy_.vertex_area()[i];
     const Eigen::Matrix3d inertia = (mass * f.inv_dt2) * Eigen::Matrix3d::Identity();
@@ -567,12 +762,15 @@ void BlockDescent::update_vertex(const Frame& f, MatX3d& x, Index i) {
     }
     for (int ls = 0; ls < f.options.line_search_steps; ++ls, alpha *= 0.5) {
         const Vec3d trial = xi + alpha * dx;
-        double* deltas = trial_delta_.data() + hinge_start_[static_cast<size_t>(i)];
-        const double e = local_energy(f, x, i, trial, angles, deltas);
+        const double e = local_energy(f, x, i, trial);
         if (e <= e0) {
             x.row(i) = trial.transpose();
-            for (Index k = hinge_start_[static_cast<size_t>(i)]; k < hinge_start_[static_cast<size_t>(i) + 1]; ++k) {
-                delta_[static_cast<size_t>(hinge_corners_[static_cast<size_t>(k)].hinge)] = *deltas++;
+            if (f.material.bending != 0.0) {
+                const Index first = hinge_slot_[static_cast<size_t>(i)].begin;
+                const Index n = hinge_start_[static_cast<size_t>(i) + 1] - hinge_start_[static_cast<size_t>(i)];
+                for (Index k = first; k < first + n; ++k) {
+                    delta_[static_cast<size_t>(hinge_slots_.hinge[static_cast<size_t>(k)])] = trial_delta_[static_cast<size_t>(k)];
+                }
             }
             gain_[static_cast<size_t>(i)] = e - e0;
             move_[static_cast<size_t>(i)] = alpha * dx.norm();

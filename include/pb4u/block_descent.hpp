@@ -101,10 +101,11 @@ private:
     void sweep(const Frame& frame, MatX3d& x, BlockDescentReport& report);
     void update_vertex(const Frame& frame, MatX3d& x, Index i);
     double vertex_energy(const Frame& frame, Index i, const Vec3d& xi) const;
-    double local_energy(const Frame& frame, const MatX3d& x, Index i, const Vec3d& xi, const double* angles,
-                        double* deltas) const;
-    double local_derivatives(const Frame& frame, const MatX3d& x, Index i, Vec3d& gradient, Eigen::Matrix3d& hessian,
-                             double* angles) const;
+    /// Vertex i's energy with it at xi; writes its hinges' δ at xi into trial_delta_.
+    double local_energy(const Frame& frame, const MatX3d& x, Index i, const Vec3d& xi);
+    /// Vertex i's energy, gradient and Hessian (all but the inertia's) at x; keeps its hinges'
+    /// angles in angle_sine_ and angle_cosine_ for local_energy.
+    double local_derivatives(const Frame& frame, const MatX3d& x, Index i, Vec3d& gradient, Eigen::Matrix3d& hessian);
     /// The body contacts of x; `near`: from this step's earlier ones (BodyQuery::closest_near).
     void query_contacts(const Frame& frame, const MatX3d& x, bool near);
     BlockDescentStart search_start(const Frame& frame, const MatX3d* inertial, MatX3d& x);
@@ -120,10 +121,18 @@ private:
         Index a = 0, b = 0;
         double da[2] = {0, 0}, db[2] = {0, 0}, di[2] = {0, 0};
         double area_thickness = 0.0;   ///< A·h; 0 for a face without area (skipped)
-        /// The face's membrane energy with this corner at xi and the other two where x has them;
-        /// writes F's two columns and G = ½(FᵀF − I) as (G00, G01, G11).
-        double membrane(const MatX3d& x, const Vec3d& xi, double mu, double lambda, Vec3d& F0, Vec3d& F1,
-                        double* g) const;
+    };
+    /// Each vertex's faces and hinges again, one array per field over slots: a vertex's slots
+    /// face_slot_[i] hold its faces in face_corners_' order, then padding up to whole blocks of the
+    /// solve's vector lanes (corners at the vertex itself, weight 0); vertices follow each other in
+    /// the sweeps' order (colour by colour).
+    struct FaceSlots {
+        std::vector<Index> a, b;
+        std::vector<double> da0, da1, db0, db1, di0, di1, area_thickness;
+    };
+    struct HingeSlots {
+        std::vector<Index> v0, v1, v2, v3, hinge;
+        std::vector<double> corner, weight;   ///< the vertex's corner (0–3, as a double for the lanes)
     };
     /// One hinge seen from one of its four corners.
     struct HingeCorner {
@@ -147,9 +156,15 @@ private:
     /// (H) each hinge's δ = θ − θ₀ at the current positions, kept as vertices move, so that a
     /// vertex's derivatives need no dihedral angle; the other one is filled by a Chebyshev trial
     std::vector<double> delta_, delta_other_;
-    std::vector<double> trial_delta_;                 ///< per hinge incidence (CSR): δ at a vertex's trial position
-    /// per hinge incidence (CSR), two each: the dihedral angle's sine and cosine at x (NaN: none)
-    std::vector<double> hinge_angle_;
+    struct SlotRange {
+        Index begin = 0, end = 0;
+    };
+    std::vector<SlotRange> face_slot_, hinge_slot_;   ///< (V) each vertex's slots
+    FaceSlots face_slots_;
+    HingeSlots hinge_slots_;
+    std::vector<double> trial_delta_;                 ///< per hinge slot: δ at a vertex's trial position
+    /// per hinge slot: the dihedral angle's unnormalised sine and cosine at x (NaN: none)
+    std::vector<double> angle_sine_, angle_cosine_;
     MatX3d previous_, before_previous_, extrapolated_;   ///< (V×3) Chebyshev's iterates
     MatX3d guess_, coast_;                            ///< (V×3) the start search's ends
 };
