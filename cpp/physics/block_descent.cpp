@@ -112,6 +112,35 @@ inline void gather_faces(const Slots& fs, const double* X, Index s0, double (*q)
     }
 }
 
+/// A hinge's edge e = x1 − x0, its wings' normals n0 = e × (x2 − x0) and n1 = (x3 − x0) × e, and
+/// the dihedral angle's sine and cosine scaled by |e|·|n0|·|n1|: (n0 × n1)·e and (n0·n1)|e|
+/// (|e| clamped at 1e-30), from lane l of gathered corners.
+struct HingeGeometry {
+    double ex, ey, ez, n0x, n0y, n0z, n1x, n1y, n1z, len2, len, clamped, sine, cosine;
+};
+inline HingeGeometry hinge_geometry(const double (*q)[kLanes], int l) {
+    HingeGeometry h;
+    const double x0 = q[0][l], y0 = q[1][l], z0 = q[2][l];
+    h.ex = q[3][l] - x0;
+    h.ey = q[4][l] - y0;
+    h.ez = q[5][l] - z0;
+    const double ax = q[6][l] - x0, ay = q[7][l] - y0, az = q[8][l] - z0;
+    const double bx = q[9][l] - x0, by = q[10][l] - y0, bz = q[11][l] - z0;
+    h.n0x = h.ey * az - h.ez * ay;
+    h.n0y = h.ez * ax - h.ex * az;
+    h.n0z = h.ex * ay - h.ey * ax;
+    h.n1x = by * h.ez - bz * h.ey;
+    h.n1y = bz * h.ex - bx * h.ez;
+    h.n1z = bx * h.ey - by * h.ex;
+    h.len2 = h.ex * h.ex + h.ey * h.ey + h.ez * h.ez;
+    h.len = std::sqrt(h.len2);
+    h.clamped = std::max(h.len, 1e-30);
+    const double cx = h.n0y * h.n1z - h.n0z * h.n1y, cy = h.n0z * h.n1x - h.n0x * h.n1z, cz = h.n0x * h.n1y - h.n0y * h.n1x;
+    h.sine = cx * h.ex + cy * h.ey + cz * h.ez;
+    h.cosine = (h.n0x * h.n1x + h.n0y * h.n1y + h.n0z * h.n1z) * h.clamped;
+    return h;
+}
+
 /// The same for the four corners of the hinges in slots [s0, s0 + kLanes); with `at`, the
 /// vertex's own corner is taken from there (its trial position).
 template <class Slots>
@@ -361,17 +390,8 @@ double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, cons
         PB4U_LANES
         for (int l = 0; l < kLanes; ++l) {
             const size_t k = static_cast<size_t>(s0 + l);
-            const double x0 = q[0][l], y0 = q[1][l], z0 = q[2][l], x1 = q[3][l], y1 = q[4][l], z1 = q[5][l];
-            const double x2 = q[6][l], y2 = q[7][l], z2 = q[8][l], x3 = q[9][l], y3 = q[10][l], z3 = q[11][l];
-            const double ex = x1 - x0, ey = y1 - y0, ez = z1 - z0;
-            const double ax = x2 - x0, ay = y2 - y0, az = z2 - z0;
-            const double bx = x3 - x0, by = y3 - y0, bz = z3 - z0;
-            const double n0x = ey * az - ez * ay, n0y = ez * ax - ex * az, n0z = ex * ay - ey * ax;
-            const double n1x = by * ez - bz * ey, n1y = bz * ex - bx * ez, n1z = bx * ey - by * ex;
-            const double len = std::max(std::sqrt(ex * ex + ey * ey + ez * ez), 1e-30);
-            const double cx = n0y * n1z - n0z * n1y, cy = n0z * n1x - n0x * n1z, cz = n0x * n1y - n0y * n1x;
-            const double sine = cx * ex + cy * ey + cz * ez;
-            const double cosine = (n0x * n1x + n0y * n1y + n0z * n1z) * len;
+            const HingeGeometry h = hinge_geometry(q, l);
+            const double sine = h.sine, cosine = h.cosine, len = h.clamped;
             const double s0v = angle_sine_[k], c0v = angle_cosine_[k];
             const bool fresh = !(s0v == s0v) | !(sine * sine + cosine * cosine > 1e-40 * len * len);
             const double yy = sine * c0v - cosine * s0v, xv = cosine * c0v + sine * s0v;
@@ -508,20 +528,11 @@ double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i,
             PB4U_LANES
             for (int l = 0; l < kLanes; ++l) {
                 const size_t k = static_cast<size_t>(s0 + l);
-                const double x0 = q[0][l], y0 = q[1][l], z0 = q[2][l], x1 = q[3][l], y1 = q[4][l], z1 = q[5][l];
-                const double x2 = q[6][l], y2 = q[7][l], z2 = q[8][l], x3 = q[9][l], y3 = q[10][l], z3 = q[11][l];
-                const double ex = x1 - x0, ey = y1 - y0, ez = z1 - z0;
-                const double ax = x2 - x0, ay = y2 - y0, az = z2 - z0;
-                const double bx = x3 - x0, by = y3 - y0, bz = z3 - z0;
-                const double n0x = ey * az - ez * ay, n0y = ez * ax - ex * az, n0z = ex * ay - ey * ax;
-                const double n1x = by * ez - bz * ey, n1y = bz * ex - bx * ez, n1z = bx * ey - by * ex;
-                const double len2 = ex * ex + ey * ey + ez * ez;
+                const HingeGeometry h = hinge_geometry(q, l);
+                const double ex = h.ex, ey = h.ey, ez = h.ez, n0x = h.n0x, n0y = h.n0y, n0z = h.n0z;
+                const double n1x = h.n1x, n1y = h.n1y, n1z = h.n1z, len2 = h.len2, len = h.len, clamped = h.clamped;
+                const double sine = h.sine, cosine = h.cosine;
                 const double a0 = n0x * n0x + n0y * n0y + n0z * n0z, a1 = n1x * n1x + n1y * n1y + n1z * n1z;
-                const double len = std::sqrt(len2);
-                const double clamped = std::max(len, 1e-30);
-                const double cx = n0y * n1z - n0z * n1y, cy = n0z * n1x - n0x * n1z, cz = n0x * n1y - n0y * n1x;
-                const double sine = cx * ex + cy * ey + cz * ez;
-                const double cosine = (n0x * n1x + n0y * n1y + n0z * n1z) * clamped;
                 const bool angle = sine * sine + cosine * cosine > 1e-40 * clamped * clamped;
                 angle_sine_[k] = angle ? sine : nan;
                 angle_cosine_[k] = angle ? cosine : nan;
@@ -532,8 +543,9 @@ double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i,
                 const double inv_len2 = ok ? 1.0 / len2 : 0.0;
                 const double g2x = w2 * n0x, g2y = w2 * n0y, g2z = w2 * n0z;
                 const double g3x = w3 * n1x, g3y = w3 * n1y, g3z = w3 * n1z;
-                const double p2 = ((x2 - x1) * ex + (y2 - y1) * ey + (z2 - z1) * ez) * inv_len2;
-                const double p3 = ((x3 - x1) * ex + (y3 - y1) * ey + (z3 - z1) * ez) * inv_len2;
+                const double x1 = q[3][l], y1 = q[4][l], z1 = q[5][l];
+                const double p2 = ((q[6][l] - x1) * ex + (q[7][l] - y1) * ey + (q[8][l] - z1) * ez) * inv_len2;
+                const double p3 = ((q[9][l] - x1) * ex + (q[10][l] - y1) * ey + (q[11][l] - z1) * ez) * inv_len2;
                 const double g0x = p2 * g2x + p3 * g3x, g0y = p2 * g2y + p3 * g3y, g0z = p2 * g2z + p3 * g3z;
                 const double c = hs.corner[k];
                 const double ux = c == 0.0 ? g0x : c == 1.0 ? -g0x - g2x - g3x : c == 2.0 ? g2x : g3x;
