@@ -144,6 +144,69 @@ TEST_CASE("Block descent lowers the potential every sweep and reaches Newton's o
     }
 }
 
+TEST_CASE("Block descent reaches Newton's optimum around a vertex of many faces and hinges", "[block-descent][newton]") {
+    // a disc of two rings around a centre shared by 16 faces and 16 hinges, so that its faces and
+    // hinges fill more than one block of the solve's vector lanes; the outer ring is pinned and
+    // the centre is pushed down 3 cm a frame
+    constexpr int n = 16;
+    const double pi = 3.14159265358979323846;
+    MatX3 rest(1 + 2 * n, 3);
+    rest.row(0).setZero();
+    for (int k = 0; k < n; ++k) {
+        const double a = 2.0 * pi * k / n;
+        for (int ring = 1; ring <= 2; ++ring) {
+            rest.row(ring * n - n + 1 + k) << static_cast<Scalar>(0.1 * ring * std::cos(a)), 0.0f,
+                static_cast<Scalar>(0.1 * ring * std::sin(a));
+        }
+    }
+    MatX3i faces(3 * n, 3);
+    for (int k = 0; k < n; ++k) {
+        const int a1 = 1 + k, b1 = 1 + (k + 1) % n, a2 = 1 + n + k, b2 = 1 + n + (k + 1) % n;
+        faces.row(3 * k) << 0, b1, a1;
+        faces.row(3 * k + 1) << a1, b2, a2;
+        faces.row(3 * k + 2) << a1, b1, b2;
+    }
+    std::vector<std::uint8_t> pinned(static_cast<size_t>(rest.rows()), 0);
+    for (int k = 0; k < n; ++k) pinned[static_cast<size_t>(1 + n + k)] = 1;
+    const MatX3d targets = rest.cast<double>();
+    const Material cotton;
+    EnergyConfig config;
+    const double dt = 1.0 / 30.0;
+    const Vec3d gravity(0.0, -9.81, 0.0);
+    NewtonSolver newton(rest, faces);
+    BlockDescent vbd(rest, faces);
+    MatX3d x_t = rest.cast<double>(), v_t = MatX3d::Zero(rest.rows(), 3), x_newton, x_vbd;
+    v_t(0, 1) = -0.03;
+    NewtonOptions nopt;
+    nopt.tolerance = 1e-3;
+    nopt.max_iterations = 200;
+    BlockDescentOptions options;
+    options.iterations = 200;
+    options.record_energy = true;
+    const NewtonReport rn = newton.step(x_t, v_t, cotton, dt, gravity, config, nullptr, nullptr, pinned, &targets, nopt,
+                                        x_newton);
+    REQUIRE(rn.converged);
+    const BlockDescentReport rv = vbd.step(x_t, v_t, cotton, dt, gravity, config, nullptr, nullptr, pinned, &targets,
+                                           options, x_vbd);
+    // the sweeps lower each vertex's own energy; the whole potential, summed in another order,
+    // may show a converged sweep's change as a rise at its rounding
+    for (size_t k = 1; k < rv.energy_history.size(); ++k) {
+        INFO("sweep " << k << ": " << rv.energy_history[k - 1] << " -> " << rv.energy_history[k] << " (change "
+                      << rv.energy_history[k] - rv.energy_history[k - 1] << ")");
+        CHECK(rv.energy_history[k] <= rv.energy_history[k - 1] + 1e-13 * std::abs(rv.energy_history[k - 1]));
+    }
+    auto potential_at = [&](const MatX3d& x) {
+        return vbd.energy().terms(x, x_t, v_t, cotton, dt, gravity, config, nullptr, nullptr, nullptr).total();
+    };
+    const double e0 = potential_at(x_t + v_t), e_opt = potential_at(x_newton), e_vbd = potential_at(x_vbd);
+    const double gap = (e_vbd - e_opt) / (e0 - e_opt);
+    INFO("E0 " << e0 << ", E* " << e_opt << ", VBD " << e_vbd << ", relative gap " << gap);
+    CHECK(e0 > e_opt);
+    CHECK(gap <= 1e-3);
+    CHECK(gap >= -1e-6);
+    CHECK((x_vbd - x_newton).cwiseAbs().maxCoeff() < 1e-4);
+}
+
 TEST_CASE("Block descent holds pins exactly and moves the free vertices", "[block-descent][pins]") {
     PinnedSheet s;
     for (Index i = 0; i <= 20; ++i) s.targets(i, 1) += 0.003;   // lifted pins, so that holding them is not staying put
