@@ -55,7 +55,8 @@ Eigen::Matrix3d project_psd3(const Eigen::Matrix3d& h) {
 #endif
 
 /// A vertex's faces and hinges are measured kLanes at a time, one per lane of loops that the
-/// compiler turns into vector instructions (gathers of the corners, no branches); each lane sums
+/// compiler turns into vector instructions (the corners are first copied into lane arrays, then
+/// measured without branches); each lane sums
 /// its elements, and the lanes are added up in a fixed order at the end, the same in the
 /// derivatives and in the energy checks, so that the two agree to the last bit at the vertex's
 /// own position. A vertex's elements fill whole blocks of kLanes slots; the slots past them are
