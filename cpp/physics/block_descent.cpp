@@ -157,6 +157,14 @@ inline void gather_hinges(const Slots& hs, const double* X, const double* at, In
     }
 }
 
+/// One face seen from one of its corners: the other two corners and the columns of the rest
+/// shape's corner vectors that the corner's solve reads (the constructor's scratch).
+struct FaceCorner {
+    Index a = 0, b = 0;
+    double da[2] = {0, 0}, db[2] = {0, 0}, di[2] = {0, 0};
+    double area_thickness = 0.0;   ///< A·h; 0 for a face without area (skipped)
+};
+
 }  // namespace
 
 std::vector<int> colour_vertices(Index num_vertices, ConstRef<MatX3i> faces, ConstRef<MatX4i> hinges) {
@@ -216,14 +224,15 @@ BlockDescent::BlockDescent(ConstRef<MatX3> rest, ConstRef<MatX3i> faces) : energ
         for (Index i = 0; i < V; ++i) start[static_cast<size_t>(i) + 1] += start[static_cast<size_t>(i)];
         return std::vector<Index>(start.begin(), start.end() - 1);
     };
-    std::vector<Index> fill = count(F, 3, face_start_);
-    face_corners_.assign(static_cast<size_t>(face_start_.back()), FaceCorner{});
+    std::vector<Index> face_start;   // CSR per vertex over face_corners
+    std::vector<Index> fill = count(F, 3, face_start);
+    std::vector<FaceCorner> face_corners(static_cast<size_t>(face_start.back()));
     for (Eigen::Index face = 0; face < F.rows(); ++face) {
         const Eigen::Matrix<double, 2, 3> d = detail::corner_vectors(energy_.dm_inverse()[static_cast<size_t>(face)]);
         const double area = energy_.face_area()[static_cast<Index>(face)];
         for (int c = 0; c < 3; ++c) {
             const int a = (c + 1) % 3, b = (c + 2) % 3;
-            FaceCorner& fc = face_corners_[static_cast<size_t>(fill[static_cast<size_t>(F(face, c))]++)];
+            FaceCorner& fc = face_corners[static_cast<size_t>(fill[static_cast<size_t>(F(face, c))]++)];
             fc.a = F(face, a);
             fc.b = F(face, b);
             for (int r = 0; r < 2; ++r) {
@@ -263,7 +272,7 @@ BlockDescent::BlockDescent(ConstRef<MatX3> rest, ConstRef<MatX3i> faces) : energ
     Index face_end = 0, hinge_end = 0;
     for (const Index i : colour_vertices_) {   // in the sweeps' order, so that they read the slots in turn
         const size_t u = static_cast<size_t>(i);
-        face_slot_[u] = {face_end, face_end + whole_blocks(face_start_[u + 1] - face_start_[u])};
+        face_slot_[u] = {face_end, face_end + whole_blocks(face_start[u + 1] - face_start[u])};
         hinge_slot_[u] = {hinge_end, hinge_end + whole_blocks(hinge_start_[u + 1] - hinge_start_[u])};
         face_end = face_slot_[u].end;
         hinge_end = hinge_slot_[u].end;
@@ -279,10 +288,10 @@ BlockDescent::BlockDescent(ConstRef<MatX3> rest, ConstRef<MatX3i> faces) : energ
         const size_t u = static_cast<size_t>(i);
         for (Index s = face_slot_[u].begin; s < face_slot_[u].end; ++s) {
             const size_t k = static_cast<size_t>(s);
-            const Index c = face_start_[u] + (s - face_slot_[u].begin);
+            const Index c = face_start[u] + (s - face_slot_[u].begin);
             fs.a[k] = fs.b[k] = i;   // padding: a face of weight 0 at the vertex
-            if (c >= face_start_[u + 1]) continue;
-            const FaceCorner& fc = face_corners_[static_cast<size_t>(c)];
+            if (c >= face_start[u + 1]) continue;
+            const FaceCorner& fc = face_corners[static_cast<size_t>(c)];
             if (fc.area_thickness == 0.0) continue;   // no area at rest: no membrane energy
             fs.a[k] = fc.a;
             fs.b[k] = fc.b;

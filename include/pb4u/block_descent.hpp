@@ -117,13 +117,8 @@ private:
 
     /// One face seen from one of its corners i, packed for the per-vertex solve: with a and b the
     /// other two corners, F = (x_a − x_i)·d_aᵀ + (x_b − x_i)·d_bᵀ, and d_i = −d_a − d_b.
-    struct FaceCorner {
-        Index a = 0, b = 0;
-        double da[2] = {0, 0}, db[2] = {0, 0}, di[2] = {0, 0};
-        double area_thickness = 0.0;   ///< A·h; 0 for a face without area (skipped)
-    };
     /// Each vertex's faces and hinges again, one array per field over slots: a vertex's slots
-    /// face_slot_[i] hold its faces in face_corners_' order, then padding up to whole blocks of the
+    /// face_slot_[i] hold its faces in the order of the faces' indices, then padding up to whole blocks of the
     /// solve's vector lanes (corners at the vertex itself, weight 0); vertices follow each other in
     /// the sweeps' order (colour by colour).
     struct FaceSlots {
@@ -143,8 +138,7 @@ private:
     };
 
     Energy energy_;
-    std::vector<Index> face_start_, hinge_start_;   ///< CSR per vertex over face_corners_ and hinge_corners_
-    std::vector<FaceCorner> face_corners_;          ///< each vertex's incident faces
+    std::vector<Index> hinge_start_;                ///< CSR per vertex over hinge_corners_
     std::vector<HingeCorner> hinge_corners_;        ///< each vertex's incident hinges
     std::vector<int> colour_;                         ///< (V)
     std::vector<Index> colour_start_, colour_vertices_;   ///< CSR per colour: its vertices, ascending
