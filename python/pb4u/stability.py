@@ -228,8 +228,14 @@ def build_cases(work: Path, quick: bool, only: list[str] | None = None) -> list[
                           walk + ["--pin", "highest@body"], n))
         pieces_v = np.concatenate([sv, skirt_v])
         pieces_f = np.concatenate([sf, skirt_f + len(sv)])
-        cases.append(Case("separate_pieces", "a shirt and a skirt as one mesh of two pieces, walking",
-                          write_obj(work / "pieces.obj", pieces_v, pieces_f), body_glb, walk, n))
+        # the skirt's waistband pinned to the body, as in waistband_pinned: an unpinned skirt slides
+        # off the hips within 10 frames and falls freely (past 50 m/s by frame 172), which tests no solver
+        skirt_mesh = pb4u_cpp.load_mesh(str(work / "skirt_4000.obj"))
+        band = pb4u_cpp.pins_on_loop(pb4u_cpp.build_topology(skirt_mesh), np.asarray(skirt_mesh.vertices), "highest")
+        band_pin = "indices=" + ",".join(str(len(sv) + int(i)) for i in band) + "@body"
+        cases.append(Case("separate_pieces", "a shirt and a skirt as one mesh of two pieces (the skirt's waistband "
+                          "pinned to the body), walking",
+                          write_obj(work / "pieces.obj", pieces_v, pieces_f), body_glb, walk + ["--pin", band_pin], n))
     cases.append(Case("tiny_garment", f"a {len(tiny_f)}-triangle shirt on the still body", tiny, body_obj, [], n,
                       newton=True))
 
@@ -375,6 +381,8 @@ def render(rows: list[dict], meta: dict) -> str:
                      f"{fmt(r.get('energy_abs_max'))} | {fmt(r.get('stretch_settled_max'))} | "
                      f"{fmt(r.get('penetration_settled_max'), '.2%')} | "
                      f"{fmt(r.get('ms_per_frame'), '.1f')} | {note.replace('|', '/')} |")
+    if meta.get("findings"):   # measured notes on cases outside the bounds, kept in the JSON beside the rows
+        lines += ["", "## What the runs outside the bounds show", ""] + [f"- {x}" for x in meta["findings"]]
     lines += ["", "Cases:", ""]
     seen = set()
     for r in rows:

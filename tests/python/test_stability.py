@@ -181,3 +181,17 @@ def test_fast_stability_cases_pass_or_are_detected(suite, sim_binary, tmp_path):
     ok, _ = suite.judge({"frames": 40, "per_frame": {"energy_total": [0.01] * 40, "stretch": [1.1] * 40,
                                                      "penetration": [0.01] * 40}})
     assert ok
+
+
+def test_two_piece_case_pins_the_skirt_waistband_to_the_body(suite, tmp_path):
+    # unpinned, the skirt slides off the hips and falls freely: the case would test no solver
+    (case,) = suite.build_cases(tmp_path, quick=True, only=["separate_pieces"])
+    shirt = len(pb4u_cpp.load_mesh(str(asset_path("shirt.obj"))).vertices)
+    spec = case.args[case.args.index("--pin") + 1]
+    assert spec.startswith("indices=") and spec.endswith("@body")
+    pinned = np.array([int(i) for i in spec[len("indices="):-len("@body")].split(",")])
+    pieces = np.asarray(pb4u_cpp.load_mesh(str(case.garment)).vertices)
+    assert pinned.min() >= shirt, "only skirt vertices are pinned"
+    skirt_y = pieces[shirt:, 1]
+    assert np.allclose(pieces[pinned, 1], skirt_y.max(), atol=1e-4), "the pins are the skirt's top loop"
+    assert len(pinned) >= 20
