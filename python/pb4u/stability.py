@@ -458,6 +458,8 @@ def main(argv: list[str] | None = None) -> int:
             "command": command, "commands": commands + [dated],
             "weights": args.weights or "assets/pb4u_default.h5", "threads": args.threads,
             "wall_minutes": (time.time() - started) / 60 + (old["meta"]["wall_minutes"] if commands else 0.0)}
+    if commands and old["meta"].get("findings"):   # an appended run keeps the notes written beside the rows
+        meta["findings"] = old["meta"]["findings"]
     Path(args.json).write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
     Path(args.md).write_text(render(rows, meta))
     print(f"wrote {args.md} and {args.json}")
