@@ -51,17 +51,33 @@ def weight_file(path: str, folder: Path) -> str:
     return str(out)
 
 
-def engine_rollout(weights: str, scene: SceneState, frames: int, radius: float) -> dict:
+def engine_rollout(weights: str, scene: SceneState, frames: int, radius: float, refine: int = 0) -> dict:
     """The same rollout as `rollout` (push-out, then `frames` steps, no divergence guard) run by the
-    C++ engine; its energies come from the torch terms, by the same code."""
+    C++ engine, the network's steps refined by `refine` block descent sweeps (0: the network alone);
+    its energies come from the torch terms, by the same code."""
     rest = np.ascontiguousarray(scene.graph.rest.numpy(), np.float32)
     sim = pb4u_cpp.Simulator(weights, rest, np.ascontiguousarray(scene.graph.faces.numpy(), np.int32),
-                             refine=0, **GUARD_OFF)   # the network alone, as the torch rollout
-    run = sim.rollout(rest, frames, dt=scene.dt,
-                      acceleration=tuple(float(a) for a in scene.acceleration), material=scene.material.to_cpp(),
-                      friction=scene.friction, body_frames=np.ascontiguousarray(scene.body_frames, np.float32),
-                      body_faces=np.asarray(scene.body_faces, np.int32))
-    positions = torch.as_tensor(run["positions"])
+                             refine=refine, **GUARD_OFF)   # refine 0: the network alone, as the torch rollout
+    acceleration = tuple(float(a) for a in scene.acceleration)
+    body_frames = np.ascontiguousarray(scene.body_frames, np.float32)
+    body_faces = np.asarray(scene.body_faces, np.int32)
+    if refine == 0:
+        run = sim.rollout(rest, frames, dt=scene.dt, acceleration=acceleration, material=scene.material.to_cpp(),
+                          friction=scene.friction, body_frames=body_frames, body_faces=body_faces)
+        positions = torch.as_tensor(run["positions"])
+    else:   # the engine's rollout runs the network alone: the same frames, stepped one by one
+        query = pb4u_cpp.BodyQuery(np.ascontiguousarray(body_frames[0]), body_faces)
+        x, _ = pb4u_cpp.push_out(query, rest, 2e-3)   # as the rollout starts
+        x = np.ascontiguousarray(x, np.float32)
+        out, prev = [x], x
+        for t in range(frames):
+            if t > 0:
+                query.update(np.ascontiguousarray(body_frames[t]))
+            nxt = sim.step(x, prev, dt=scene.dt, acceleration=acceleration, material=scene.material.to_cpp(),
+                           friction=scene.friction, body=query, body_next=np.ascontiguousarray(body_frames[t + 1]))
+            prev, x = x, np.ascontiguousarray(nxt, np.float32)
+            out.append(x)
+        positions = torch.as_tensor(np.stack(out))
     return {"positions": positions, "energy": rollout_energy(scene, positions, radius, EVALUATION)}
 
 
@@ -71,8 +87,10 @@ def garment_set(name: str, attrs: dict) -> str:
     return "held_out" if attrs.get("held_out") else "project"
 
 
-def measure(model, data: Dataset, garment: str, motion: str, frames: int, weights: str | None = None) -> dict:
-    """One rollout's row; with `weights`, the C++ engine runs it (the model still gives K)."""
+def measure(model, data: Dataset, garment: str, motion: str, frames: int, weights: str | None = None,
+            refine: int = 0) -> dict:
+    """One rollout's row; with `weights`, the C++ engine runs it (the model still gives K), its steps
+    refined by `refine` block descent sweeps."""
     v, f, attrs = data.garment(garment)
     graph = GarmentGraph.build(v, f)
     body_frames = data.body_frames(motion)
@@ -84,7 +102,7 @@ def measure(model, data: Dataset, garment: str, motion: str, frames: int, weight
                        material=Material(), friction=defaults.FRICTION)
     started = time.time()
     if weights:
-        out = engine_rollout(weights, scene, frames, model.config.contact_radius)
+        out = engine_rollout(weights, scene, frames, model.config.contact_radius, refine)
     else:
         out = rollout(model, scene, frames, losses=EVALUATION, limits=None)  # the table shows divergence as it is
     seconds = time.time() - started
@@ -147,7 +165,9 @@ def write_markdown(path: Path, table: list[dict], meta: dict) -> None:
                       if v in ("full", "no_propagation_control", "no_update_scaling", "mgn") else 9)
     lines = ["# Results: total loss by resolution level", "",
              f"Measured {meta['date']} on {meta['machine']} with `{meta['command']}`.", "",
-             f"Models: {meta['models']}. All trained at one coarse level only ({meta['training']}); every level "
+             ("Each network step is refined by " + str(meta["refine"]) + " block descent sweeps, as pb4u_sim --refine "
+              + str(meta["refine"]) + " runs it. " if meta.get("refine") else "The networks alone (no refinement). ")
+             + f"Models: {meta['models']}. All trained at one coarse level only ({meta['training']}); every level "
              "below is unseen in training. Total loss: the sum of the six terms per frame in joules, HOOD's "
              f"evaluation convention (cotton, collision weight 1, ε = 1e-3, friction {defaults.FRICTION:g}), gravity measured "
              "from each frame's start; averaged over frames and rollouts. Penetration: mean share of garment "
@@ -191,7 +211,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--engine", choices=["cpp", "torch"], default="cpp",
                    help="who runs the rollouts: the C++ engine (default, the fast one) or the torch reference; "
                         "the energies are the torch terms either way")
+    p.add_argument("--refine", type=int, default=0,
+                   help="block descent sweeps after each network step, as pb4u_sim --refine (C++ engine only; "
+                        "default 0: the network alone)")
     args = p.parse_args(argv)
+    if args.refine < 0:
+        p.error("--refine must not be negative")
+    if args.refine > 0 and args.engine != "cpp":
+        p.error("--refine runs on the C++ engine only (the torch reference has no block descent)")
     torch.set_num_threads(args.threads)
     pb4u_cpp.set_num_threads(args.threads)
     scratch = tempfile.TemporaryDirectory(prefix="pb4u_evaluate_")
@@ -204,7 +231,7 @@ def main(argv: list[str] | None = None) -> int:
             weights = weight_file(path, Path(scratch.name)) if args.engine == "cpp" else None
             for garment, motion in pairs:
                 frames = args.frames or (20 if args.quick else int(data.motion(motion)["frames"]) - 1)
-                row = measure(model, data, garment, motion, frames, weights)
+                row = measure(model, data, garment, motion, frames, weights, args.refine)
                 row["variant"] = variant
                 rows.append(row)
                 print(json.dumps({k: row[k] for k in ("variant", "garment", "motion", "total_loss", "penetration",
@@ -215,7 +242,8 @@ def main(argv: list[str] | None = None) -> int:
     meta = {"date": date.today().isoformat(), "machine": f"{platform.machine()}, {platform.processor() or 'CPU'}, "
             f"{args.threads} threads, rollouts on the {'C++ engine' if args.engine == 'cpp' else 'torch reference'}",
             "notes": args.note, "command": "python -m pb4u.evaluate " + " ".join(argv or sys.argv[1:]),
-            "models": ", ".join(f"{k} ({v})" for k, v in models.items()), "training": "see docs/TRAINING.md"}
+            "models": ", ".join(f"{k} ({v})" for k, v in models.items()), "training": "see docs/TRAINING.md",
+            "refine": args.refine}
     write_markdown(Path(args.out), table, meta)
     print(json.dumps({"out": args.out, "rows": len(table)}))
     return 0

@@ -65,3 +65,22 @@ def test_command_writes_table_and_rows(eval_set, tmp_path):
         assert np.isfinite(r["total_loss"]) and r["nonfinite"] == 0
     text = out.read_text()
     assert "| Lv1 (" in text and "| Lv2 (" in text and "full" in text and "mgn" in text
+
+
+def test_refined_rows_lower_the_loss_and_are_named(eval_set, tmp_path):
+    # with sweeps after each network step the rollout sits nearer each frame's optimum
+    path, model, checkpoint, folder = eval_set
+    weights = weight_file(str(checkpoint), folder)
+    with Dataset(path) as data:
+        garment, motion = data.samples[0]
+        alone = measure(model, data, garment, motion, 5, weights)
+        refined = measure(model, data, garment, motion, 5, weights, refine=20)
+    assert alone["finite"] and refined["finite"]
+    assert refined["total_loss"] < alone["total_loss"]
+    out = tmp_path / "RESULTS.md"
+    assert main(["--data", str(path), "--model", f"full={checkpoint}", "--quick", "--frames", "2", "--out", str(out),
+                 "--threads", "1", "--refine", "5"]) == 0
+    assert "refined by 5 block descent sweeps" in out.read_text()
+    with pytest.raises(SystemExit):
+        main(["--data", str(path), "--model", f"full={checkpoint}", "--refine", "5", "--engine", "torch",
+              "--out", str(tmp_path / "x.md")])
