@@ -125,7 +125,9 @@ TEST_CASE("an inside-out body is turned outward", "[contact][body-query][orienta
     for (const Vec3 p : {Vec3(0.5f, 0, 0), Vec3(0.1f, 0.1f, 0), Vec3(0, -0.29f, 0.05f)}) {
         const SurfacePoint a = body.closest(p), b = inside_out.closest(p);
         CHECK(b.distance == Approx(a.distance).margin(1e-6));
-        CHECK((b.normal - a.normal).norm() < 1e-5f);
+        // outward as the body's: where the nearest point lies on an edge its two faces tie, and the
+        // rounding of the other winding may pick the other face (normals 1.1° apart on this sphere)
+        CHECK(b.normal.dot(a.normal) > 0.999f);
     }
     // an open sheet, whichever way it winds and wherever it lies, is left as it is
     MatX3 sheet(4, 3);
