@@ -157,8 +157,8 @@ inline void gather_hinges(const Slots& hs, const double* X, const double* at, In
     }
 }
 
-/// One face seen from one of its corners: the other two corners and the columns of the rest
-/// shape's corner vectors that the corner's solve reads (the constructor's scratch).
+/// One face seen from one of its corners i (the constructor's scratch, copied into the slots): with
+/// a and b the other two corners, F = (x_a − x_i)·d_aᵀ + (x_b − x_i)·d_bᵀ, and d_i = −d_a − d_b.
 struct FaceCorner {
     Index a = 0, b = 0;
     double da[2] = {0, 0}, db[2] = {0, 0}, di[2] = {0, 0};

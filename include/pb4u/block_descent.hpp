@@ -115,8 +115,6 @@ private:
     bool within_contact_bound(const Frame& frame, Index i, const Vec3d& from, const Vec3d& to) const;
     bool accelerate(const Frame& frame, double omega, double swept_energy, MatX3d& x, double& energy);
 
-    /// One face seen from one of its corners i, packed for the per-vertex solve: with a and b the
-    /// other two corners, F = (x_a − x_i)·d_aᵀ + (x_b − x_i)·d_bᵀ, and d_i = −d_a − d_b.
     /// Each vertex's faces and hinges again, one array per field over slots: a vertex's slots
     /// face_slot_[i] hold its faces in the order of the faces' indices, then padding up to whole blocks of the
     /// solve's vector lanes (corners at the vertex itself, weight 0); vertices follow each other in

@@ -69,11 +69,12 @@ def engine_rollout(weights: str, scene: SceneState, frames: int, radius: float, 
         query = pb4u_cpp.BodyQuery(np.ascontiguousarray(body_frames[0]), body_faces)
         x, _ = pb4u_cpp.push_out(query, rest, 2e-3)   # as the rollout starts
         x = np.ascontiguousarray(x, np.float32)
+        material = scene.material.to_cpp()
         out, prev = [x], x
         for t in range(frames):
             if t > 0:
                 query.update(np.ascontiguousarray(body_frames[t]))
-            nxt = sim.step(x, prev, dt=scene.dt, acceleration=acceleration, material=scene.material.to_cpp(),
+            nxt = sim.step(x, prev, dt=scene.dt, acceleration=acceleration, material=material,
                            friction=scene.friction, body=query, body_next=np.ascontiguousarray(body_frames[t + 1]))
             prev, x = x, np.ascontiguousarray(nxt, np.float32)
             out.append(x)
