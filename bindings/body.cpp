@@ -64,14 +64,24 @@ void bind_body(py::module_& m) {
                                   std::array<double, 3>{h.barycentric[0], h.barycentric[1], h.barycentric[2]});
         }, py::arg("p0"), py::arg("p1"),
            "(face, time, barycentric) where the path p0 → p1 first enters the body; face -1: it does not.")
-        .def("filter", [](SweptBody& s, const py::object& from, const py::object& to, double margin, int passes) {
+        .def("last_exit", [](const SweptBody& s, const std::array<double, 3>& p0, const std::array<double, 3>& p1) {
+            const SweptHit h = s.last_exit(Vec3d(p0[0], p0[1], p0[2]), Vec3d(p1[0], p1[1], p1[2]));
+            return py::make_tuple(h.face, h.time,
+                                  std::array<double, 3>{h.barycentric[0], h.barycentric[1], h.barycentric[2]});
+        }, py::arg("p0"), py::arg("p1"),
+           "(face, time, barycentric) where the path p0 → p1 last leaves the body; face -1: it does not.")
+        .def("filter", [](SweptBody& s, const py::object& from, const py::object& to, double margin, int passes,
+                          double graze) {
             const MatX3d x0 = double_points(from, "x0");
             MatX3d x1 = double_points(to, "x1", x0.rows());
-            const StepFilterReport r = s.filter(x0, x1, margin, passes);
+            const StepFilterReport r = s.filter(x0, x1, margin, passes, {}, graze);
             return py::make_tuple(x1, py::dict(py::arg("corrected") = r.corrected, py::arg("unresolved") = r.unresolved,
                                                py::arg("largest_correction") = r.largest_correction));
         }, py::arg("x0"), py::arg("x1"), py::arg("margin") = 1e-3, py::arg("passes") = 4,
-           "The step filter on (N×3) paths x0 → x1: returns (x1 corrected, report).")
+           py::arg("graze") = SweptBody::kDefaultGraze,
+           "The step filter on (N×3) paths x0 → x1: returns (x1 corrected, report). A path that comes out of the "
+           "body again after cutting at most graze metres into it (a slide over a bump) is left as it is; 0 "
+           "corrects every entry.")
         .def_property_readonly("num_faces", &SweptBody::num_faces);
 
     py::class_<BodyQuery>(m, "BodyQuery", "Exact nearest points on a (moving) body surface, signed distances.")

@@ -160,15 +160,20 @@ struct PathQuery {
     const SweptBody::Impl* body;
     Vec3d p0, p1;
     SweptHit best;
+    bool reversed = false;   ///< the path and the body's motion run backwards (an exit, found as an entry)
+    bool latest = false;     ///< keep the latest crossing instead of the earliest
 };
 
 bool visit_swept_triangle(RTCPointQueryFunctionArguments* args) {
     auto* q = static_cast<PathQuery*>(args->userPtr);
     const SweptBody::Impl& b = *q->body;
     const Index f = static_cast<Index>(args->primID);
-    SweptHit hit = point_triangle_entry(q->p0, q->p1, b.at(b.from, f, 0), b.at(b.from, f, 1), b.at(b.from, f, 2),
-                                        b.at(b.to, f, 0), b.at(b.to, f, 1), b.at(b.to, f, 2));
-    if (hit.found() && (!q->best.found() || hit.time < q->best.time || (hit.time == q->best.time && f < q->best.face))) {
+    const MatX3& from = q->reversed ? b.to : b.from;
+    const MatX3& to = q->reversed ? b.from : b.to;
+    SweptHit hit = point_triangle_entry(q->p0, q->p1, b.at(from, f, 0), b.at(from, f, 1), b.at(from, f, 2),
+                                        b.at(to, f, 0), b.at(to, f, 1), b.at(to, f, 2));
+    const bool better = q->latest ? hit.time > q->best.time : hit.time < q->best.time;
+    if (hit.found() && (!q->best.found() || better || (hit.time == q->best.time && f < q->best.face))) {
         hit.face = f;
         q->best = hit;
     }
@@ -225,9 +230,13 @@ void SweptBody::set_motion(ConstRef<MatX3> from, ConstRef<MatX3> to) {
     s.committed = true;
 }
 
-SweptHit SweptBody::first_entry(const Vec3d& p0, const Vec3d& p1) const {
-    PB4U_CHECK(impl_->committed, "The swept body has no motion yet: call set_motion first.");
-    PathQuery q{impl_.get(), p0, p1, SweptHit{}};
+namespace {
+
+/// The earliest (latest: the latest) entry of the path p0 → p1; reversed: of the path p1 → p0 with
+/// the body's motion run backwards, whose entries are the forward path's exits, with the time
+/// turned forward (the earliest reversed entry is the forward path's last exit).
+SweptHit path_query(const SweptBody::Impl& body, const Vec3d& p0, const Vec3d& p1, bool reversed, bool latest) {
+    PathQuery q{&body, reversed ? p1 : p0, reversed ? p0 : p1, SweptHit{}, reversed, latest};
     const Vec3d mid = 0.5 * (p0 + p1);
     RTCPointQuery query;
     query.x = static_cast<float>(mid.x());
@@ -237,17 +246,57 @@ SweptHit SweptBody::first_entry(const Vec3d& p0, const Vec3d& p1) const {
     query.radius = static_cast<float>(0.5 * (p1 - p0).norm()) * 1.0001f + 1e-6f;
     RTCPointQueryContext context;
     rtcInitPointQueryContext(&context);
-    rtcPointQuery(impl_->scene, &query, &context, visit_swept_triangle, &q);
+    rtcPointQuery(body.scene, &query, &context, visit_swept_triangle, &q);
+    if (reversed && q.best.found()) q.best.time = 1.0 - q.best.time;
     return q.best;
 }
 
+/// How far p lies behind the plane of body triangle f at time t of the step (m; negative in front).
+double depth_behind(const SweptBody::Impl& b, Index f, double t, const Vec3d& p) {
+    auto corner = [&](int c) { return Vec3d((1.0 - t) * b.at(b.from, f, c) + t * b.at(b.to, f, c)); };
+    const Vec3d a = corner(0), n = (corner(1) - a).cross(corner(2) - a);
+    const double len = n.norm();
+    return len > 0.0 ? n.dot(a - p) / len : 0.0;
+}
+
+}  // namespace
+
+SweptHit SweptBody::first_entry(const Vec3d& p0, const Vec3d& p1) const {
+    PB4U_CHECK(impl_->committed, "The swept body has no motion yet: call set_motion first.");
+    return path_query(*impl_, p0, p1, false, false);
+}
+
+SweptHit SweptBody::last_exit(const Vec3d& p0, const Vec3d& p1) const {
+    PB4U_CHECK(impl_->committed, "The swept body has no motion yet: call set_motion first.");
+    return path_query(*impl_, p0, p1, true, false);
+}
+
+double SweptBody::graze_depth(const Vec3d& p0, const Vec3d& p1, const SweptHit& entry) const {
+    constexpr double kInf = std::numeric_limits<double>::infinity();
+    const SweptHit exit = last_exit(p0, p1);
+    if (!entry.found() || !exit.found() || !(exit.time > entry.time)) return kInf;
+    // one stretch inside only: its only entry and its only exit (a crossing through an edge is
+    // found by both triangles, at the same time to rounding)
+    constexpr double kSame = 1e-9;
+    const SweptHit last_entry = path_query(*impl_, p0, p1, false, true);
+    const SweptHit first_exit = path_query(*impl_, p0, p1, true, true);
+    if (last_entry.time - entry.time > kSame || exit.time - first_exit.time > kSame) return kInf;
+    // and it ends clear of the surface it came out of, not on it where rounding puts it inside
+    constexpr double kClearance = 1e-4;   // m
+    if (depth_behind(*impl_, exit.face, 1.0, p1) > -kClearance) return kInf;
+    const double t = 0.5 * (entry.time + exit.time);
+    const Vec3d p = p0 + t * (p1 - p0);
+    return std::min(depth_behind(*impl_, entry.face, t, p), depth_behind(*impl_, exit.face, t, p));
+}
+
 StepFilterReport SweptBody::filter(const MatX3d& x0, MatX3d& x1, double margin, int passes,
-                                   const std::vector<std::uint8_t>& fixed) {
+                                   const std::vector<std::uint8_t>& fixed, double graze) {
     PB4U_CHECK(x0.rows() == x1.rows(), "The step filter needs the same vertices at both ends of the step (",
                x0.rows(), " and ", x1.rows(), " rows).");
     PB4U_CHECK(fixed.empty() || static_cast<Index>(fixed.size()) == x0.rows(),
                "The step filter's mask of fixed vertices must have one entry per vertex.");
     PB4U_CHECK(margin >= 0 && std::isfinite(margin) && passes >= 1, "The step filter needs a margin ≥ 0 and at least one pass.");
+    PB4U_CHECK(graze >= 0 && std::isfinite(graze), "The step filter's graze depth must be finite and not negative.");
     Impl& s = *impl_;
     const Index n = static_cast<Index>(x0.rows());
     std::vector<std::uint8_t>& outcome = s.outcome;
@@ -260,7 +309,9 @@ StepFilterReport SweptBody::filter(const MatX3d& x0, MatX3d& x1, double margin, 
         Vec3d p1 = start;
         for (int pass = 0; pass <= passes; ++pass) {
             const SweptHit hit = first_entry(p0, p1);
-            if (!hit.found()) {
+            // a path that leaves the body again after cutting at most `graze` deep into it is a
+            // chord across a convex bump the vertex slid over, not a pass through the body
+            if (!hit.found() || (graze > 0.0 && graze_depth(p0, p1, hit) <= graze)) {
                 outcome[static_cast<size_t>(i)] = pass == 0 ? 0 : 1;
                 x1.row(i) = p1.transpose();
                 moved[static_cast<size_t>(i)] = (p1 - start).norm();

@@ -52,14 +52,31 @@ public:
     /// The first entry of a point moving from p0 to p1 over the step (the earliest over all triangles).
     SweptHit first_entry(const Vec3d& p0, const Vec3d& p1) const;
 
+    /// The last exit of that path: where it last passes from the back side of a moving triangle to
+    /// its front side (time in [0, 1] of the forward step).
+    SweptHit last_exit(const Vec3d& p0, const Vec3d& p1) const;
+
+    /// How deep the path p0 → p1 cuts into the body between `entry` (its first entry) and its
+    /// exit: at the middle of that stretch, the smaller of its depths behind the entered and the
+    /// exited triangle's planes (m). Infinite unless the path enters once, comes out once after
+    /// and ends at least 0.1 mm in front of the triangle it came out through.
+    double graze_depth(const Vec3d& p0, const Vec3d& p1, const SweptHit& entry) const;
+
     /// The step filter over (N×3) vertices moving from x0 to x1 (x1 updated in place): each vertex
     /// whose path enters the body moves to its contact's body point at the step's end, plus the
     /// tangential part of its remaining motion relative to the surface (it slides on without
     /// friction), plus `margin` metres along that triangle's normal. A corrected path is checked
     /// again; the last of `passes` corrections drops the slide (the vertex sticks to its contact point).
-    /// Vertices marked in `fixed` (N entries, or empty) are left alone.
+    /// Vertices marked in `fixed` (N entries, or empty) are left alone. A path that comes out of
+    /// the body again after cutting at most `graze` metres deep into it (graze_depth) is left as it
+    /// is: a straight chord across a convex bump that the vertex slid over within the step (a nose,
+    /// a shoulder), where a correction would hold the vertex back on the bump while its neighbours
+    /// slide on. 0 corrects every entry.
     StepFilterReport filter(const MatX3d& x0, MatX3d& x1, double margin, int passes = 4,
-                            const std::vector<std::uint8_t>& fixed = {});
+                            const std::vector<std::uint8_t>& fixed = {}, double graze = kDefaultGraze);
+
+    /// The step filter's default graze depth (m): a path this shallow through the body is a slide.
+    static constexpr double kDefaultGraze = 2e-3;
 
     Index num_faces() const;
 

@@ -1,5 +1,7 @@
 #include <catch2/catch.hpp>
 
+#include <cmath>
+#include <limits>
 #include <random>
 
 #include "fixtures.hpp"
@@ -154,4 +156,64 @@ TEST_CASE("the step filter catches a body that sweeps through still vertices", "
     SweptBody fresh(f, static_cast<Index>(from.rows()));
     CHECK_THROWS_AS(fresh.first_entry(Vec3d::Zero(), Vec3d::Ones()), Error);
     CHECK_THROWS_AS(swept.set_motion(from.topRows(3), to), Error);
+}
+
+namespace {
+
+/// A still ridge along z: two planes of slope 0.2 meeting at y = 0 over x = 0, facing up (+y).
+void ridge(MatX3& v, MatX3i& f) {
+    v.resize(6, 3);
+    v << -1.0f, -0.2f, -1.0f, -1.0f, -0.2f, 1.0f, 0.0f, 0.0f, -1.0f, 0.0f, 0.0f, 1.0f, 1.0f, -0.2f, -1.0f, 1.0f, -0.2f, 1.0f;
+    f.resize(4, 3);
+    f << 0, 1, 2, 2, 1, 3, 2, 3, 4, 4, 3, 5;
+    for (Index k = 0; k < f.rows(); ++k) {   // wind every triangle to face up
+        const Vec3d a = v.row(f(k, 0)).cast<double>().transpose(), b = v.row(f(k, 1)).cast<double>().transpose(),
+                    c = v.row(f(k, 2)).cast<double>().transpose();
+        if ((b - a).cross(c - a).y() < 0) std::swap(f(k, 1), f(k, 2));
+    }
+}
+
+}  // namespace
+
+TEST_CASE("the step filter lets a vertex slide over a bump and still stops one that cuts through it", "[contact][ccd]") {
+    MatX3 v;
+    MatX3i f;
+    ridge(v, f);
+    SweptBody swept(f, static_cast<Index>(v.rows()));
+    swept.set_motion(v, v);
+    // 0.5 mm above the surface, 5 mm either side of the ridge: the straight path runs 0.5 mm
+    // under the ridge, a chord across the bump the vertex slid over
+    const Vec3d a0(-0.005, -0.001 + 5e-4, 0.0), a1(0.005, -0.001 + 5e-4, 0.0);
+    const SweptHit in = swept.first_entry(a0, a1), out = swept.last_exit(a0, a1);
+    REQUIRE(in.found());
+    REQUIRE(out.found());
+    CHECK(in.time == Approx(0.25).margin(1e-2));   // under the left plane at x = −2.5 mm (less its 10 µm shell)
+    CHECK(out.time == Approx(0.75).margin(1e-2));  // out through the right one at x = +2.5 mm
+    CHECK(swept.graze_depth(a0, a1, in) == Approx(5e-4 / std::sqrt(1.04)).margin(1e-6));
+    // the same at 6 cm below the ridge: a path through the body
+    const Vec3d b0(-0.3, -0.06 + 5e-4, 0.0), b1(0.3, -0.06 + 5e-4, 0.0);
+    CHECK(swept.graze_depth(b0, b1, swept.first_entry(b0, b1)) > 0.05);
+    // a shallow path that ends inside does not come out
+    const Vec3d c0(-0.005, -0.001 + 5e-4, 0.0), c1(-0.004, -0.0008 - 5e-4, 0.0);
+    CHECK(swept.graze_depth(c0, c1, swept.first_entry(c0, c1)) == std::numeric_limits<double>::infinity());
+
+    MatX3d x0(3, 3), x1(3, 3);
+    x0.row(0) = a0.transpose();
+    x1.row(0) = a1.transpose();
+    x0.row(1) = b0.transpose();
+    x1.row(1) = b1.transpose();
+    x0.row(2) = c0.transpose();
+    x1.row(2) = c1.transpose();
+    MatX3d kept = x1;
+    const StepFilterReport r = swept.filter(x0, kept, 1e-3);
+    CHECK(r.corrected == 2);
+    CHECK(kept.row(0) == x1.row(0));   // slid over the ridge: left as it is
+    CHECK(kept.row(1) != x1.row(1));
+    CHECK(kept.row(2) != x1.row(2));
+    for (int i = 1; i < 3; ++i) CHECK_FALSE(swept.first_entry(x0.row(i).transpose(), kept.row(i).transpose()).found());
+    // graze 0: every entry is corrected, the slide too
+    MatX3d strict = x1;
+    CHECK(swept.filter(x0, strict, 1e-3, 4, {}, 0.0).corrected == 3);
+    CHECK(strict.row(0) != x1.row(0));
+    CHECK_THROWS_AS(swept.filter(x0, strict, 1e-3, 4, {}, -1.0), Error);
 }
