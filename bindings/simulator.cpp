@@ -262,9 +262,6 @@ void bind_simulator_rollout(SimulatorClass& cls) {
     cls.def("rollout",
              [](PySimulator& s, const py::object& start, int frames, double dt, const std::array<double, 3>& acceleration,
                 const Material& material, double friction, const py::object& body_frames, const py::object& body_faces) {
-                 if (s.refine() > 0) {
-                     throw py::value_error("rollout runs the network alone; with refine, call step frame by frame.");
-                 }
                  const py::array x0 = strict_points(start, "start", s.num_vertices());
                  std::vector<MatX3> body;
                  IndexArray faces_arr;
@@ -282,10 +279,22 @@ void bind_simulator_rollout(SimulatorClass& cls) {
                      }
                  }
                  const FrameParams p = frame_params(dt, acceleration, material, friction);
+                 // refined: each frame is the network and its sweeps, as step runs them; the pins
+                 // (held at the pushed-out start, as simulate holds them) and the guard start afresh
+                 FrameStep refined;
+                 int stepped = 0;
+                 if (s.refine() > 0) {
+                     s.reset_refined_guard();
+                     refined = [&s, &stepped](ConstRef<MatX3> x_t, ConstRef<MatX3> x_prev, const FrameParams& params,
+                                              const BodyFrame& frame, Eigen::Ref<MatX3> out) {
+                         if (stepped++ == 0 && s.has_pins()) s.move_pins(x_t);
+                         s.advance(x_t, x_prev, params, frame, out);
+                     };
+                 }
                  Rollout r;
                  {
                      py::gil_scoped_release release;
-                     r = simulate(s, view(x0), frames, p, body, faces_mat);
+                     r = simulate(s, view(x0), frames, p, body, faces_mat, refined);
                  }
                  py::array_t<Scalar> positions({static_cast<py::ssize_t>(r.positions.size()), static_cast<py::ssize_t>(s.num_vertices()),
                                                 py::ssize_t(3)});
@@ -313,7 +322,9 @@ void bind_simulator_rollout(SimulatorClass& cls) {
              py::arg("acceleration") = std::array<double, 3>{0.0, -9.81, 0.0}, py::arg("material") = Material(),
              py::arg("friction") = defaults::kFriction, py::arg("body_frames") = py::none(), py::arg("body_faces") = py::none(),
              "Simulates frames from start (pushed out of the body first). Returns positions (frames+1, V, 3),\n"
-             "per-stage timings per frame, world edges per frame and the push-out report.");;
+             "per-stage timings per frame, world edges per frame and the push-out report. With refine, each\n"
+             "frame is the network refined by its sweeps, as step runs it, and the timings hold only each\n"
+             "frame's total.");
 }
 
 void bind_simulator(py::module_& m) {

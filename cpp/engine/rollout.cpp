@@ -1,9 +1,11 @@
 #include "pb4u/simulator.hpp"
 
+#include <chrono>
+
 namespace pb4u {
 
 Rollout simulate(Simulator& sim, ConstRef<MatX3> start, int frames, const FrameParams& params,
-                 const std::vector<MatX3>& body_frames, ConstRef<MatX3i> body_faces) {
+                 const std::vector<MatX3>& body_frames, ConstRef<MatX3i> body_faces, const FrameStep& step) {
     PB4U_CHECK(frames >= 0, "The number of frames must not be negative.");
     PB4U_CHECK(start.rows() == sim.num_vertices(), "The start positions have ", start.rows(),
                " rows; the garment has ", sim.num_vertices(), " vertices.");
@@ -30,8 +32,13 @@ Rollout simulate(Simulator& sim, ConstRef<MatX3> start, int frames, const FrameP
             const MatX3& next_frame = frame(t + 1);
             body = BodyFrame(query.get(), next_frame.data(), static_cast<Index>(next_frame.rows()));
         }
+        const auto started = std::chrono::steady_clock::now();
         try {
-            sim.step(x, prev, params, body, next);
+            if (step) {
+                step(x, prev, params, body, next);
+            } else {
+                sim.step(x, prev, params, body, next);
+            }
         } catch (DivergenceError& e) {
             e.frame = t + 1;
             throw;
@@ -39,7 +46,14 @@ Rollout simulate(Simulator& sim, ConstRef<MatX3> start, int frames, const FrameP
         prev.swap(x);
         x.swap(next);
         out.positions.push_back(x);
-        out.timings.push_back(sim.last_timings());
+        if (step) {
+            StageTimes wall;
+            wall.ms.fill(-1.0);
+            wall.total_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - started).count();
+            out.timings.push_back(wall);
+        } else {
+            out.timings.push_back(sim.last_timings());
+        }
         out.world_edges.push_back(sim.last_world_edges());
     }
     return out;

@@ -3,6 +3,7 @@
 /// encoders, propagation, MeshGraphNet layers, decoder, update scaling, Euler integration and pins
 /// of the torch reference (python/pb4u/model.py), number for number.
 #include <array>
+#include <functional>
 #include <map>
 #include <memory>
 #include <optional>
@@ -130,10 +131,18 @@ struct Rollout {
     std::vector<Index> world_edges;              ///< per frame
 };
 
+/// One frame for simulate: x_{t+1} into `out` from x_t and x_{t−1}, the frame's parameters and the
+/// body at t and t+1 (none when `body.now` is null).
+using FrameStep = std::function<void(ConstRef<MatX3> x_t, ConstRef<MatX3> x_prev, const FrameParams& params,
+                                     const BodyFrame& body, Eigen::Ref<MatX3> out)>;
+
 /// Simulates `frames` frames from `start` (V×3, at rest velocity) on a body given as positions per
 /// frame (`body_frames`, the last one held), or without a body when it is empty. Garment vertices
 /// inside the body at the start are pushed out (2 mm) first; pinned vertices keep their start.
+/// Each frame is `simulator.step`, or `step` where one is given (the network refined by block
+/// descent, say: the caller's step then owns its own guard and pins, and a frame's timings hold
+/// only its wall time, in total_ms).
 Rollout simulate(Simulator& simulator, ConstRef<MatX3> start, int frames, const FrameParams& params,
-                 const std::vector<MatX3>& body_frames, ConstRef<MatX3i> body_faces);
+                 const std::vector<MatX3>& body_frames, ConstRef<MatX3i> body_faces, const FrameStep& step = {});
 
 }  // namespace pb4u

@@ -61,24 +61,9 @@ def engine_rollout(weights: str, scene: SceneState, frames: int, radius: float, 
     acceleration = tuple(float(a) for a in scene.acceleration)
     body_frames = np.ascontiguousarray(scene.body_frames, np.float32)
     body_faces = np.asarray(scene.body_faces, np.int32)
-    if refine == 0:
-        run = sim.rollout(rest, frames, dt=scene.dt, acceleration=acceleration, material=scene.material.to_cpp(),
-                          friction=scene.friction, body_frames=body_frames, body_faces=body_faces)
-        positions = torch.as_tensor(run["positions"])
-    else:   # the engine's rollout runs the network alone: the same frames, stepped one by one
-        query = pb4u_cpp.BodyQuery(np.ascontiguousarray(body_frames[0]), body_faces)
-        x, _ = pb4u_cpp.push_out(query, rest, 2e-3)   # as the rollout starts
-        x = np.ascontiguousarray(x, np.float32)
-        material = scene.material.to_cpp()
-        out, prev = [x], x
-        for t in range(frames):
-            if t > 0:
-                query.update(np.ascontiguousarray(body_frames[t]))
-            nxt = sim.step(x, prev, dt=scene.dt, acceleration=acceleration, material=material,
-                           friction=scene.friction, body=query, body_next=np.ascontiguousarray(body_frames[t + 1]))
-            prev, x = x, np.ascontiguousarray(nxt, np.float32)
-            out.append(x)
-        positions = torch.as_tensor(np.stack(out))
+    run = sim.rollout(rest, frames, dt=scene.dt, acceleration=acceleration, material=scene.material.to_cpp(),
+                      friction=scene.friction, body_frames=body_frames, body_faces=body_faces)
+    positions = torch.as_tensor(run["positions"])
     return {"positions": positions, "energy": rollout_energy(scene, positions, radius, EVALUATION)}
 
 

@@ -105,8 +105,8 @@ def test_bad_arguments_raise_value_error(hanging):
 
 def test_simulator_refine_sweeps_each_step(root, body):
     """pb4u_cpp.Simulator(..., refine=N): the network's step then N sweeps on the solvers' potential,
-    as pb4u_sim --refine N; the refined frame has a lower potential than the network's own, pins
-    stay at their targets, and rollout (the network alone) refuses."""
+    as pb4u_sim --refine N; the refined frame has a lower potential than the network's own, and pins
+    stay at their targets."""
     from pb4u._paths import asset_path
     bv, bf = body
     mesh = pb4u_cpp.load_mesh(str(asset_path("shirt.obj")))
@@ -132,15 +132,14 @@ def test_simulator_refine_sweeps_each_step(root, body):
     refined.set_pins(mask, v)
     x = refined.step(v, v, body=query, body_next=bv)
     assert np.array_equal(x[mask], v[mask])
-    with pytest.raises(ValueError, match="rollout"):
-        refined.rollout(v, 2)
     with pytest.raises(ValueError, match="refine"):
         pb4u_cpp.Simulator(weights, v, f, refine=-1)
 
 
 def test_simulator_refine_is_the_runs_own_step(tmp_path, root):
     """Stepped frame by frame, pb4u_cpp.Simulator(refine=N) computes what pb4u_sim --refine N does
-    (the runner's stepper: start search, step filter, guard), bit for bit, pins included."""
+    (the runner's stepper: start search, step filter, guard), bit for bit, pins included; and so
+    does its rollout, which pushes the start out and holds the pins there as the run does."""
     from pb4u._paths import asset_path
     text = (f'[garment]\nmesh = "{asset_path("shirt.obj")}"\n[[garment.pin]]\nloop = "highest"\n'
             f'[body]\nmesh = "{asset_path("body.obj")}"\n[simulation]\nframes = 3\nrefine = 2\n')
@@ -165,6 +164,13 @@ def test_simulator_refine_is_the_runs_own_step(tmp_path, root):
         nxt = sim.step(x, prev, acceleration=gravity, body=query, body_next=bv)
         prev, x = x, nxt
         assert np.array_equal(frames[t + 1], x), t
+
+    rolled = pb4u_cpp.Simulator(asset_path("pb4u_default.h5"), shirt.vertices, shirt.faces, refine=2)
+    rolled.set_pins(mask, frames[0])
+    run = rolled.rollout(np.asarray(shirt.vertices, np.float32), 3, acceleration=gravity, body_frames=bv[None],
+                         body_faces=np.asarray(body.faces, np.int32))
+    assert np.array_equal(run["positions"], frames)
+    assert set(run["timings"]) == {"total"} and len(run["timings"]["total"]) == 3
 
 
 def test_simulator_refine_takes_the_runs_automatic_substeps(tmp_path, root):
