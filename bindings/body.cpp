@@ -78,7 +78,7 @@ void bind_body(py::module_& m) {
             return py::make_tuple(x1, py::dict(py::arg("corrected") = r.corrected, py::arg("unresolved") = r.unresolved,
                                                py::arg("largest_correction") = r.largest_correction));
         }, py::arg("x0"), py::arg("x1"), py::arg("margin") = 1e-3, py::arg("passes") = 4,
-           py::arg("graze") = SweptBody::kDefaultGraze,
+           py::arg("graze") = 0.0,
            "The step filter on (N×3) paths x0 → x1: returns (x1 corrected, report). A path that comes out of the "
            "body again after cutting at most graze metres into it (a slide over a bump) is left as it is; 0 "
            "corrects every entry.")

@@ -65,6 +65,7 @@ void bind_run(py::module_& m) {
                        "m of body motion near the garment per substep (automatic substeps; 0: off)")
         .def_readwrite("max_substeps", &RunSettings::max_substeps)
         .def_readwrite("step_filter", &RunSettings::step_filter)
+        .def_readwrite("step_filter_graze", &RunSettings::step_filter_graze)
         .def_readwrite("start_search", &RunSettings::start_search)
         .def_readwrite("outputs", &RunSettings::outputs)
         .def_readwrite("stats_json", &RunSettings::stats_json)

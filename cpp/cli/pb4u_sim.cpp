@@ -44,7 +44,7 @@ struct Options {
     std::optional<int> frames, k;
     std::string solver;
     std::optional<int> newton_iterations, vbd_iterations, refine, substeps, max_substeps;
-    std::optional<double> substep_motion;
+    std::optional<double> substep_motion, step_filter_graze;
     std::string step_filter, start_search;
     std::optional<double> fps, friction, scale, max_stretch, max_speed, drift_stretch;
     std::optional<int> drift_frames;
@@ -190,6 +190,7 @@ pb4u::RunSettings settings_of(const Options& o) {
     if (o.substep_motion) scene.substep_motion = *o.substep_motion;
     if (o.max_substeps) scene.max_substeps = *o.max_substeps;
     if (!o.step_filter.empty()) scene.step_filter = o.step_filter == "on";
+    if (o.step_filter_graze) scene.step_filter_graze = *o.step_filter_graze;
     if (!o.start_search.empty()) scene.start_search = o.start_search == "on";
     PB4U_CHECK(scene.substeps == 1 || scene.solver != pb4u::SolverKind::Network || scene.refine != 0,
                "--substeps divides the frames of --solver newton or vbd and of the network's refinement "
@@ -376,6 +377,11 @@ int main(int argc, char** argv) {
                    "on (default) or off: after each Newton, block descent or refinement step, a garment vertex whose "
                    "path entered the body (continuous collision against its moving triangles) is put back on its surface")
         ->check(CLI::IsMember({"on", "off"}));
+    app.add_option("--step-filter-graze", o.step_filter_graze,
+                   "metres: the step filter leaves a path that comes out of the body again after cutting at most this "
+                   "deep into it, a vertex that slid over a bump (a nose, a shoulder) within the step (default 0: it "
+                   "corrects every entry)")
+        ->check(CLI::Range(0.0, 0.1));
     app.add_option("--start-search", o.start_search,
                    "on (default) or off: with --refine, start the sweeps from whichever of the network's step and the "
                    "inertial prediction (with gravity too, clear of the body) has the lowest potential")

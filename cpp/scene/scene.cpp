@@ -298,6 +298,9 @@ RunSettings read_scene(const toml::table& root, const fs::path& path) {
                                      "(refine = N); the network alone (refine = 0) steps whole frames.");
         }
         scene.step_filter = sim->boolean("step_filter", scene.step_filter);
+        const double graze = sim->number("step_filter_graze", scene.step_filter_graze);
+        if (!(graze >= 0.0 && graze <= 0.1)) sim->fail_at("step_filter_graze", "must be between 0 and 0.1 metres.");
+        scene.step_filter_graze = graze;
         scene.start_search = sim->boolean("start_search", scene.start_search);
         sim->finish();
     }

@@ -51,7 +51,7 @@ public:
         : pinned_(pinned), friction_(friction), substep_friction_only_(own_friction_alone),
           radius_(static_cast<Scalar>(contact_radius)), substeps_(s.substeps),
           max_substeps_(std::max(s.max_substeps, s.substeps)),
-          substep_motion_(s.substep_motion), filter_(s.step_filter && s.body.has_value()),
+          substep_motion_(s.substep_motion), filter_(s.step_filter && s.body.has_value()), graze_(s.step_filter_graze),
           config_(physics_config(friction, s.friction)), edges_(GuardEdges::of(s.garment.vertices, topology)),
           guard_(s.options.divergence) {
         PB4U_CHECK(substeps_ >= 1, "The number of substeps must be at least 1, not ", substeps_, ".");
@@ -176,7 +176,7 @@ public:
             solve(step, out_);
             if (filter_) {
                 const auto t0 = Clock::now();
-                corrections_ += swept_->filter(x_, out_, kFilterMargin, 4, pinned_).corrected;
+                corrections_ += swept_->filter(x_, out_, kFilterMargin, 4, pinned_, graze_).corrected;
                 filter_ms_ += ms_since(t0);
             }
             v_ = out_ - x_;
@@ -225,7 +225,7 @@ private:
         }
         if (filter_) {
             const auto t0 = Clock::now();
-            corrections_ += swept_->filter(x_, start, kFilterMargin, 4, pinned_).corrected;
+            corrections_ += swept_->filter(x_, start, kFilterMargin, 4, pinned_, graze_).corrected;
             filter_ms_ += ms_since(t0);
         }
     }
@@ -265,6 +265,7 @@ private:
     int frame_n_ = 1;         ///< the last frame's substeps
     int last_n_ = 1;          ///< the substeps of the frame that last_v_ ends
     bool filter_;
+    double graze_;   ///< RunSettings::step_filter_graze
     EnergyConfig config_;
     GuardEdges edges_;
     DivergenceGuard guard_;

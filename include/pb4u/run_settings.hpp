@@ -111,6 +111,10 @@ struct RunSettings {
     /// of every garment vertex's path against the body's moving triangles puts a vertex that
     /// entered the body back on its surface (pb4u::SweptBody), so that none crosses it within a step.
     bool step_filter = true;
+    /// The step filter leaves a path that comes out of the body again after cutting at most this
+    /// many metres into it (a vertex that slid over a bump within the step; SweptBody::filter's
+    /// graze). 0, the default, corrects every entry.
+    double step_filter_graze = 0.0;
     /// The network refined by block descent: start the sweeps from the lowest potential of the
     /// network's step and the inertial prediction (with the external acceleration too, on a
     /// garment clear of the body; BlockDescentOptions::start_search),

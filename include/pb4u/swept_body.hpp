@@ -73,10 +73,7 @@ public:
     /// a shoulder), where a correction would hold the vertex back on the bump while its neighbours
     /// slide on. 0 corrects every entry.
     StepFilterReport filter(const MatX3d& x0, MatX3d& x1, double margin, int passes = 4,
-                            const std::vector<std::uint8_t>& fixed = {}, double graze = kDefaultGraze);
-
-    /// The step filter's default graze depth (m): a path this shallow through the body is a slide.
-    static constexpr double kDefaultGraze = 2e-3;
+                            const std::vector<std::uint8_t>& fixed = {}, double graze = 0.0);
 
     Index num_faces() const;
 

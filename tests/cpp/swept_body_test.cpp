@@ -205,15 +205,15 @@ TEST_CASE("the step filter lets a vertex slide over a bump and still stops one t
     x0.row(2) = c0.transpose();
     x1.row(2) = c1.transpose();
     MatX3d kept = x1;
-    const StepFilterReport r = swept.filter(x0, kept, 1e-3);
+    const StepFilterReport r = swept.filter(x0, kept, 1e-3, 4, {}, 2e-3);
     CHECK(r.corrected == 2);
     CHECK(kept.row(0) == x1.row(0));   // slid over the ridge: left as it is
     CHECK(kept.row(1) != x1.row(1));
     CHECK(kept.row(2) != x1.row(2));
     for (int i = 1; i < 3; ++i) CHECK_FALSE(swept.first_entry(x0.row(i).transpose(), kept.row(i).transpose()).found());
-    // graze 0: every entry is corrected, the slide too
+    // graze 0 (the default): every entry is corrected, the slide too
     MatX3d strict = x1;
-    CHECK(swept.filter(x0, strict, 1e-3, 4, {}, 0.0).corrected == 3);
+    CHECK(swept.filter(x0, strict, 1e-3).corrected == 3);
     CHECK(strict.row(0) != x1.row(0));
     CHECK_THROWS_AS(swept.filter(x0, strict, 1e-3, 4, {}, -1.0), Error);
 }

@@ -10,6 +10,8 @@ import h5py
 import numpy as np
 import pytest
 
+import pb4u_cpp
+
 
 
 def run(binary, *args, timeout=300):
@@ -126,9 +128,12 @@ def test_substeps_and_the_step_filter_are_reported(sim_binary, root, small_garme
     assert "substeps" not in off and "step_filter_corrections" not in off
 
 
-def test_the_step_filter_keeps_a_fast_body_from_passing_through_the_garment(sim_binary, root, small_garment, tmp_path):
+@pytest.mark.parametrize("graze", [None, "0.002"])
+def test_the_step_filter_keeps_a_fast_body_from_passing_through_the_garment(sim_binary, root, small_garment, tmp_path,
+                                                                             graze):
     """The body rises through a still garment at 9 m/s (0.3 m a frame); without the step filter,
-    block descent's contacts at t+1 find vertices already beyond the surface and leave them inside."""
+    block descent's contacts at t+1 find vertices already beyond the surface and leave them inside.
+    Letting shallow chords through (--step-filter-graze) keeps that."""
     import pb4u_cpp
     body = pb4u_cpp.load_mesh(str(root / "assets" / "body.obj"))
     bv = np.asarray(body.vertices, np.float32)
@@ -138,6 +143,8 @@ def test_the_step_filter_keeps_a_fast_body_from_passing_through_the_garment(sim_
     common = ["--garment", small_garment, "--body", root / "assets" / "body.obj", "--body-motion", motion,
               "--frames", 4, "--threads", 1, "--solver", "vbd", "--vbd-iters", 10, "--max-stretch", 0,
               "--drift-stretch", 0, "--max-speed", 0, "--substep-motion", 0]   # one solve a frame: the filter alone
+    if graze is not None:
+        common += ["--step-filter-graze", graze]
     inside = {}
     for mode in ("on", "off"):
         stats_path = tmp_path / f"{mode}.json"
@@ -155,6 +162,7 @@ def test_the_step_filter_keeps_a_fast_body_from_passing_through_the_garment(sim_
     (["--substeps", "2", "--refine", "0"], "--substeps"),
     (["--substeps", "0", "--solver", "vbd"], "--substeps"),
     (["--step-filter", "maybe", "--solver", "vbd"], "--step-filter"),
+    (["--step-filter-graze", "-1", "--solver", "vbd"], "--step-filter-graze"),
 ])
 def test_bad_substep_flags(sim_binary, small_garment, tmp_path, flags, needle):
     result = run(sim_binary, "--garment", small_garment, "--frames", 2, "--out", tmp_path / "o.pc2", *flags)
@@ -167,6 +175,12 @@ def test_scene_file_sets_substeps_and_the_filter(sim_binary, root, small_garment
     scene = write_scene(tmp_path, small_garment, 'solver = "vbd"\nvbd_iterations = 3\nsubsteps = 2\nstep_filter = false', body)
     stats = run_scene(sim_binary, scene, tmp_path)
     assert stats["substeps"] == 2 and "step_filter_corrections" not in stats
+    settings = pb4u_cpp.load_scene_text(f'[garment]\nmesh = "{small_garment}"\n[simulation]\nstep_filter_graze = 0.002\n',
+                                        tmp_path / "graze.toml")
+    assert settings.step_filter_graze == pytest.approx(0.002)
+    with pytest.raises(pb4u_cpp.Error, match="step_filter_graze"):
+        pb4u_cpp.load_scene_text(f'[garment]\nmesh = "{small_garment}"\n[simulation]\nstep_filter_graze = -1\n',
+                                 tmp_path / "bad.toml")
     result = run(sim_binary, "--scene", write_scene(tmp_path, small_garment, "substeps = 2\nrefine = 0"))
     assert result.returncode == 1 and "substeps" in result.stderr
 
