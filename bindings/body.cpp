@@ -43,6 +43,15 @@ py::dict penetration_dict(const PenetrationReport& r) {
     return out;
 }
 
+using Point = std::array<double, 3>;
+
+Vec3d vec(const Point& p) { return Vec3d(p[0], p[1], p[2]); }
+
+/// (face, time, barycentric) of a swept hit; face -1 where there is none.
+py::tuple hit_tuple(const SweptHit& h) {
+    return py::make_tuple(h.face, h.time, Point{h.barycentric[0], h.barycentric[1], h.barycentric[2]});
+}
+
 }  // namespace
 
 void bind_body(py::module_& m) {
@@ -58,16 +67,12 @@ void bind_body(py::module_& m) {
             const FloatArray a = float_matrix(from, "from", 3), b = float_matrix(to, "to", 3);
             s.set_motion(as_points(a), as_points(b));
         }, py::arg("from"), py::arg("to"), "The body's (V×3) positions at the step's start and end.")
-        .def("first_entry", [](const SweptBody& s, const std::array<double, 3>& p0, const std::array<double, 3>& p1) {
-            const SweptHit h = s.first_entry(Vec3d(p0[0], p0[1], p0[2]), Vec3d(p1[0], p1[1], p1[2]));
-            return py::make_tuple(h.face, h.time,
-                                  std::array<double, 3>{h.barycentric[0], h.barycentric[1], h.barycentric[2]});
+        .def("first_entry", [](const SweptBody& s, const Point& p0, const Point& p1) {
+            return hit_tuple(s.first_entry(vec(p0), vec(p1)));
         }, py::arg("p0"), py::arg("p1"),
            "(face, time, barycentric) where the path p0 → p1 first enters the body; face -1: it does not.")
-        .def("last_exit", [](const SweptBody& s, const std::array<double, 3>& p0, const std::array<double, 3>& p1) {
-            const SweptHit h = s.last_exit(Vec3d(p0[0], p0[1], p0[2]), Vec3d(p1[0], p1[1], p1[2]));
-            return py::make_tuple(h.face, h.time,
-                                  std::array<double, 3>{h.barycentric[0], h.barycentric[1], h.barycentric[2]});
+        .def("last_exit", [](const SweptBody& s, const Point& p0, const Point& p1) {
+            return hit_tuple(s.last_exit(vec(p0), vec(p1)));
         }, py::arg("p0"), py::arg("p1"),
            "(face, time, barycentric) where the path p0 → p1 last leaves the body; face -1: it does not.")
         .def("filter", [](SweptBody& s, const py::object& from, const py::object& to, double margin, int passes,
