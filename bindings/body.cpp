@@ -43,6 +43,15 @@ py::dict penetration_dict(const PenetrationReport& r) {
     return out;
 }
 
+py::dict push_out_dict(const PushOutReport& r) {
+    py::dict out = penetration_dict(r);
+    out["iterations"] = r.iterations;
+    out["converged"] = r.converged;
+    out["max_stretch"] = r.max_stretch;
+    out["naive_stretch"] = r.naive_stretch;
+    return out;
+}
+
 using Point = std::array<double, 3>;
 
 Vec3d vec(const Point& p) { return Vec3d(p[0], p[1], p[2]); }
@@ -154,13 +163,31 @@ void bind_body(py::module_& m) {
         const FloatArray p = float_matrix(points, "points", 3);
         return penetration_dict(find_penetrations(q, as_points(p)));
     }, py::arg("body"), py::arg("points"), "Points inside the body: dict of count, max_depth, vertices.");
-    m.def("push_out", [](const BodyQuery& q, const py::object& points, Scalar margin) {
+    m.def("push_out", [](const BodyQuery& q, const py::object& points, Scalar margin, const py::object& edges,
+                         const py::object& rest_lengths, int max_rounds) {
         const FloatArray p = float_matrix(points, "points", 3);
         MatX3 moved = as_points(p);
-        const PenetrationReport r = push_out(q, moved, margin);
-        return py::make_tuple(moved, penetration_dict(r));
-    }, py::arg("body"), py::arg("points"), py::arg("margin") = 2e-3f,
-       "Returns (moved points, report): points inside the body moved onto its surface plus margin.");
+        if (edges.is_none() != rest_lengths.is_none()) {
+            throw py::value_error("push_out needs both edges and rest_lengths, or neither.");
+        }
+        if (edges.is_none()) return py::make_tuple(moved, penetration_dict(push_out(q, moved, margin)));
+        const IndexArray e = index_matrix(edges, "edges", 2);
+        const FloatArray l = FloatArray::ensure(rest_lengths);
+        if (!l || l.ndim() != 1 || l.shape(0) != e.shape(0)) {
+            throw py::value_error("rest_lengths must be a 1-D array of one length per edge (" +
+                                  std::to_string(e.shape(0)) + ").");
+        }
+        const Eigen::Map<const MatX2i> edge_view(e.data(), e.shape(0), 2);
+        const Eigen::Map<const VecX> length_view(l.data(), l.shape(0));
+        const PushOutReport r = push_out(q, moved, edge_view, length_view, margin, max_rounds);
+        return py::make_tuple(moved, push_out_dict(r));
+    }, py::arg("body"), py::arg("points"), py::arg("margin") = 2e-3f, py::kw_only(), py::arg("edges") = py::none(),
+       py::arg("rest_lengths") = py::none(), py::arg("max_rounds") = 1000,
+       "Returns (moved points, report): points inside the body moved onto its surface plus margin. With "
+       "edges (E×2) and their rest_lengths (E), the mesh's edges are then relaxed to at most max(rest length, "
+       "given length) in rounds, pushing out again what that carries inside (pb4u_sim's start): the report "
+       "adds iterations, converged, max_stretch and naive_stretch (the largest edge ratio each point moved "
+       "alone would give).");
 }
 
 }  // namespace pb4u::py_bind

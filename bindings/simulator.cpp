@@ -315,7 +315,9 @@ void bind_simulator_rollout(SimulatorClass& cls) {
                  out["positions"] = positions;
                  out["timings"] = timings;
                  out["world_edges"] = r.world_edges;
-                 out["push_out"] = py::dict(py::arg("count") = r.push_out.count, py::arg("max_depth") = r.push_out.max_depth);
+                 out["push_out"] = py::dict(py::arg("count") = r.push_out.count, py::arg("max_depth") = r.push_out.max_depth,
+                                           py::arg("max_stretch") = r.push_out.max_stretch,
+                                           py::arg("converged") = r.push_out.converged);
                  return out;
              },
              py::arg("start"), py::arg("frames"), py::kw_only(), py::arg("dt") = 1.0 / 30.0,

@@ -52,7 +52,8 @@ def make_frame(level: int, body, newton_iterations: int):
     v, f, _ = make_garment("tshirt", LEVELS[level])
     rest, faces = np.ascontiguousarray(v, np.float32), np.ascontiguousarray(f, np.int32)
     query = pb4u_cpp.BodyQuery(*body)
-    x0, _ = pb4u_cpp.push_out(query, rest)   # as the runner starts
+    from pb4u.simulate import push_out_mesh
+    x0, _ = push_out_mesh(query, rest, rest, faces)   # as the runner starts
     x0 = np.ascontiguousarray(x0, np.float32)
     newton = pb4u_cpp.Newton(rest, faces)
     x1, rep = newton.step(x0, np.zeros_like(x0), friction=0.0, body_next=query, max_iterations=newton_iterations)

@@ -304,4 +304,121 @@ PenetrationReport push_out(const BodyQuery& body, Eigen::Ref<MatX3> points, Scal
     return report;
 }
 
+namespace {
+
+/// The largest ratio of an edge's length to its allowed length.
+double largest_stretch(ConstRef<MatX3> points, ConstRef<MatX2i> edges, const std::vector<double>& allowed) {
+    double worst = 1.0;
+    for (Eigen::Index e = 0; e < edges.rows(); ++e) {
+        const double len = (points.row(edges(e, 0)) - points.row(edges(e, 1))).cast<double>().norm();
+        if (allowed[static_cast<size_t>(e)] > 0) worst = std::max(worst, len / allowed[static_cast<size_t>(e)]);
+    }
+    return worst;
+}
+
+}  // namespace
+
+PushOutReport push_out(const BodyQuery& body, Eigen::Ref<MatX3> points, ConstRef<MatX2i> edges,
+                       ConstRef<VecX> rest_lengths, Scalar margin, int max_rounds) {
+    PB4U_CHECK(margin >= 0 && std::isfinite(margin), "The push-out margin must be a non-negative length.");
+    PB4U_CHECK(max_rounds >= 0, "The push-out's number of rounds must not be negative.");
+    PB4U_CHECK(rest_lengths.size() == edges.rows(), "The push-out needs one rest length per edge: ", edges.rows(),
+               " edges, ", rest_lengths.size(), " lengths.");
+    const Eigen::Index V = points.rows();
+    for (Eigen::Index e = 0; e < edges.rows(); ++e) {
+        PB4U_CHECK(edges(e, 0) >= 0 && edges(e, 0) < V && edges(e, 1) >= 0 && edges(e, 1) < V, "Edge ", e,
+                   " joins vertices that are not among the ", V, " points.");
+    }
+    PushOutReport report;
+    std::vector<SurfacePoint> nearest;
+    body.closest(points, std::numeric_limits<Scalar>::infinity(), nearest);
+    for (size_t i = 0; i < nearest.size(); ++i) {
+        if (!nearest[i].found() || nearest[i].distance >= 0) continue;
+        report.vertices.push_back(static_cast<Index>(i));
+        report.max_depth = std::max(report.max_depth, -nearest[i].distance);
+    }
+    report.count = static_cast<Index>(report.vertices.size());
+    if (report.count == 0) {
+        report.converged = true;
+        return report;
+    }
+    std::vector<double> allowed(static_cast<size_t>(edges.rows()));
+    for (Eigen::Index e = 0; e < edges.rows(); ++e) {
+        const double now = (points.row(edges(e, 0)) - points.row(edges(e, 1))).cast<double>().norm();
+        allowed[static_cast<size_t>(e)] = std::max(static_cast<double>(rest_lengths[e]), now);
+    }
+    {
+        MatX3 alone = points;
+        for (const Index i : report.vertices) {
+            const SurfacePoint& s = nearest[static_cast<size_t>(i)];
+            alone.row(i) = (s.point + margin * s.normal).transpose();
+        }
+        report.naive_stretch = largest_stretch(alone, edges, allowed);
+    }
+    // a point at distance d outside the body cannot reach it before it has moved d: each point is
+    // queried again only once its moves since its last query add up to its distance then
+    Eigen::MatrixX3d x = points.cast<double>();
+    std::vector<double> slack(static_cast<size_t>(V));
+    for (Eigen::Index i = 0; i < V; ++i) {
+        const SurfacePoint& s = nearest[static_cast<size_t>(i)];
+        slack[static_cast<size_t>(i)] = s.found() ? static_cast<double>(s.distance) : std::numeric_limits<double>::infinity();
+    }
+    std::vector<Eigen::Index> inside(report.vertices.begin(), report.vertices.end());
+    constexpr int kPasses = 4;              // edge passes a round
+    constexpr double kTolerance = 1.01;     // of the allowed length
+    double checkpoint = std::numeric_limits<double>::infinity();   // the largest stretch 100 rounds ago
+    for (;;) {
+        for (const Eigen::Index i : inside) {   // onto the surface, as the overload above
+            const SurfacePoint& s = nearest[static_cast<size_t>(i)];
+            x.row(i) = (s.point + margin * s.normal).cast<double>().transpose();
+            slack[static_cast<size_t>(i)] = margin;
+        }
+        double worst = 1.0;
+        for (Eigen::Index e = 0; e < edges.rows(); ++e) {
+            const double len = (x.row(edges(e, 0)) - x.row(edges(e, 1))).norm();
+            if (allowed[static_cast<size_t>(e)] > 0) worst = std::max(worst, len / allowed[static_cast<size_t>(e)]);
+        }
+        report.max_stretch = worst;
+        if (inside.empty() && worst <= kTolerance) {
+            report.converged = true;
+            break;
+        }
+        if (report.iterations >= max_rounds) break;
+        // a mesh whose rest shape does not fit outside the body stays stretched however long it
+        // is relaxed: it stops when 100 rounds took less than 0.5% off the largest stretch (the
+        // points found inside have just been pushed out)
+        if (report.iterations % 100 == 0) {
+            if (worst > 0.995 * checkpoint) break;
+            checkpoint = worst;
+        }
+        ++report.iterations;
+        for (int pass = 0; pass < kPasses; ++pass) {
+            for (Eigen::Index e = 0; e < edges.rows(); ++e) {
+                const Eigen::Index a = edges(e, 0), b = edges(e, 1);
+                const Eigen::RowVector3d d = x.row(b) - x.row(a);
+                const double len = d.norm(), limit = allowed[static_cast<size_t>(e)];
+                if (!(len > limit) || len == 0.0) continue;
+                const Eigen::RowVector3d half = (0.5 * (len - limit) / len) * d;
+                x.row(a) += half;
+                x.row(b) -= half;
+                const double moved = half.norm();
+                slack[static_cast<size_t>(a)] -= moved;
+                slack[static_cast<size_t>(b)] -= moved;
+            }
+        }
+        inside.clear();
+        for (Eigen::Index i = 0; i < V; ++i) {
+            if (slack[static_cast<size_t>(i)] > 0.5 * margin) continue;
+            SurfacePoint& s = nearest[static_cast<size_t>(i)];
+            s = body.closest(x.row(i).transpose().cast<Scalar>(), std::numeric_limits<Scalar>::infinity(), s.face);
+            slack[static_cast<size_t>(i)] = s.found() ? static_cast<double>(s.distance) : std::numeric_limits<double>::infinity();
+            if (s.found() && s.distance < 0) inside.push_back(i);
+        }
+    }
+    points = x.cast<Scalar>();
+    // float rounding may leave a point a hair inside: the last word is the plain push-out's
+    push_out(body, points, margin);
+    return report;
+}
+
 }  // namespace pb4u

@@ -14,7 +14,7 @@ Rollout simulate(Simulator& sim, ConstRef<MatX3> start, int frames, const FrameP
     std::unique_ptr<BodyQuery> query;
     if (!body_frames.empty()) {
         query = std::make_unique<BodyQuery>(body_frames.front(), body_faces);
-        out.push_out = push_out(*query, x, 2e-3f);
+        out.push_out = push_out(*query, x, sim.topology().edges, sim.rest_geometry().edge_lengths, 2e-3f);
     }
     if (sim.has_pins()) sim.set_pin_targets(x);
     sim.reset_guard();

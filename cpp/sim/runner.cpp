@@ -252,7 +252,7 @@ RunResult run_simulation(const RunSettings& given, const std::function<bool(cons
 
     BodyTrack body(s);
     MatX3 x = s.garment.vertices;
-    if (body.present()) push_out(*body.query_now(), x);
+    if (body.present()) push_out(*body.query_now(), x, sim.topology().edges, sim.rest_geometry().edge_lengths);
     RunPins pins(s, sim.topology(), x, body.query_now());
     if (pins.any()) sim.set_pins(pins.mask, pins.targets);
     const std::unique_ptr<detail::Stepper> stepper = detail::make_stepper(s, sim, pins.mask, friction, radius);

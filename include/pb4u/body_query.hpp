@@ -89,4 +89,26 @@ PenetrationReport find_penetrations(const BodyQuery& body, ConstRef<MatX3> point
 /// the surface's outward normal at its nearest point. Returns what it found before moving.
 PenetrationReport push_out(const BodyQuery& body, Eigen::Ref<MatX3> points, Scalar margin = 2e-3f);
 
+/// How a mesh's push-out went (see the overload of push_out with edges).
+struct PushOutReport : PenetrationReport {
+    int iterations = 0;                   ///< rounds of projection and edge relaxation taken
+    bool converged = false;               ///< every edge within 1% of its allowed length at the end
+    double max_stretch = 1.0;             ///< the largest edge length over its allowed length, at the end
+    double naive_stretch = 1.0;           ///< the same had each point been moved alone (the overload above)
+};
+
+/// Moves a mesh that starts partly inside the body out of it without tearing it: the points
+/// inside are moved onto the surface plus `margin` along its outward normal, as the overload above
+/// moves them, and then the mesh's edges (E×2, into `points`) are relaxed, in rounds of
+/// Gauss–Seidel passes, back to at most their allowed length, max(`rest_lengths`, their length in
+/// `points` as given), which drags the pushed points' neighbours along; points that this carries
+/// into the body are pushed out again in the next round. It stops when no point is inside and every
+/// edge is within 1% of its allowed length, after `max_rounds`, or when 100 rounds took less than
+/// 0.5% off the largest stretch (a mesh whose rest shape does not fit outside the body); in every
+/// case no point is left inside. Where nothing starts inside, nothing moves. Pushed out alone, a ring of points around a
+/// limb it is too narrow for is torn apart (edges ten times their length); relaxed, it slides to
+/// where it fits. Deterministic and single-threaded (a start-up pass).
+PushOutReport push_out(const BodyQuery& body, Eigen::Ref<MatX3> points, ConstRef<MatX2i> edges,
+                       ConstRef<VecX> rest_lengths, Scalar margin = 2e-3f, int max_rounds = 1000);
+
 }  // namespace pb4u

@@ -126,7 +126,7 @@ private:
 /// A simulated sequence: positions per frame (frames + 1, the first the start).
 struct Rollout {
     std::vector<MatX3> positions;
-    PenetrationReport push_out;                  ///< what the start pre-pass moved
+    PushOutReport push_out;                      ///< what the start pre-pass moved (push_out with edges)
     std::vector<StageTimes> timings;             ///< per frame
     std::vector<Index> world_edges;              ///< per frame
 };

@@ -202,12 +202,26 @@ class Refiner:
         return torch.as_tensor(out, dtype=x.dtype)
 
 
+def push_out_mesh(query, points: np.ndarray, rest: np.ndarray, faces: np.ndarray,
+                  margin: float = 2e-3) -> tuple[np.ndarray, dict]:
+    """pb4u_sim's start pre-pass: the garment's vertices inside the body moved onto its surface
+    (`margin` out), its edges relaxed back to at most max(rest length, given length) so that the
+    garment is not torn, and what that carries inside pushed out again (pb4u_cpp.push_out with
+    edges, whose rest lengths come from the engine's own rest geometry)."""
+    rest = np.ascontiguousarray(rest, np.float32)
+    topology = pb4u_cpp.build_topology(len(rest), np.ascontiguousarray(faces, np.int32))
+    lengths = np.asarray(pb4u_cpp.rest_geometry(rest, topology).edge_lengths)
+    return pb4u_cpp.push_out(query, np.ascontiguousarray(points, np.float32), margin,
+                             edges=np.asarray(topology.edges), rest_lengths=lengths)
+
+
 def push_out_start(scene: SceneState, x0: torch.Tensor) -> tuple[torch.Tensor, dict]:
-    """Moves garment vertices that start inside the body onto its surface (2 mm out)."""
+    """Moves garment vertices that start inside the body out of it, as pb4u_sim does (push_out_mesh)."""
     if scene.body_frames is None:
         return x0, {"count": 0, "max_depth": 0.0}
     query = pb4u_cpp.BodyQuery(np.ascontiguousarray(scene.body_frames[0], np.float32), scene.body_faces)
-    moved, report = pb4u_cpp.push_out(query, np.ascontiguousarray(x0.detach().numpy(), np.float32), 2e-3)
+    moved, report = push_out_mesh(query, x0.detach().numpy(), scene.graph.rest.detach().numpy(),
+                                  scene.graph.faces.numpy())
     return torch.as_tensor(moved, dtype=x0.dtype), report
 
 

@@ -170,3 +170,57 @@ TEST_CASE("penetrating points are reported and pushed out", "[contact][push-out]
     for (const Index i : moved.vertices) CHECK(body.closest(points.row(i).transpose()).distance == Approx(2e-3).margin(1e-4));
     CHECK(points.row(2) == Eigen::RowVector3f(0.4f, 0, 0));  // outside points stay
 }
+
+TEST_CASE("a ring too narrow for the body slides off it instead of tearing", "[contact][push-out]") {
+    MatX3 v;
+    MatX3i f;
+    test::sphere(0.3, 24, 48, v, f);
+    const BodyQuery body(v, f);
+    // a ring of radius 0.2 m at height 0.1 m, wholly inside the sphere (whose section there has radius 0.283 m)
+    constexpr int n = 64;
+    MatX3 ring(n, 3);
+    MatX2i edges(n, 2);
+    for (int k = 0; k < n; ++k) {
+        const double a = 2.0 * M_PI * k / n;
+        ring.row(k) << static_cast<Scalar>(0.2 * std::cos(a)), 0.1f, static_cast<Scalar>(0.2 * std::sin(a));
+        edges.row(k) << k, (k + 1) % n;
+    }
+    const VecX rest = edge_lengths(ring, edges);
+    MatX3 alone = ring, relaxed = ring;
+    push_out(body, alone, 2e-3f);
+    const VecX torn = edge_lengths(alone, edges);
+    CHECK((torn.array() / rest.array()).maxCoeff() > 1.3);   // each point pushed out alone: the ring stretched by 35%
+    const PushOutReport r = push_out(body, relaxed, edges, rest, 2e-3f);
+    CHECK(r.count == n);
+    CHECK(r.converged);
+    CHECK(r.naive_stretch == Approx((torn.array() / rest.array()).maxCoeff()).epsilon(1e-4));
+    CHECK(r.max_stretch <= 1.01);
+    CHECK(find_penetrations(body, relaxed).count == 0);
+    const VecX kept = edge_lengths(relaxed, edges);
+    CHECK((kept.array() / rest.array()).maxCoeff() <= 1.011);
+    // it slid up to where the sphere is narrow enough: sqrt(0.3² − 0.2²) = 0.224 m
+    CHECK(relaxed.col(1).minCoeff() > 0.2f);
+    CHECK(relaxed.col(1).maxCoeff() < 0.26f);
+}
+
+TEST_CASE("the relaxed push-out moves nothing when nothing is inside, and checks its inputs", "[contact][push-out]") {
+    MatX3 v;
+    MatX3i f;
+    test::sphere(0.3, 24, 48, v, f);
+    const BodyQuery body(v, f);
+    MatX3 points(3, 3);
+    points << 0.4f, 0, 0, 0.5f, 0, 0, 0.5f, 0.1f, 0;
+    MatX2i edges(2, 2);
+    edges << 0, 1, 1, 2;
+    const VecX rest = VecX::Constant(2, 0.01f);   // shorter than the edges are: they keep their length
+    const MatX3 before = points;
+    const PushOutReport r = push_out(body, points, edges, rest);
+    CHECK(r.count == 0);
+    CHECK(r.converged);
+    CHECK(r.iterations == 0);
+    CHECK(points == before);
+    MatX2i bad(1, 2);
+    bad << 0, 3;
+    CHECK_THROWS_AS(push_out(body, points, bad, VecX::Constant(1, 0.1f)), Error);
+    CHECK_THROWS_AS(push_out(body, points, edges, VecX::Constant(1, 0.1f)), Error);
+}

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import pb4u_cpp
+from pb4u.simulate import push_out_mesh
 
 
 def sheet(n: int = 16, size: float = 0.5):
@@ -152,7 +153,7 @@ def test_simulator_refine_is_the_runs_own_step(tmp_path, root):
     body = pb4u_cpp.load_mesh(asset_path("body.obj"))
     bv = np.asarray(body.vertices, np.float32)
     query = pb4u_cpp.BodyQuery(bv, body.faces)
-    x, _ = pb4u_cpp.push_out(query, np.asarray(shirt.vertices, np.float32))
+    x, _ = push_out_mesh(query, shirt.vertices, shirt.vertices, shirt.faces)
     sim = pb4u_cpp.Simulator(asset_path("pb4u_default.h5"), shirt.vertices, shirt.faces, refine=2)
     mask = np.zeros(len(x), bool)
     mask[pb4u_cpp.pins_on_loop(pb4u_cpp.build_topology(shirt), x, "highest")] = True
@@ -199,7 +200,7 @@ def test_simulator_refine_takes_the_runs_automatic_substeps(tmp_path, root):
     for motion_per_substep in (0.025, 0.0):
         sim = pb4u_cpp.Simulator(asset_path("pb4u_default.h5"), shirt.vertices, shirt.faces, refine=2,
                                  max_stretch=0, max_speed=0, drift_stretch=0, substep_motion=motion_per_substep)
-        x, _ = pb4u_cpp.push_out(pb4u_cpp.BodyQuery(poses[0], body.faces), np.asarray(shirt.vertices, np.float32))
+        x, _ = push_out_mesh(pb4u_cpp.BodyQuery(poses[0], body.faces), shirt.vertices, shirt.vertices, shirt.faces)
         prev = x.copy()
         out = [x]
         for t in range(3):
@@ -222,7 +223,7 @@ def test_automatic_substeps_follow_the_garments_motion_near_the_body(root):
     bv = np.asarray(body.vertices, np.float32)
     query = pb4u_cpp.BodyQuery(bv, body.faces)
     shirt = pb4u_cpp.load_mesh(asset_path("shirt.obj"))
-    x, _ = pb4u_cpp.push_out(query, np.asarray(shirt.vertices, np.float32))
+    x, _ = push_out_mesh(query, shirt.vertices, shirt.vertices, shirt.faces)
     lifted = x + np.float32([0.0, 2.0, 0.0])
     sim = pb4u_cpp.Simulator(asset_path("pb4u_default.h5"), shirt.vertices, shirt.faces, refine=1,
                              max_stretch=0, max_speed=0, drift_stretch=0)

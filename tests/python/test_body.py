@@ -124,3 +124,26 @@ def test_shipped_body_carries_a_walk():
     assert stride > 0.2
     np.testing.assert_allclose(walk.positions(0.0), body.mesh.vertices, atol=1e-4)
     np.testing.assert_allclose(walk.positions(2.5), walk.positions(0.5), atol=1e-5)  # it loops
+
+
+def test_push_out_with_edges_keeps_the_shirt_whole(root):
+    """The shirt lifted 0.5 m has its hem inside the shoulders (up to 5.6 cm): each vertex pushed out
+    alone tears edges to 10 times their length; relaxed with the mesh's edges, none is stretched by
+    more than 1% and none stays inside. The binding refuses edges without lengths."""
+    from pb4u._paths import asset_path
+    from pb4u.simulate import push_out_mesh
+    shirt = pb4u_cpp.load_mesh(asset_path("shirt.obj"))
+    body = pb4u_cpp.load_mesh(asset_path("body.obj"))
+    query = pb4u_cpp.BodyQuery(body.vertices, body.faces)
+    lifted = np.asarray(shirt.vertices) + np.float32([0.0, 0.5, 0.0])
+    moved, report = push_out_mesh(query, lifted, shirt.vertices, shirt.faces)
+    assert report["count"] == 168 and report["max_depth"] == pytest.approx(0.0564, abs=1e-3)
+    assert report["converged"] and report["max_stretch"] <= 1.01 and report["naive_stretch"] > 8
+    assert pb4u_cpp.find_penetrations(query, moved)["count"] == 0
+    edges = np.asarray(pb4u_cpp.build_topology(shirt).edges)
+    rest = np.linalg.norm(shirt.vertices[edges[:, 0]] - shirt.vertices[edges[:, 1]], axis=1)
+    assert (np.linalg.norm(moved[edges[:, 0]] - moved[edges[:, 1]], axis=1) / rest).max() < 1.011
+    with pytest.raises(ValueError, match="both edges and rest_lengths"):
+        pb4u_cpp.push_out(query, lifted, edges=edges)
+    with pytest.raises(ValueError, match="one length per edge"):
+        pb4u_cpp.push_out(query, lifted, edges=edges, rest_lengths=rest[:-1])

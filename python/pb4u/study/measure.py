@@ -41,6 +41,7 @@ from pb4u import defaults  # noqa: E402
 import pb4u_cpp  # noqa: E402
 from pb4u._paths import asset_path  # noqa: E402
 from pb4u.data import Dataset  # noqa: E402
+from pb4u.simulate import push_out_mesh  # noqa: E402
 from pb4u.gap import (CONVERGED, FRICTION, GRAVITY, HOOD, RADIUS, TERMS, TRAINING, BlockDescentMethod,  # noqa: E402,F401
                       Frame, GnnMethod, energies, energy, energy_terms, newton_step, relative_gap)
 
@@ -96,8 +97,7 @@ def scene_start(data: Dataset, garment: str, motion: str, level: int, frames: in
     body_frames = data.body_frames(motion)
     if frames + 1 > len(body_frames):
         body_frames = np.concatenate([body_frames] * ((frames + 1) // len(body_frames) + 1))
-    x0, _ = pb4u_cpp.push_out(pb4u_cpp.BodyQuery(np.ascontiguousarray(body_frames[0], np.float32), body["faces"]),
-                              np.ascontiguousarray(v, np.float32))
+    x0, _ = push_out_mesh(pb4u_cpp.BodyQuery(np.ascontiguousarray(body_frames[0], np.float32), body["faces"]), v, v, f)
     return v, f, body["faces"], body_frames, np.asarray(x0)
 
 
