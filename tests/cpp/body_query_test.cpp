@@ -25,6 +25,14 @@ double brute_force_distance(const MatX3& v, const MatX3i& f, const Vec3d& p) {
     return best;
 }
 
+/// A sphere of radius 0.3 m about the origin, as a body.
+BodyQuery sphere_body() {
+    MatX3 v;
+    MatX3i f;
+    test::sphere(0.3, 24, 48, v, f);
+    return BodyQuery(v, f);
+}
+
 }  // namespace
 
 TEST_CASE("closest point on a triangle matches dense sampling", "[contact][triangle]") {
@@ -155,10 +163,7 @@ TEST_CASE("a moving body refits and interpolates its velocity", "[contact][body-
 }
 
 TEST_CASE("penetrating points are reported and pushed out", "[contact][push-out]") {
-    MatX3 v;
-    MatX3i f;
-    test::sphere(0.3, 24, 48, v, f);
-    const BodyQuery body(v, f);
+    const BodyQuery body = sphere_body();
     MatX3 points(4, 3);
     points << 0.29f, 0, 0, 0, 0.2f, 0, 0.4f, 0, 0, 0, 0, -0.31f;
     const PenetrationReport before = find_penetrations(body, points);
@@ -172,10 +177,7 @@ TEST_CASE("penetrating points are reported and pushed out", "[contact][push-out]
 }
 
 TEST_CASE("a ring too narrow for the body slides off it instead of tearing", "[contact][push-out]") {
-    MatX3 v;
-    MatX3i f;
-    test::sphere(0.3, 24, 48, v, f);
-    const BodyQuery body(v, f);
+    const BodyQuery body = sphere_body();
     // a ring of radius 0.2 m at height 0.1 m, wholly inside the sphere (whose section there has radius 0.283 m)
     constexpr int n = 64;
     MatX3 ring(n, 3);
@@ -204,10 +206,7 @@ TEST_CASE("a ring too narrow for the body slides off it instead of tearing", "[c
 }
 
 TEST_CASE("the relaxed push-out moves nothing when nothing is inside, and checks its inputs", "[contact][push-out]") {
-    MatX3 v;
-    MatX3i f;
-    test::sphere(0.3, 24, 48, v, f);
-    const BodyQuery body(v, f);
+    const BodyQuery body = sphere_body();
     MatX3 points(3, 3);
     points << 0.4f, 0, 0, 0.5f, 0, 0, 0.5f, 0.1f, 0;
     MatX2i edges(2, 2);
