@@ -162,7 +162,8 @@ def build_cases(work: Path, quick: bool, only: list[str] | None = None) -> list[
     cases.append(Case("start_inside", "the shirt starting 1 cm inside the body (pushed out before frame 1)",
                       write_obj(work / "shirt_inside.obj", inside, sf), body_obj, [], n, newton=not quick))
     cases.append(Case("fall_onto_body", "the shirt starting 0.5 m above the body, falling onto it (its hem starts "
-                      "around the head: 168 vertices start up to 5.6 cm inside it and are pushed out before frame 1)",
+                      "in the shoulders: 168 vertices up to 5.6 cm inside, pushed out with the garment kept whole "
+                      "before frame 1)",
                       write_obj(work / "shirt_above.obj", sv + [0.0, 0.5, 0.0], sf), body_obj, [], max(n, 90), newton=not quick))
     clear = float(bv[:, 1].max() - sv[:, 1].min()) + 0.02   # the hem 2 cm above the head
     cases.append(Case("drop_onto_body", f"the shirt starting {clear:.2f} m up, clear of the body, falling onto the head "
