@@ -20,7 +20,7 @@ from pb4u.features import MATERIAL_RANGES
 from pb4u.graph import GarmentGraph
 from pb4u.model import ModelConfig, Pb4uModel, integrate
 from pb4u.physics import Material, masses
-from pb4u.simulate import SceneState, contact_dict, rollout, world_edges
+from pb4u.simulate import SceneState, contact_dict, push_out_mesh, rollout, world_edges
 from pb4u import defaults
 
 
@@ -118,7 +118,7 @@ class Sequence:
             self.free = bool(rng.random() < config.free_probability)
         self.x = self.graph.rest.clone()
         query = pb4u_cpp.BodyQuery(self.body(0), self.faces)
-        moved, _ = pb4u_cpp.push_out(query, np.ascontiguousarray(self.x.numpy(), np.float32), 2e-3)
+        moved, _ = push_out_mesh(query, self.x.numpy(), self.graph.rest.numpy(), self.graph.faces.numpy())   # as pb4u_sim
         self.x = torch.as_tensor(moved)
         self.prev = self.x.clone()
         n = self.graph.num_vertices
