@@ -357,7 +357,7 @@ PushOutReport push_out(const BodyQuery& body, Eigen::Ref<MatX3> points, ConstRef
     }
     // a point at distance d outside the body cannot reach it before it has moved d: each point is
     // queried again only once its moves since its last query add up to its distance then
-    Eigen::MatrixX3d x = points.cast<double>();
+    MatX3d x = points.cast<double>();
     std::vector<double> slack(static_cast<size_t>(V));
     for (Eigen::Index i = 0; i < V; ++i) {
         const SurfacePoint& s = nearest[static_cast<size_t>(i)];
