@@ -274,10 +274,13 @@ const MatX3i& BodyQuery::faces() const { return impl_->faces; }
 Index BodyQuery::num_vertices() const { return static_cast<Index>(impl_->vertices.rows()); }
 Index BodyQuery::num_faces() const { return static_cast<Index>(impl_->faces.rows()); }
 
-PenetrationReport find_penetrations(const BodyQuery& body, ConstRef<MatX3> points) {
-    std::vector<SurfacePoint> nearest;
+namespace {
+
+/// The points' nearest body points (`nearest`, filled) and which of the points lie inside.
+template <class Report>
+Report penetrations(const BodyQuery& body, ConstRef<MatX3> points, std::vector<SurfacePoint>& nearest) {
     body.closest(points, std::numeric_limits<Scalar>::infinity(), nearest);
-    PenetrationReport report;
+    Report report;
     for (size_t i = 0; i < nearest.size(); ++i) {
         if (nearest[i].found() && nearest[i].distance < 0) {
             report.vertices.push_back(static_cast<Index>(i));
@@ -288,30 +291,45 @@ PenetrationReport find_penetrations(const BodyQuery& body, ConstRef<MatX3> point
     return report;
 }
 
+/// Each listed point onto its nearest body point plus `margin` along the outward normal.
+template <class Points>
+void onto_surface(Points& points, const std::vector<Index>& which, const std::vector<SurfacePoint>& nearest,
+                  Scalar margin) {
+    for (const Index i : which) {
+        const SurfacePoint& s = nearest[static_cast<size_t>(i)];
+        points.row(i) = (s.point + margin * s.normal).transpose().template cast<typename Points::Scalar>();
+    }
+}
+
+}  // namespace
+
+PenetrationReport find_penetrations(const BodyQuery& body, ConstRef<MatX3> points) {
+    std::vector<SurfacePoint> nearest;
+    return penetrations<PenetrationReport>(body, points, nearest);
+}
+
 PenetrationReport push_out(const BodyQuery& body, Eigen::Ref<MatX3> points, Scalar margin) {
     PB4U_CHECK(margin >= 0 && std::isfinite(margin), "The push-out margin must be a non-negative length.");
     std::vector<SurfacePoint> nearest;
-    body.closest(points, std::numeric_limits<Scalar>::infinity(), nearest);
-    PenetrationReport report;
-    for (size_t i = 0; i < nearest.size(); ++i) {
-        const SurfacePoint& s = nearest[i];
-        if (!s.found() || s.distance >= 0) continue;
-        report.vertices.push_back(static_cast<Index>(i));
-        report.max_depth = std::max(report.max_depth, -s.distance);
-        points.row(static_cast<Eigen::Index>(i)) = (s.point + margin * s.normal).transpose();
-    }
-    report.count = static_cast<Index>(report.vertices.size());
+    const PenetrationReport report = penetrations<PenetrationReport>(body, points, nearest);
+    onto_surface(points, report.vertices, nearest, margin);
     return report;
 }
 
 namespace {
 
-/// The largest ratio of an edge's length to its allowed length.
-double largest_stretch(ConstRef<MatX3> points, ConstRef<MatX2i> edges, const std::vector<double>& allowed) {
+/// The length of edge e of `points`, in double precision.
+template <class Points>
+double edge_length(const Points& points, ConstRef<MatX2i> edges, Eigen::Index e) {
+    return (points.row(edges(e, 0)) - points.row(edges(e, 1))).template cast<double>().norm();
+}
+
+/// The largest ratio of an edge's length to its allowed length (at least 1).
+template <class Points>
+double largest_stretch(const Points& points, ConstRef<MatX2i> edges, const std::vector<double>& allowed) {
     double worst = 1.0;
     for (Eigen::Index e = 0; e < edges.rows(); ++e) {
-        const double len = (points.row(edges(e, 0)) - points.row(edges(e, 1))).cast<double>().norm();
-        if (allowed[static_cast<size_t>(e)] > 0) worst = std::max(worst, len / allowed[static_cast<size_t>(e)]);
+        if (allowed[static_cast<size_t>(e)] > 0) worst = std::max(worst, edge_length(points, edges, e) / allowed[static_cast<size_t>(e)]);
     }
     return worst;
 }
@@ -329,30 +347,19 @@ PushOutReport push_out(const BodyQuery& body, Eigen::Ref<MatX3> points, ConstRef
         PB4U_CHECK(edges(e, 0) >= 0 && edges(e, 0) < V && edges(e, 1) >= 0 && edges(e, 1) < V, "Edge ", e,
                    " joins vertices that are not among the ", V, " points.");
     }
-    PushOutReport report;
     std::vector<SurfacePoint> nearest;
-    body.closest(points, std::numeric_limits<Scalar>::infinity(), nearest);
-    for (size_t i = 0; i < nearest.size(); ++i) {
-        if (!nearest[i].found() || nearest[i].distance >= 0) continue;
-        report.vertices.push_back(static_cast<Index>(i));
-        report.max_depth = std::max(report.max_depth, -nearest[i].distance);
-    }
-    report.count = static_cast<Index>(report.vertices.size());
+    PushOutReport report = penetrations<PushOutReport>(body, points, nearest);
     if (report.count == 0) {
         report.converged = true;
         return report;
     }
     std::vector<double> allowed(static_cast<size_t>(edges.rows()));
     for (Eigen::Index e = 0; e < edges.rows(); ++e) {
-        const double now = (points.row(edges(e, 0)) - points.row(edges(e, 1))).cast<double>().norm();
-        allowed[static_cast<size_t>(e)] = std::max(static_cast<double>(rest_lengths[e]), now);
+        allowed[static_cast<size_t>(e)] = std::max(static_cast<double>(rest_lengths[e]), edge_length(points, edges, e));
     }
     {
         MatX3 alone = points;
-        for (const Index i : report.vertices) {
-            const SurfacePoint& s = nearest[static_cast<size_t>(i)];
-            alone.row(i) = (s.point + margin * s.normal).transpose();
-        }
+        onto_surface(alone, report.vertices, nearest, margin);
         report.naive_stretch = largest_stretch(alone, edges, allowed);
     }
     // a point at distance d outside the body cannot reach it before it has moved d: each point is
@@ -363,21 +370,14 @@ PushOutReport push_out(const BodyQuery& body, Eigen::Ref<MatX3> points, ConstRef
         const SurfacePoint& s = nearest[static_cast<size_t>(i)];
         slack[static_cast<size_t>(i)] = s.found() ? static_cast<double>(s.distance) : std::numeric_limits<double>::infinity();
     }
-    std::vector<Eigen::Index> inside(report.vertices.begin(), report.vertices.end());
+    std::vector<Index> inside = report.vertices;
     constexpr int kPasses = 4;              // edge passes a round
     constexpr double kTolerance = 1.01;     // of the allowed length
     double checkpoint = std::numeric_limits<double>::infinity();   // the largest stretch 100 rounds ago
     for (;;) {
-        for (const Eigen::Index i : inside) {   // onto the surface, as the overload above
-            const SurfacePoint& s = nearest[static_cast<size_t>(i)];
-            x.row(i) = (s.point + margin * s.normal).cast<double>().transpose();
-            slack[static_cast<size_t>(i)] = margin;
-        }
-        double worst = 1.0;
-        for (Eigen::Index e = 0; e < edges.rows(); ++e) {
-            const double len = (x.row(edges(e, 0)) - x.row(edges(e, 1))).norm();
-            if (allowed[static_cast<size_t>(e)] > 0) worst = std::max(worst, len / allowed[static_cast<size_t>(e)]);
-        }
+        onto_surface(x, inside, nearest, margin);   // as the overload above
+        for (const Index i : inside) slack[static_cast<size_t>(i)] = margin;
+        const double worst = largest_stretch(x, edges, allowed);
         report.max_stretch = worst;
         if (inside.empty() && worst <= kTolerance) {
             report.converged = true;
@@ -407,7 +407,7 @@ PushOutReport push_out(const BodyQuery& body, Eigen::Ref<MatX3> points, ConstRef
             }
         }
         inside.clear();
-        for (Eigen::Index i = 0; i < V; ++i) {
+        for (Index i = 0; i < V; ++i) {
             if (slack[static_cast<size_t>(i)] > 0.5 * margin) continue;
             SurfacePoint& s = nearest[static_cast<size_t>(i)];
             s = body.closest(x.row(i).transpose().cast<Scalar>(), std::numeric_limits<Scalar>::infinity(), s.face);
