@@ -55,10 +55,12 @@ target_link_libraries(pb4u
   PUBLIC Eigen3::Eigen pb4u_arch
   PRIVATE assimp::assimp tinyobjloader::tinyobjloader nanoflann::nanoflann embree tomlplusplus::tomlplusplus HDF5::HDF5 ZLIB::ZLIB SuiteSparse::CHOLMOD
           $<BUILD_INTERFACE:pb4u_warnings>)
-# Square roots without errno (nothing here reads it): otherwise a possible errno store keeps the
-# per-element loops that block descent runs in vector lanes scalar.
+# Square roots without errno and floating-point operations without traps (nothing here reads
+# errno or the floating-point exception flags): otherwise a possible errno store, or a division
+# that only some lanes take, keeps the per-element loops that block descent runs in vector lanes
+# scalar. Neither changes a computed value.
 if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
-  target_compile_options(pb4u PRIVATE -fno-math-errno)
+  target_compile_options(pb4u PRIVATE -fno-math-errno -fno-trapping-math)
 endif()
 # Every GEMM runs inside the engine's own parallel regions; Eigen must not start threads of its own.
 target_compile_definitions(pb4u PRIVATE EIGEN_DONT_PARALLELIZE)

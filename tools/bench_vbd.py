@@ -91,7 +91,9 @@ def compare_with_baseline(frame: Path, threads: int, args) -> tuple[float, float
     """Median ms of a whole Chebyshev step with the baseline's pb4u_cpp and with this one, each in its
     own process, taken in turns (three rounds) so that both see the same machine."""
     def run(pythonpath: str) -> float:
-        env = dict(os.environ, PYTHONPATH=pythonpath + os.pathsep + str(ROOT / "python"))
+        # a shared libpb4u.so.0 beside the module comes first too (a copy of the baseline's own)
+        env = dict(os.environ, PYTHONPATH=pythonpath + os.pathsep + str(ROOT / "python"),
+                   LD_LIBRARY_PATH=os.pathsep.join(p for p in (pythonpath, os.environ.get("LD_LIBRARY_PATH", "")) if p))
         out = subprocess.run([sys.executable, __file__, "--worker", str(frame), "--threads", str(threads),
                               "--sweeps", str(args.sweeps), "--repeats", str(args.repeats)],
                              env=env, check=True, capture_output=True, text=True).stdout
@@ -239,7 +241,8 @@ def main(argv=None) -> int:
     p.add_argument("--render", metavar="JSON", help="only write the document again from a --json file")
     p.add_argument("--baseline", metavar="DIR",
                    help="a folder holding another build's pb4u_cpp module (e.g. build/python of an earlier commit): "
-                        "its whole step is timed beside this one's, in turns, and the speed-up reported")
+                        "its whole step is timed beside this one's, in turns, and the speed-up reported; a build with a "
+                        "shared libpb4u needs a copy of its libpb4u.so.0 in the folder too")
     p.add_argument("--baseline-label", help="how the document names the baseline (default: its folder)")
     p.add_argument("--worker", metavar="NPZ", help=argparse.SUPPRESS)
     args = p.parse_args(argv)

@@ -318,6 +318,39 @@ BlockDescent::BlockDescent(ConstRef<MatX3> rest, ConstRef<MatX3i> faces) : energ
             hs.weight[k] = hc.weight;
         }
     }
+    // every face and hinge once, for the potential (see faces_)
+    const size_t nf = static_cast<size_t>(whole_blocks(static_cast<Index>(F.rows())));
+    const size_t nh = static_cast<size_t>(whole_blocks(static_cast<Index>(H.rows())));
+    face_first_.assign(nf, 0);
+    for (std::vector<Index>* v : {&faces_.a, &faces_.b}) v->assign(nf, 0);
+    for (std::vector<double>* v : {&faces_.da0, &faces_.da1, &faces_.db0, &faces_.db1, &faces_.area_thickness}) v->assign(nf, 0.0);
+    for (Eigen::Index face = 0; face < F.rows(); ++face) {
+        const size_t k = static_cast<size_t>(face);
+        const double area = energy_.face_area()[static_cast<Index>(face)];
+        if (area == 0.0) continue;   // no area at rest: no membrane energy (padding)
+        const Eigen::Matrix<double, 2, 3> d = detail::corner_vectors(energy_.dm_inverse()[k]);
+        face_first_[k] = F(face, 0);
+        faces_.a[k] = F(face, 1);
+        faces_.b[k] = F(face, 2);
+        faces_.da0[k] = d(0, 1);
+        faces_.da1[k] = d(1, 1);
+        faces_.db0[k] = d(0, 2);
+        faces_.db1[k] = d(1, 2);
+        faces_.area_thickness[k] = area * kThickness;
+    }
+    hinge_rest_.assign(nh, 0.0);
+    for (std::vector<Index>* v : {&hinges_.v0, &hinges_.v1, &hinges_.v2, &hinges_.v3, &hinges_.hinge}) v->assign(nh, 0);
+    for (std::vector<double>* v : {&hinges_.corner, &hinges_.weight}) v->assign(nh, 0.0);
+    for (Eigen::Index h = 0; h < H.rows(); ++h) {
+        const size_t k = static_cast<size_t>(h);
+        hinges_.v0[k] = H(h, 0);
+        hinges_.v1[k] = H(h, 1);
+        hinges_.v2[k] = H(h, 2);
+        hinges_.v3[k] = H(h, 3);
+        hinges_.hinge[k] = static_cast<Index>(h);
+        hinges_.weight[k] = energy_.hinge_weight()[static_cast<Index>(h)];
+        hinge_rest_[k] = energy_.hinge_rest_angle()[static_cast<Index>(h)];
+    }
     trial_delta_.assign(nhs, 0.0);
     angle_sine_.assign(nhs, 0.0);
     angle_cosine_.assign(nhs, 0.0);
@@ -535,6 +568,9 @@ double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i,
         for (Index s0 = hinge_slot_[static_cast<size_t>(i)].begin; s0 < hinge_slot_[static_cast<size_t>(i)].end; s0 += kLanes) {
             alignas(64) double q[12][kLanes];
             gather_hinges(hs, X, nullptr, s0, q);
+            // the angles go to lane arrays first: a store into a member inside the lanes could
+            // alias the slots' fields the lanes read, which keeps the loop scalar
+            alignas(64) double sines[kLanes], cosines[kLanes];
             PB4U_LANES
             for (int l = 0; l < kLanes; ++l) {
                 const size_t k = static_cast<size_t>(s0 + l);
@@ -544,8 +580,8 @@ double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i,
                 const double sine = h.sine, cosine = h.cosine;
                 const double a0 = n0x * n0x + n0y * n0y + n0z * n0z, a1 = n1x * n1x + n1y * n1y + n1z * n1z;
                 const bool angle = sine * sine + cosine * cosine > 1e-40 * clamped * clamped;
-                angle_sine_[k] = angle ? sine : nan;
-                angle_cosine_[k] = angle ? cosine : nan;
+                sines[l] = angle ? sine : nan;
+                cosines[l] = angle ? cosine : nan;
                 const double w = hs.weight[k], kw = m.bending * w;
                 const double scale = std::max(len2, 1e-30), least = 1e-24 * scale * scale;
                 const bool ok = (a0 > least) & (a1 > least) & (kw != 0.0);
@@ -574,6 +610,8 @@ double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i,
                 acc[8][l] += stiff * uy * uz;
                 acc[9][l] += stiff * uz * uz;
             }
+            std::copy(sines, sines + kLanes, angle_sine_.begin() + s0);
+            std::copy(cosines, cosines + kLanes, angle_cosine_.begin() + s0);
         }
         e += lane_sum(sum);
     }
@@ -681,33 +719,63 @@ double BlockDescent::total_energy(const Frame& f, const MatX3d& x) const {
 }
 
 double BlockDescent::potential(const Frame& f, const MatX3d& x, std::vector<double>& deltas) {
-    // summed in fixed chunks, so that the total is the same on any number of threads
+    // summed in fixed chunks of whole blocks of lanes, so that the total is the same on any
+    // number of threads; faces and hinges kLanes at a time, as the vertices' solves measure them
     constexpr Index kChunks = 32;
+    constexpr double pi = 3.14159265358979323846;
     partial_.assign(static_cast<size_t>(3 * kChunks), 0.0);
     const Material& m = f.material;
-    const MatX3i& F = energy_.faces();
-    const MatX4i& H = energy_.hinges();
-    const Index nf = static_cast<Index>(F.rows()), nh = m.bending == 0.0 ? 0 : static_cast<Index>(H.rows());
+    const Index face_blocks = static_cast<Index>(faces_.a.size()) / kLanes;
+    const Index hinge_blocks = m.bending == 0.0 ? 0 : static_cast<Index>(hinges_.v0.size()) / kLanes;
+    const Index nh = static_cast<Index>(energy_.hinges().rows());
     const Index nv = energy_.num_vertices();
+    const double* X = x.data();
     detail::parallel_for(3 * kChunks, [&](Index chunk, int) {
         const Index part = chunk / kChunks, c = chunk % kChunks;
         double sum = 0.0;
         if (part == 0) {
-            for (Index face = nf * c / kChunks; face < nf * (c + 1) / kChunks; ++face) {
-                const double area = energy_.face_area()[face];
-                if (area == 0.0) continue;
-                const detail::StvkState st = detail::stvk_state(row_of(x, F(face, 0)), row_of(x, F(face, 1)),
-                                                                row_of(x, F(face, 2)),
-                                                                energy_.dm_inverse()[static_cast<size_t>(face)], m.mu, m.lambda);
-                sum += detail::stvk_energy(st, m.mu, m.lambda, area);
+            alignas(64) double lanes[kLanes] = {};
+            for (Index block = face_blocks * c / kChunks; block < face_blocks * (c + 1) / kChunks; ++block) {
+                const Index s0 = block * kLanes;
+                alignas(64) double q[6][kLanes], o[3][kLanes];   // corners a and b; the first corner
+                gather_faces(faces_, X, s0, q);
+                for (int l = 0; l < kLanes; ++l) {
+                    const double* p = X + 3 * static_cast<size_t>(face_first_[static_cast<size_t>(s0 + l)]);
+                    for (int k = 0; k < 3; ++k) o[k][l] = p[k];
+                }
+                PB4U_LANES
+                for (int l = 0; l < kLanes; ++l) {
+                    const size_t k = static_cast<size_t>(s0 + l);
+                    const double at = faces_.area_thickness[k];
+                    const FaceLane r = face_lane(q[0][l] - o[0][l], q[1][l] - o[1][l], q[2][l] - o[2][l], q[3][l] - o[0][l],
+                                                 q[4][l] - o[1][l], q[5][l] - o[2][l], faces_.da0[k], faces_.da1[k],
+                                                 faces_.db0[k], faces_.db1[k], at, m.mu, m.lambda);
+                    lanes[l] += at == 0.0 ? 0.0 : r.energy;
+                }
             }
+            sum = lane_sum(lanes);
         } else if (part == 1) {
-            for (Index h = nh * c / kChunks; h < nh * (c + 1) / kChunks; ++h) {
-                const double d = detail::bend_delta(row_of(x, H(h, 0)), row_of(x, H(h, 1)), row_of(x, H(h, 2)),
-                                                    row_of(x, H(h, 3)), energy_.hinge_rest_angle()[h]);
-                deltas[static_cast<size_t>(h)] = d;
-                sum += 0.5 * m.bending * energy_.hinge_weight()[h] * d * d;
+            alignas(64) double lanes[kLanes] = {};
+            for (Index block = hinge_blocks * c / kChunks; block < hinge_blocks * (c + 1) / kChunks; ++block) {
+                const Index s0 = block * kLanes;
+                alignas(64) double q[12][kLanes], delta[kLanes];
+                gather_hinges(hinges_, X, nullptr, s0, q);
+                PB4U_LANES
+                for (int l = 0; l < kLanes; ++l) {
+                    const size_t k = static_cast<size_t>(s0 + l);
+                    // detail::bend_delta's angle: atan2 of the sine and cosine, both scaled by |e|
+                    const HingeGeometry h = hinge_geometry(q, l);
+                    const bool angle = h.sine * h.sine + h.cosine * h.cosine > 1e-40 * h.clamped * h.clamped;
+                    double d = (angle ? detail::lane_atan2(h.sine, h.cosine) : 0.0) - hinge_rest_[k];
+                    d = d > pi ? d - 2.0 * pi : d;
+                    d = d <= -pi ? d + 2.0 * pi : d;
+                    delta[l] = d;
+                    lanes[l] += hinge_lane_energy(m.bending, hinges_.weight[k], d);
+                }
+                const Index n = std::min<Index>(kLanes, nh - s0);
+                std::copy(delta, delta + n, deltas.begin() + s0);
             }
+            sum = lane_sum(lanes);
         } else {
             for (Index i = nv * c / kChunks; i < nv * (c + 1) / kChunks; ++i) sum += vertex_energy(f, i, row_of(x, i));
         }

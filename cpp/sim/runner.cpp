@@ -175,7 +175,7 @@ public:
     /// Adds the frame x → next (prev before x) to `r`.
     void add(const MatX3& prev, const MatX3& x, const MatX3& next, const BodyTrack& body, const VertexContacts* now,
              RunResult& r) {
-        const Index V = x.rows();
+        const Index V = static_cast<Index>(x.rows());
         double inside = 0;
         if (body.present()) {
             body.query_next()->closest(next, radius_, after_);

@@ -114,9 +114,9 @@ std::string stats_json(const RunResult& r) {
         j << "},\n";
     }
     if (r.step_filter) {
-        long total = 0;
-        for (const int c : r.filter_corrections) total += c;
-        j << "  \"step_filter_corrections\": " << total << ",\n";
+        long corrections = 0;
+        for (const int c : r.filter_corrections) corrections += c;
+        j << "  \"step_filter_corrections\": " << corrections << ",\n";
     }
     if (!r.starts.empty()) {   // the refinement's start search: frames started at each point
         std::array<int, 3> count{};

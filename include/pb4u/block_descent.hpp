@@ -152,6 +152,12 @@ private:
         Index begin = 0, end = 0;
     };
     std::vector<SlotRange> face_slot_, hinge_slot_;   ///< (V) each vertex's slots
+    /// Every face and every hinge once, for the potential: the faces seen from their first corner
+    /// and the hinges from corner 0, in index order, padded to whole blocks of lanes (weight 0)
+    FaceSlots faces_;
+    HingeSlots hinges_;
+    std::vector<Index> face_first_;                   ///< (faces_) each face's first corner
+    std::vector<double> hinge_rest_;                  ///< (hinges_) each hinge's rest angle
     FaceSlots face_slots_;
     HingeSlots hinge_slots_;
     std::vector<double> trial_delta_;                 ///< per hinge slot: δ at a vertex's trial position

@@ -3,8 +3,11 @@
 // the same result on any number of threads.
 #include <catch2/catch.hpp>
 
+#include <algorithm>
 #include <array>
 #include <cmath>
+#include <cstdint>
+#include <vector>
 
 #include "fixtures.hpp"
 #include "pb4u/block_descent.hpp"
@@ -424,4 +427,33 @@ TEST_CASE("The bending angle wrapped by turns is the energy's atan2-wrapped one"
             CHECK(delta <= 3.14159265358979323846);
         }
     }
+}
+
+TEST_CASE("The lanes' atan2 is std::atan2 to within a few units in the last place", "[block-descent][elements]") {
+    constexpr double pi = 3.14159265358979323846;
+    // every octant and the boundaries of its reduction (tan π/16, tan 3π/16), signed zeros, and
+    // magnitudes far apart
+    std::vector<double> values = {0.0, -0.0, 1.0, -1.0, 0.19891236737965800691, 0.66817863791929891999,
+                                  0.41421356237309504880, 1e-300, -1e-300, 1e300, -1e300, 3.0, -7.5};
+    std::uint64_t state = 12345;
+    for (int k = 0; k < 20000; ++k) {
+        state = state * 6364136223846793005ULL + 1442695040888963407ULL;
+        const double unit = static_cast<double>(state >> 11) / 9007199254740992.0;   // [0, 1)
+        const double magnitude = std::pow(10.0, 12.0 * unit - 6.0);
+        values.push_back((state & 1) != 0 ? magnitude : -magnitude);
+    }
+    double worst = 0.0;
+    for (size_t a = 0; a + 1 < values.size(); ++a) {
+        const double y = values[a], x = values[a + 1];
+        const double want = std::atan2(y, x), got = detail::lane_atan2(y, x);
+        REQUIRE(std::signbit(got) == std::signbit(want));
+        const double ulp = std::nextafter(std::abs(want), 4.0) - std::abs(want);
+        worst = std::max(worst, std::abs(got - want) / ulp);
+    }
+    INFO("largest difference: " << worst << " units in the last place");
+    CHECK(worst <= 4.0);
+    CHECK(detail::lane_atan2(0.0, -1.0) == pi);
+    CHECK(detail::lane_atan2(-0.0, -1.0) == -pi);
+    CHECK(detail::lane_atan2(0.0, 0.0) == 0.0);
+    CHECK(detail::lane_atan2(1.0, 0.0) == 0.5 * pi);
 }
