@@ -119,9 +119,40 @@ def rotation_y(angle: float) -> np.ndarray:
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
-def body_cache(path: Path, frames: np.ndarray) -> Path:
-    pb4u_cpp.write_pc2(str(path), np.ascontiguousarray(frames, np.float32), 0.0, 1.0)
+def body_cache(path: Path, frames: np.ndarray, samples_per_frame: int = 1) -> Path:
+    """A PC2 cache of the body, `samples_per_frame` samples a frame (at 30 fps)."""
+    pb4u_cpp.write_pc2(str(path), np.ascontiguousarray(frames, np.float32), 0.0, 1.0 / samples_per_frame)
     return path
+
+
+LIMB_RAISE = 1.2      # rad, the arm raise's angle above the A-pose
+LIMB_SPEED = 10.0     # m/s, the fastest body vertex (a hand) at the middle of each swing
+LIMB_SAMPLES = 10     # body samples a frame: substeps see the arc, not its chord between frames
+
+
+def arm_swing_cache(path: Path, frames: int, fps: float = 30.0) -> tuple[Path, float]:
+    """The shipped body's own skeleton raising and lowering both arms (the procedural arm raise,
+    looped) so fast that its fastest vertex moves at LIMB_SPEED: the body stays whole (linear-blend
+    skinning), unlike a rigid shift of the arm's vertices. Returns the cache and the fastest speed
+    measured on it (m/s, by differences of its samples)."""
+    body = pb4u_cpp.load_skinned_body(str(ROOT / "assets" / "body.glb"))
+
+    def positions(duration: float, times: np.ndarray) -> np.ndarray:
+        anim = pb4u_cpp.procedural_motion(body, {"kind": "arm_raise", "duration": duration, "raise_angle": LIMB_RAISE,
+                                                 "amplitude": 1.0})
+        motion = pb4u_cpp.SkeletalMotion(body, anim, loop=True)
+        return np.stack([np.asarray(motion.positions(float(t)), np.float64) for t in times])
+
+    def fastest(p: np.ndarray, dt: float) -> float:
+        return float(np.linalg.norm(np.diff(p, axis=0), axis=2).max() / dt)
+
+    # the speed scales with 1 / duration: measure it over one raise of 1 s, then scale
+    fine = 1.0 / 600.0
+    duration = fastest(positions(1.0, np.arange(0.0, 1.0 + fine, fine)), fine) / LIMB_SPEED
+    dt = 1.0 / (fps * LIMB_SAMPLES)
+    cache = positions(duration, np.arange(frames * LIMB_SAMPLES + 1) * dt)
+    body_cache(path, cache, LIMB_SAMPLES)
+    return path, fastest(cache, dt)
 
 
 def build_cases(work: Path, quick: bool, only: list[str] | None = None) -> list[Case]:
@@ -190,13 +221,10 @@ def build_cases(work: Path, quick: bool, only: list[str] | None = None) -> list[
     spin = np.stack([bv @ rotation_y(2 * np.pi * 3.0 * t).T for t in frames])
     cases.append(Case("spin_3_turns", "the body spinning at 3 turns per second",
                       shirt, body_obj, ["--body-motion", str(body_cache(work / "spin.pc2", spin))], n, newton=not quick))
-    arm = bv[:, 0] > 0.25   # the right arm beyond the shoulder
-    limb = []
-    for t in frames:        # up and down, 10 m/s at the middle of each swing
-        y = 0.15 * np.sin(2 * np.pi * (10.0 / (2 * np.pi * 0.15)) * t)
-        limb.append(bv + np.where(arm[:, None], [0.0, y, 0.0], 0.0))
-    cases.append(Case("limb_10_m_s", "the right arm swinging up and down at up to 10 m/s",
-                      shirt, body_obj, ["--body-motion", str(body_cache(work / "limb.pc2", np.stack(limb)))], n, newton=not quick))
+    limb_path, limb_speed = arm_swing_cache(work / "limb.pc2", n)
+    cases.append(Case("limb_10_m_s", f"both arms of the skinned body swinging up and down through {LIMB_RAISE:.1f} rad, "
+                      f"the hands at up to {limb_speed:.1f} m/s ({LIMB_SAMPLES} body samples a frame)",
+                      shirt, body_obj, ["--body-motion", str(limb_path)], n, newton=not quick))
     stop = [bv + [0.0, 0.0, min(t, 0.5) * 3.0] for t in frames]   # 3 m/s forwards, then a dead stop
     cases.append(Case("sudden_stop", "the body running forwards at 3 m/s and stopping dead at 0.5 s",
                       shirt, body_obj, ["--body-motion", str(body_cache(work / "stop.pc2", np.stack(stop)))], n, newton=not quick))
