@@ -221,10 +221,11 @@ def build_cases(work: Path, quick: bool, only: list[str] | None = None) -> list[
     spin = np.stack([bv @ rotation_y(2 * np.pi * 3.0 * t).T for t in frames])
     cases.append(Case("spin_3_turns", "the body spinning at 3 turns per second",
                       shirt, body_obj, ["--body-motion", str(body_cache(work / "spin.pc2", spin))], n, newton=not quick))
-    limb_path, limb_speed = arm_swing_cache(work / "limb.pc2", n)
-    cases.append(Case("limb_10_m_s", f"both arms of the skinned body swinging up and down through {LIMB_RAISE:.1f} rad, "
-                      f"the hands at up to {limb_speed:.1f} m/s ({LIMB_SAMPLES} body samples a frame)",
-                      shirt, body_obj, ["--body-motion", str(limb_path)], n, newton=not quick))
+    if want("limb_10_m_s"):   # a few seconds of skinning: only when asked for
+        limb_path, limb_speed = arm_swing_cache(work / "limb.pc2", n)
+        cases.append(Case("limb_10_m_s", f"both arms of the skinned body swinging up and down through {LIMB_RAISE:.1f} rad, "
+                          f"the hands at up to {limb_speed:.1f} m/s ({LIMB_SAMPLES} body samples a frame)",
+                          shirt, body_obj, ["--body-motion", str(limb_path)], n, newton=not quick))
     stop = [bv + [0.0, 0.0, min(t, 0.5) * 3.0] for t in frames]   # 3 m/s forwards, then a dead stop
     cases.append(Case("sudden_stop", "the body running forwards at 3 m/s and stopping dead at 0.5 s",
                       shirt, body_obj, ["--body-motion", str(body_cache(work / "stop.pc2", np.stack(stop)))], n, newton=not quick))

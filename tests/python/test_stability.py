@@ -195,3 +195,22 @@ def test_two_piece_case_pins_the_skirt_waistband_to_the_body(suite, tmp_path):
     skirt_y = pieces[shirt:, 1]
     assert np.allclose(pieces[pinned, 1], skirt_y.max(), atol=1e-4), "the pins are the skirt's top loop"
     assert len(pinned) >= 20
+
+
+def test_fast_arm_case_swings_the_skinned_body_whole_at_10_m_s(suite, tmp_path):
+    # the arm moves through the body's skeleton, so the body stays whole (a rigid shift of the
+    # arm's vertices tore it at the shoulder, 17.5x), and its fastest vertex reaches 10 m/s
+    (case,) = suite.build_cases(tmp_path, quick=True, only=["limb_10_m_s"])
+    frames, _, sample_rate = pb4u_cpp.read_pc2(str(case.args[case.args.index("--body-motion") + 1]))
+    frames = np.asarray(frames, np.float64)
+    assert sample_rate == pytest.approx(1.0 / suite.LIMB_SAMPLES)
+    body = pb4u_cpp.load_mesh(str(case.body))
+    assert frames.shape[1:] == (len(body.vertices), 3), "the cache follows the body's own vertex order"
+    dt = 1.0 / (30.0 * suite.LIMB_SAMPLES)
+    speed = np.linalg.norm(np.diff(frames, axis=0), axis=2).max() / dt
+    assert 9.5 <= speed <= 10.5
+    f = np.asarray(body.faces)
+    edges = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    rest = np.linalg.norm(frames[0, edges[:, 0]] - frames[0, edges[:, 1]], axis=1)
+    worst = max((np.linalg.norm(p[edges[:, 0]] - p[edges[:, 1]], axis=1) / rest).max() for p in frames[::5])
+    assert worst < 4.0, f"a body edge stretched {worst:.2f}x: the body tears"
