@@ -67,6 +67,7 @@ void bind_run(py::module_& m) {
         .def_readwrite("step_filter", &RunSettings::step_filter)
         .def_readwrite("step_filter_graze", &RunSettings::step_filter_graze)
         .def_readwrite("start_search", &RunSettings::start_search)
+        .def_readwrite("rigid_shift", &RunSettings::rigid_shift)
         .def_readwrite("outputs", &RunSettings::outputs)
         .def_readwrite("stats_json", &RunSettings::stats_json)
         .def_readwrite("measure", &RunSettings::measure)

@@ -92,7 +92,8 @@ SimulatorOptions network_options(SimulatorOptions o, int refine) {
 class PySimulator : public Simulator {
 public:
     PySimulator(const Weights& weights, ConstRef<MatX3> rest, ConstRef<MatX3i> faces, const SimulatorOptions& options,
-                int refine, bool start_search, bool step_filter, double substep_motion, int max_substeps)
+                int refine, bool start_search, bool rigid_shift, bool step_filter, double substep_motion,
+                int max_substeps)
         : Simulator(weights, rest, faces, network_options(options, refine)), refine_(refine),
           radius_(weights.config.contact_radius) {
         if (refine < 0) throw py::value_error("refine must not be negative, not " + std::to_string(refine) + ".");
@@ -102,6 +103,7 @@ public:
         settings_.garment.faces = faces;
         settings_.refine = refine;
         settings_.start_search = start_search;
+        settings_.rigid_shift = rigid_shift;
         settings_.step_filter = step_filter;
         if (!(substep_motion >= 0.0 && std::isfinite(substep_motion))) {
             throw py::value_error("substep_motion must be 0 (no automatic substeps) or a distance in metres.");
@@ -341,7 +343,8 @@ void bind_simulator(py::module_& m) {
                           "solvers minimise (pb4u_cpp.defaults.solver_collision_weight), as pb4u_sim --refine does: the sweeps\n"
                           "start from the lowest potential of the network's step and the inertial prediction (with the\n"
                           "external acceleration too, on a garment clear of the body)\n"
-                          "(start_search=False: from the network's step), no vertex crosses the body within the step\n"
+                          "(start_search=False: from the network's step), each sweep after a rigid shift of the whole garment\n"
+                          "(rigid_shift=False: none; BlockDescent.step), no vertex crosses the body within the step\n"
                           "(step_filter=False: off), each step takes one substep per substep_motion metres that the body\n"
                           "moves near the garment (at most max_substeps; 0: one solve a step), and the guard checks the\n"
                           "refined result: the step is pb4u_sim's own.\n"
@@ -349,7 +352,7 @@ void bind_simulator(py::module_& m) {
                           "0: the network alone.");
     cls.def(py::init([](const py::object& weights, const py::object& rest, const py::object& faces, int k,
                          const std::string& scaling, double max_stretch, double max_speed, double drift_stretch,
-                         int drift_frames, std::optional<int> refine, bool start_search, bool step_filter,
+                         int drift_frames, std::optional<int> refine, bool start_search, bool rigid_shift, bool step_filter,
                          double substep_motion, int max_substeps) {
                  const MeshArgs mesh(rest, faces, "rest");
                  SimulatorOptions o;
@@ -361,14 +364,15 @@ void bind_simulator(py::module_& m) {
                  o.divergence.drift_frames = drift_frames;
                  Weights w = weights_of(weights);
                  const int sweeps = refine ? *refine : w.config.refine;
-                 return std::make_unique<PySimulator>(w, mesh.points(), mesh.triangles(), o, sweeps, start_search,
+                 return std::make_unique<PySimulator>(w, mesh.points(), mesh.triangles(), o, sweeps, start_search, rigid_shift,
                                                       step_filter, substep_motion, max_substeps);
              }),
              py::arg("weights"), py::arg("rest"), py::arg("faces"), py::arg("k") = 0, py::arg("scaling") = "",
              py::arg("max_stretch") = DivergenceLimits{}.max_stretch, py::arg("max_speed") = DivergenceLimits{}.max_speed,
              py::arg("drift_stretch") = DivergenceLimits{}.drift_stretch,
              py::arg("drift_frames") = DivergenceLimits{}.drift_frames, py::arg("refine") = py::none(),
-             py::arg("start_search") = true, py::arg("step_filter") = true,
+             py::arg("start_search") = true,
+             py::arg("rigid_shift") = RunSettings{}.rigid_shift, py::arg("step_filter") = true,
              py::arg("substep_motion") = RunSettings{}.substep_motion, py::arg("max_substeps") = RunSettings{}.max_substeps)
         .def_property_readonly("refine", &PySimulator::refine, "Block descent sweeps after each step (0: the network alone).")
         .def_property_readonly("substeps", &PySimulator::substeps,

@@ -45,7 +45,7 @@ struct Options {
     std::string solver;
     std::optional<int> newton_iterations, vbd_iterations, refine, substeps, max_substeps;
     std::optional<double> substep_motion, step_filter_graze;
-    std::string step_filter, start_search;
+    std::string step_filter, start_search, rigid_shift;
     std::optional<double> fps, friction, scale, max_stretch, max_speed, drift_stretch;
     std::optional<int> drift_frames;
     std::string gravity, wind;
@@ -192,6 +192,7 @@ pb4u::RunSettings settings_of(const Options& o) {
     if (!o.step_filter.empty()) scene.step_filter = o.step_filter == "on";
     if (o.step_filter_graze) scene.step_filter_graze = *o.step_filter_graze;
     if (!o.start_search.empty()) scene.start_search = o.start_search == "on";
+    if (!o.rigid_shift.empty()) scene.rigid_shift = o.rigid_shift == "on";
     PB4U_CHECK(scene.substeps == 1 || scene.solver != pb4u::SolverKind::Network || scene.refine != 0,
                "--substeps divides the frames of --solver newton or vbd and of the network's refinement "
                "(--refine N); the network alone (--refine 0) steps whole frames.");
@@ -385,6 +386,10 @@ int main(int argc, char** argv) {
     app.add_option("--start-search", o.start_search,
                    "on (default) or off: with --refine, start the sweeps from whichever of the network's step and the "
                    "inertial prediction (with gravity too, clear of the body) has the lowest potential")
+        ->check(CLI::IsMember({"on", "off"}));
+    app.add_option("--rigid-shift", o.rigid_shift,
+                   "on (default) or off: with --solver vbd or --refine, before each sweep move the whole garment by "
+                   "the translation that lowers the potential most (not with pins)")
         ->check(CLI::IsMember({"on", "off"}));
     app.add_option("--max-stretch", o.max_stretch,
                    "stop with an error when an edge stretches past this many times its rest length (default " +

@@ -351,6 +351,7 @@ BlockDescent::BlockDescent(ConstRef<MatX3> rest, ConstRef<MatX3i> faces) : energ
         hinges_.weight[k] = energy_.hinge_weight()[static_cast<Index>(h)];
         hinge_rest_[k] = energy_.hinge_rest_angle()[static_cast<Index>(h)];
     }
+    shift_parts_.assign(32, ShiftSums{});
     trial_delta_.assign(nhs, 0.0);
     angle_sine_.assign(nhs, 0.0);
     angle_cosine_.assign(nhs, 0.0);
@@ -487,13 +488,10 @@ double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, cons
     return e + lane_sum(sum);
 }
 
-double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i, Vec3d& g, Eigen::Matrix3d& hess) {
-    const Material& m = f.material;
-    const double mass = m.density * energy_.vertex_area()[i];
-    const Vec3d xi = row_of(x, i), xt = row_of(*f.x_t, i);
+void BlockDescent::vertex_derivatives(const Frame& f, Index i, const Vec3d& xi, Vec3d& g, Eigen::Matrix3d& hess) const {
+    const double mass = f.material.density * energy_.vertex_area()[i];
+    const Vec3d xt = row_of(*f.x_t, i);
     const Vec3d predicted = xt + row_of(*f.v_t, i);
-    // the energy is summed in local_energy's order, so that the two agree to the last bit
-    double e = vertex_energy(f, i, xi);
     g = mass * f.inv_dt2 * (xi - predicted) - mass * f.acceleration;
     hess.setZero();   // all but the inertia's m/dt² I
     if (f.body != nullptr) {
@@ -517,6 +515,14 @@ double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i,
         g += k * tangential / smooth;
         hess += k * (P / smooth - tangential * tangential.transpose() / (smooth * smooth * smooth));
     }
+}
+
+double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i, Vec3d& g, Eigen::Matrix3d& hess) {
+    const Material& m = f.material;
+    const Vec3d xi = row_of(x, i);
+    // the energy is summed in local_energy's order, so that the two agree to the last bit
+    double e = vertex_energy(f, i, xi);
+    vertex_derivatives(f, i, xi, g, hess);
     const double mu = m.mu, lambda = m.lambda;
     const double* X = x.data();
     const double px = xi[0], py = xi[1], pz = xi[2];
@@ -786,6 +792,61 @@ double BlockDescent::potential(const Frame& f, const MatX3d& x, std::vector<doub
     return total;
 }
 
+Vec3d BlockDescent::shift(const Frame& f, MatX3d& x, double& energy_change) {
+    // one Newton step on the translation t, from t = 0, halved until the potential falls with no
+    // vertex past its contact bound; sums over the vertices in fixed chunks, so that the result is
+    // the same on any number of threads. (More steps a sweep were tried on the Lv4 walk: the
+    // sweeps in between do more for the same time.)
+    const Index V = energy_.num_vertices();
+    const Index chunks = static_cast<Index>(shift_parts_.size());
+    auto measure = [&](const Vec3d& t, bool derivatives) {
+        detail::parallel_for(chunks, [&](Index c, int) {
+            ShiftSums s;
+            Vec3d g;
+            Eigen::Matrix3d h;
+            for (Index i = V * c / chunks; i < V * (c + 1) / chunks; ++i) {
+                const Vec3d at = row_of(x, i), xi = at + t;
+                s.energy += vertex_energy(f, i, xi);
+                if (!derivatives) {
+                    s.inside_bounds = s.inside_bounds && within_contact_bound(f, i, at, xi);
+                    continue;
+                }
+                vertex_derivatives(f, i, xi, g, h);
+                const double mass = f.material.density * energy_.vertex_area()[i];
+                s.gradient += g;
+                s.hessian += h;
+                s.hessian.diagonal().array() += mass * f.inv_dt2;
+            }
+            shift_parts_[static_cast<size_t>(c)] = s;
+        });
+        ShiftSums total;
+        for (const ShiftSums& s : shift_parts_) {
+            total.energy += s.energy;
+            total.gradient += s.gradient;
+            total.hessian += s.hessian;
+            total.inside_bounds = total.inside_bounds && s.inside_bounds;
+        }
+        return total;
+    };
+    energy_change = 0.0;
+    const ShiftSums here = measure(Vec3d::Zero(), true);
+    Eigen::LLT<Eigen::Matrix3d> llt(here.hessian);
+    if (llt.info() != Eigen::Success) return Vec3d::Zero();   // the inertia alone is positive definite
+    const Vec3d step = -llt.solve(here.gradient);
+    if (!step.allFinite() || !(step.squaredNorm() > 0.0)) return Vec3d::Zero();
+    double alpha = 1.0;
+    for (int ls = 0; ls < f.options.line_search_steps; ++ls, alpha *= 0.5) {
+        const ShiftSums trial = measure(alpha * step, false);
+        if (trial.inside_bounds && trial.energy < here.energy) {
+            const Vec3d t = alpha * step;
+            x.rowwise() += t.transpose();
+            energy_change = trial.energy - here.energy;
+            return t;
+        }
+    }
+    return Vec3d::Zero();
+}
+
 bool BlockDescent::within_contact_bound(const Frame& f, Index i, const Vec3d& from, const Vec3d& to) const {
     if (f.body == nullptr) return true;
     const SurfacePoint& s = contacts_[static_cast<size_t>(i)];
@@ -976,10 +1037,17 @@ BlockDescentReport BlockDescent::refine(const MatX3d& x_t, const MatX3d& v_t, co
     // the potential at x, kept across sweeps: a sweep changes it by the sum of its vertices' gains
     double energy = 0.0;
     bool energy_known = false;
+    bool shifting = options.rigid_shift && std::none_of(pinned.begin(), pinned.end(), [](std::uint8_t p) { return p != 0; });
+    Vec3d total_shift = Vec3d::Zero();
     for (int k = 0; k < options.iterations; ++k) {
         if (k > 0 && k < options.requery_iterations && body_next != nullptr) {
             query_contacts(f, x, true);
             energy_known = false;
+        }
+        if (shifting) {
+            double change = 0.0;
+            total_shift += shift(f, x, change);
+            energy += change;   // the elastic terms do not change under a translation
         }
         if (rho > 0) {
             previous_ = x;
@@ -1005,6 +1073,7 @@ BlockDescentReport BlockDescent::refine(const MatX3d& x_t, const MatX3d& v_t, co
         }
         if (options.record_energy) report.energy_history.push_back(total_energy(f, x));
     }
+    report.shift = total_shift.norm();
     return report;
 }
 

@@ -302,6 +302,7 @@ RunSettings read_scene(const toml::table& root, const fs::path& path) {
         if (!(graze >= 0.0 && graze <= 0.1)) sim->fail_at("step_filter_graze", "must be between 0 and 0.1 metres.");
         scene.step_filter_graze = graze;
         scene.start_search = sim->boolean("start_search", scene.start_search);
+        scene.rigid_shift = sim->boolean("rigid_shift", scene.rigid_shift);
         sim->finish();
     }
     if (auto env = top.table("environment")) {

@@ -287,10 +287,11 @@ private:
     bool has_last_ = false;
 };
 
-BlockDescentOptions vbd_options(int iterations, double contact_radius) {
+BlockDescentOptions vbd_options(int iterations, double contact_radius, bool rigid_shift) {
     BlockDescentOptions o;
     o.iterations = iterations;
     o.contact_radius = contact_radius;
+    o.rigid_shift = rigid_shift;
     return o;
 }
 
@@ -304,7 +305,7 @@ public:
             // one step: the network's own friction contacts at t; substeps: each substep's own
             physics_ = std::make_unique<PhysicsFrame>(s, sim.topology(), pinned, friction, true, contact_radius);
             vbd_ = std::make_unique<BlockDescent>(s.garment.vertices, s.garment.faces);
-            options_ = vbd_options(refine_, contact_radius);
+            options_ = vbd_options(refine_, contact_radius, s.rigid_shift);
             options_.start_search = s.start_search;
         }
     }
@@ -373,7 +374,7 @@ public:
     BlockDescentStepper(const RunSettings& s, const Topology& topology, const std::vector<std::uint8_t>& pinned,
                         bool friction, double contact_radius)
         : physics_(s, topology, pinned, friction, false, contact_radius), vbd_(s.garment.vertices, s.garment.faces),
-          options_(vbd_options(s.vbd_iterations, contact_radius)), material_(s.material) {}
+          options_(vbd_options(s.vbd_iterations, contact_radius, s.rigid_shift)), material_(s.material) {}
 
     void step(const FrameInput& in, MatX3& next, const StageTime& time) override {
         const auto t0 = Clock::now();

@@ -45,6 +45,14 @@ struct BlockDescentOptions {
     /// body contacts. The sweeps start from the lowest, so that a guess worse than coasting costs no
     /// more than block descent from the inertial start, and free fall is exact.
     bool start_search = false;
+    /// Before each sweep, move the whole garment by one Newton step on the translation that lowers
+    /// the potential most (its three components, halved until the potential falls; no vertex
+    /// crosses its contact bound). A translation changes only the vertices' own terms (inertia, gravity and
+    /// wind, collision, friction), not the membrane or bending, so it costs a few passes over the
+    /// vertices; it gives the garment at once the mean motion that the forces on it ask for, which
+    /// sweeps carry across a large garment only slowly (a shirt resting on the shoulders keeps
+    /// sliding down at the speed it had). Not with pins.
+    bool rigid_shift = true;
 };
 
 /// Where refine's sweeps started (BlockDescentOptions::start_search).
@@ -62,6 +70,7 @@ struct BlockDescentReport {
     Index rejected = 0;                   ///< vertex steps of the last sweep the energy check refused
     int accelerated = 0;                  ///< sweeps whose Chebyshev extrapolation was kept
     double largest_move = 0.0;            ///< m, the largest vertex displacement of the last sweep
+    double shift = 0.0;                   ///< m, the length of the sum of the rigid shifts (rigid_shift)
     /// refine with start_search: where the sweeps started (BlockDescentStart::Guess without it)
     BlockDescentStart start = BlockDescentStart::Guess;
 };
@@ -106,6 +115,10 @@ private:
     /// Vertex i's energy, gradient and Hessian (all but the inertia's) at x; keeps its hinges'
     /// angles in angle_sine_ and angle_cosine_ for local_energy.
     double local_derivatives(const Frame& frame, const MatX3d& x, Index i, Vec3d& gradient, Eigen::Matrix3d& hessian);
+    /// The gradient and Hessian (all but the inertia's m/dt²) of vertex_energy at xi.
+    void vertex_derivatives(const Frame& frame, Index i, const Vec3d& xi, Vec3d& gradient, Eigen::Matrix3d& hessian) const;
+    /// BlockDescentOptions::rigid_shift: moves x by the best translation; returns it.
+    Vec3d shift(const Frame& frame, MatX3d& x, double& energy_change);
     /// The body contacts of x; `near`: from this step's earlier ones (BodyQuery::closest_near).
     void query_contacts(const Frame& frame, const MatX3d& x, bool near);
     BlockDescentStart search_start(const Frame& frame, const MatX3d* inertial, MatX3d& x);
@@ -165,6 +178,15 @@ private:
     std::vector<double> angle_sine_, angle_cosine_;
     MatX3d previous_, before_previous_, extrapolated_;   ///< (V×3) Chebyshev's iterates
     MatX3d guess_, coast_;                            ///< (V×3) the start search's ends
+    /// the rigid shift's sums over one chunk of vertices: the vertex terms' energy, gradient and
+    /// Hessian with respect to the translation, and whether every vertex kept its contact bound
+    struct ShiftSums {
+        double energy = 0.0;
+        Vec3d gradient = Vec3d::Zero();
+        Eigen::Matrix3d hessian = Eigen::Matrix3d::Zero();
+        bool inside_bounds = true;
+    };
+    std::vector<ShiftSums> shift_parts_;
 };
 
 /// Colours of a greedy colouring (V) of the graph in which two vertices are adjacent when they

@@ -121,6 +121,10 @@ struct RunSettings {
     /// so that a network step worse than coasting is not kept. With refinement the divergence guard
     /// checks the refined result, not the network's own step.
     bool start_search = true;
+    /// Block descent, alone or refining the network: before each sweep, move the whole garment by
+    /// the translation that lowers the potential most (BlockDescentOptions::rigid_shift), so that
+    /// the garment's mean motion is the one its forces ask for. Not with pins.
+    bool rigid_shift = true;
 
     // ---- what is kept and written
     /// Output files, written as the frames are simulated by pb4u::run (a folder or name_####.obj,

@@ -95,12 +95,13 @@ int main() {
             if (during != 0 || sim.last_world_edges() == 0 || !x.allFinite()) ++failures;
         }
     }
-    // block descent on the same sheet and sphere, falling, with a pin and Chebyshev acceleration
-    for (const int threads : {1, 2}) {
+    // block descent on the same sheet and sphere, falling, with Chebyshev acceleration; with a pin,
+    // and without one (so with the rigid shift)
+    for (const int threads : {1, 2}) for (const bool pin : {true, false}) {
         set_num_threads(threads);
         BlockDescent vbd(v, f);
         std::vector<std::uint8_t> mask(static_cast<size_t>(v.rows()), 0);
-        mask[0] = 1;
+        mask[0] = pin ? 1 : 0;
         const MatX3d targets = v.cast<double>();
         MatX3d x_t = v.cast<double>(), v_t = MatX3d::Zero(v.rows(), 3), x;
         v_t.col(1).array() = -0.005;
@@ -110,6 +111,7 @@ int main() {
         options.iterations = 12;
         long during = 0;
         int accelerated = 0;
+        double shifted = 0.0;
         for (int t = 0; t < 4; ++t) {
             allocations = 0;
             counting = t >= 1;
@@ -118,12 +120,14 @@ int main() {
             counting = false;
             if (t >= 1) during += allocations.load();
             accelerated += r.accelerated;
+            shifted += r.shift;
             v_t = x - x_t;
             x_t = x;
         }
-        std::printf("block descent, threads %d, %d colours: %ld allocations in 3 steps (%d accelerated sweeps)\n",
-                    threads, vbd.num_colours(), during, accelerated);
-        if (during != 0 || accelerated == 0 || !x.allFinite()) ++failures;
+        std::printf("block descent, threads %d, %s, %d colours: %ld allocations in 3 steps (%d accelerated sweeps, "
+                    "shifted %.3g m)\n",
+                    threads, pin ? "a pin" : "no pin", vbd.num_colours(), during, accelerated, shifted);
+        if (during != 0 || accelerated == 0 || !x.allFinite() || (shifted > 0.0) == pin) ++failures;
     }
     return failures == 0 ? 0 : 1;
 }

@@ -346,6 +346,61 @@ TEST_CASE("The start search keeps a good guess and drops one worse than coasting
     CHECK((x - fallen).cwiseAbs().maxCoeff() < 1e-9);
 }
 
+TEST_CASE("The rigid shift gives a whole garment its mean motion in one sweep, and not with pins", "[block-descent][shift]") {
+    PinnedSheet s;
+    NewtonSolver newton(s.rest, s.faces);
+    BlockDescent vbd(s.rest, s.faces);
+    const MatX3d x_t = s.rest.cast<double>();
+    MatX3d v_t = 0.004 * MatX3d::Random(s.rest.rows(), 3);   // a crumpling motion, so that the optimum is not a translation
+    NewtonOptions nopt;
+    nopt.tolerance = 1e-6;
+    nopt.max_iterations = 100;
+    MatX3d optimum;
+    REQUIRE(newton.step(x_t, v_t, s.cotton, s.dt, s.gravity, s.config, nullptr, nullptr, {}, nullptr, nopt, optimum)
+                .converged);
+    // the optimum carried 5 cm away: the potential's translation part is quadratic in free space,
+    // so one shift brings it back, and the sweep after it has nothing left to do
+    const Vec3d offset(0.05, 0.03, -0.02);
+    BlockDescentOptions options;
+    options.iterations = 1;
+    options.rigid_shift = true;
+    options.chebyshev_rho = 0.0;
+    options.record_energy = true;
+    MatX3d x = optimum.rowwise() + offset.transpose();
+    const BlockDescentReport shifted =
+        vbd.refine(x_t, v_t, s.cotton, s.dt, s.gravity, s.config, nullptr, nullptr, {}, nullptr, options, x);
+    CHECK(shifted.shift == Approx(offset.norm()).epsilon(1e-6));
+    CHECK((x - optimum).cwiseAbs().maxCoeff() < 1e-6);
+    REQUIRE(shifted.energy_history.size() == 2);
+    CHECK(shifted.energy_history[1] < shifted.energy_history[0]);
+    // the sweeps alone move it back only slowly: a sweep's vertices each take a share of the offset
+    options.rigid_shift = false;
+    x = optimum.rowwise() + offset.transpose();
+    const BlockDescentReport plain =
+        vbd.refine(x_t, v_t, s.cotton, s.dt, s.gravity, s.config, nullptr, nullptr, {}, nullptr, options, x);
+    CHECK(plain.shift == 0.0);
+    CHECK((x - optimum).rowwise().norm().maxCoeff() > 0.01);
+    // on the sphere, the shift keeps every vertex outside that was outside, and lowers the potential
+    const BodyQuery body(s.sphere_v, s.sphere_f);
+    options.rigid_shift = true;
+    options.iterations = 10;
+    MatX3d falling_v = MatX3d::Zero(s.rest.rows(), 3);
+    falling_v.col(1).array() = -0.02;
+    x = x_t + falling_v;
+    const BlockDescentReport on_body =
+        vbd.refine(x_t, falling_v, s.cotton, s.dt, s.gravity, s.config, &body, nullptr, {}, nullptr, options, x);
+    for (size_t k = 1; k < on_body.energy_history.size(); ++k) {
+        INFO("sweep " << k);
+        CHECK(on_body.energy_history[k] <= on_body.energy_history[k - 1]);
+    }
+    CHECK(on_body.shift > 0.0);
+    // with pins the garment is held in place: no shift
+    MatX3d pinned_x = x_t + falling_v;
+    const BlockDescentReport held = vbd.refine(x_t, falling_v, s.cotton, s.dt, s.gravity, s.config, &body, nullptr,
+                                               s.pinned, &s.targets, options, pinned_x);
+    CHECK(held.shift == 0.0);
+}
+
 TEST_CASE("Block descent gives the same result on one and two threads", "[block-descent][threads]") {
     FallingSheet f;
     BlockDescentOptions options;

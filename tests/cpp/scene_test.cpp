@@ -46,6 +46,7 @@ vbd_iterations = 8
 newton_iterations = 9
 substeps = 2
 step_filter = false
+rigid_shift = false
 [garment]
 mesh = "shirt.obj"
 scale = 0.5
@@ -76,6 +77,8 @@ friction = 0
     CHECK(s.substeps == 2);
     CHECK_FALSE(s.step_filter);
     CHECK(s.start_search);
+    CHECK_FALSE(s.rigid_shift);
+    CHECK(RunSettings{}.rigid_shift);
     CHECK(s.refine == -1);
     CHECK(s.wind.z() == Approx(0.5));
     CHECK(s.friction == 0.0);

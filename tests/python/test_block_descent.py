@@ -251,6 +251,28 @@ def test_start_search_keeps_the_lowest_start(hanging):
         vbd.step(v, rest, iterations=2, start_search=True)
 
 
+def test_rigid_shift_moves_a_free_garment_back_in_one_sweep():
+    """rigid_shift (on by default, off with pins): a free sheet carried 4 cm off its frame's optimum
+    comes back in one sweep with the shift, not without it; report['shift'] is how far it moved."""
+    v, f = sheet()
+    v_t = (0.003 * np.random.default_rng(5).standard_normal(v.shape)).astype(np.float32)
+    newton = pb4u_cpp.Newton(v, f)
+    x_opt, rep = newton.step(v, v_t, friction=0.0, tolerance=1e-6, max_iterations=100)
+    assert rep["converged"]
+    offset = np.float32([0.0, 0.04, 0.01])
+    vbd = pb4u_cpp.BlockDescent(v, f)
+    x, report = vbd.step(v, v_t, x0=x_opt + offset, friction=0.0, iterations=1, chebyshev_rho=0.0)
+    assert report["shift"] == pytest.approx(float(np.linalg.norm(offset)), rel=1e-4)
+    assert np.abs(x - x_opt).max() < 1e-4
+    x, report = vbd.step(v, v_t, x0=x_opt + offset, friction=0.0, iterations=1, chebyshev_rho=0.0,
+                         rigid_shift=False)
+    assert report["shift"] == 0.0 and np.abs(x - x_opt).max() > 0.01
+    pinned = np.zeros(len(v), bool)
+    pinned[0] = True
+    _, report = vbd.step(v, v_t, x0=x_opt + offset, friction=0.0, iterations=1, pinned=pinned, pin_targets=x_opt)
+    assert report["shift"] == 0.0
+
+
 def test_simulator_refined_guard_checks_the_refined_result(root, body):
     """With refine, a network step that tears the garment is not where the sweeps start, and the
     guard (at its defaults) checks the refined result: the frame passes and says where it started."""

@@ -78,6 +78,23 @@ def test_vbd_solver_alone(sim_binary, root, small_garment, tmp_path):
     assert stats["stretch_max"] < 1.5 and stats["penetration_max"] < 0.01
 
 
+def test_rigid_shift_can_be_turned_off(sim_binary, root, small_garment, tmp_path):
+    """--rigid-shift off (on by default): block descent's sweeps without the whole garment's
+    translation before each, so the frames differ; a scene file says the same."""
+    (tmp_path / "on").mkdir(), (tmp_path / "off").mkdir(), (tmp_path / "scene").mkdir()
+    _, on = simulate(sim_binary, root, small_garment, tmp_path / "on", "--solver", "vbd", "--vbd-iters", 4)
+    _, off = simulate(sim_binary, root, small_garment, tmp_path / "off", "--solver", "vbd", "--vbd-iters", 4,
+                      "--rigid-shift", "off")
+    assert np.isfinite(on).all() and np.isfinite(off).all()
+    assert not np.array_equal(on, off)
+    scene = write_scene(tmp_path / "scene", small_garment, 'solver = "vbd"\nvbd_iterations = 4\nrigid_shift = false',
+                        root / "assets" / "body.obj")
+    h5 = tmp_path / "scene" / "run.h5"
+    assert run(sim_binary, "--scene", scene, "--threads", 1, "--frames", 3, "--out", h5).returncode == 0
+    with h5py.File(h5, "r") as f:
+        assert np.array_equal(f["garment/positions"][...], off)
+
+
 def test_scene_file_chooses_the_solver(sim_binary, root, small_garment, tmp_path):
     body = root / "assets" / "body.obj"
     stats = run_scene(sim_binary, write_scene(tmp_path, small_garment, 'solver = "vbd"\nvbd_iterations = 4', body), tmp_path)
@@ -163,6 +180,7 @@ def test_the_step_filter_keeps_a_fast_body_from_passing_through_the_garment(sim_
     (["--substeps", "0", "--solver", "vbd"], "--substeps"),
     (["--step-filter", "maybe", "--solver", "vbd"], "--step-filter"),
     (["--step-filter-graze", "-1", "--solver", "vbd"], "--step-filter-graze"),
+    (["--rigid-shift", "maybe", "--solver", "vbd"], "--rigid-shift"),
 ])
 def test_bad_substep_flags(sim_binary, small_garment, tmp_path, flags, needle):
     result = run(sim_binary, "--garment", small_garment, "--frames", 2, "--out", tmp_path / "o.pc2", *flags)
