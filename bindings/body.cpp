@@ -87,7 +87,7 @@ void bind_body(py::module_& m) {
         .def("filter", [](SweptBody& s, const py::object& from, const py::object& to, double margin, int passes,
                           double graze) {
             const MatX3d x0 = double_points(from, "x0");
-            MatX3d x1 = double_points(to, "x1", x0.rows());
+            MatX3d x1 = double_points(to, "x1", static_cast<Index>(x0.rows()));
             const StepFilterReport r = s.filter(x0, x1, margin, passes, {}, graze);
             return py::make_tuple(x1, py::dict(py::arg("corrected") = r.corrected, py::arg("unresolved") = r.unresolved,
                                                py::arg("largest_correction") = r.largest_correction));

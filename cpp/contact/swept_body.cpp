@@ -323,7 +323,7 @@ StepFilterReport SweptBody::filter(const MatX3d& x0, MatX3d& x1, double margin, 
             auto contact = [&](const MatX3& pose) {
                 return Vec3d(w[0] * s.at(pose, f, 0) + w[1] * s.at(pose, f, 1) + w[2] * s.at(pose, f, 2));
             };
-            const Vec3d on_end = contact(s.to), n = end_normal(s, f);
+            const Vec3d on_end = contact(s.to), normal = end_normal(s, f);
             const double t = hit.time;
             const Vec3d on_hit = (1.0 - t) * contact(s.from) + t * on_end;
             // after the contact the vertex slides on: the part of its remaining motion relative to
@@ -332,9 +332,9 @@ StepFilterReport SweptBody::filter(const MatX3d& x0, MatX3d& x1, double margin, 
             Vec3d slide = Vec3d::Zero();
             if (pass + 1 < passes) {
                 const Vec3d rest = (p1 - (p0 + t * (p1 - p0))) - (on_end - on_hit);
-                slide = rest - rest.dot(n) * n;
+                slide = rest - rest.dot(normal) * normal;
             }
-            p1 = on_end + slide + margin * n;
+            p1 = on_end + slide + margin * normal;
         }
         outcome[static_cast<size_t>(i)] = 2;
         x1.row(i) = p1.transpose();

@@ -130,7 +130,7 @@ TEST_CASE("an inside-out body is turned outward", "[contact][body-query][orienta
     const BodyQuery body(v, f), inside_out(v, flipped);
     CHECK_FALSE(body.inside_out());
     CHECK(inside_out.inside_out());
-    for (const Vec3 p : {Vec3(0.5f, 0, 0), Vec3(0.1f, 0.1f, 0), Vec3(0, -0.29f, 0.05f)}) {
+    for (const Vec3& p : {Vec3(0.5f, 0, 0), Vec3(0.1f, 0.1f, 0), Vec3(0, -0.29f, 0.05f)}) {
         const SurfacePoint a = body.closest(p), b = inside_out.closest(p);
         CHECK(b.distance == Approx(a.distance).margin(1e-6));
         // outward as the body's: where the nearest point lies on an edge its two faces tie, and the
