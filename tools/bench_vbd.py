@@ -64,11 +64,12 @@ def gaps(history, e0: float, e_opt: float) -> dict[int, float]:
     return {k: (history[k] - e_opt) / (e0 - e_opt) for k in GAP_SWEEPS if k < len(history)}
 
 
-def time_step(vbd, x_t, v_t, query, sweeps: int, rho: float, repeats: int) -> float:
+def time_step(vbd, x_t, v_t, query, sweeps: int, rho: float, repeats: int, rigid_shift: bool = True) -> float:
     times = []
+    extra = {} if rigid_shift else {"rigid_shift": False}   # a baseline build may have no rigid shift
     for _ in range(repeats):
         t0 = time.perf_counter()
-        vbd.step(x_t, v_t, friction=0.0, body_next=query, iterations=sweeps, chebyshev_rho=rho)
+        vbd.step(x_t, v_t, friction=0.0, body_next=query, iterations=sweeps, chebyshev_rho=rho, **extra)
         times.append(1e3 * (time.perf_counter() - t0))
     return float(np.median(times))
 
@@ -136,6 +137,9 @@ def bench_level(level: int, threads: list[int], body, args) -> list[dict]:
             long = time_step(vbd, x_t, v_t, query, 2 * args.sweeps, rho, args.repeats)
             row[f"{name}_sweep_ms"] = (long - short) / args.sweeps
             row[f"{name}_step_ms"] = short
+        # the same whole step without the rigid shift before each sweep: what the shift costs
+        row["chebyshev_unshifted_step_ms"] = time_step(vbd, x_t, v_t, query, args.sweeps, rho_default, args.repeats,
+                                                       rigid_shift=False)
         if args.baseline:
             with tempfile.TemporaryDirectory() as tmp:
                 frame = Path(tmp) / "frame.npz"
@@ -164,15 +168,17 @@ def write_markdown(rows, args, path: Path, command: str, load: tuple[str, str], 
         f"penalty ({defaults.text(defaults.SOLVER_COLLISION_WEIGHT)}, ε = 2 mm), no friction; the frame after one converged Newton frame from rest. "
         f"*Sweep* is the median over {args.repeats} runs of (time of {2 * args.sweeps} sweeps − time of "
         f"{args.sweeps}) / {args.sweeps}; *step* is a whole step of {args.sweeps} sweeps (conversions, body queries "
-        f"before each of the first 8 sweeps, the sweeps). Chebyshev: ρ = {rows[0]['rho']}, each extrapolation checked "
+        f"before each of the first 8 sweeps, the rigid shift before each sweep, the sweeps); *no shift*: the same step "
+        "without the rigid shift. Chebyshev: ρ = {rows[0]['rho']}, each extrapolation checked "
         "against a full evaluation of the potential.", "",
-        "| level | vertices | colours | threads | sweep ms | sweep ms, Chebyshev | step ms, Chebyshev | step ms / sweeps | target ms/sweep (2 cores) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| level | vertices | colours | threads | sweep ms | sweep ms, Chebyshev | step ms, Chebyshev | step ms, no shift | step ms / sweeps | target ms/sweep (2 cores) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         target = TARGET_MS.get(r["level"])
         lines.append(f"| Lv{r['level']} | {r['vertices']} | {r['colours']} | {r['threads']} | {r['plain_sweep_ms']:.2f} | "
                      f"{r['chebyshev_sweep_ms']:.2f} | {r['chebyshev_step_ms']:.1f} | "
+                     + (f"{r['chebyshev_unshifted_step_ms']:.1f}" if "chebyshev_unshifted_step_ms" in r else "–") + " | "
                      f"{r['chebyshev_step_ms'] / r['sweeps']:.2f} | " + (f"{target:.1f}" if target else "–") + " |")
     if any("baseline_step_ms" in r for r in rows):
         base = next(r for r in rows if "baseline_step_ms" in r)
