@@ -29,6 +29,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "python"))
 from pb4u import defaults  # noqa: E402
+from pb4u.catalog import write_atomic  # noqa: E402
 TARGET_MS = {1: 1.5, 4: 6.0}      # one sweep on 2 cores
 GAP_SWEEPS = (1, 10, 20, 50, 100, 200)
 
@@ -211,7 +212,7 @@ def write_markdown(rows, args, path: Path, command: str, load: tuple[str, str], 
         lines += ["The load average was above the number of cores: other processes held them, so threads waited "
                   "for each other at every colour's barrier, and the times with more than one thread measure that "
                   "wait more than the solver.", ""]
-    write_whole(path, "\n".join(lines))
+    write_atomic(path, "\n".join(lines))
 
 
 def targets(rows) -> list[str]:
@@ -227,12 +228,6 @@ def targets(rows) -> list[str]:
     return out
 
 
-def write_whole(path: Path, text: str) -> None:
-    """Writes the file under a temporary name and renames it: whole or not at all."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.NamedTemporaryFile("w", dir=path.parent, delete=False, suffix=".tmp") as f:
-        f.write(text)
-    os.replace(f.name, path)
 
 
 def main(argv=None) -> int:
@@ -282,7 +277,7 @@ def main(argv=None) -> int:
         print(line)
     if args.json:
         meta = {"date": when[0], "machine": when[1], "command": command, "load_average": list(load), "stolen": stolen}
-        write_whole(Path(args.json), json.dumps({"meta": meta, "rows": rows}, indent=1) + "\n")
+        write_atomic(Path(args.json), json.dumps({"meta": meta, "rows": rows}, indent=1) + "\n")
     print(f"wrote {args.out}" + (f" and {args.json}" if args.json else ""))
     return 0
 

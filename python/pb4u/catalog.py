@@ -308,6 +308,8 @@ def remove_partial(folder: Path) -> list[Path]:
 
 
 def write_atomic(path: Path, text: str) -> None:
+    """Writes text to path whole or not at all: under a temporary name beside it, then renamed."""
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f"{path.name}.partial-{os.getpid()}")
     tmp.write_text(text)
     os.replace(tmp, path)

@@ -36,6 +36,7 @@ ROOT = Path(__file__).resolve().parents[2]   # the checkout: its build, assets a
 
 import pb4u_cpp  # noqa: E402
 from pb4u.assets.garments import make_garment  # noqa: E402
+from pb4u.catalog import write_atomic  # noqa: E402
 from pb4u.features import MATERIAL_RANGES  # noqa: E402
 
 ENERGY_BOUND = 10.0         # J per frame, |total| (a garment on a person stays below 0.1 J)
@@ -457,7 +458,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.render:
         data = json.loads(Path(args.json).read_text())
-        Path(args.md).write_text(render(data["rows"], data["meta"]))
+        write_atomic(Path(args.md), render(data["rows"], data["meta"]))
         return 0
     work = Path(args.work)
     started = time.time()
@@ -490,8 +491,8 @@ def main(argv: list[str] | None = None) -> int:
             "wall_minutes": (time.time() - started) / 60 + (old["meta"]["wall_minutes"] if commands else 0.0)}
     if commands and old["meta"].get("findings"):   # an appended run keeps the notes written beside the rows
         meta["findings"] = old["meta"]["findings"]
-    Path(args.json).write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
-    Path(args.md).write_text(render(rows, meta))
+    write_atomic(Path(args.json), json.dumps({"meta": meta, "rows": rows}, indent=1))
+    write_atomic(Path(args.md), render(rows, meta))
     print(f"wrote {args.md} and {args.json}")
     return 0 if all(r["status"] != "fail" for r in rows) else 1
 

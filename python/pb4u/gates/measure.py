@@ -36,6 +36,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[3]   # the checkout: its build, assets and docs
 from pb4u import defaults  # noqa: E402
+from pb4u.catalog import write_atomic  # noqa: E402
 
 FPS = 30.0
 DT = 1.0 / FPS
@@ -554,8 +555,3 @@ class Measure:
         return out
 
 
-def write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
