@@ -7,7 +7,7 @@ bash "$ROOT/tools/setup.sh"
 cd "$ROOT"
 mkdir -p out/demo
 echo "== pb4u_sim: assets/shirt.obj on assets/body.glb (its own 2 s walk, looped), 200 frames"
-echo "   the shipped default, the network + 20 block descent sweeps a frame: about 0.75 s a frame on one thread"
+echo "   the shipped default, the network + 20 block descent sweeps a frame: about 0.4 s a frame on one thread"
 # The shipped default: the network, then 20 block descent sweeps a frame (the weights' own
 # --refine), with the divergence guard at its defaults.
 build/bin/pb4u_sim --garment assets/shirt.obj --body assets/body.glb --body-motion skeleton --loop-motion \
