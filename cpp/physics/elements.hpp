@@ -52,6 +52,17 @@ T dihedral(const V3<T>& x0, const V3<T>& x1, const V3<T>& x2, const V3<T>& x3) {
 /// that run in vector lanes; 0 where both are 0. |y/x| or its inverse t ∈ [0, 1] is moved next to
 /// the nearest of tan 0, tan π/8 and tan π/4 by atan t = c + atan((t − tan c)/(1 + t tan c)), so
 /// that |u| ≤ tan π/16 and the series of atan u to u²⁵ leaves a remainder below 1e-18 of it.
+/// atan(u)/u = 1 − u²/3 + u⁴/5 − … to the term in u^(Last−1)/Last (Last odd), in Horner's form
+/// with u2 = u²; unrolled, so that it vectorises in a lane loop.
+template <int Last>
+inline double atan_series(double u2) {
+    static_assert(Last % 2 == 1 && Last > 0, "the series' last denominator is odd");
+    double p = (((Last - 1) / 2) % 2 ? -1.0 : 1.0) / Last;
+#pragma GCC unroll 16
+    for (int k = Last - 2; k >= 1; k -= 2) p = p * u2 + (((k - 1) / 2) % 2 ? -1.0 : 1.0) / k;
+    return p;
+}
+
 inline double lane_atan2(double y, double x) {
     constexpr double pi = 3.14159265358979323846, tan_pi_8 = 0.41421356237309504880;
     const double ax = std::abs(x), ay = std::abs(y);
@@ -61,21 +72,8 @@ inline double lane_atan2(double y, double x) {
     const bool high = t > 0.66817863791929891999, middle = !high && t > 0.19891236737965800691;
     const double tc = high ? 1.0 : middle ? tan_pi_8 : 0.0;
     const double base = high ? 0.25 * pi : middle ? 0.125 * pi : 0.0;
-    const double u = (t - tc) / (1.0 + t * tc), u2 = u * u;
-    double p = 1.0 / 25.0;
-    p = p * u2 - 1.0 / 23.0;
-    p = p * u2 + 1.0 / 21.0;
-    p = p * u2 - 1.0 / 19.0;
-    p = p * u2 + 1.0 / 17.0;
-    p = p * u2 - 1.0 / 15.0;
-    p = p * u2 + 1.0 / 13.0;
-    p = p * u2 - 1.0 / 11.0;
-    p = p * u2 + 1.0 / 9.0;
-    p = p * u2 - 1.0 / 7.0;
-    p = p * u2 + 1.0 / 5.0;
-    p = p * u2 - 1.0 / 3.0;
-    p = p * u2 + 1.0;
-    double r = base + u * p;           // atan t, in [0, π/4]
+    const double u = (t - tc) / (1.0 + t * tc);
+    double r = base + u * atan_series<25>(u * u);           // atan t, in [0, π/4]
     r = swap ? 0.5 * pi - r : r;       // atan of |y|/|x|, in [0, π/2]
     r = x < 0.0 || std::signbit(x) ? pi - r : r;
     return std::copysign(r, y);
