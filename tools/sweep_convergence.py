@@ -129,15 +129,17 @@ def main(argv: list[str] | None = None) -> int:
                   converged=bool(report["converged"]))
     vbd = pb4u_cpp.BlockDescent(rest, faces)
     rows = []
-    for rho, name in ((0.999, "Chebyshev"), (0.0, "plain")):
+    # Chebyshev and plain sweeps as pb4u_sim runs them (a rigid shift before each), then Chebyshev
+    # sweeps without the shift
+    for rho, shift, name in ((0.999, True, "Chebyshev"), (0.0, True, "plain"), (0.999, False, "Chebyshev, no rigid shift")):
         for sweeps in args.sweeps:
             started = time.perf_counter()
             x, _ = vbd.step(frame.x_t, frame.v_t, dt=DT, friction=gap.FRICTION, body_next=frame.query_next,
                             contact_t=frame.contact_t, iterations=sweeps, contact_radius=gap.RADIUS, chebyshev_rho=rho,
-                            **gap.TRAINING)
+                            rigid_shift=shift, **gap.TRAINING)
             ms = (time.perf_counter() - started) * 1000.0
             rows.append(dict(measure(stretch, energy, frame, x, x_star), label=f"block descent, {sweeps} sweeps ({name})",
-                             ms=ms, sweeps=sweeps, chebyshev=rho))
+                             ms=ms, sweeps=sweeps, chebyshev=rho, rigid_shift=shift))
             print(f"{rows[-1]['label']:40s} {ms:8.0f} ms  p99 {rows[-1]['p99']:.3f}  max {rows[-1]['max']:.3f}", flush=True)
     run_row = measure(stretch, energy, frame, pos[t + 1], x_star)
     edges = guard_edges(GarmentGraph.build(rest, faces))[0].numpy()   # the edges `stretch` measures, in its order
