@@ -170,7 +170,7 @@ def write_markdown(rows, args, path: Path, command: str, load: tuple[str, str], 
         f"*Sweep* is the median over {args.repeats} runs of (time of {2 * args.sweeps} sweeps − time of "
         f"{args.sweeps}) / {args.sweeps}; *step* is a whole step of {args.sweeps} sweeps (conversions, body queries "
         f"before each of the first 8 sweeps, the rigid shift before each sweep, the sweeps); *no shift*: the same step "
-        "without the rigid shift. Chebyshev: ρ = {rows[0]['rho']}, each extrapolation checked "
+        f"without the rigid shift. Chebyshev: ρ = {rows[0]['rho']}, each extrapolation checked "
         "against a full evaluation of the potential.", "",
         "| level | vertices | colours | threads | sweep ms | sweep ms, Chebyshev | step ms, Chebyshev | step ms, no shift | step ms / sweeps | target ms/sweep (2 cores) |",
         "|---|---|---|---|---|---|---|---|---|---|",
@@ -226,8 +226,6 @@ def targets(rows) -> list[str]:
             out.append(f"{verdict}: Lv{level}, {r['threads']} thread{'s' if r['threads'] > 1 else ''}: "
                        f"{per_sweep:.2f} ms per sweep of a whole step (target {limit:.1f} ms on 2 cores)")
     return out
-
-
 
 
 def main(argv=None) -> int:

@@ -1028,7 +1028,7 @@ BlockDescentReport BlockDescent::refine(const MatX3d& x_t, const MatX3d& v_t, co
     // the potential at x, kept across sweeps: a sweep changes it by the sum of its vertices' gains
     double energy = 0.0;
     bool energy_known = false;
-    bool shifting = options.rigid_shift && std::none_of(pinned.begin(), pinned.end(), [](std::uint8_t p) { return p != 0; });
+    const bool shifting = options.rigid_shift && std::none_of(pinned.begin(), pinned.end(), [](std::uint8_t p) { return p != 0; });
     Vec3d total_shift = Vec3d::Zero();
     for (int k = 0; k < options.iterations; ++k) {
         if (k > 0 && k < options.requery_iterations && body_next != nullptr) {

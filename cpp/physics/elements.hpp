@@ -48,10 +48,6 @@ T dihedral(const V3<T>& x0, const V3<T>& x1, const V3<T>& x2, const V3<T>& x3) {
     return atan2(s, c);
 }
 
-/// atan2(y, x) in (−π, π] (−π for y = −0 and x < 0, as std::atan2) without branches, for loops
-/// that run in vector lanes; 0 where both are 0. |y/x| or its inverse t ∈ [0, 1] is moved next to
-/// the nearest of tan 0, tan π/8 and tan π/4 by atan t = c + atan((t − tan c)/(1 + t tan c)), so
-/// that |u| ≤ tan π/16 and the series of atan u to u²⁵ leaves a remainder below 1e-18 of it.
 /// atan(u)/u = 1 − u²/3 + u⁴/5 − … to the term in u^(Last−1)/Last (Last odd), in Horner's form
 /// with u2 = u²; unrolled, so that it vectorises in a lane loop.
 template <int Last>
@@ -63,6 +59,10 @@ inline double atan_series(double u2) {
     return p;
 }
 
+/// atan2(y, x) in (−π, π] (−π for y = −0 and x < 0, as std::atan2) without branches, for loops
+/// that run in vector lanes; 0 where both are 0. |y/x| or its inverse t ∈ [0, 1] is moved next to
+/// the nearest of tan 0, tan π/8 and tan π/4 by atan t = c + atan((t − tan c)/(1 + t tan c)), so
+/// that |u| ≤ tan π/16 and the series of atan u to u²⁵ leaves a remainder below 1e-18 of it.
 inline double lane_atan2(double y, double x) {
     constexpr double pi = 3.14159265358979323846, tan_pi_8 = 0.41421356237309504880;
     const double ax = std::abs(x), ay = std::abs(y);

@@ -149,7 +149,7 @@ def describe(name: str, m) -> str:
     if name == "shirt_fall_stretch":
         return f"{fmt(m['p99'])} / {fmt(m['max'])}"
     if name == "drape_drop":
-        return f"{100 * as_number(m['drop_m']):.1f} cm".replace("-0.0 ", "0.0 ")
+        return f"{round(100 * as_number(m['drop_m']), 1) + 0.0:.1f} cm"   # + 0.0: no "-0.0"
     if name == "drape_shape":
         return f"{fmt(m['p99'])} / {fmt(m['max'])}; {100 * as_number(m['inside']):.2f}%"
     if name == "demo_levels":
