@@ -48,6 +48,26 @@ Eigen::Matrix3d project_psd3(const Eigen::Matrix3d& h) {
     return eig.eigenvectors() * eig.eigenvalues().cwiseMax(0.0).asDiagonal() * eig.eigenvectors().transpose();
 }
 
+/// Solves a·x = b for a symmetric 3×3 matrix by its Cholesky factor, written out (Eigen's LLT of a
+/// fixed 3×3 runs its general loops); false when a is not positive definite.
+inline bool solve_spd3(const Eigen::Matrix3d& a, const Vec3d& b, Vec3d& x) {
+    if (!(a(0, 0) > 0.0)) return false;
+    const double l00 = std::sqrt(a(0, 0));
+    const double l10 = a(1, 0) / l00, l20 = a(2, 0) / l00;
+    const double d11 = a(1, 1) - l10 * l10;
+    if (!(d11 > 0.0)) return false;
+    const double l11 = std::sqrt(d11);
+    const double l21 = (a(2, 1) - l20 * l10) / l11;
+    const double d22 = a(2, 2) - l20 * l20 - l21 * l21;
+    if (!(d22 > 0.0)) return false;
+    const double l22 = std::sqrt(d22);
+    const double y0 = b[0] / l00, y1 = (b[1] - l10 * y0) / l11, y2 = (b[2] - l20 * y0 - l21 * y1) / l22;
+    x[2] = y2 / l22;
+    x[1] = (y1 - l21 * x[2]) / l11;
+    x[0] = (y0 - l10 * x[1] - l20 * x[2]) / l00;
+    return true;
+}
+
 #if defined(_OPENMP)
 #define PB4U_LANES _Pragma("omp simd")
 #else
@@ -352,29 +372,57 @@ BlockDescent::BlockDescent(ConstRef<MatX3> rest, ConstRef<MatX3i> faces) : energ
         hinge_rest_[k] = energy_.hinge_rest_angle()[static_cast<Index>(h)];
     }
     shift_parts_.assign(32, ShiftSums{});
+    touching_.reserve(static_cast<size_t>(V));
     trial_delta_.assign(nhs, 0.0);
     angle_sine_.assign(nhs, 0.0);
     angle_cosine_.assign(nhs, 0.0);
+}
+
+void BlockDescent::add_contact_terms(const Frame& f, Index i, const Vec3d& xi, double& e, Vec3d* g,
+                                     Eigen::Matrix3d* hess) const {
+    if (f.body != nullptr) {
+        const SurfacePoint& c = contacts_[static_cast<size_t>(i)];
+        if (c.found()) {
+            const Vec3d n = c.normal.cast<double>();
+            const double depth = std::max(f.config.collision_epsilon - (xi - c.point.cast<double>()).dot(n), 0.0);
+            const double w = f.config.collision_weight;
+            e += w * depth * depth * depth;
+            if (g != nullptr) {
+                *g -= 3.0 * w * depth * depth * n;
+                *hess += 6.0 * w * depth * n * n.transpose();
+            }
+        }
+    }
+    if (rubbing(f, i)) {
+        const double mass = f.material.density * energy_.vertex_area()[i];
+        const Vec3d n = row_of(f.now->normal, i);
+        const Vec3d slip = xi - (row_of(*f.x_t, i) + row_of(f.now->body_motion, i));
+        const Vec3d tangential = slip - slip.dot(n) * n;
+        const double s = f.config.slip_smoothing;
+        const double smooth = std::sqrt(tangential.squaredNorm() + s * s);
+        const double k = f.config.friction * kGravity * mass;
+        e += k * (smooth - s);
+        if (g != nullptr) {
+            const Eigen::Matrix3d P = Eigen::Matrix3d::Identity() - n * n.transpose();
+            *g += k * tangential / smooth;
+            *hess += k * (P / smooth - tangential * tangential.transpose() / (smooth * smooth * smooth));
+        }
+    }
+}
+
+void BlockDescent::collect_touching(const Frame& f) {
+    touching_.clear();   // its capacity is V: no allocation
+    const Index V = energy_.num_vertices();
+    for (Index i = 0; i < V; ++i) {
+        if ((f.body != nullptr && contacts_[static_cast<size_t>(i)].found()) || rubbing(f, i)) touching_.push_back(i);
+    }
 }
 
 double BlockDescent::vertex_energy(const Frame& f, Index i, const Vec3d& xi) const {
     const double mass = f.material.density * energy_.vertex_area()[i];
     const Vec3d xt = row_of(*f.x_t, i);
     double e = 0.5 * mass * f.inv_dt2 * (xi - xt - row_of(*f.v_t, i)).squaredNorm() - mass * (xi - xt).dot(f.acceleration);
-    if (f.body != nullptr) {
-        const SurfacePoint& c = contacts_[static_cast<size_t>(i)];
-        if (c.found()) {
-            const double depth = std::max(f.config.collision_epsilon - (xi - c.point.cast<double>()).dot(c.normal.cast<double>()), 0.0);
-            e += f.config.collision_weight * depth * depth * depth;
-        }
-    }
-    if (rubbing(f, i)) {
-        const Vec3d n = row_of(f.now->normal, i);
-        const Vec3d slip = xi - (xt + row_of(f.now->body_motion, i));
-        const Vec3d tangential = slip - slip.dot(n) * n;
-        const double s = f.config.slip_smoothing;
-        e += f.config.friction * kGravity * mass * (std::sqrt(tangential.squaredNorm() + s * s) - s);
-    }
+    add_contact_terms(f, i, xi, e, nullptr, nullptr);
     return e;
 }
 
@@ -481,31 +529,11 @@ double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, cons
 
 void BlockDescent::vertex_derivatives(const Frame& f, Index i, const Vec3d& xi, Vec3d& g, Eigen::Matrix3d& hess) const {
     const double mass = f.material.density * energy_.vertex_area()[i];
-    const Vec3d xt = row_of(*f.x_t, i);
-    const Vec3d predicted = xt + row_of(*f.v_t, i);
+    const Vec3d predicted = row_of(*f.x_t, i) + row_of(*f.v_t, i);
     g = mass * f.inv_dt2 * (xi - predicted) - mass * f.acceleration;
     hess.setZero();   // all but the inertia's m/dt² I
-    if (f.body != nullptr) {
-        const SurfacePoint& c = contacts_[static_cast<size_t>(i)];
-        if (c.found()) {
-            const Vec3d n = c.normal.cast<double>();
-            const double depth = std::max(f.config.collision_epsilon - (xi - c.point.cast<double>()).dot(n), 0.0);
-            const double w = f.config.collision_weight;
-            g -= 3.0 * w * depth * depth * n;
-            hess += 6.0 * w * depth * n * n.transpose();
-        }
-    }
-    if (rubbing(f, i)) {
-        const Vec3d n = row_of(f.now->normal, i);
-        const Vec3d slip = xi - (xt + row_of(f.now->body_motion, i));
-        const Eigen::Matrix3d P = Eigen::Matrix3d::Identity() - n * n.transpose();
-        const Vec3d tangential = slip - slip.dot(n) * n;
-        const double s = f.config.slip_smoothing;
-        const double smooth = std::sqrt(tangential.squaredNorm() + s * s);
-        const double k = f.config.friction * kGravity * mass;
-        g += k * tangential / smooth;
-        hess += k * (P / smooth - tangential * tangential.transpose() / (smooth * smooth * smooth));
-    }
+    double unused = 0.0;
+    add_contact_terms(f, i, xi, unused, &g, &hess);
 }
 
 double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i, Vec3d& g, Eigen::Matrix3d& hess) {
@@ -630,6 +658,7 @@ void BlockDescent::query_contacts(const Frame& f, const MatX3d& x, bool near) {
     if (!near) {
         query_points_ = x.cast<Scalar>();
         f.body->closest(query_points_, radius, contacts_);
+        collect_touching(f);
         return;
     }
     // a vertex that moved by less than 5% of its distance to the body (of the contact radius,
@@ -644,6 +673,7 @@ void BlockDescent::query_contacts(const Frame& f, const MatX3d& x, bool near) {
         query_points_.row(i) = p.transpose();
         c = f.body->closest(p, radius, c.face);
     });
+    collect_touching(f);
 }
 
 const char* start_name(BlockDescentStart start) {
@@ -774,7 +804,25 @@ double BlockDescent::potential(const Frame& f, const MatX3d& x, std::vector<doub
             }
             sum = lane_sum(lanes);
         } else {
-            for (Index i = nv * c / kChunks; i < nv * (c + 1) / kChunks; ++i) sum += vertex_energy(f, i, row_of(x, i));
+            // the inertia and gravity of every vertex, the contact terms of those that have them
+            const double* P = f.x_t->data();
+            const double* W = f.v_t->data();
+            const double* area = energy_.vertex_area().data();
+            const double ax = f.acceleration[0], ay = f.acceleration[1], az = f.acceleration[2];
+            double inertia = 0.0, gravity = 0.0;
+            for (Index i = nv * c / kChunks; i < nv * (c + 1) / kChunks; ++i) {
+                const size_t k = 3 * static_cast<size_t>(i);
+                const double ux = X[k] - P[k], uy = X[k + 1] - P[k + 1], uz = X[k + 2] - P[k + 2];
+                const double rx = ux - W[k], ry = uy - W[k + 1], rz = uz - W[k + 2];
+                inertia += area[i] * (rx * rx + ry * ry + rz * rz);
+                gravity += area[i] * (ux * ax + uy * ay + uz * az);
+            }
+            sum = m.density * (0.5 * f.inv_dt2 * inertia - gravity);
+            const Index T = static_cast<Index>(touching_.size());
+            for (Index k = T * c / kChunks; k < T * (c + 1) / kChunks; ++k) {
+                const Index i = touching_[static_cast<size_t>(k)];
+                add_contact_terms(f, i, row_of(x, i), sum, nullptr, nullptr);
+            }
         }
         partial_[static_cast<size_t>(chunk)] = sum;
     });
@@ -785,53 +833,80 @@ double BlockDescent::potential(const Frame& f, const MatX3d& x, std::vector<doub
 
 Vec3d BlockDescent::shift(const Frame& f, MatX3d& x, double& energy_change) {
     // one Newton step on the translation t, from t = 0, halved until the potential falls with no
-    // vertex past its contact bound; sums over the vertices in fixed chunks, so that the result is
-    // the same on any number of threads. (More steps a sweep were tried on the Lv4 walk: the
-    // sweeps in between do more for the same time.)
-    const Index V = energy_.num_vertices();
-    const Index chunks = static_cast<Index>(shift_parts_.size());
-    auto measure = [&](const Vec3d& t, bool derivatives) {
-        detail::parallel_for(chunks, [&](Index c, int) {
-            ShiftSums s;
-            Vec3d g;
-            Eigen::Matrix3d h;
-            for (Index i = V * c / chunks; i < V * (c + 1) / chunks; ++i) {
-                const Vec3d at = row_of(x, i), xi = at + t;
-                s.energy += vertex_energy(f, i, xi);
-                if (!derivatives) {
-                    s.inside_bounds = s.inside_bounds && within_contact_bound(f, i, at, xi);
-                    continue;
-                }
-                vertex_derivatives(f, i, xi, g, h);
-                const double mass = f.material.density * energy_.vertex_area()[i];
-                s.gradient += g;
-                s.hessian += h;
-                s.hessian.diagonal().array() += mass * f.inv_dt2;
-            }
-            shift_parts_[static_cast<size_t>(c)] = s;
-        });
-        ShiftSums total;
-        for (const ShiftSums& s : shift_parts_) {
-            total.energy += s.energy;
-            total.gradient += s.gradient;
-            total.hessian += s.hessian;
-            total.inside_bounds = total.inside_bounds && s.inside_bounds;
-        }
-        return total;
-    };
+    // vertex past its contact bound. Under a translation the elastic terms stay as they are and
+    // the inertia and gravity change by the quadratic t·G + ½ (M/dt²)|t|², G their gradient
+    // (1/dt²) Σ m (x − x̃) − M a and M the garment's mass, so only the vertices with contact terms
+    // (touching_) are measured one by one. Sums go over fixed chunks, so that the result is the
+    // same on any number of threads. (More steps a sweep were tried on the Lv4 walk: the sweeps in
+    // between do more for the same time.)
     energy_change = 0.0;
-    const ShiftSums here = measure(Vec3d::Zero(), true);
-    Eigen::LLT<Eigen::Matrix3d> llt(here.hessian);
+    const Index V = energy_.num_vertices();
+    const Index T = static_cast<Index>(touching_.size());
+    const Index chunks = static_cast<Index>(shift_parts_.size());
+    const double* X = x.data();
+    const double* P = f.x_t->data();
+    const double* W = f.v_t->data();
+    const double* area = energy_.vertex_area().data();
+    detail::parallel_for(chunks, [&](Index c, int) {
+        ShiftSums s;
+        double sx = 0.0, sy = 0.0, sz = 0.0, sa = 0.0;
+        for (Index i = V * c / chunks; i < V * (c + 1) / chunks; ++i) {
+            const double a = area[i];
+            const size_t k = 3 * static_cast<size_t>(i);
+            sx += a * (X[k] - P[k] - W[k]);
+            sy += a * (X[k + 1] - P[k + 1] - W[k + 1]);
+            sz += a * (X[k + 2] - P[k + 2] - W[k + 2]);
+            sa += a;
+        }
+        s.moment = Vec3d(sx, sy, sz);
+        s.area = sa;
+        for (Index k = T * c / chunks; k < T * (c + 1) / chunks; ++k) {
+            const Index i = touching_[static_cast<size_t>(k)];
+            add_contact_terms(f, i, row_of(x, i), s.energy, &s.gradient, &s.hessian);
+        }
+        shift_parts_[static_cast<size_t>(c)] = s;
+    });
+    ShiftSums here;
+    for (const ShiftSums& s : shift_parts_) {
+        here.energy += s.energy;
+        here.gradient += s.gradient;
+        here.hessian += s.hessian;
+        here.moment += s.moment;
+        here.area += s.area;
+    }
+    const double mass = f.material.density * here.area;
+    const Vec3d inertia_gradient = f.material.density * (f.inv_dt2 * here.moment) - mass * f.acceleration;
+    Eigen::Matrix3d hessian = here.hessian;
+    hessian.diagonal().array() += mass * f.inv_dt2;
+    Eigen::LLT<Eigen::Matrix3d> llt(hessian);
     if (llt.info() != Eigen::Success) return Vec3d::Zero();   // the inertia alone is positive definite
-    const Vec3d step = -llt.solve(here.gradient);
+    const Vec3d step = -llt.solve(inertia_gradient + here.gradient);
     if (!step.allFinite() || !(step.squaredNorm() > 0.0)) return Vec3d::Zero();
     double alpha = 1.0;
     for (int ls = 0; ls < f.options.line_search_steps; ++ls, alpha *= 0.5) {
-        const ShiftSums trial = measure(alpha * step, false);
-        if (trial.inside_bounds && trial.energy < here.energy) {
-            const Vec3d t = alpha * step;
+        const Vec3d t = alpha * step;
+        detail::parallel_for(chunks, [&](Index c, int) {
+            ShiftSums s;
+            for (Index i = V * c / chunks; i < V * (c + 1) / chunks && s.inside_bounds; ++i) {
+                const Vec3d at = row_of(x, i);
+                s.inside_bounds = within_contact_bound(f, i, at, at + t);
+            }
+            for (Index k = T * c / chunks; k < T * (c + 1) / chunks; ++k) {
+                const Index i = touching_[static_cast<size_t>(k)];
+                add_contact_terms(f, i, row_of(x, i) + t, s.energy, nullptr, nullptr);
+            }
+            shift_parts_[static_cast<size_t>(c)] = s;
+        });
+        double contact = 0.0;
+        bool inside = true;
+        for (const ShiftSums& s : shift_parts_) {
+            contact += s.energy;
+            inside = inside && s.inside_bounds;
+        }
+        const double change = t.dot(inertia_gradient) + 0.5 * mass * f.inv_dt2 * t.squaredNorm() + (contact - here.energy);
+        if (inside && change < 0.0) {
             x.rowwise() += t.transpose();
-            energy_change = trial.energy - here.energy;
+            energy_change = change;
             return t;
         }
     }
@@ -880,10 +955,16 @@ void BlockDescent::update_vertex(const Frame& f, MatX3d& x, Index i) {
     const double e0 = local_derivatives(f, x, i, g, h);
     if (!(g.squaredNorm() > 0.0) || !g.allFinite()) return;
     const double mass = f.material.density * energy_.vertex_area()[i];
-    const Eigen::Matrix3d inertia = (mass * f.inv_dt2) * Eigen::Matrix3d::Identity();
-    Eigen::LLT<Eigen::Matrix3d> llt(h + inertia);
-    if (llt.info() != Eigen::Success) llt.compute(project_psd3(h) + inertia);
-    const Vec3d dx = -llt.solve(g);
+    const double inertia = mass * f.inv_dt2;
+    Eigen::Matrix3d a = h;
+    a.diagonal().array() += inertia;
+    Vec3d dx;
+    if (!solve_spd3(a, g, dx)) {
+        a = project_psd3(h);
+        a.diagonal().array() += inertia;
+        if (!solve_spd3(a, g, dx)) return;
+    }
+    dx = -dx;
     if (!dx.allFinite()) return;
     const Vec3d xi = row_of(x, i);
     // a vertex outside the body stays outside: it covers at most 90% of its distance to the
@@ -1013,6 +1094,7 @@ BlockDescentReport BlockDescent::refine(const MatX3d& x_t, const MatX3d& v_t, co
             if (pinned[static_cast<size_t>(i)]) x.row(i) = pin_targets->row(i);
         }
     }
+    if (body_next == nullptr) collect_touching(f);   // friction alone (otherwise each contact query does it)
     if (options.start_search) report.start = search_start(f, inertial, x);
     if (body_next != nullptr) query_contacts(f, x, options.start_search);
     if (material.bending != 0.0) measure_hinges(x);

@@ -110,6 +110,12 @@ private:
     void sweep(const Frame& frame, MatX3d& x, BlockDescentReport& report);
     void update_vertex(const Frame& frame, MatX3d& x, Index i);
     double vertex_energy(const Frame& frame, Index i, const Vec3d& xi) const;
+    /// Adds vertex i's contact terms at xi (the body's collision penalty, friction) to `energy`,
+    /// and with `gradient` their derivatives to it and `hessian`.
+    void add_contact_terms(const Frame& frame, Index i, const Vec3d& xi, double& energy, Vec3d* gradient,
+                           Eigen::Matrix3d* hessian) const;
+    /// touching_: the vertices with contact terms under this frame's contacts.
+    void collect_touching(const Frame& frame);
     /// Vertex i's energy with it at xi; writes its hinges' δ at xi into trial_delta_.
     double local_energy(const Frame& frame, const MatX3d& x, Index i, const Vec3d& xi);
     /// Vertex i's energy, gradient and Hessian (all but the inertia's) at x; keeps its hinges'
@@ -178,15 +184,19 @@ private:
     std::vector<double> angle_sine_, angle_cosine_;
     MatX3d previous_, before_previous_, extrapolated_;   ///< (V×3) Chebyshev's iterates
     MatX3d guess_, coast_;                            ///< (V×3) the start search's ends
-    /// the rigid shift's sums over one chunk of vertices: the vertex terms' energy, gradient and
-    /// Hessian with respect to the translation, and whether every vertex kept its contact bound
+    /// the rigid shift's sums over one chunk of vertices: the contact terms' energy, gradient and
+    /// Hessian with respect to the translation, Σ area·(x − x̃) and Σ area (the inertia's and
+    /// gravity's part, up to the density), and whether every vertex kept its contact bound
     struct ShiftSums {
         double energy = 0.0;
         Vec3d gradient = Vec3d::Zero();
         Eigen::Matrix3d hessian = Eigen::Matrix3d::Zero();
+        Vec3d moment = Vec3d::Zero();
+        double area = 0.0;
         bool inside_bounds = true;
     };
     std::vector<ShiftSums> shift_parts_;
+    std::vector<Index> touching_;                     ///< vertices with a body point or a friction contact
 };
 
 /// Colours of a greedy colouring (V) of the graph in which two vertices are adjacent when they
