@@ -4,6 +4,10 @@
 #include <cmath>
 #include <limits>
 
+#if defined(__AVX__)
+#include <immintrin.h>
+#endif
+
 #include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
 
@@ -118,19 +122,43 @@ inline double lane_sum(const double* v) {
     return sum;
 }
 
-/// Copies the corners a and b of the faces in slots [s0, s0 + kLanes) into q (coordinate-major):
-/// gathers by scalar loads, which are faster here than vector gathers.
+/// Copies the points p[0..kLanes) (three coordinates each) into lanes of x, y and z. With AVX, four
+/// points at a time are loaded whole and transposed in registers, and the lanes are written by
+/// full-width stores: the lanes' vector loads that follow cannot be served from the narrower
+/// stores of a scalar copy, and stalled on them.
+inline void gather_points(const double* const* p, double* x, double* y, double* z) {
+#if defined(__AVX__)
+    const __m256i first_three = _mm256_set_epi64x(0, -1, -1, -1);
+    for (int g = 0; g < kLanes; g += 4) {
+        const __m256d r0 = _mm256_maskload_pd(p[g], first_three), r1 = _mm256_maskload_pd(p[g + 1], first_three);
+        const __m256d r2 = _mm256_maskload_pd(p[g + 2], first_three), r3 = _mm256_maskload_pd(p[g + 3], first_three);
+        const __m256d xz01 = _mm256_unpacklo_pd(r0, r1), y01 = _mm256_unpackhi_pd(r0, r1);
+        const __m256d xz23 = _mm256_unpacklo_pd(r2, r3), y23 = _mm256_unpackhi_pd(r2, r3);
+        _mm256_store_pd(x + g, _mm256_permute2f128_pd(xz01, xz23, 0x20));
+        _mm256_store_pd(y + g, _mm256_permute2f128_pd(y01, y23, 0x20));
+        _mm256_store_pd(z + g, _mm256_permute2f128_pd(xz01, xz23, 0x31));
+    }
+#else
+    for (int l = 0; l < kLanes; ++l) {
+        x[l] = p[l][0];
+        y[l] = p[l][1];
+        z[l] = p[l][2];
+    }
+#endif
+}
+
+/// Copies the corners a and b of the faces in slots [s0, s0 + kLanes) into q (coordinate-major).
 template <class Slots>
 inline void gather_faces(const Slots& fs, const double* X, Index s0, double (*q)[kLanes]) {
+    const double* a[kLanes];
+    const double* b[kLanes];
     for (int l = 0; l < kLanes; ++l) {
         const size_t k = static_cast<size_t>(s0 + l);
-        const double* a = X + 3 * static_cast<size_t>(fs.a[k]);
-        const double* b = X + 3 * static_cast<size_t>(fs.b[k]);
-        for (int c = 0; c < 3; ++c) {
-            q[c][l] = a[c];
-            q[3 + c][l] = b[c];
-        }
+        a[l] = X + 3 * static_cast<size_t>(fs.a[k]);
+        b[l] = X + 3 * static_cast<size_t>(fs.b[k]);
     }
+    gather_points(a, q[0], q[1], q[2]);
+    gather_points(b, q[3], q[4], q[5]);
 }
 
 /// A hinge's edge e = x1 − x0, its wings' normals n0 = e × (x2 − x0) and n1 = (x3 − x0) × e, and
@@ -166,15 +194,15 @@ inline HingeGeometry hinge_geometry(const double (*q)[kLanes], int l) {
 /// vertex's own corner is taken from there (its trial position).
 template <class Slots>
 inline void gather_hinges(const Slots& hs, const double* X, const double* at, Index s0, double (*q)[kLanes]) {
+    const double* p[4][kLanes];
     for (int l = 0; l < kLanes; ++l) {
         const size_t k = static_cast<size_t>(s0 + l);
         const Index v[4] = {hs.v0[k], hs.v1[k], hs.v2[k], hs.v3[k]};
         const int own = static_cast<int>(hs.corner[k]);
-        for (int corner = 0; corner < 4; ++corner) {
-            const double* p = at != nullptr && corner == own ? at : X + 3 * static_cast<size_t>(v[corner]);
-            for (int c = 0; c < 3; ++c) q[3 * corner + c][l] = p[c];
-        }
+        for (int corner = 0; corner < 4; ++corner)
+            p[corner][l] = at != nullptr && corner == own ? at : X + 3 * static_cast<size_t>(v[corner]);
     }
+    for (int corner = 0; corner < 4; ++corner) gather_points(p[corner], q[3 * corner], q[3 * corner + 1], q[3 * corner + 2]);
 }
 
 /// One face seen from one of its corners i (the constructor's scratch, copied into the slots): with
@@ -766,10 +794,9 @@ double BlockDescent::potential(const Frame& f, const MatX3d& x, std::vector<doub
                 const Index s0 = block * kLanes;
                 alignas(64) double q[6][kLanes], o[3][kLanes];   // corners a and b; the first corner
                 gather_faces(faces_, X, s0, q);
-                for (int l = 0; l < kLanes; ++l) {
-                    const double* p = X + 3 * static_cast<size_t>(face_first_[static_cast<size_t>(s0 + l)]);
-                    for (int k = 0; k < 3; ++k) o[k][l] = p[k];
-                }
+                const double* first[kLanes];
+                for (int l = 0; l < kLanes; ++l) first[l] = X + 3 * static_cast<size_t>(face_first_[static_cast<size_t>(s0 + l)]);
+                gather_points(first, o[0], o[1], o[2]);
                 PB4U_LANES
                 for (int l = 0; l < kLanes; ++l) {
                     const size_t k = static_cast<size_t>(s0 + l);
