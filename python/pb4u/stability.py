@@ -54,9 +54,13 @@ def solver_args(spec: str) -> tuple[list[str], bool]:
     alone, N sweeps a frame; newton: Newton's method (at most 20 iterations a frame). Without a
     suffix a run takes pb4u_sim's automatic substeps (as many as the body's motion near the garment
     needs); a suffix @S divides each frame into exactly S substeps instead (newton, vbd and gnn+vbd;
-    @1: one solve a frame), and a trailing ! turns the step filter off.
+    @1: one solve a frame), /F runs Newton or block descent alone over the first F frames of the case
+    instead of their usual share (newton/200), and a trailing ! turns the step filter off.
     """
     body, nofilter = (spec[:-1], True) if spec.endswith("!") else (spec, False)
+    body, _, run = body.partition("/")
+    if run and (not run.isdigit() or int(run) < 1 or not body.startswith(("newton", "vbd"))):
+        raise ValueError(f"{spec!r}: /F (a run of the first F frames) takes a positive whole number, after newton or vbd")
     body, _, sub = body.partition("@")
     args: list[str] = []
     if body == "gnn":
@@ -80,7 +84,10 @@ def solver_args(spec: str) -> tuple[list[str], bool]:
 
 def frames_for(spec: str, case_frames: int, physics_frames: int = 0) -> int:
     """The frames a solver spec runs of a case: Newton and block descent alone take the first ones
-    (`physics_frames` of them where the case says so)."""
+    (`physics_frames` of them where the case says so, F of them with a /F suffix)."""
+    run = spec.rstrip("!").partition("/")[2]
+    if run:
+        return min(case_frames, int(run))
     if spec.startswith("newton"):
         return min(case_frames, physics_frames or NEWTON_FRAMES)
     if spec.startswith("vbd"):
@@ -386,7 +393,8 @@ def render(rows: list[dict], meta: dict) -> str:
         "**Detected**: pb4u_sim stopped with its one-line divergence error and wrote nothing. "
         "**Fail**: anything else (a finished run outside the bounds, a crash, another error, an output left behind). "
         f"Newton runs take the first {NEWTON_FRAMES} frames, at most 20 iterations per frame; block descent alone "
-        f"(`vbd:N`, N sweeps a frame) the first {VBD_FRAMES}. `gnn+vbd:N` is the network refined by N sweeps a frame; "
+        f"(`vbd:N`, N sweeps a frame) the first {VBD_FRAMES}; `/F` marks a Newton or block descent run over the first F "
+        "frames instead. `gnn+vbd:N` is the network refined by N sweeps a frame; "
         "`@S` divides each frame into exactly S substeps; without it a run takes pb4u_sim's automatic substeps "
         "(one solve per 2.5 cm that the body, or the garment near it, moves within a frame, `--substep-motion`), "
         "pb4u_sim's default since 2026-12-21: the rows without @ of the commands dated earlier above took one solve "

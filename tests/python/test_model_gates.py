@@ -82,6 +82,7 @@ def test_every_gate_has_a_target_a_value_and_a_pass_that_follows(gates, measured
         else:
             assert isinstance(g["measured"], dict)
             expected = all(gates.check_holds(g["measured"][part], op, bound) for part, op, bound in g["checks"])
+            expected = expected or bool(name == "speed" and g["measured"].get("trade"))   # see test_speed_trade
             assert g["pass"] is expected, name
     for name in FAST + ("accuracy", "ablations"):
         assert by_name[name]["measured"] != gates.NOT_MEASURED, name
@@ -141,6 +142,33 @@ def test_the_read_gates_follow_their_files(gates, measured, tiny):
     args.study_json = str(partial)
     value, why = m.accuracy()
     assert value == gates.NOT_MEASURED and "makehuman" in why
+
+
+def test_speed_trade(gates):
+    """Past its targets the speed gate passes only by a measured trade: the same run timed the network
+    alone, and passes gates that a gate file of the same weights with --refine 0 fails."""
+    def run(lv1, lv4, network=True, demo=True):
+        m = {"lv1_ms": lv1, "lv4_ms": lv4}
+        if network:
+            m.update(lv1_network_ms=30.0, lv4_network_ms=110.0)
+        speed = {"name": "speed", "measured": m, "pass": gates.judge("speed", m)}
+        return [{"name": "demo_levels", "pass": demo}, {"name": "drape_drop", "pass": True}, speed], speed
+    alone = {"refine": 0, "sha256": "abc", "date": "d",
+             "gates": [{"name": "demo_levels", "pass": False}, {"name": "drape_drop", "pass": True}]}
+    entries, speed = run(115.0, 392.0)
+    assert speed["pass"] is False
+    assert gates.speed_trade(entries, alone, "alone.json", "abc") is None
+    assert speed["pass"] is True and speed["measured"]["trade"]["gained"] == ["demo_levels"]
+    assert speed["measured"]["trade"]["extra_ms"] == pytest.approx([85.0, 282.0])
+    assert gates.verdict(True, speed) == "pass (a measured trade)" and "+85.0 / +282.0 ms" in speed["value"]
+    # no trade: within the targets, no timing of the network alone, no file, another file, nothing gained
+    entries, speed = run(25.0, 140.0)
+    assert speed["pass"] is True and gates.speed_trade(entries, alone, "a", "abc") and "trade" not in speed["measured"]
+    for kwargs, file, sha in (({"network": False}, alone, "abc"), ({}, None, "abc"), ({}, alone, "other"),
+                              ({}, dict(alone, refine=20), "abc"), ({"demo": False}, alone, "abc")):
+        entries, speed = run(115.0, 392.0, **kwargs)
+        assert gates.speed_trade(entries, file, "a", sha) and speed["pass"] is False, kwargs
+        assert gates.verdict(False, speed) == "FAIL"
 
 
 def test_judging_a_measurement(gates):

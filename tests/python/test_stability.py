@@ -183,6 +183,22 @@ def test_fast_stability_cases_pass_or_are_detected(suite, sim_binary, tmp_path):
     assert ok
 
 
+def test_solver_specs_give_flags_and_frames(suite):
+    args, capped = suite.solver_args("newton")
+    assert args == ["--solver", "newton", "--newton-iters", "20"] and capped
+    assert suite.frames_for("newton", 200) == suite.NEWTON_FRAMES
+    assert suite.frames_for("gnn+vbd:20", 200) == 200
+    # /F: Newton or block descent alone over the first F frames of the case (at most all of them)
+    assert suite.solver_args("newton/200") == suite.solver_args("newton")
+    assert suite.frames_for("newton/200", 200) == 200 and suite.frames_for("newton/500", 200) == 200
+    assert suite.frames_for("vbd:20@10/150!", 200) == 150
+    args, _ = suite.solver_args("vbd:20@10/150!")
+    assert args[:4] == ["--solver", "vbd", "--vbd-iters", "20"] and "--substeps" in args and args[-2:] == ["--step-filter", "off"]
+    for bad in ("newton/0", "newton/x", "gnn/100", "gnn+vbd:20/100", "solver"):
+        with pytest.raises(ValueError):
+            suite.solver_args(bad)
+
+
 def test_two_piece_case_pins_the_skirt_waistband_to_the_body(suite, tmp_path):
     # unpinned, the skirt slides off the hips and falls freely: the case would test no solver
     (case,) = suite.build_cases(tmp_path, quick=True, only=["separate_pieces"])

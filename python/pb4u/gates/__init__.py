@@ -27,6 +27,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--study-json", default="", help="accuracy study (docs/accuracy_vs_time.json is the current "
                                                     "default's); without it the accuracy gate is not measured")
     p.add_argument("--results-json", default=str(ROOT / "docs" / "results.json"), help="pb4u.evaluate's rows")
+    p.add_argument("--alone", default="", metavar="ALONE.json",
+                   help="the gates of the same weights with --refine 0: where the refined default misses the speed "
+                        "targets, the gates it passes and the network alone fails are the measured trade")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--refine", type=int, default=None,
                    help="measure the network followed by this many block descent sweeps a frame (pb4u_sim --refine N); "

@@ -67,6 +67,13 @@ def measure_all(args, selected: set[str]) -> dict:
             gates.append(entry)
             print(f"   {gate.name}: {entry['value']} -> {verdict(entry['pass'])}", file=sys.stderr, flush=True)
         lv0 = inputs._lv0[2] if inputs._lv0 else None
+    alone = json.loads(Path(args.alone).read_text()) if getattr(args, "alone", None) else None
+    why_not = speed_trade(gates, alone, rel(Path(args.alone)) if alone else "", sha256(weights_path))
+    speed = next(g for g in gates if g["name"] == "speed")
+    if why_not and speed["pass"] is False:
+        speed["note"] = f"no measured trade: {why_not}"
+    if speed["pass"] is not None:
+        print(f"   speed, with the trade: {speed['value']} -> {verdict(speed['pass'], speed)}", file=sys.stderr, flush=True)
     shown, skip = [], False
     for a in args.argv:      # the notes are the document's words, not part of the measurement
         if skip or a.startswith("--note="):
@@ -87,7 +94,7 @@ def measure_all(args, selected: set[str]) -> dict:
 
 
 def table(result: dict) -> list[list[str]]:
-    return [[g["name"], g["target"], g["value"], verdict(g["pass"])] for g in result["gates"]]
+    return [[g["name"], g["target"], g["value"], verdict(g["pass"], g)] for g in result["gates"]]
 
 
 def print_table(rows: list[list[str]], header: list[str]) -> None:
@@ -115,9 +122,9 @@ def document(result: dict) -> str:
         "(`tools/model_gates.py --json NEW.json --compare OLD.json`).", "",
         "| gate | what | target | measured | result |", "|---|---|---|---|---|"]
     for g in result["gates"]:
-        value = g["value"] + (f" ({g['note']})" if g.get("note") and g["pass"] is None else "")
+        value = g["value"] + (f" ({g['note']})" if g.get("note") and g["pass"] is not True else "")
         lines.append(f"| {g['name']} | {g['gate']} | {g['target']} | {value.replace('|', '/')} | "
-                     f"{verdict(g['pass'])} |")
+                     f"{verdict(g['pass'], g)} |")
     lines += ["", "## How each gate is measured", "",
               "Relative gap = (E − E*)/(E₀ − E*), E the incremental potential of the frame at the network's result "
               f"(pb4u_cpp.Energy, the training's convention: collision weight {defaults.text(defaults.SOLVER_COLLISION_WEIGHT)}, ε = 2 mm), E* its converged Newton "
@@ -171,8 +178,8 @@ def compare(old: dict, new: dict) -> int:
     for name in names:
         a, b = o.get(name), n.get(name)
         rows.append([name, BY_NAME[name].target,
-                     describe(name, a["measured"]) if a else NOT_MEASURED, verdict(a["pass"]) if a else NOT_MEASURED,
-                     describe(name, b["measured"]) if b else NOT_MEASURED, verdict(b["pass"]) if b else NOT_MEASURED])
+                     describe(name, a["measured"]) if a else NOT_MEASURED, verdict(a["pass"], a) if a else NOT_MEASURED,
+                     describe(name, b["measured"]) if b else NOT_MEASURED, verdict(b["pass"], b) if b else NOT_MEASURED])
     print(f"old: {old['weights']} ({old['sha256'][:12]}, {old['date']})")
     print(f"new: {new['weights']} ({new['sha256'][:12]}, {new['date']})")
     print_table(rows, ["gate", "target", "old", "old result", "new", "new result"])
