@@ -394,6 +394,31 @@ TEST_CASE("The rigid shift gives a whole garment its mean motion in one sweep, a
         CHECK(on_body.energy_history[k] <= on_body.energy_history[k - 1]);
     }
     CHECK(on_body.shift > 0.0);
+    // with friction: the sheet resting on the sphere, set sliding sideways. The shift prices the
+    // friction of the vertices in contact as well as the whole garment's inertia, so the potential
+    // still falls every sweep, and the sheet slides less than without friction
+    std::vector<SurfacePoint> points;
+    body.closest(x.cast<Scalar>(), 0.03f, points);
+    const VertexContacts now = vertex_contacts(points, static_cast<Index>(x.rows()));
+    const MatX3d resting = x;
+    MatX3d sliding_v = MatX3d::Zero(s.rest.rows(), 3);
+    sliding_v.col(0).array() = 0.02;
+    EnergyConfig rubbing = s.config;
+    rubbing.friction = 0.5;
+    MatX3d rubbed_x = resting + sliding_v;
+    const BlockDescentReport rubbed =
+        vbd.refine(resting, sliding_v, s.cotton, s.dt, s.gravity, rubbing, &body, &now, {}, nullptr, options, rubbed_x);
+    REQUIRE(std::count(now.active.begin(), now.active.end(), std::uint8_t{1}) > 10);
+    for (size_t k = 1; k < rubbed.energy_history.size(); ++k) {
+        INFO("with friction, sweep " << k);
+        CHECK(rubbed.energy_history[k] <= rubbed.energy_history[k - 1]);
+    }
+    CHECK(rubbed.shift > 0.0);
+    EnergyConfig slippery = s.config;
+    slippery.friction = 0.0;
+    MatX3d slid_x = resting + sliding_v;
+    vbd.refine(resting, sliding_v, s.cotton, s.dt, s.gravity, slippery, &body, &now, {}, nullptr, options, slid_x);
+    CHECK((rubbed_x - resting).col(0).mean() < (slid_x - resting).col(0).mean() - 1e-4);
     // with pins the garment is held in place: no shift
     MatX3d pinned_x = x_t + falling_v;
     const BlockDescentReport held = vbd.refine(x_t, falling_v, s.cotton, s.dt, s.gravity, s.config, &body, nullptr,
