@@ -446,11 +446,15 @@ void BlockDescent::collect_touching(const Frame& f) {
     }
 }
 
-double BlockDescent::vertex_energy(const Frame& f, Index i, const Vec3d& xi) const {
+double BlockDescent::vertex_terms(const Frame& f, Index i, const Vec3d& xi, Vec3d* g, Eigen::Matrix3d* hess) const {
     const double mass = f.material.density * energy_.vertex_area()[i];
     const Vec3d xt = row_of(*f.x_t, i);
     double e = 0.5 * mass * f.inv_dt2 * (xi - xt - row_of(*f.v_t, i)).squaredNorm() - mass * (xi - xt).dot(f.acceleration);
-    add_contact_terms(f, i, xi, e, nullptr, nullptr);
+    if (g != nullptr) {
+        *g = mass * f.inv_dt2 * (xi - (xt + row_of(*f.v_t, i))) - mass * f.acceleration;
+        hess->setZero();   // all but the inertia's m/dt² I
+    }
+    add_contact_terms(f, i, xi, e, g, hess);
     return e;
 }
 
@@ -469,7 +473,7 @@ inline void mirror_upper(Eigen::Matrix3d& h) {
 
 double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, const Vec3d& xi) {
     const Material& m = f.material;
-    double e = vertex_energy(f, i, xi);
+    double e = vertex_terms(f, i, xi, nullptr, nullptr);
     const double* X = x.data();
     const double px = xi[0], py = xi[1], pz = xi[2];
     {
@@ -555,21 +559,11 @@ double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, cons
     return e + lane_sum(sum);
 }
 
-void BlockDescent::vertex_derivatives(const Frame& f, Index i, const Vec3d& xi, Vec3d& g, Eigen::Matrix3d& hess) const {
-    const double mass = f.material.density * energy_.vertex_area()[i];
-    const Vec3d predicted = row_of(*f.x_t, i) + row_of(*f.v_t, i);
-    g = mass * f.inv_dt2 * (xi - predicted) - mass * f.acceleration;
-    hess.setZero();   // all but the inertia's m/dt² I
-    double unused = 0.0;
-    add_contact_terms(f, i, xi, unused, &g, &hess);
-}
-
 double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i, Vec3d& g, Eigen::Matrix3d& hess) {
     const Material& m = f.material;
     const Vec3d xi = row_of(x, i);
     // the energy is summed in local_energy's order, so that the two agree to the last bit
-    double e = vertex_energy(f, i, xi);
-    vertex_derivatives(f, i, xi, g, hess);
+    double e = vertex_terms(f, i, xi, &g, &hess);
     const double mu = m.mu, lambda = m.lambda;
     const double* X = x.data();
     const double px = xi[0], py = xi[1], pz = xi[2];

@@ -109,7 +109,10 @@ public:
 private:
     void sweep(const Frame& frame, MatX3d& x, BlockDescentReport& report);
     void update_vertex(const Frame& frame, MatX3d& x, Index i);
-    double vertex_energy(const Frame& frame, Index i, const Vec3d& xi) const;
+    /// Vertex i's own terms at xi (inertia, gravity and wind, collision, friction): their energy
+    /// and, with `gradient`, their gradient and Hessian (all but the inertia's m/dt² I), the
+    /// contact terms measured once for both.
+    double vertex_terms(const Frame& frame, Index i, const Vec3d& xi, Vec3d* gradient, Eigen::Matrix3d* hessian) const;
     /// Adds vertex i's contact terms at xi (the body's collision penalty, friction) to `energy`,
     /// and with `gradient` their derivatives to it and `hessian`.
     void add_contact_terms(const Frame& frame, Index i, const Vec3d& xi, double& energy, Vec3d* gradient,
@@ -121,8 +124,6 @@ private:
     /// Vertex i's energy, gradient and Hessian (all but the inertia's) at x; keeps its hinges'
     /// angles in angle_sine_ and angle_cosine_ for local_energy.
     double local_derivatives(const Frame& frame, const MatX3d& x, Index i, Vec3d& gradient, Eigen::Matrix3d& hessian);
-    /// The gradient and Hessian (all but the inertia's m/dt²) of vertex_energy at xi.
-    void vertex_derivatives(const Frame& frame, Index i, const Vec3d& xi, Vec3d& gradient, Eigen::Matrix3d& hessian) const;
     /// BlockDescentOptions::rigid_shift: moves x by the best translation; returns it.
     Vec3d shift(const Frame& frame, MatX3d& x, double& energy_change);
     /// The body contacts of x; `near`: from this step's earlier ones (BodyQuery::closest_near).

@@ -58,9 +58,7 @@ def solver_args(spec: str) -> tuple[list[str], bool]:
     instead of their usual share (newton/200), and a trailing ! turns the step filter off.
     """
     body, nofilter = (spec[:-1], True) if spec.endswith("!") else (spec, False)
-    body, _, run = body.partition("/")
-    if run and (not run.isdigit() or int(run) < 1 or not body.startswith(("newton", "vbd"))):
-        raise ValueError(f"{spec!r}: /F (a run of the first F frames) takes a positive whole number, after newton or vbd")
+    body, _ = run_frames(spec)
     body, _, sub = body.partition("@")
     args: list[str] = []
     if body == "gnn":
@@ -82,12 +80,20 @@ def solver_args(spec: str) -> tuple[list[str], bool]:
     return args, body == "newton"
 
 
+def run_frames(spec: str) -> tuple[str, int]:
+    """A spec without its ! and /F suffixes, and F (0 without /F)."""
+    body, _, run = spec.removesuffix("!").partition("/")
+    if run and (not run.isdigit() or int(run) < 1 or not body.startswith(("newton", "vbd"))):
+        raise ValueError(f"{spec!r}: /F (a run of the first F frames) takes a positive whole number, after newton or vbd")
+    return body, int(run) if run else 0
+
+
 def frames_for(spec: str, case_frames: int, physics_frames: int = 0) -> int:
     """The frames a solver spec runs of a case: Newton and block descent alone take the first ones
     (`physics_frames` of them where the case says so, F of them with a /F suffix)."""
-    run = spec.rstrip("!").partition("/")[2]
+    run = run_frames(spec)[1]
     if run:
-        return min(case_frames, int(run))
+        return min(case_frames, run)
     if spec.startswith("newton"):
         return min(case_frames, physics_frames or NEWTON_FRAMES)
     if spec.startswith("vbd"):

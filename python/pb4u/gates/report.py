@@ -67,8 +67,9 @@ def measure_all(args, selected: set[str]) -> dict:
             gates.append(entry)
             print(f"   {gate.name}: {entry['value']} -> {verdict(entry['pass'])}", file=sys.stderr, flush=True)
         lv0 = inputs._lv0[2] if inputs._lv0 else None
-    alone = json.loads(Path(args.alone).read_text()) if getattr(args, "alone", None) else None
-    why_not = speed_trade(gates, alone, rel(Path(args.alone)) if alone else "", sha256(weights_path))
+    digest = sha256(weights_path)
+    alone = json.loads(Path(args.alone).read_text()) if args.alone else None
+    why_not = speed_trade(gates, alone, rel(Path(args.alone)) if alone else "", digest)
     speed = next(g for g in gates if g["name"] == "speed")
     if why_not and speed["pass"] is False:
         speed["note"] = f"no measured trade: {why_not}"
@@ -84,7 +85,7 @@ def measure_all(args, selected: set[str]) -> dict:
             continue
         shown.append(a)
     command = "tools/model_gates.py " + " ".join(shown)
-    return {"weights": rel(weights_path), "sha256": sha256(weights_path), "weights_used": how, "refine": args.refine,
+    return {"weights": rel(weights_path), "sha256": digest, "weights_used": how, "refine": args.refine,
             "training": training_of(str(weights_path)) if weights_path.suffix == ".h5" else {},
             "date": started.strftime("%Y-%m-%d %H:%M UTC"), "machine": machine(), "threads": args.threads,
             "command": command, "source": source_version(), "lv0": lv0, "inputs": inputs.used, "built": inputs.built,
