@@ -112,8 +112,17 @@ inline FaceLane face_lane(double ax, double ay, double az, double bx, double by,
     return r;
 }
 
-/// ½ k w δ², a hinge's bending energy.
-inline double hinge_lane_energy(double bending, double weight, double delta) { return 0.5 * bending * weight * delta * delta; }
+/// ½ k w s δ², a hinge's bending energy with its fade s.
+inline double hinge_lane_energy(double bending, double weight, double delta, double fade) {
+    return 0.5 * bending * weight * fade * delta * delta;
+}
+
+/// A hinge's fade s(r0)·s(r1), r_f = |n_f|²·c_f (detail::hinge_fade, without branches): a0 and a1
+/// its faces' |n|², c0 and c1 their fade constants.
+inline double lane_fade(double a0, double c0, double a1, double c1) {
+    const double r0 = std::min(a0 * c0, 1.0), r1 = std::min(a1 * c1, 1.0);
+    return (r0 * r0 * (3.0 - 2.0 * r0)) * (r1 * r1 * (3.0 - 2.0 * r1));
+}
 
 /// The lanes' sum, in lane order.
 inline double lane_sum(const double* v) {
@@ -188,6 +197,11 @@ inline HingeGeometry hinge_geometry(const double (*q)[kLanes], int l) {
     h.sine = cx * h.ex + cy * h.ey + cz * h.ez;
     h.cosine = (h.n0x * h.n1x + h.n0y * h.n1y + h.n0z * h.n1z) * h.clamped;
     return h;
+}
+
+/// lane_fade of a hinge's geometry.
+inline double lane_fade(const HingeGeometry& h, double c0, double c1) {
+    return lane_fade(h.n0x * h.n0x + h.n0y * h.n0y + h.n0z * h.n0z, c0, h.n1x * h.n1x + h.n1y * h.n1y + h.n1z * h.n1z, c1);
 }
 
 /// The same for the four corners of the hinges in slots [s0, s0 + kLanes); with `at`, the
@@ -301,6 +315,7 @@ BlockDescent::BlockDescent(ConstRef<MatX3> rest, ConstRef<MatX3i> faces) : energ
             hc.corner = c;
             hc.weight = energy_.hinge_weight()[static_cast<Index>(h)];
             hc.rest_angle = energy_.hinge_rest_angle()[static_cast<Index>(h)];
+            hc.fade = energy_.hinge_fade()[static_cast<size_t>(h)];
         }
     }
     colour_ = colour_vertices(V, F, H);
@@ -331,7 +346,7 @@ BlockDescent::BlockDescent(ConstRef<MatX3> rest, ConstRef<MatX3i> faces) : energ
     for (std::vector<double>* v : {&fs.da0, &fs.da1, &fs.db0, &fs.db1, &fs.di0, &fs.di1, &fs.area_thickness}) v->assign(nfs, 0.0);
     HingeSlots& hs = hinge_slots_;
     for (std::vector<Index>* v : {&hs.v0, &hs.v1, &hs.v2, &hs.v3, &hs.hinge}) v->assign(nhs, 0);
-    for (std::vector<double>* v : {&hs.corner, &hs.weight}) v->assign(nhs, 0.0);
+    for (std::vector<double>* v : {&hs.corner, &hs.weight, &hs.fade0, &hs.fade1}) v->assign(nhs, 0.0);
     for (Index i = 0; i < V; ++i) {
         const size_t u = static_cast<size_t>(i);
         for (Index s = face_slot_[u].begin; s < face_slot_[u].end; ++s) {
@@ -364,6 +379,8 @@ BlockDescent::BlockDescent(ConstRef<MatX3> rest, ConstRef<MatX3i> faces) : energ
             hs.hinge[k] = hc.hinge;
             hs.corner[k] = hc.corner;
             hs.weight[k] = hc.weight;
+            hs.fade0[k] = hc.fade[0];
+            hs.fade1[k] = hc.fade[1];
         }
     }
     // every face and hinge once, for the potential (see faces_)
@@ -388,7 +405,7 @@ BlockDescent::BlockDescent(ConstRef<MatX3> rest, ConstRef<MatX3i> faces) : energ
     }
     hinge_rest_.assign(nh, 0.0);
     for (std::vector<Index>* v : {&hinges_.v0, &hinges_.v1, &hinges_.v2, &hinges_.v3, &hinges_.hinge}) v->assign(nh, 0);
-    for (std::vector<double>* v : {&hinges_.corner, &hinges_.weight}) v->assign(nh, 0.0);
+    for (std::vector<double>* v : {&hinges_.corner, &hinges_.weight, &hinges_.fade0, &hinges_.fade1}) v->assign(nh, 0.0);
     for (Eigen::Index h = 0; h < H.rows(); ++h) {
         const size_t k = static_cast<size_t>(h);
         hinges_.v0[k] = H(h, 0);
@@ -397,6 +414,8 @@ BlockDescent::BlockDescent(ConstRef<MatX3> rest, ConstRef<MatX3i> faces) : energ
         hinges_.v3[k] = H(h, 3);
         hinges_.hinge[k] = static_cast<Index>(h);
         hinges_.weight[k] = energy_.hinge_weight()[static_cast<Index>(h)];
+        hinges_.fade0[k] = energy_.hinge_fade()[k][0];
+        hinges_.fade1[k] = energy_.hinge_fade()[k][1];
         hinge_rest_[k] = energy_.hinge_rest_angle()[static_cast<Index>(h)];
     }
     shift_parts_.assign(32, ShiftSums{});
@@ -505,7 +524,7 @@ double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, cons
     const Index first = hinge_slot_[static_cast<size_t>(i)].begin, last = hinge_slot_[static_cast<size_t>(i)].end;
     const Index real_end = first + (hinge_start_[static_cast<size_t>(i) + 1] - hinge_start_[static_cast<size_t>(i)]);
     alignas(64) double sum[kLanes] = {};
-    alignas(64) double y[kLanes], xx[kLanes], energy[kLanes];
+    alignas(64) double y[kLanes], xx[kLanes], energy[kLanes], fade[kLanes];
     alignas(64) int route[kLanes];   // 0: series, 1: std::atan2, 2: measured afresh
     for (Index s0 = first; s0 < last; s0 += kLanes) {
         double* trial = trial_delta_.data() + s0;
@@ -525,7 +544,9 @@ double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, cons
             dl = dl > pi ? dl - 2.0 * pi : dl;
             dl = dl <= -pi ? dl + 2.0 * pi : dl;
             trial[l] = dl;
-            energy[l] = hinge_lane_energy(m.bending, hs.weight[k], dl);
+            const double s = lane_fade(h, hs.fade0[k], hs.fade1[k]);
+            fade[l] = s;
+            energy[l] = hinge_lane_energy(m.bending, hs.weight[k], dl, s);
             y[l] = yy;
             xx[l] = xv;
             const int r = fresh ? 2 : series ? 0 : 1;
@@ -551,7 +572,7 @@ double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, cons
                     else if (dl <= -pi) dl += 2.0 * pi;
                 }
                 trial[l] = dl;
-                energy[l] = hinge_lane_energy(m.bending, hs.weight[k], dl);
+                energy[l] = hinge_lane_energy(m.bending, hs.weight[k], dl, fade[l]);
             }
         }
         for (int l = 0; l < kLanes; ++l) sum[l] += energy[l];
@@ -604,7 +625,8 @@ double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i,
         e += lane_sum(acc[0]);
     }
     if (m.bending != 0.0) {
-        // per hinge, E = ½ k w δ²: ∇E = k w δ ∇θ and the Hessian's Gauss–Newton part k w ∇θ ∇θᵀ
+        // per hinge, E = ½ k w s δ² (s its fade): ∇E = k w s δ ∇θ + ½ k w δ² ∇s and the Hessian's
+        // Gauss–Newton part k w s ∇θ ∇θᵀ
         // (its δ ∇²θ part, indefinite, is what a projection would mostly remove), with ∇θ of the
         // corner (detail::dihedral_gradient) where both faces have area; and the dihedral angle's
         // unnormalised sine and cosine at x (detail::dihedral's, times |e|), from which
@@ -618,6 +640,7 @@ double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i,
             // the angles go to lane arrays first: a store into a member inside the lanes could
             // alias the slots' fields the lanes read, which keeps the loop scalar
             alignas(64) double sines[kLanes], cosines[kLanes];
+            alignas(64) int faded[kLanes];
             PB4U_LANES
             for (int l = 0; l < kLanes; ++l) {
                 const size_t k = static_cast<size_t>(s0 + l);
@@ -645,8 +668,10 @@ double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i,
                 const double uy = c == 0.0 ? g0y : c == 1.0 ? -g0y - g2y - g3y : c == 2.0 ? g2y : g3y;
                 const double uz = c == 0.0 ? g0z : c == 1.0 ? -g0z - g2z - g3z : c == 2.0 ? g2z : g3z;
                 const double delta = delta_[static_cast<size_t>(hs.hinge[k])];   // bend_delta at x, kept up to date
-                const double force = ok ? kw * delta : 0.0, stiff = ok ? kw : 0.0;
-                sum[l] += hinge_lane_energy(m.bending, w, delta);
+                const double s = lane_fade(a0, hs.fade0[k], a1, hs.fade1[k]);
+                const double force = ok ? kw * s * delta : 0.0, stiff = ok ? kw * s : 0.0;
+                faded[l] = ok & (s < 1.0);
+                sum[l] += hinge_lane_energy(m.bending, w, delta, s);
                 acc[1][l] += force * ux;
                 acc[2][l] += force * uy;
                 acc[3][l] += force * uz;
@@ -656,6 +681,27 @@ double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i,
                 acc[7][l] += stiff * uy * uy;
                 acc[8][l] += stiff * uy * uz;
                 acc[9][l] += stiff * uz * uz;
+            }
+            // a hinge whose face has collapsed below kBendFadeArea: the fade's own gradient,
+            // ½ k w δ² ∇s, from the closed form (rare, so outside the lanes)
+            int any = 0;
+            for (int l = 0; l < kLanes; ++l) any |= faded[l];
+            if (any != 0) {
+                for (int l = 0; l < kLanes; ++l) {
+                    if (faded[l] == 0) continue;
+                    const size_t k = static_cast<size_t>(s0 + l);
+                    Vec3d p[4];
+                    for (int corner = 0; corner < 4; ++corner)
+                        p[corner] = Vec3d(q[3 * corner][l], q[3 * corner + 1][l], q[3 * corner + 2][l]);
+                    const double delta = delta_[static_cast<size_t>(hs.hinge[k])];
+                    const Eigen::Matrix<double, 12, 1> gs =
+                        detail::hinge_fade_gradient<double>(p[0], p[1], p[2], p[3], HingeFade{hs.fade0[k], hs.fade1[k]});
+                    const Vec3d u = (0.5 * m.bending * hs.weight[k] * delta * delta) *
+                                    gs.segment<3>(3 * static_cast<Eigen::Index>(hs.corner[k]));
+                    acc[1][l] += u[0];
+                    acc[2][l] += u[1];
+                    acc[3][l] += u[2];
+                }
             }
             std::copy(sines, sines + kLanes, angle_sine_.begin() + s0);
             std::copy(cosines, cosines + kLanes, angle_cosine_.begin() + s0);
@@ -818,7 +864,7 @@ double BlockDescent::potential(const Frame& f, const MatX3d& x, std::vector<doub
                     d = d > pi ? d - 2.0 * pi : d;
                     d = d <= -pi ? d + 2.0 * pi : d;
                     delta[l] = d;
-                    lanes[l] += hinge_lane_energy(m.bending, hinges_.weight[k], d);
+                    lanes[l] += hinge_lane_energy(m.bending, hinges_.weight[k], d, lane_fade(h, hinges_.fade0[k], hinges_.fade1[k]));
                 }
                 const Index n = std::min<Index>(kLanes, nh - s0);
                 std::copy(delta, delta + n, deltas.begin() + s0);

@@ -3,6 +3,7 @@
 // global gradient and Hessian (energy.cpp) and the per-vertex solves of block descent
 // (block_descent.cpp): StVK membrane and dihedral bending, values and derivatives.
 #include <algorithm>
+#include <array>
 #include <cmath>
 
 #include <Eigen/Eigenvalues>
@@ -79,16 +80,74 @@ inline double lane_atan2(double y, double x) {
     return std::copysign(r, y);
 }
 
-/// Bending energy of one hinge: k_b·w·½·δ², δ = θ − θ₀ wrapped to (−π, π].
+/// The share of its rest area below which a face fades the bending of its hinges out.
+constexpr double kBendFadeArea = 0.25;   // python/pb4u/graph.py BEND_FADE_AREA
+
+/// A hinge's fade constants (see hinge_fade): 1/|n_f|² for each wing f at kBendFadeArea of its rest
+/// area, n0 = e × (x2 − x0), n1 = (x3 − x0) × e, e = x1 − x0, from the rest positions; 0 for a
+/// wing without area at rest (such a hinge has no bending weight).
+inline HingeFade hinge_fade_constants(const Vec3d& x0, const Vec3d& x1, const Vec3d& x2, const Vec3d& x3) {
+    const Vec3d e = x1 - x0;
+    const double a0 = e.cross(x2 - x0).squaredNorm(), a1 = (x3 - x0).cross(e).squaredNorm();
+    const double f2 = kBendFadeArea * kBendFadeArea;
+    return {a0 > 0.0 ? 1.0 / (f2 * a0) : 0.0, a1 > 0.0 ? 1.0 / (f2 * a1) : 0.0};
+}
+
+/// The smoothstep s(r) = 3r² − 2r³ below r = 1, 1 above it, and its slope 6r(1 − r).
+template <class T>
+T fade_step(const T& r) {
+    if (value_of(r) >= 1.0) return T(1.0);
+    return r * r * (T(3.0) - T(2.0) * r);
+}
+template <class T>
+T fade_slope(const T& r) {
+    if (value_of(r) >= 1.0) return T(0.0);
+    return T(6.0) * r * (T(1.0) - r);
+}
+
+/// The factor s = s(r0)·s(r1), r_f = |n_f|²·c_f, by which a hinge's bending energy fades as one
+/// of its faces collapses. A face passing through zero area turns its hinges' dihedral angle by
+/// π at once; without the fade the energy jumps there and a collapsed face cannot unfold. s is 1
+/// wherever both faces keep more than kBendFadeArea of their rest area.
+template <class T>
+T hinge_fade(const V3<T>& x0, const V3<T>& x1, const V3<T>& x2, const V3<T>& x3, const HingeFade& c) {
+    const V3<T> e = x1 - x0;
+    return fade_step<T>(e.cross(x2 - x0).squaredNorm() * T(c[0])) * fade_step<T>((x3 - x0).cross(e).squaredNorm() * T(c[1]));
+}
+
+/// ∇s (12, vertex-major) in closed form: with n = (b − a) × (c − a), ∂|n|²/∂a = 2n × (c − b),
+/// ∂|n|²/∂b = 2n × (a − c), ∂|n|²/∂c = 2n × (b − a); wing 0 is (x0, x1, x2), wing 1 (x0, x3, x1).
+template <class T>
+Eigen::Matrix<T, 12, 1> hinge_fade_gradient(const V3<T>& x0, const V3<T>& x1, const V3<T>& x2, const V3<T>& x3,
+                                            const HingeFade& c) {
+    const V3<T> n0 = (x1 - x0).cross(x2 - x0), n1 = (x3 - x0).cross(x1 - x0);
+    const T r0 = n0.squaredNorm() * T(c[0]), r1 = n1.squaredNorm() * T(c[1]);
+    const T w0 = T(2.0 * c[0]) * fade_slope<T>(r0) * fade_step<T>(r1);
+    const T w1 = T(2.0 * c[1]) * fade_slope<T>(r1) * fade_step<T>(r0);
+    Eigen::Matrix<T, 12, 1> g;
+    g.template segment<3>(0) = w0 * n0.cross(x2 - x1) + w1 * n1.cross(x1 - x3);
+    g.template segment<3>(3) = w0 * n0.cross(x0 - x2) + w1 * n1.cross(x3 - x0);
+    g.template segment<3>(6) = w0 * n0.cross(x1 - x0);
+    g.template segment<3>(9) = w1 * n1.cross(x0 - x1);
+    return g;
+}
+
+/// True when neither face of the hinge is below kBendFadeArea of its rest area (s = 1, ∇s = 0).
+inline bool hinge_unfaded(const Vec3d& x0, const Vec3d& x1, const Vec3d& x2, const Vec3d& x3, const HingeFade& c) {
+    const Vec3d e = x1 - x0;
+    return e.cross(x2 - x0).squaredNorm() * c[0] >= 1.0 && (x3 - x0).cross(e).squaredNorm() * c[1] >= 1.0;
+}
+
+/// Bending energy of one hinge: k_b·w·½·s·δ², δ = θ − θ₀ wrapped to (−π, π], s its fade.
 template <class T>
 T bend_element(const V3<T>& x0, const V3<T>& x1, const V3<T>& x2, const V3<T>& x3, double rest_angle, double weight,
-               double kb) {
+               double kb, const HingeFade& fade) {
     using std::atan2;
     using std::cos;
     using std::sin;
     T d = dihedral(x0, x1, x2, x3) - T(rest_angle);
     d = atan2(sin(d), cos(d));
-    return T(kb * weight * 0.5) * d * d;
+    return T(kb * weight * 0.5) * hinge_fade<T>(x0, x1, x2, x3, fade) * d * d;
 }
 
 /// ∇θ of the dihedral angle (12, vertex-major) in closed form: the wings move along their face
@@ -223,6 +282,36 @@ inline Eigen::Matrix3d vertex_hessian(Index i, double mass, double dt, const Vec
         }
     }
     return h;
+}
+
+/// The exact bending Hessian of one hinge (12×12): with E = ½ k w s δ², ∇²E = k w (s(∇θ∇θᵀ + δ∇²θ)
+/// + δ(∇θ∇sᵀ + ∇s∇θᵀ) + ½δ²∇²s), ∇²θ and ∇²s by forward-mode AD of their closed-form gradients
+/// (symmetrised). The hinge's faces must have area (hinge_has_area).
+inline Eigen::Matrix<double, 12, 12> bend_hessian(const std::array<Vec3d, 4>& p, double rest_angle, double kw,
+                                                  const HingeFade& fade) {
+    using Ad = Eigen::AutoDiffScalar<Eigen::Matrix<double, 12, 1>>;
+    std::array<V3<Ad>, 4> q;
+    for (int c = 0; c < 4; ++c) {
+        for (int k = 0; k < 3; ++k) q[static_cast<size_t>(c)][k] = Ad(p[static_cast<size_t>(c)][k], 12, 3 * c + k);
+    }
+    const auto values = [](const Eigen::Matrix<Ad, 12, 1>& g, Eigen::Matrix<double, 12, 1>& v,
+                           Eigen::Matrix<double, 12, 12>& J) {
+        for (int i = 0; i < 12; ++i) {
+            v[i] = g[i].value();
+            J.row(i) = g[i].derivatives().transpose();
+        }
+    };
+    Eigen::Matrix<double, 12, 1> gv;
+    Eigen::Matrix<double, 12, 12> J;
+    values(dihedral_gradient<Ad>(q[0], q[1], q[2], q[3]), gv, J);
+    const double d = bend_delta(p[0], p[1], p[2], p[3], rest_angle);
+    if (hinge_unfaded(p[0], p[1], p[2], p[3], fade)) return kw * (gv * gv.transpose() + d * 0.5 * (J + J.transpose()));
+    const double s = hinge_fade<double>(p[0], p[1], p[2], p[3], fade);
+    Eigen::Matrix<double, 12, 1> sv;
+    Eigen::Matrix<double, 12, 12> S;
+    values(hinge_fade_gradient<Ad>(q[0], q[1], q[2], q[3], fade), sv, S);
+    return kw * (s * (gv * gv.transpose() + d * 0.5 * (J + J.transpose())) + d * (gv * sv.transpose() + sv * gv.transpose()) +
+                 (0.25 * d * d) * (S + S.transpose()));
 }
 
 }  // namespace pb4u::detail

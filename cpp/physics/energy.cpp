@@ -17,7 +17,6 @@ using detail::V3;
 using detail::project_psd;
 using detail::bend_element;
 using detail::dihedral;
-using detail::dihedral_gradient;
 using detail::hinge_has_area;
 using detail::stretch_element;
 using detail::stvk_state;
@@ -97,9 +96,11 @@ Energy::Energy(ConstRef<MatX3> rest, ConstRef<MatX3i> faces) : faces_(faces) {
     const Index H = topo.num_hinges();
     hinge_rest_angle_.resize(H);
     hinge_weight_.resize(H);
+    hinge_fade_.assign(static_cast<size_t>(H), HingeFade{0.0, 0.0});
     for (Index h = 0; h < H; ++h) {
         const Vec3d x0 = at(rest, hinges_(h, 0)), x1 = at(rest, hinges_(h, 1));
         hinge_rest_angle_[h] = dihedral_angle(x0, x1, at(rest, hinges_(h, 2)), at(rest, hinges_(h, 3)));
+        hinge_fade_[static_cast<size_t>(h)] = detail::hinge_fade_constants(x0, x1, at(rest, hinges_(h, 2)), at(rest, hinges_(h, 3)));
         const double pair = face_area_[topo.hinge_faces(h, 0)] + face_area_[topo.hinge_faces(h, 1)];
         hinge_weight_[h] = pair > 0 ? (x1 - x0).squaredNorm() / (4.0 * pair) : 0.0;
     }
@@ -192,14 +193,16 @@ EnergyTerms Energy::terms(const MatX3d& x, const MatX3d& x_t, const MatX3d& v_t,
     for (Index h = 0; h < static_cast<Index>(hinges_.rows()); ++h) {
         if (gradient == nullptr) {
             bending += bend_element<double>(at(x, hinges_(h, 0)), at(x, hinges_(h, 1)), at(x, hinges_(h, 2)),
-                                            at(x, hinges_(h, 3)), hinge_rest_angle_[h], hinge_weight_[h], m.bending);
+                                            at(x, hinges_(h, 3)), hinge_rest_angle_[h], hinge_weight_[h], m.bending,
+                                            hinge_fade_[static_cast<size_t>(h)]);
             continue;
         }
         std::array<V3<Ad12>, 4> p;
         for (int c = 0; c < 4; ++c) {
             for (int k = 0; k < 3; ++k) p[static_cast<size_t>(c)][k] = Ad12(x(hinges_(h, c), k), 12, 3 * c + k);
         }
-        const Ad12 e = bend_element<Ad12>(p[0], p[1], p[2], p[3], hinge_rest_angle_[h], hinge_weight_[h], m.bending);
+        const Ad12 e = bend_element<Ad12>(p[0], p[1], p[2], p[3], hinge_rest_angle_[h], hinge_weight_[h], m.bending,
+                                          hinge_fade_[static_cast<size_t>(h)]);
         bending += e.value();
         for (int c = 0; c < 4; ++c) gradient->row(hinges_(h, c)) += e.derivatives().segment<3>(3 * c).transpose();
     }
@@ -252,29 +255,6 @@ void accumulate(std::vector<double>& out, const int* slot, const Eigen::Matrix<d
 }
 
 
-
-/// The bending Hessian of one hinge (12×12): E = ½ k w δ², so ∇²E = k w (∇θ ∇θᵀ + δ ∇²θ), with ∇²θ
-/// the forward-mode derivative of the closed-form ∇θ. Degenerate hinges (a face of zero area) give 0.
-Eigen::Matrix<double, 12, 12> bend_hessian(const Eigen::Matrix<double, 12, 1>& q, double rest_angle, double weight,
-                                           double kb) {
-    const Vec3d x0 = q.segment<3>(0), x1 = q.segment<3>(3), x2 = q.segment<3>(6), x3 = q.segment<3>(9);
-    if (!hinge_has_area(x0, x1, x2, x3)) return Eigen::Matrix<double, 12, 12>::Zero();
-    using Ad = Eigen::AutoDiffScalar<Eigen::Matrix<double, 12, 1>>;
-    std::array<V3<Ad>, 4> p;
-    for (int c = 0; c < 4; ++c) {
-        for (int k = 0; k < 3; ++k) p[static_cast<size_t>(c)][k] = Ad(q[3 * c + k], 12, 3 * c + k);
-    }
-    const Eigen::Matrix<Ad, 12, 1> g = dihedral_gradient<Ad>(p[0], p[1], p[2], p[3]);
-    Eigen::Matrix<double, 12, 1> gv;
-    Eigen::Matrix<double, 12, 12> J;
-    for (int i = 0; i < 12; ++i) {
-        gv[i] = g[i].value();
-        J.row(i) = g[i].derivatives().transpose();
-    }
-    double d = dihedral(x0, x1, x2, x3) - rest_angle;
-    d = std::atan2(std::sin(d), std::cos(d));
-    return (kb * weight) * (gv * gv.transpose() + d * 0.5 * (J + J.transpose()));
-}
 
 /// The StVK stretching Hessian of one face (9×9, vertex-major) in closed form: with F = Σ_c x_c d_cᵀ
 /// and P = F·S, S = 2μG + λ tr(G) I, the blocks of ∂P/∂F are K_ij = S_ji I + μ(f_j f_iᵀ + δ_ij F Fᵀ)
@@ -332,9 +312,11 @@ Eigen::SparseMatrix<double> Energy::hessian(const MatX3d& x, const MatX3d& x_t, 
         const Index h0 = Hn * chunk / chunks, h1 = Hn * (chunk + 1) / chunks;
         for (Index e = h0; e < h1; ++e) {
             if (hinge_weight_[e] == 0.0) continue;
-            Eigen::Matrix<double, 12, 1> q;
-            for (int c = 0; c < 4; ++c) q.segment<3>(3 * c) = x.row(hinges_(e, c)).transpose();
-            Eigen::Matrix<double, 12, 12> h = bend_hessian(q, hinge_rest_angle_[e], hinge_weight_[e], m.bending);
+            std::array<Vec3d, 4> q;
+            for (int c = 0; c < 4; ++c) q[static_cast<size_t>(c)] = x.row(hinges_(e, c)).transpose();
+            if (!hinge_has_area(q[0], q[1], q[2], q[3])) continue;   // degenerate: no derivatives
+            Eigen::Matrix<double, 12, 12> h = detail::bend_hessian(q, hinge_rest_angle_[e], m.bending * hinge_weight_[e],
+                                                                   hinge_fade_[static_cast<size_t>(e)]);
             if (project) h = project_psd<12>(h);
             accumulate<12>(out, &hinge_slots_[static_cast<size_t>(144 * e)], h);
         }

@@ -26,27 +26,13 @@ using detail::project_psd;
 using detail::bend_delta;
 using detail::dihedral;
 using detail::dihedral_gradient;
+using detail::bend_hessian;
+using detail::hinge_fade;
+using detail::hinge_fade_gradient;
 using detail::hinge_has_area;
+using detail::hinge_unfaded;
 using detail::V3;
 using detail::value_of;
-
-/// The exact bending Hessian of one hinge (12×12): k w (∇θ∇θᵀ + δ∇²θ), ∇²θ by forward-mode AD of ∇θ.
-Eigen::Matrix<double, 12, 12> bend_hessian(const std::array<Vec3d, 4>& p, double rest_angle, double kw) {
-    using Ad = Eigen::AutoDiffScalar<Eigen::Matrix<double, 12, 1>>;
-    std::array<V3<Ad>, 4> q;
-    for (int c = 0; c < 4; ++c) {
-        for (int k = 0; k < 3; ++k) q[static_cast<size_t>(c)][k] = Ad(p[static_cast<size_t>(c)][k], 12, 3 * c + k);
-    }
-    const Eigen::Matrix<Ad, 12, 1> g = dihedral_gradient<Ad>(q[0], q[1], q[2], q[3]);
-    Eigen::Matrix<double, 12, 1> gv;
-    Eigen::Matrix<double, 12, 12> J;
-    for (int i = 0; i < 12; ++i) {
-        gv[i] = g[i].value();
-        J.row(i) = g[i].derivatives().transpose();
-    }
-    const double d = bend_delta(p[0], p[1], p[2], p[3], rest_angle);
-    return kw * (gv * gv.transpose() + d * 0.5 * (J + J.transpose()));
-}
 
 /// The closest PSD matrix to a hinge Hessian (12×12). A hinge's energy does not change when its
 /// four vertices translate together, so its Hessian maps those 3 directions to zero and lives on
@@ -204,12 +190,13 @@ void check_step_inputs(Index V, const MatX3d& x_t, const MatX3d& v_t, const std:
 
 }  // namespace
 
-/// The rest constants of the garment (as Energy computes them), the lower triangle of the
+/// The rest constants of the garment (copied from its Energy), the lower triangle of the
 /// Hessian's pattern with each element entry's slot in it, and the buffers of one step.
 struct NewtonSolver::Workspace {
     MatX3i faces;
     MatX4i hinges;
     VecXd face_area, hinge_rest_angle, hinge_weight;
+    std::vector<HingeFade> fades;                ///< (H) Energy::hinge_fade
     std::vector<Eigen::Matrix2d> dm_inverse;
     Eigen::SparseMatrix<double> H;               ///< lower triangle, values overwritten each iteration
     std::vector<int> face_slots, hinge_slots, vertex_slots;   ///< 81, 144, 9 per element; −1 above the diagonal
@@ -220,7 +207,7 @@ struct NewtonSolver::Workspace {
     MatX3d g, trial, dx;
     Eigen::VectorXd rhs;
 
-    Workspace(ConstRef<MatX3> rest, ConstRef<MatX3i> f);
+    explicit Workspace(const Energy& energy);
     /// The six terms at x (as Energy::terms computes them) and, with `out`, their gradient in one pass.
     EnergyTerms evaluate(const MatX3d& x, const MatX3d& x_t, const MatX3d& v_t, const Material& m, double dt,
                          const Vec3d& acceleration, const EnergyConfig& config, const VertexContacts* next_contacts,
@@ -231,36 +218,16 @@ struct NewtonSolver::Workspace {
     void contacts(const BodyQuery& body, const MatX3d& x, Scalar radius);
 };
 
-NewtonSolver::Workspace::Workspace(ConstRef<MatX3> rest, ConstRef<MatX3i> f) : faces(f) {
-    const Index V = static_cast<Index>(rest.rows()), F = static_cast<Index>(f.rows());
-    const Topology topo = build_topology(V, f);
-    hinges = topo.hinges;
-    face_area = VecXd::Zero(F);
-    dm_inverse.assign(static_cast<size_t>(F), Eigen::Matrix2d::Zero());
-    for (Index i = 0; i < F; ++i) {
-        const Vec3d a = rest.row(f(i, 0)).transpose().cast<double>();
-        const Vec3d u = rest.row(f(i, 1)).transpose().cast<double>() - a;
-        const Vec3d w = rest.row(f(i, 2)).transpose().cast<double>() - a;
-        const Vec3d cross = u.cross(w);
-        const double double_area = cross.norm(), lu = u.norm();
-        if (!(double_area > 1e-12 * std::max(lu * lu, 1e-30)) || !(lu > 0)) continue;   // degenerate: no energy
-        const Vec3d e1 = u / lu, n = cross / double_area, e2 = n.cross(e1);
-        Eigen::Matrix2d dm;
-        dm << lu, w.dot(e1), 0.0, w.dot(e2);
-        dm_inverse[static_cast<size_t>(i)] = dm.inverse();
-        face_area[i] = 0.5 * double_area;
-    }
-    const Index Hn = topo.num_hinges();
-    hinge_rest_angle.resize(Hn);
-    hinge_weight.resize(Hn);
-    for (Index h = 0; h < Hn; ++h) {
-        const Vec3d x0 = rest.row(hinges(h, 0)).transpose().cast<double>();
-        const Vec3d x1 = rest.row(hinges(h, 1)).transpose().cast<double>();
-        hinge_rest_angle[h] = dihedral_angle(x0, x1, rest.row(hinges(h, 2)).transpose().cast<double>(),
-                                             rest.row(hinges(h, 3)).transpose().cast<double>());
-        const double pair = face_area[topo.hinge_faces(h, 0)] + face_area[topo.hinge_faces(h, 1)];
-        hinge_weight[h] = pair > 0 ? (x1 - x0).squaredNorm() / (4.0 * pair) : 0.0;
-    }
+NewtonSolver::Workspace::Workspace(const Energy& energy)
+    : faces(energy.faces()),
+      hinges(energy.hinges()),
+      face_area(energy.face_area()),
+      hinge_rest_angle(energy.hinge_rest_angle()),
+      hinge_weight(energy.hinge_weight()),
+      fades(energy.hinge_fade()),
+      dm_inverse(energy.dm_inverse()) {
+    const Index V = energy.num_vertices(), F = static_cast<Index>(faces.rows()), Hn = static_cast<Index>(hinges.rows());
+    const MatX3i& f = faces;
     // the lower triangle of the pattern: every face couples its 3 vertices, every hinge its 4
     std::vector<Eigen::Triplet<double>> t;
     t.reserve(static_cast<size_t>(45 * F + 78 * Hn + 6 * V));
@@ -343,10 +310,14 @@ EnergyTerms NewtonSolver::Workspace::evaluate(const MatX3d& x, const MatX3d& x_t
                     x3 = row(x, hinges(h, 3));
         const double d = bend_delta(x0, x1, x2, x3, hinge_rest_angle[h]);
         const double kw = m.bending * hinge_weight[h];
-        bending += 0.5 * kw * d * d;
+        const HingeFade& fade = fades[static_cast<size_t>(h)];
+        const bool whole = hinge_unfaded(x0, x1, x2, x3, fade);
+        const double s = whole ? 1.0 : hinge_fade<double>(x0, x1, x2, x3, fade);
+        bending += 0.5 * kw * s * d * d;
         if (out == nullptr || !hinge_has_area(x0, x1, x2, x3)) continue;
-        // E = ½ k w δ², so ∇E = k w δ ∇θ
-        const Eigen::Matrix<double, 12, 1> ge = (kw * d) * dihedral_gradient<double>(x0, x1, x2, x3);
+        // E = ½ k w s δ², so ∇E = k w s δ ∇θ + ½ k w δ² ∇s
+        Eigen::Matrix<double, 12, 1> ge = (kw * s * d) * dihedral_gradient<double>(x0, x1, x2, x3);
+        if (!whole) ge += (0.5 * kw * d * d) * hinge_fade_gradient<double>(x0, x1, x2, x3, fade);
         for (int c = 0; c < 4; ++c) out->row(hinges(h, c)) += ge.segment<3>(3 * c).transpose();
     }
     const double inv_dt2 = 1.0 / (dt * dt);
@@ -418,11 +389,14 @@ void NewtonSolver::Workspace::hessian(const MatX3d& x, const MatX3d& x_t, const 
             if (!hinge_has_area(p[0], p[1], p[2], p[3])) continue;
             const double kw = m.bending * hinge_weight[e];
             Eigen::Matrix<double, 12, 12> h;
+            const HingeFade& fade = fades[static_cast<size_t>(e)];
             if (project && bending == BendingProjection::GaussNewton) {
+                // the fade scales the Gauss–Newton part; its own derivatives are left out
                 const Eigen::Matrix<double, 12, 1> gt = dihedral_gradient<double>(p[0], p[1], p[2], p[3]);
-                h = kw * gt * gt.transpose();
+                const double s = hinge_unfaded(p[0], p[1], p[2], p[3], fade) ? 1.0 : hinge_fade<double>(p[0], p[1], p[2], p[3], fade);
+                h = (kw * s) * gt * gt.transpose();
             } else {
-                h = bend_hessian(p, hinge_rest_angle[e], kw);
+                h = bend_hessian(p, hinge_rest_angle[e], kw, fade);
                 if (project) h = project_hinge_psd(h);
             }
             accumulate<12>(out, &hinge_slots[static_cast<size_t>(144 * e)], h);
@@ -468,7 +442,7 @@ void NewtonSolver::Workspace::contacts(const BodyQuery& body, const MatX3d& x, S
 }
 
 NewtonSolver::NewtonSolver(ConstRef<MatX3> rest, ConstRef<MatX3i> faces)
-    : energy_(rest, faces), work_(std::make_unique<Workspace>(rest, faces)) {}
+    : energy_(rest, faces), work_(std::make_unique<Workspace>(energy_)) {}
 
 NewtonSolver::~NewtonSolver() = default;
 

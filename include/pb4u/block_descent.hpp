@@ -146,6 +146,7 @@ private:
     struct HingeSlots {
         std::vector<Index> v0, v1, v2, v3, hinge;
         std::vector<double> corner, weight;   ///< the vertex's corner (0–3, as a double for the lanes)
+        std::vector<double> fade0, fade1;     ///< Energy::hinge_fade of each face
     };
     /// One hinge seen from one of its four corners.
     struct HingeCorner {
@@ -153,6 +154,7 @@ private:
         Index hinge = 0;
         int corner = 0;
         double weight = 0.0, rest_angle = 0.0;
+        HingeFade fade = {0.0, 0.0};
     };
 
     Energy energy_;

@@ -20,6 +20,8 @@ namespace pb4u {
 inline constexpr double kThickness = 4.7e-4;
 /// Gravity's magnitude in the friction term, m/s².
 inline constexpr double kGravity = defaults::kGravity;
+/// A hinge's two fade constants, one per face (wing): see Energy::hinge_fade.
+using HingeFade = std::array<double, 2>;
 
 /// Names of the six terms, in order: stretching, bending, gravity, inertia, collision, friction.
 inline constexpr std::array<const char*, 6> kEnergyTerms = {"stretching", "bending", "gravity",
@@ -113,6 +115,10 @@ public:
     const std::vector<Eigen::Matrix2d>& dm_inverse() const { return dm_inverse_; }   ///< (F)
     const VecXd& hinge_rest_angle() const { return hinge_rest_angle_; }              ///< (H) radians
     const VecXd& hinge_weight() const { return hinge_weight_; }       ///< (H) |e|²/(4(A₀+A₁)), 0 if degenerate
+    /// (H) per face of the hinge, 1/|n|² of its normal n (length: twice its area) at a quarter of its
+    /// rest area: the hinge's bending fades out smoothly as either face collapses below that
+    /// share, so the energy stays continuous where a face flips through zero area.
+    const std::vector<HingeFade>& hinge_fade() const { return hinge_fade_; }
 
 private:
     MatX3i faces_;
@@ -120,6 +126,7 @@ private:
     VecXd face_area_;                               ///< (F) rest areas (0 for degenerate faces)
     std::vector<Eigen::Matrix2d> dm_inverse_;       ///< (F) inverse rest shape matrices
     VecXd hinge_rest_angle_, hinge_weight_;         ///< (H)
+    std::vector<HingeFade> hinge_fade_;             ///< (H)
     VecXd vertex_area_;                             ///< (V) a third of the incident rest areas
     Eigen::SparseMatrix<double> pattern_;           ///< the Hessian's sparsity, values zero
     std::vector<int> face_slots_, hinge_slots_, vertex_slots_;   ///< value index of each element entry

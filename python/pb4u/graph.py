@@ -11,6 +11,7 @@ import torch
 import pb4u_cpp
 
 THICKNESS = 4.7e-4  # m, membrane thickness of the StVK energy (SNUG/HOOD)
+BEND_FADE_AREA = 0.25  # a face's bending fades out below this share of its rest area (cpp/physics/elements.hpp)
 
 
 def propagation_steps(mean_edge_length: float, k_base: int, l_base: float) -> int:
@@ -35,6 +36,7 @@ class GarmentGraph:
     dm_inverse: torch.Tensor      # (F×2×2) inverse rest shape matrices in each triangle's own frame
     hinge_rest_angle: torch.Tensor  # (H) rest dihedral angles, radians
     hinge_weight: torch.Tensor    # (H) |e|² / (4 (A0 + A1)) at rest
+    hinge_fade: torch.Tensor      # (H×2) per face, 1/|n|² of its normal at BEND_FADE_AREA of its rest area (0: no area)
     vertex_area: torch.Tensor     # (V) a third of the incident faces' rest area, m² (mass = density · area)
     vertex_edge_length: torch.Tensor  # (V) mean rest length of the incident edges, m
     mean_edge_length: float       # m
@@ -64,13 +66,15 @@ class GarmentGraph:
         e_len2 = (x[hinges[:, 1]] - x[hinges[:, 0]]).pow(2).sum(-1)
         pair_area = areas[hinge_faces].sum(-1)
         weight = torch.where(pair_area > 0, e_len2 / (4.0 * pair_area.clamp_min(1e-30)), torch.zeros_like(pair_area))
+        fade = 1.0 / (BEND_FADE_AREA ** 2 * hinge_normals_squared(x, hinges))
+        fade = torch.where(torch.isfinite(fade), fade, torch.zeros_like(fade))
         vertex_area = torch.zeros(len(rest64), dtype=torch.float64).index_add_(0, f.reshape(-1), areas.repeat_interleave(3) / 3.0)
         graph = GarmentGraph(
             rest=x, faces=f, edges=torch.as_tensor(np.array(topo.edges), dtype=torch.long),
             senders=torch.as_tensor(np.array(topo.senders), dtype=torch.long),
             receivers=torch.as_tensor(np.array(topo.receivers), dtype=torch.long),
             hinges=hinges, hinge_faces=hinge_faces, face_areas=areas, dm_inverse=dm_inv,
-            hinge_rest_angle=angle, hinge_weight=weight, vertex_area=vertex_area,
+            hinge_rest_angle=angle, hinge_weight=weight, hinge_fade=fade, vertex_area=vertex_area,
             vertex_edge_length=torch.as_tensor(np.array(geo.vertex_edge_lengths), dtype=torch.float64),
             mean_edge_length=float(geo.mean_edge_length))
         graph.piece, graph.num_pieces = connected_pieces(len(rest64), np.array(topo.edges))
@@ -111,6 +115,15 @@ def _rest_shape(x: torch.Tensor, faces: torch.Tensor):
     dm_safe = torch.where(ok[:, None, None], dm, torch.eye(2, dtype=x.dtype).expand_as(dm))
     inv = torch.where(ok[:, None, None], torch.linalg.inv(dm_safe), torch.zeros_like(dm))
     return torch.where(ok, 0.5 * double_area, torch.zeros_like(double_area)), inv
+
+
+def hinge_normals_squared(x: torch.Tensor, hinges: torch.Tensor) -> torch.Tensor:
+    """(H×2) |n0|², |n1|² of each hinge's faces, n0 = e × (x2 − x0), n1 = (x3 − x0) × e, e = x1 − x0."""
+    x0, x1, x2, x3 = (x[hinges[:, i]] for i in range(4))
+    e = x1 - x0
+    n0 = torch.cross(e, x2 - x0, dim=-1)
+    n1 = torch.cross(x3 - x0, e, dim=-1)
+    return torch.stack([n0.pow(2).sum(-1), n1.pow(2).sum(-1)], dim=-1)
 
 
 def dihedral_angles(x: torch.Tensor, hinges: torch.Tensor) -> torch.Tensor:

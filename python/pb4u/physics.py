@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from pb4u.graph import THICKNESS, GarmentGraph, dihedral_angles
+from pb4u.graph import THICKNESS, GarmentGraph, dihedral_angles, hinge_normals_squared
 from pb4u import defaults
 
 GRAVITY = 9.81
@@ -82,7 +82,17 @@ def bending_energy(x: torch.Tensor, graph: GarmentGraph, material: Material) -> 
         return x.new_zeros(())
     delta = dihedral_angles(x, graph.hinges) - graph.hinge_rest_angle
     delta = torch.atan2(torch.sin(delta), torch.cos(delta))  # wrapped to (−π, π]
-    return (material.bending * graph.hinge_weight * 0.5 * delta.pow(2)).sum()
+    return (material.bending * graph.hinge_weight * 0.5 * hinge_fade(x, graph) * delta.pow(2)).sum()
+
+
+def hinge_fade(x: torch.Tensor, graph: GarmentGraph) -> torch.Tensor:
+    """(H) the factor s(r0)·s(r1), r_f = |n_f|²·c_f, s(r) = 3r² − 2r³ below 1 and 1 above, by which a
+    hinge's bending fades out as one of its faces collapses below BEND_FADE_AREA of its rest area:
+    a face passing through zero area turns the dihedral angle by π at once, and without the fade the
+    energy would jump there (the C++ energy's detail::hinge_fade)."""
+    r = (hinge_normals_squared(x, graph.hinges) * graph.hinge_fade).clamp_max(1.0)
+    s = r * r * (3.0 - 2.0 * r)
+    return s[:, 0] * s[:, 1]
 
 
 def gravity_energy(x: torch.Tensor, x_t: torch.Tensor, m: torch.Tensor, acceleration: torch.Tensor) -> torch.Tensor:

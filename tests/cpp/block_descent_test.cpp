@@ -59,14 +59,15 @@ struct FallingSheet {
     const FallingStart start{s};
 };
 
-/// The incremental potential at x with the body contacts found at x (as both solvers see them).
+/// The incremental potential at x with the body contacts found at x (as both solvers see them), of
+/// the sheet's cotton or of `material`.
 double potential(const Energy& energy, const BodyQuery* body, const PinnedSheet& s, const MatX3d& x,
-                 const MatX3d& x_t, const MatX3d& v_t) {
+                 const MatX3d& x_t, const MatX3d& v_t, const Material* material = nullptr) {
     std::vector<SurfacePoint> points;
     if (body != nullptr) body->closest(x.cast<Scalar>(), 0.03f, points);
     const VertexContacts next = vertex_contacts(points, static_cast<Index>(x.rows()));
-    return energy.terms(x, x_t, v_t, s.cotton, s.dt, s.gravity, s.config, body != nullptr ? &next : nullptr, nullptr,
-                        nullptr)
+    return energy.terms(x, x_t, v_t, material != nullptr ? *material : s.cotton, s.dt, s.gravity, s.config,
+                        body != nullptr ? &next : nullptr, nullptr, nullptr)
         .total();
 }
 
@@ -208,6 +209,61 @@ TEST_CASE("Block descent reaches Newton's optimum around a vertex of many faces 
     CHECK(gap <= 1e-3);
     CHECK(gap >= -1e-6);
     CHECK((x_vbd - x_newton).cwiseAbs().maxCoeff() < 1e-4);
+}
+
+TEST_CASE("Block descent reaches Newton's optimum where the hinges' bending fades", "[block-descent][newton][fade]") {
+    // the pinned sheet squeezed to 15% of its width and bent: most faces under a quarter of
+    // their rest area, so most hinges' bending is faded (Energy::hinge_fade), and the fade's own
+    // gradient enters each vertex's solve; a thousand times cotton's density, so that inertia
+    // keeps the step near its start (one optimum) and the faces stay collapsed
+    const PinnedSheet s;
+    Material heavy = s.cotton;
+    heavy.density *= 1000.0;
+    heavy.bending *= 1000.0;   // folds that bending resists as much as the membrane
+    MatX3d x_t = s.rest.cast<double>();
+    x_t.col(0) *= 0.15;
+    for (Index i = 0; i < x_t.rows(); ++i) x_t(i, 1) += 0.004 * std::sin(100.0 * x_t(i, 0));
+    const MatX3d targets = x_t, v_t = MatX3d::Zero(x_t.rows(), 3);
+    NewtonSolver newton(s.rest, s.faces);
+    BlockDescent vbd(s.rest, s.faces);
+    const Energy& e = vbd.energy();
+    const auto faded_share = [&](const MatX3d& x) {
+        Index faded = 0;
+        for (Index h = 0; h < e.hinges().rows(); ++h) {
+            const auto p = [&](int c) -> Vec3d { return x.row(e.hinges()(h, c)).transpose(); };
+            faded += detail::hinge_unfaded(p(0), p(1), p(2), p(3), e.hinge_fade()[static_cast<size_t>(h)]) ? 0 : 1;
+        }
+        return static_cast<double>(faded) / static_cast<double>(e.hinges().rows());
+    };
+    REQUIRE(faded_share(x_t) > 0.5);
+    NewtonOptions nopt;
+    nopt.tolerance = 1e-3;
+    nopt.max_iterations = 200;
+    MatX3d x_newton, x_vbd;
+    const NewtonReport rn = newton.step(x_t, v_t, heavy, s.dt, s.gravity, s.config, nullptr, nullptr, s.pinned,
+                                        &targets, nopt, x_newton);
+    REQUIRE(rn.converged);
+    BlockDescentOptions options;
+    options.iterations = 200;
+    options.record_energy = true;
+    const BlockDescentReport rv = vbd.step(x_t, v_t, heavy, s.dt, s.gravity, s.config, nullptr, nullptr, s.pinned,
+                                           &targets, options, x_vbd);
+    for (size_t k = 1; k < rv.energy_history.size(); ++k) {
+        INFO("sweep " << k);
+        CHECK(rv.energy_history[k] <= rv.energy_history[k - 1] + 1e-13 * std::abs(rv.energy_history[k - 1]));
+    }
+    const double e0 = potential(e, nullptr, s, x_t + v_t, x_t, v_t, &heavy);
+    const double e_opt = potential(e, nullptr, s, x_newton, x_t, v_t, &heavy);
+    const double e_vbd = potential(e, nullptr, s, x_vbd, x_t, v_t, &heavy);
+    const double gap = (e_vbd - e_opt) / (e0 - e_opt);
+    INFO("E0 " << e0 << ", E* " << e_opt << ", VBD " << e_vbd << ", relative gap " << gap << ", faded at the optimum "
+               << faded_share(x_newton));
+    // the lanes' sum of the faded energy is the energy's
+    CHECK(rv.energy_history[0] == Approx(e0).epsilon(1e-10));
+    CHECK(faded_share(x_newton) > 0.5);
+    CHECK(gap <= 1e-3);
+    CHECK(gap >= -1e-6);
+    CHECK((x_vbd - x_newton).cwiseAbs().maxCoeff() < 1e-5);
 }
 
 TEST_CASE("Block descent holds pins exactly and moves the free vertices", "[block-descent][pins]") {
@@ -501,7 +557,8 @@ TEST_CASE("The bending angle wrapped by turns is the energy's atan2-wrapped one"
         const Vec3d x3(0.6, -std::cos(angle), std::sin(angle));
         for (const double rest : {-3.0, -1.0, 0.0, 2.5, 3.1}) {
             const double delta = detail::bend_delta(x0, x1, x2, x3, rest);
-            const double e = detail::bend_element<double>(x0, x1, x2, x3, rest, 0.7, 2e-5);
+            const double e = detail::bend_element<double>(x0, x1, x2, x3, rest, 0.7, 2e-5,
+                                                          detail::hinge_fade_constants(x0, x1, x2, x3));
             CHECK(0.5 * 2e-5 * 0.7 * delta * delta == Approx(e).epsilon(1e-12).margin(1e-30));
             CHECK(delta > -3.14159265358979323846);
             CHECK(delta <= 3.14159265358979323846);

@@ -23,7 +23,9 @@ struct Scene {
     Material material;
     EnergyConfig config;
 
-    Scene() {
+    /// `squeeze` scales the positions x along x: below 0.25, every face is under a quarter of its
+    /// rest area and every hinge's bending fades (Energy::hinge_fade).
+    explicit Scene(double squeeze = 1.0) {
         test::grid(8, 0.4, rest, faces);
         std::mt19937 rng(7);
         std::normal_distribution<double> noise(0.0, 4e-3);
@@ -37,6 +39,7 @@ struct Scene {
                 x(i, k) += noise(rng);
             }
         }
+        x.col(0) *= squeeze;
         // a body plane just under the sheet: every vertex in contact, some of them inside
         const Index n = static_cast<Index>(rest.rows());
         for (VertexContacts* c : {&next, &now}) {
@@ -85,7 +88,8 @@ double fd_hessian_error(const Energy& energy, const Scene& s, const Material& m,
 }  // namespace
 
 TEST_CASE("energy gradient matches central differences of every term", "[energy]") {
-    const Scene s;
+    const double squeeze = GENERATE(1.0, 0.2);   // 0.2: every hinge's bending fading
+    const Scene s(squeeze);
     const Energy energy(s.rest, s.faces);
     const Vec3d acc(0.4, -9.81, 0.2);
     MatX3d grad;
@@ -106,7 +110,7 @@ TEST_CASE("energy gradient matches central differences of every term", "[energy]
             worst = std::max(worst, std::abs(fd - grad(i, k)));
         }
     }
-    INFO("largest gradient " << scale << ", largest difference " << worst);
+    INFO("squeeze " << squeeze << ": largest gradient " << scale << ", largest difference " << worst);
     CHECK(worst <= 1e-5 * scale);
 }
 
@@ -182,7 +186,8 @@ TEST_CASE("CHOLMOD solves Newton systems, keeps its analysis and shifts an indef
 }
 
 TEST_CASE("stretching and bending Hessians, each on its own, match differences of their gradients", "[energy]") {
-    const Scene s;
+    const double squeeze = GENERATE(1.0, 0.2);   // 0.2: the fade's own derivatives in the bending Hessian
+    const Scene s(squeeze);
     const Energy energy(s.rest, s.faces);
     const double dt = 1.0 / 30.0;
     EnergyConfig none = s.config;
@@ -197,8 +202,60 @@ TEST_CASE("stretching and bending Hessians, each on its own, match differences o
         }
         const Eigen::MatrixXd dense = Eigen::MatrixXd(energy.hessian(s.x, s.x_t, s.v_t, m, dt, none, nullptr, nullptr, false));
         const double worst = fd_hessian_error(energy, s, m, none, Vec3d::Zero(), nullptr, nullptr, dense, 1e-7, 3);
-        INFO(term << ": largest entry " << dense.cwiseAbs().maxCoeff() << ", largest difference " << worst);
+        INFO(term << ", squeeze " << squeeze << ": largest entry " << dense.cwiseAbs().maxCoeff() << ", largest difference "
+                  << worst);
         CHECK(dense.cwiseAbs().maxCoeff() > 0);
         CHECK(worst <= 1e-5 * dense.cwiseAbs().maxCoeff());
+    }
+}
+
+TEST_CASE("A hinge's bending fades out continuously as one of its faces collapses and flips", "[energy][fade]") {
+    // two triangles on the edge x0–x1, folded by 0.6 rad at rest; the wing x2 slides across the
+    // edge's line while x3 holds its fold, so face 0 shrinks to zero area and comes out flipped:
+    // its dihedral angle jumps by π there, the faded energy does not
+    MatX3 rest(4, 3);
+    rest << 0, 0, 0, 1, 0, 0, 0.4, 0.8, 0, 0.6f, -0.8f * std::cos(0.6f), 0.8f * std::sin(0.6f);
+    MatX3i faces(2, 3);
+    faces << 0, 1, 2, 1, 0, 3;
+    const Energy energy(rest, faces);
+    REQUIRE(energy.hinges().rows() == 1);
+    Material m;
+    m.mu = m.lambda = 0.0;
+    m.density = 1e-12;
+    const EnergyConfig config;
+    const MatX3d zero = MatX3d::Zero(4, 3);
+    const auto at = [&](double height, double lift) {
+        MatX3d x = rest.cast<double>();
+        x(2, 1) = height;   // face 0's height over the edge, 0.8 at rest
+        x(2, 2) = lift;     // out of its rest plane
+        return x;
+    };
+    const auto bending = [&](double height, double lift = 0.0) {
+        const MatX3d x = at(height, lift);
+        return energy.terms(x, x, zero, m, 1.0 / 30.0, Vec3d::Zero(), config, nullptr, nullptr, nullptr).value[1];
+    };
+    const double w = energy.hinge_weight()[0];
+    REQUIRE(m.bending > 0);
+    REQUIRE(w > 0);
+    // above a quarter of the rest area the energy is the plain ½ k w δ²
+    {
+        const MatX3d x = at(0.4, 0.1);
+        const auto p = [&](int c) -> Vec3d { return x.row(energy.hinges()(0, c)).transpose(); };
+        const double d = dihedral_angle(p(0), p(1), p(2), p(3)) - energy.hinge_rest_angle()[0];
+        CHECK(std::abs(d) > 0.1);
+        CHECK(bending(0.4, 0.1) == Approx(0.5 * m.bending * w * d * d).epsilon(1e-12));
+    }
+    // folded the other way at a fifth of the height: the dihedral angle turns by π, the fade is
+    // s(r)² with r = (0.2 / 0.25)² for face 0 alone
+    const double r = (0.2 / 0.25) * (0.2 / 0.25), s = r * r * (3 - 2 * r);
+    const double flipped = bending(-0.2 * 0.8);
+    CHECK(flipped > 0);
+    const double delta = 3.14159265358979323846;
+    CHECK(flipped == Approx(0.5 * m.bending * w * s * delta * delta).epsilon(1e-6));   // float rest: r to 1e-7
+    // through zero area the energy goes to zero from both sides
+    for (const double h : {1e-3, 1e-5, 1e-7}) {
+        INFO("height " << h);
+        CHECK(bending(h) <= 1e-6 * 0.5 * m.bending * w);
+        CHECK(bending(-h) <= 1e-6 * 0.5 * m.bending * w * delta * delta);
     }
 }

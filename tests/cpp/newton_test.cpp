@@ -194,7 +194,12 @@ TEST_CASE("Newton's step solves the system of the energy's Hessian and gradient"
     // kept lower-triangle assembly and closed-form gradient agree with them
     const PinnedSheet s;
     // squeeze 0.97: every triangle compressed, so that its membrane Hessian is indefinite
-    for (const auto& [project, squeeze] : {std::pair{false, 1.0}, {false, 0.97}, {true, 1.0}, {true, 0.97}}) {
+    // squeeze 0.2: every face under a quarter of its rest area, every hinge's bending fading (the
+    // membrane left out there: so compressed, its full step would not be taken)
+    for (const auto& [project, squeeze] :
+         {std::pair{false, 1.0}, {false, 0.97}, {false, 0.2}, {true, 1.0}, {true, 0.97}, {true, 0.2}}) {
+        Material m = s.cotton;
+        if (squeeze < 0.5) m.mu = m.lambda = 0.0;
         NewtonSolver newton(s.rest, s.faces);
         NewtonOptions o;
         o.max_iterations = 1;
@@ -203,21 +208,21 @@ TEST_CASE("Newton's step solves the system of the energy's Hessian and gradient"
         MatX3d x;
         MatX3d start = displaced(s.x_t + s.v_t, s.rest, 0.003);
         start.col(0) *= squeeze;
-        const NewtonReport r = newton.step(s.x_t, s.v_t, s.cotton, s.dt, s.gravity, s.config, nullptr, nullptr, {}, nullptr,
+        const NewtonReport r = newton.step(s.x_t, s.v_t, m, s.dt, s.gravity, s.config, nullptr, nullptr, {}, nullptr,
                                            o, x, &start);
         REQUIRE(r.iterations == 1);
         MatX3d g;
-        newton.energy().terms(start, s.x_t, s.v_t, s.cotton, s.dt, s.gravity, s.config, nullptr, nullptr, &g);
+        newton.energy().terms(start, s.x_t, s.v_t, m, s.dt, s.gravity, s.config, nullptr, nullptr, &g);
         CHECK(r.gradient_history[0] == Approx(g.cwiseAbs().maxCoeff()).epsilon(1e-10));
         const auto total = [&](const MatX3d& at) {
-            return newton.energy().terms(at, s.x_t, s.v_t, s.cotton, s.dt, s.gravity, s.config, nullptr, nullptr, nullptr);
+            return newton.energy().terms(at, s.x_t, s.v_t, m, s.dt, s.gravity, s.config, nullptr, nullptr, nullptr);
         };
         CHECK(r.start_energy == Approx(total(start).total()).epsilon(1e-12));
         for (size_t k = 0; k < kEnergyTerms.size(); ++k) {
             CHECK(r.terms.value[k] == Approx(total(x).value[k]).epsilon(1e-12).margin(1e-15));
         }
         Eigen::SparseMatrix<double> H =
-            newton.energy().hessian(start, s.x_t, s.v_t, s.cotton, s.dt, s.config, nullptr, nullptr, project);
+            newton.energy().hessian(start, s.x_t, s.v_t, m, s.dt, s.config, nullptr, nullptr, project);
         H.makeCompressed();
         SparseCholesky chol;
         chol.factorize(H);

@@ -58,3 +58,27 @@ def test_no_body_means_no_contact_terms(scene):
     terms = pb4u_cpp.Energy(rest, faces).terms(rest, rest, np.zeros_like(rest))
     assert terms["collision"] == 0.0 and terms["friction"] == 0.0
     assert abs(terms["stretching"]) < 1e-12 and abs(terms["bending"]) < 1e-12 and terms["inertia"] == 0.0
+
+
+def test_faded_bending_matches_torch(scene):
+    """Squeezed to a fifth of its width, many of the shirt's faces drop below a quarter of their rest area
+    and their hinges' bending fades (physics.hinge_fade, Energy::hinge_fade): the two energies agree
+    there too, and the fade lowers the bending below its unfaded value."""
+    rest, faces, *_ = scene
+    rng = np.random.default_rng(5)
+    x = (rest + rng.normal(0, 3e-3, rest.shape)).astype(np.float32)
+    x[:, 0] = (x[:, 0] - x[:, 0].mean()) * 0.2
+    graph = GarmentGraph.build(rest, faces, dtype=torch.float64)
+    d = torch.as_tensor(np.asarray(x, np.float64))
+    from pb4u.physics import bending_energy, hinge_fade
+    fade = hinge_fade(d, graph)
+    assert float((fade < 1).double().mean()) > 0.2
+    material = Material(bending=2e-5)
+    expected = float(bending_energy(d, graph, material))
+    m = pb4u_cpp.Material()
+    m.bending = material.bending
+    got = pb4u_cpp.Energy(rest, faces).terms(x, x, np.zeros_like(x), material=m)["bending"]
+    assert abs(got - expected) <= 1e-6 * abs(expected), (got, expected)
+    graph.hinge_fade = torch.zeros_like(graph.hinge_fade) + float("inf")
+    unfaded = float(bending_energy(d, graph, material))
+    assert expected < 0.9 * unfaded
