@@ -9,7 +9,7 @@ import torch
 import pb4u_cpp
 from pb4u._paths import asset_path
 from pb4u.graph import GarmentGraph
-from pb4u.physics import TERMS, Contact, LossConfig, Material, energy_terms
+from pb4u.physics import TERMS, Contact, LossConfig, Material, bending_energy, energy_terms, hinge_fade
 
 
 @pytest.fixture(scope="module")
@@ -70,7 +70,6 @@ def test_faded_bending_matches_torch(scene):
     x[:, 0] = (x[:, 0] - x[:, 0].mean()) * 0.2
     graph = GarmentGraph.build(rest, faces, dtype=torch.float64)
     d = torch.as_tensor(np.asarray(x, np.float64))
-    from pb4u.physics import bending_energy, hinge_fade
     fade = hinge_fade(d, graph)
     assert float((fade < 1).double().mean()) > 0.2
     material = Material(bending=2e-5)
@@ -79,6 +78,6 @@ def test_faded_bending_matches_torch(scene):
     m.bending = material.bending
     got = pb4u_cpp.Energy(rest, faces).terms(x, x, np.zeros_like(x), material=m)["bending"]
     assert abs(got - expected) <= 1e-6 * abs(expected), (got, expected)
-    graph.hinge_fade = torch.zeros_like(graph.hinge_fade) + float("inf")
+    graph.hinge_fade = torch.full_like(graph.hinge_fade, 1e30)   # every r ≥ 1: no fade
     unfaded = float(bending_energy(d, graph, material))
     assert expected < 0.9 * unfaded
