@@ -141,8 +141,11 @@ def test_an_interrupted_batch_resumes(tmp_path, root):
     (tmp_path / "s").mkdir()
     for i in range(6):
         sheet(tmp_path / "s" / f"s{i}.obj", 20, 0.4 + 0.01 * i)
-    cat = tmp_path / "catalog.toml"   # runs of about a second each (block descent, 20 sweeps a frame)
-    cat.write_text('[grid]\n"garment.mesh" = ["s/*.obj"]\n"simulation.frames" = [30]\n"simulation.solver" = ["vbd"]\n')
+    # runs of a few seconds each (block descent, 20 sweeps a frame), long enough that the interrupt
+    # lands while runs remain even when the machine is busy and this loop polls late (at 30 frames
+    # a run, a loaded machine let the batch finish all six before the interrupt)
+    cat = tmp_path / "catalog.toml"
+    cat.write_text('[grid]\n"garment.mesh" = ["s/*.obj"]\n"simulation.frames" = [150]\n"simulation.solver" = ["vbd"]\n')
     out = tmp_path / "out"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(pb4u_cpp.__file__).parent), str(root / "python")]))
     command = [sys.executable, "-m", "pb4u.batch", "--catalog", str(cat), "--out", str(out), "--workers", "1",
