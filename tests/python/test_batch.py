@@ -148,6 +148,9 @@ def test_an_interrupted_batch_resumes(tmp_path, root):
     cat.write_text('[grid]\n"garment.mesh" = ["s/*.obj"]\n"simulation.frames" = [150]\n"simulation.solver" = ["vbd"]\n')
     out = tmp_path / "out"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(pb4u_cpp.__file__).parent), str(root / "python")]))
+    # its own one-worker Ray: the RAY_ADDRESS that this module's Ray session exports would make the
+    # batch join that warm two-CPU cluster, where six runs end before the interrupt lands
+    env.pop("RAY_ADDRESS", None)
     command = [sys.executable, "-m", "pb4u.batch", "--catalog", str(cat), "--out", str(out), "--workers", "1",
                "--quiet"]
     proc = subprocess.Popen(command, env=env, stderr=subprocess.PIPE, text=True)
