@@ -132,10 +132,34 @@ Eigen::Matrix<T, 12, 1> hinge_fade_gradient(const V3<T>& x0, const V3<T>& x1, co
     return g;
 }
 
+/// A hinge's fade s (hinge_fade) with the faces' areas computed once; `whole` is set when neither
+/// face is below kBendFadeArea of its rest area (then s = 1 and ∇s = 0).
+inline double hinge_fade_value(const Vec3d& x0, const Vec3d& x1, const Vec3d& x2, const Vec3d& x3, const HingeFade& c,
+                               bool& whole) {
+    const Vec3d e = x1 - x0;
+    const double r0 = e.cross(x2 - x0).squaredNorm() * c[0], r1 = (x3 - x0).cross(e).squaredNorm() * c[1];
+    whole = r0 >= 1.0 && r1 >= 1.0;
+    return whole ? 1.0 : fade_step<double>(r0) * fade_step<double>(r1);
+}
+
 /// True when neither face of the hinge is below kBendFadeArea of its rest area (s = 1, ∇s = 0).
 inline bool hinge_unfaded(const Vec3d& x0, const Vec3d& x1, const Vec3d& x2, const Vec3d& x3, const HingeFade& c) {
-    const Vec3d e = x1 - x0;
-    return e.cross(x2 - x0).squaredNorm() * c[0] >= 1.0 && (x3 - x0).cross(e).squaredNorm() * c[1] >= 1.0;
+    bool whole = false;
+    hinge_fade_value(x0, x1, x2, x3, c, whole);
+    return whole;
+}
+
+/// Bending energy of one hinge whose faces keep their area (s = 1): k_b·w·½·δ², δ = θ − θ₀ wrapped
+/// to (−π, π]; the same value as bend_element there, without the fade's arithmetic.
+template <class T>
+T bend_element_whole(const V3<T>& x0, const V3<T>& x1, const V3<T>& x2, const V3<T>& x3, double rest_angle,
+                     double weight, double kb) {
+    using std::atan2;
+    using std::cos;
+    using std::sin;
+    T d = dihedral(x0, x1, x2, x3) - T(rest_angle);
+    d = atan2(sin(d), cos(d));
+    return T(kb * weight * 0.5) * d * d;
 }
 
 /// Bending energy of one hinge: k_b·w·½·s·δ², δ = θ − θ₀ wrapped to (−π, π], s its fade.
@@ -305,8 +329,9 @@ inline Eigen::Matrix<double, 12, 12> bend_hessian(const std::array<Vec3d, 4>& p,
     Eigen::Matrix<double, 12, 12> J;
     values(dihedral_gradient<Ad>(q[0], q[1], q[2], q[3]), gv, J);
     const double d = bend_delta(p[0], p[1], p[2], p[3], rest_angle);
-    if (hinge_unfaded(p[0], p[1], p[2], p[3], fade)) return kw * (gv * gv.transpose() + d * 0.5 * (J + J.transpose()));
-    const double s = hinge_fade<double>(p[0], p[1], p[2], p[3], fade);
+    bool whole = false;
+    const double s = hinge_fade_value(p[0], p[1], p[2], p[3], fade, whole);
+    if (whole) return kw * (gv * gv.transpose() + d * 0.5 * (J + J.transpose()));
     Eigen::Matrix<double, 12, 1> sv;
     Eigen::Matrix<double, 12, 12> S;
     values(hinge_fade_gradient<Ad>(q[0], q[1], q[2], q[3], fade), sv, S);

@@ -201,8 +201,14 @@ EnergyTerms Energy::terms(const MatX3d& x, const MatX3d& x_t, const MatX3d& v_t,
         for (int c = 0; c < 4; ++c) {
             for (int k = 0; k < 3; ++k) p[static_cast<size_t>(c)][k] = Ad12(x(hinges_(h, c), k), 12, 3 * c + k);
         }
-        const Ad12 e = bend_element<Ad12>(p[0], p[1], p[2], p[3], hinge_rest_angle_[h], hinge_weight_[h], m.bending,
-                                          hinge_fade_[static_cast<size_t>(h)]);
+        // the fade's derivatives only where a face is below its threshold (elsewhere s = 1, ∇s = 0)
+        const HingeFade& fade = hinge_fade_[static_cast<size_t>(h)];
+        const Ad12 e = detail::hinge_unfaded(at(x, hinges_(h, 0)), at(x, hinges_(h, 1)), at(x, hinges_(h, 2)),
+                                             at(x, hinges_(h, 3)), fade)
+                           ? detail::bend_element_whole<Ad12>(p[0], p[1], p[2], p[3], hinge_rest_angle_[h],
+                                                              hinge_weight_[h], m.bending)
+                           : bend_element<Ad12>(p[0], p[1], p[2], p[3], hinge_rest_angle_[h], hinge_weight_[h],
+                                                m.bending, fade);
         bending += e.value();
         for (int c = 0; c < 4; ++c) gradient->row(hinges_(h, c)) += e.derivatives().segment<3>(3 * c).transpose();
     }

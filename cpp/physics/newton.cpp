@@ -27,10 +27,9 @@ using detail::bend_delta;
 using detail::dihedral;
 using detail::dihedral_gradient;
 using detail::bend_hessian;
-using detail::hinge_fade;
 using detail::hinge_fade_gradient;
 using detail::hinge_has_area;
-using detail::hinge_unfaded;
+using detail::hinge_fade_value;
 using detail::V3;
 using detail::value_of;
 
@@ -311,8 +310,8 @@ EnergyTerms NewtonSolver::Workspace::evaluate(const MatX3d& x, const MatX3d& x_t
         const double d = bend_delta(x0, x1, x2, x3, hinge_rest_angle[h]);
         const double kw = m.bending * hinge_weight[h];
         const HingeFade& fade = fades[static_cast<size_t>(h)];
-        const bool whole = hinge_unfaded(x0, x1, x2, x3, fade);
-        const double s = whole ? 1.0 : hinge_fade<double>(x0, x1, x2, x3, fade);
+        bool whole = false;
+        const double s = hinge_fade_value(x0, x1, x2, x3, fade, whole);
         bending += 0.5 * kw * s * d * d;
         if (out == nullptr || !hinge_has_area(x0, x1, x2, x3)) continue;
         // E = ½ k w s δ², so ∇E = k w s δ ∇θ + ½ k w δ² ∇s
@@ -393,7 +392,8 @@ void NewtonSolver::Workspace::hessian(const MatX3d& x, const MatX3d& x_t, const 
             if (project && bending == BendingProjection::GaussNewton) {
                 // the fade scales the Gauss–Newton part; its own derivatives are left out
                 const Eigen::Matrix<double, 12, 1> gt = dihedral_gradient<double>(p[0], p[1], p[2], p[3]);
-                const double s = hinge_unfaded(p[0], p[1], p[2], p[3], fade) ? 1.0 : hinge_fade<double>(p[0], p[1], p[2], p[3], fade);
+                bool whole = false;
+                const double s = hinge_fade_value(p[0], p[1], p[2], p[3], fade, whole);
                 h = (kw * s) * gt * gt.transpose();
             } else {
                 h = bend_hessian(p, hinge_rest_angle[e], kw, fade);
