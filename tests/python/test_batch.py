@@ -157,9 +157,12 @@ def test_an_interrupted_batch_resumes(tmp_path, root):
     deadline = time.time() + 120
     while time.time() < deadline and not (out.is_dir() and list(out.glob("*.json"))):
         time.sleep(0.2)
+    at_interrupt = sorted(p.name for p in out.glob("*")) if out.is_dir() else []
+    waited = time.time() - (deadline - 120)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130, err
+    assert proc.returncode == 130, (f"SIGINT after {waited:.1f} s, the output then: {at_interrupt}; "
+                                    f"SIGINT here: {signal.getsignal(signal.SIGINT)}; stderr: {err}")
     done = {p.stem for p in out.glob("*.h5")}
     assert 1 <= len(done) < 6, err
     assert not [p for p in out.iterdir() if ".tmp-" in p.name or ".partial-" in p.name]
