@@ -380,7 +380,7 @@ int main(int argc, char** argv) {
         ->check(CLI::IsMember({"on", "off"}));
     app.add_option("--step-filter-graze", o.step_filter_graze,
                    "metres: the step filter leaves a path that comes out of the body again after cutting at most this "
-                   "deep into it, a vertex that slid over a bump (a nose, a shoulder) within the step (default 0: it "
+                   "deep into it, a vertex that slid over a bump (a nose, a shoulder) within the step (default 0.002; 0 "
                    "corrects every entry)")
         ->check(CLI::Range(0.0, 0.1));
     app.add_option("--start-search", o.start_search,

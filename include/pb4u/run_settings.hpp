@@ -113,8 +113,9 @@ struct RunSettings {
     bool step_filter = true;
     /// The step filter leaves a path that comes out of the body again after cutting at most this
     /// many metres into it (a vertex that slid over a bump within the step; SweptBody::filter's
-    /// graze). 0, the default, corrects every entry.
-    double step_filter_graze = 0.0;
+    /// graze). 0 corrects every entry. The default, 2 mm, is deeper than the chord of a step of
+    /// 2.5 cm over a bump of 4 cm radius (L²/8R = 2 mm) and shallower than any part of a body.
+    double step_filter_graze = 0.002;
     /// The network refined by block descent: start the sweeps from the lowest potential of the
     /// network's step and the inertial prediction (with the external acceleration too, on a
     /// garment clear of the body; BlockDescentOptions::start_search),

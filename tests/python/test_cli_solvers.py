@@ -145,12 +145,13 @@ def test_substeps_and_the_step_filter_are_reported(sim_binary, root, small_garme
     assert "substeps" not in off and "step_filter_corrections" not in off
 
 
-@pytest.mark.parametrize("graze", [None, "0.002"])
+@pytest.mark.parametrize("graze", [None, "0"])
 def test_the_step_filter_keeps_a_fast_body_from_passing_through_the_garment(sim_binary, root, small_garment, tmp_path,
                                                                              graze):
     """The body rises through a still garment at 9 m/s (0.3 m a frame); without the step filter,
     block descent's contacts at t+1 find vertices already beyond the surface and leave them inside.
-    Letting shallow chords through (--step-filter-graze) keeps that."""
+    Letting shallow chords through (--step-filter-graze, 2 mm by default) keeps that, as does
+    correcting every entry (0)."""
     import pb4u_cpp
     body = pb4u_cpp.load_mesh(str(root / "assets" / "body.obj"))
     bv = np.asarray(body.vertices, np.float32)
@@ -193,9 +194,11 @@ def test_scene_file_sets_substeps_and_the_filter(sim_binary, root, small_garment
     scene = write_scene(tmp_path, small_garment, 'solver = "vbd"\nvbd_iterations = 3\nsubsteps = 2\nstep_filter = false', body)
     stats = run_scene(sim_binary, scene, tmp_path)
     assert stats["substeps"] == 2 and "step_filter_corrections" not in stats
-    settings = pb4u_cpp.load_scene_text(f'[garment]\nmesh = "{small_garment}"\n[simulation]\nstep_filter_graze = 0.002\n',
+    settings = pb4u_cpp.load_scene_text(f'[garment]\nmesh = "{small_garment}"\n[simulation]\nstep_filter_graze = 0.005\n',
                                         tmp_path / "graze.toml")
-    assert settings.step_filter_graze == pytest.approx(0.002)
+    assert settings.step_filter_graze == pytest.approx(0.005)
+    default = pb4u_cpp.load_scene_text(f'[garment]\nmesh = "{small_garment}"\n', tmp_path / "plain.toml")
+    assert default.step_filter_graze == pytest.approx(0.002)
     with pytest.raises(pb4u_cpp.Error, match="step_filter_graze"):
         pb4u_cpp.load_scene_text(f'[garment]\nmesh = "{small_garment}"\n[simulation]\nstep_filter_graze = -1\n',
                                  tmp_path / "bad.toml")
