@@ -116,8 +116,10 @@ def measure(model, data: Dataset, garment: str, motion: str, frames: int, weight
             "max_stretch": stretch, "ms_per_frame": 1000.0 * seconds / frames}
 
 
-def select(data: Dataset, quick: bool, garments: tuple[str, ...] = ()) -> list[tuple[str, str]]:
+def select(data: Dataset, quick: bool, garments: tuple[str, ...] = (), levels: tuple[int, ...] = ()) -> list[tuple[str, str]]:
     pairs = [(g, m) for g, m in data.samples if not garments or g.rsplit("/", 1)[0] in garments]
+    if levels:   # a garment's samples are named GARMENT/lvN
+        pairs = [(g, m) for g, m in pairs if g.rsplit("/", 1)[1] in {f"lv{n}" for n in levels}]
     if not quick:
         return pairs
     chosen, seen = [], set()
@@ -190,6 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true", help="a few garments, one motion each, 20 frames")
     p.add_argument("--frames", type=int, default=0, help="frames per rollout (default: 20 quick, the motion's length)")
     p.add_argument("--garments", default="", help="comma-separated garment names to keep (e.g. tshirt,makehuman/male_pants)")
+    p.add_argument("--levels", default="", help="comma-separated resolution levels to keep (e.g. 3,4; default: all)")
     p.add_argument("--json", help="write one row per level, variant and garment set")
     p.add_argument("--out", default="docs/RESULTS.md")
     p.add_argument("--threads", type=int, default=2)
@@ -205,13 +208,17 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--refine must not be negative")
     if args.refine > 0 and args.engine != "cpp":
         p.error("--refine runs on the C++ engine only (the torch reference has no block descent)")
+    try:
+        levels = tuple(int(n) for n in args.levels.split(",") if n.strip())
+    except ValueError:
+        p.error("--levels takes comma-separated whole numbers, e.g. 3,4")
     torch.set_num_threads(args.threads)
     pb4u_cpp.set_num_threads(args.threads)
     scratch = tempfile.TemporaryDirectory(prefix="pb4u_evaluate_")
     models = dict(m.split("=", 1) for m in args.model)
     rows = []
     with Dataset(args.data) as data:
-        pairs = select(data, args.quick, tuple(g for g in args.garments.split(",") if g))
+        pairs = select(data, args.quick, tuple(g for g in args.garments.split(",") if g), levels)
         for variant, path in models.items():
             model = load_model(path)
             weights = weight_file(path, Path(scratch.name)) if args.engine == "cpp" else None

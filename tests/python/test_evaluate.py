@@ -84,3 +84,13 @@ def test_refined_rows_lower_the_loss_and_are_named(eval_set, tmp_path):
     with pytest.raises(SystemExit):
         main(["--data", str(path), "--model", f"full={checkpoint}", "--refine", "5", "--engine", "torch",
               "--out", str(tmp_path / "x.md")])
+
+
+def test_levels_keep_only_the_levels_asked_for(eval_set, tmp_path):
+    path, _, checkpoint, _ = eval_set
+    rows = tmp_path / "rows.json"
+    assert main(["--data", str(path), "--model", f"full={checkpoint}", "--quick", "--frames", "2", "--levels", "2",
+                 "--json", str(rows), "--out", str(tmp_path / "RESULTS.md"), "--threads", "1"]) == 0
+    assert {r["level"] for r in json.loads(rows.read_text())} == {2}
+    with pytest.raises(SystemExit):
+        main(["--data", str(path), "--model", f"full={checkpoint}", "--levels", "three", "--out", str(tmp_path / "x.md")])
