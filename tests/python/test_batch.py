@@ -153,7 +153,10 @@ def test_an_interrupted_batch_resumes(tmp_path, root):
     env.pop("RAY_ADDRESS", None)
     command = [sys.executable, "-m", "pb4u.batch", "--catalog", str(cat), "--out", str(out), "--workers", "1",
                "--quiet"]
-    proc = subprocess.Popen(command, env=env, stderr=subprocess.PIPE, text=True)
+    # a suite started in the background by a shell without job control inherits SIGINT ignored, and
+    # Python then installs no KeyboardInterrupt handler: the batch gets the disposition a terminal gives
+    proc = subprocess.Popen(command, env=env, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 120
     while time.time() < deadline and not (out.is_dir() and list(out.glob("*.json"))):
         time.sleep(0.2)
@@ -166,8 +169,11 @@ def test_an_interrupted_batch_resumes(tmp_path, root):
     done = {p.stem for p in out.glob("*.h5")}
     assert 1 <= len(done) < 6, err
     assert not [p for p in out.iterdir() if ".tmp-" in p.name or ".partial-" in p.name]
+    # the summary lists every run whose record was on disk when the batch stopped; a run that its
+    # worker finished while Ray was shutting down may have come after it, whole, and the rerun counts
+    # it as done
     summary = (out / "summary.csv").read_text()
-    assert summary.count(",done,") == len(done)
+    assert 1 <= summary.count(",done,") <= len(done), (summary, sorted(done))
     rerun = subprocess.run(command, env=env, stderr=subprocess.PIPE, text=True, timeout=300)
     assert rerun.returncode == 0, rerun.stderr
     assert f"{len(done)} already done before" in rerun.stderr
