@@ -149,16 +149,22 @@ inline bool hinge_unfaded(const Vec3d& x0, const Vec3d& x1, const Vec3d& x2, con
     return whole;
 }
 
-/// Bending energy of one hinge whose faces keep their area (s = 1): k_b·w·½·δ², δ = θ − θ₀ wrapped
-/// to (−π, π]; the same value as bend_element there, without the fade's arithmetic.
+/// δ = θ − θ₀ of a hinge wrapped to (−π, π] through atan2(sin δ, cos δ) (smooth for AD types).
 template <class T>
-T bend_element_whole(const V3<T>& x0, const V3<T>& x1, const V3<T>& x2, const V3<T>& x3, double rest_angle,
-                     double weight, double kb) {
+T bend_angle_wrapped(const V3<T>& x0, const V3<T>& x1, const V3<T>& x2, const V3<T>& x3, double rest_angle) {
     using std::atan2;
     using std::cos;
     using std::sin;
-    T d = dihedral(x0, x1, x2, x3) - T(rest_angle);
-    d = atan2(sin(d), cos(d));
+    const T d = dihedral(x0, x1, x2, x3) - T(rest_angle);
+    return atan2(sin(d), cos(d));
+}
+
+/// Bending energy of one hinge whose faces keep their area (s = 1): k_b·w·½·δ²; the same value as
+/// bend_element there, without the fade's arithmetic.
+template <class T>
+T bend_element_whole(const V3<T>& x0, const V3<T>& x1, const V3<T>& x2, const V3<T>& x3, double rest_angle,
+                     double weight, double kb) {
+    const T d = bend_angle_wrapped<T>(x0, x1, x2, x3, rest_angle);
     return T(kb * weight * 0.5) * d * d;
 }
 
@@ -166,11 +172,7 @@ T bend_element_whole(const V3<T>& x0, const V3<T>& x1, const V3<T>& x2, const V3
 template <class T>
 T bend_element(const V3<T>& x0, const V3<T>& x1, const V3<T>& x2, const V3<T>& x3, double rest_angle, double weight,
                double kb, const HingeFade& fade) {
-    using std::atan2;
-    using std::cos;
-    using std::sin;
-    T d = dihedral(x0, x1, x2, x3) - T(rest_angle);
-    d = atan2(sin(d), cos(d));
+    const T d = bend_angle_wrapped<T>(x0, x1, x2, x3, rest_angle);
     return T(kb * weight * 0.5) * hinge_fade<T>(x0, x1, x2, x3, fade) * d * d;
 }
 

@@ -119,7 +119,8 @@ def measure(model, data: Dataset, garment: str, motion: str, frames: int, weight
 def select(data: Dataset, quick: bool, garments: tuple[str, ...] = (), levels: tuple[int, ...] = ()) -> list[tuple[str, str]]:
     pairs = [(g, m) for g, m in data.samples if not garments or g.rsplit("/", 1)[0] in garments]
     if levels:   # a garment's samples are named GARMENT/lvN
-        pairs = [(g, m) for g, m in pairs if g.rsplit("/", 1)[1] in {f"lv{n}" for n in levels}]
+        names = {f"lv{n}" for n in levels}
+        pairs = [(g, m) for g, m in pairs if g.rsplit("/", 1)[1] in names]
     if not quick:
         return pairs
     chosen, seen = [], set()

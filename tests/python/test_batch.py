@@ -157,11 +157,12 @@ def test_an_interrupted_batch_resumes(tmp_path, root):
     # Python then installs no KeyboardInterrupt handler: the batch gets the disposition a terminal gives
     proc = subprocess.Popen(command, env=env, stderr=subprocess.PIPE, text=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    deadline = time.time() + 120
+    started = time.time()
+    deadline = started + 120
     while time.time() < deadline and not (out.is_dir() and list(out.glob("*.json"))):
         time.sleep(0.2)
     at_interrupt = sorted(p.name for p in out.glob("*")) if out.is_dir() else []
-    waited = time.time() - (deadline - 120)
+    waited = time.time() - started
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, (f"SIGINT after {waited:.1f} s, the output then: {at_interrupt}; "
