@@ -15,6 +15,7 @@ was edited with h5py or written without one.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import sys
@@ -185,6 +186,42 @@ def model_from_checkpoint(path: str | Path) -> tuple[Pb4uModel, dict]:
     model.load_state_dict(state["model"])
     model.eval()
     return model, state
+
+
+def _as_dict(value) -> dict:
+    return json.loads(value) if isinstance(value, str) else dict(value or {})
+
+
+def same_recipe_checkpoints(weights: str | Path, variants, runs: str | Path) -> dict[str, Path]:
+    """The ablations of a weight file: for each variant, the checkpoint under `runs` (one folder per
+    run, `step_N.pt` inside) whose model is that variant of the file's model and that was trained
+    with the same recipe (every training setting but the number of steps equal) to the same
+    iteration. Variants with no such checkpoint are left out; where several runs qualify, the
+    first folder by name is taken."""
+    from pb4u.model import variant_config
+    model, training = load_weights(weights)
+    recipe = _as_dict(training.get("train_config"))
+    recipe.pop("steps", None)
+    step = training.get("steps")
+    found: dict[str, Path] = {}
+    if not recipe or step is None:
+        return found
+    candidates = sorted(Path(runs).glob(f"*/step_{step}.pt"))
+    states = {}
+    for variant in variants:
+        wanted = variant_config(model.config, variant)
+        for path in candidates:
+            if path not in states:
+                states[path] = torch.load(path, map_location="cpu", weights_only=False)
+            state = states[path]
+            config = _as_dict(state.get("train_config"))
+            config.pop("steps", None)
+            # refine is how many sweeps follow the network, an export setting, not the model
+            trained = dataclasses.replace(ModelConfig.from_json(state["model_config"]), refine=wanted.refine)
+            if config == recipe and trained == wanted:
+                found[variant] = path
+                break
+    return found
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -248,3 +248,30 @@ def test_connected_pieces_label_each_piece():
     piece, n = connected_pieces(7, np.array([[0, 1], [1, 2], [4, 5], [3, 5]]))
     assert n == 3
     assert piece.tolist() == [0, 0, 0, 1, 1, 1, 2]
+
+
+def test_same_recipe_checkpoints_finds_each_variant_trained_alike(tmp_path):
+    from pb4u.model import variant_config
+    from pb4u.weights import same_recipe_checkpoints
+    recipe = {"steps": 50000, "lr": 1e-4, "noise": 0.001}
+    save_weights(Pb4uModel(dataclasses.replace(TINY, refine=20)), tmp_path / "default.h5",
+                 {"steps": 40, "train_config": recipe})
+
+    def checkpoint(run, variant, step=40, **changes):
+        config = dataclasses.replace(variant_config(TINY, variant), refine=5)
+        train = {**recipe, "steps": 7500, **changes}   # another length of run is the same recipe
+        (tmp_path / "runs" / run).mkdir(parents=True)
+        torch.save({"model_config": config.to_json(), "train_config": json.dumps(train)},
+                   tmp_path / "runs" / run / f"step_{step}.pt")
+
+    checkpoint("a_mgn_other_lr", "mgn", lr=3e-5)
+    checkpoint("b_mgn_other_step", "mgn", step=20)
+    checkpoint("c_mgn", "mgn")
+    checkpoint("d_mgn_too", "mgn")
+    checkpoint("e_fixed_k", "no_propagation_control")
+    found = same_recipe_checkpoints(tmp_path / "default.h5", ("mgn", "no_update_scaling", "no_propagation_control"),
+                                    tmp_path / "runs")
+    assert found == {"mgn": tmp_path / "runs" / "c_mgn" / "step_40.pt",
+                     "no_propagation_control": tmp_path / "runs" / "e_fixed_k" / "step_40.pt"}
+    save_weights(Pb4uModel(TINY), tmp_path / "untrained.h5", {"steps": 0})   # no recipe recorded
+    assert same_recipe_checkpoints(tmp_path / "untrained.h5", ("mgn",), tmp_path / "runs") == {}

@@ -54,24 +54,35 @@ GAP_TARGETS = (0.3, 0.1, 0.03, 0.01)     # "the fastest way to reach this gap", 
 FIXED_K = (1, 5, 15)         # fixed propagation steps tried against the formula's K (and twice it)
 
 
+ABLATIONS = ("no_propagation_control", "no_update_scaling", "mgn")
+
+
+def ablation_checkpoints() -> dict[str, Path]:
+    """The shipped default's ablations: checkpoints under runs/ whose model is the variant of the
+    default's and whose training is the default's recipe to the same iteration (relative to the
+    checkout)."""
+    from pb4u.weights import same_recipe_checkpoints
+    found = same_recipe_checkpoints(asset_path("pb4u_default.h5"), ABLATIONS, ROOT / "runs")
+    return {variant: path.relative_to(ROOT) for variant, path in found.items()}
+
+
 def make_weights(folder: Path) -> dict[str, tuple[str, bool]]:
     """Weight files of every GNN variant: name -> (path, trained). Trained: the shipped default and
-    the ablation checkpoints under runs/ at the default's training iteration (exported here), so
-    that every trained variant has had the same training; untrained, for their cost only: the
-    per-edge message propagation and the paper's size (latent 128, 15 MeshGraphNet layers)."""
+    its ablations, the checkpoints under runs/ trained with the default's recipe to its iteration
+    (ablation_checkpoints; exported here), so that every trained variant has had the same
+    training; untrained, for their cost only: the per-edge message propagation and the paper's
+    size (latent 128, 15 MeshGraphNet layers)."""
     import torch
     from pb4u.model import ModelConfig, Pb4uModel
     from pb4u.weights import load_weights, model_from_checkpoint, save_weights
     default = str(asset_path("pb4u_default.h5"))
     out = {"gnn": (default, True)}
-    base, training = load_weights(default)
-    for variant in ("no_propagation_control", "no_update_scaling", "mgn"):
-        checkpoint = ROOT / "runs" / variant / f"step_{training.get('steps', 0)}.pt"
-        if checkpoint.exists():
-            model, state = model_from_checkpoint(checkpoint)
-            path = folder / f"{variant}.h5"
-            save_weights(model, path, {"checkpoint": str(checkpoint), "steps": state["step"]})
-            out[f"gnn {variant}"] = (str(path), True)
+    base, _ = load_weights(default)
+    for variant, checkpoint in ablation_checkpoints().items():
+        model, state = model_from_checkpoint(checkpoint)
+        path = folder / f"{variant}.h5"
+        save_weights(model, path, {"checkpoint": str(checkpoint), "steps": state["step"]})
+        out[f"gnn {variant}"] = (str(path), True)
     for name, change in (("gnn edge_mlp propagation", {"propagation": "edge_mlp"}),
                          ("gnn paper size (128, 15 layers)", {"latent": 128, "mgn_layers": 15})):
         torch.manual_seed(0)

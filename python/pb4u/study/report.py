@@ -302,10 +302,12 @@ def default_weights_note(day: str) -> str:
     """Which weights the study's GNN rows ran, for the document."""
     from pb4u.weights import load_weights
     training = load_weights(str(asset_path("pb4u_default.h5")))[1]
+    ablations = ablation_checkpoints()
+    trained = (", ".join(f"{variant} {path}" for variant, path in ablations.items()) if ablations
+               else "none found under runs/")
     return (f"assets/pb4u_default.h5 as of {day}: {training.get('steps', '?')} training "
             f"iterations, from {training.get('checkpoint', 'an unnamed checkpoint')}; the trained "
-            f"ablations are their runs' checkpoints at the same iteration "
-            f"(runs/<variant>/step_{training.get('steps', '?')}.pt, the same recipe)")
+            f"ablations, each trained with the same recipe to the same iteration: {trained}")
 
 
 def publish(result: dict, args, study_path: Path, conv_path: Path, docs: Path) -> dict | None:
