@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 import pb4u_cpp
+from pb4u.catalog import write_atomic
 from pb4u.data import Dataset
 from pb4u.graph import GarmentGraph
 from pb4u.physics import EVALUATION, Material
@@ -182,14 +183,14 @@ def write_markdown(path: Path, table: list[dict], meta: dict) -> None:
                          f"{r['K']} | {r['rollouts']} |")
         lines.append("")
     lines += meta.get("notes", [])
-    path.write_text("\n".join(lines) + "\n")
+    write_atomic(path, "\n".join(lines) + "\n")
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m pb4u.evaluate", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--data", required=True, help="evaluation data set (python -m pb4u.data build --kind eval)")
-    p.add_argument("--model", action="append", required=True, help="VARIANT=PATH (weights .h5 or checkpoint .pt)")
+    p.add_argument("--data", help="evaluation data set (python -m pb4u.data build --kind eval)")
+    p.add_argument("--model", action="append", default=[], help="VARIANT=PATH (weights .h5 or checkpoint .pt)")
     p.add_argument("--quick", action="store_true", help="a few garments, one motion each, 20 frames")
     p.add_argument("--frames", type=int, default=0, help="frames per rollout (default: 20 quick, the motion's length)")
     p.add_argument("--garments", default="", help="comma-separated garment names to keep (e.g. tshirt,makehuman/male_pants)")
@@ -204,7 +205,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--refine", type=int, default=0,
                    help="block descent sweeps after each network step, as pb4u_sim --refine (C++ engine only; "
                         "default 0: the network alone)")
+    p.add_argument("--rows", help="keep each finished rollout's row here (one JSON line each) and skip the "
+                                  "rollouts already in it: a long evaluation resumes, or runs as several processes")
+    p.add_argument("--from-rows", nargs="+", metavar="FILE",
+                   help="instead of running rollouts, write the document (and --json) from the rows that "
+                        "--rows kept, of one or more processes")
     args = p.parse_args(argv)
+    if args.from_rows:
+        return publish_rows(args, argv)
+    if not args.data or not args.model:
+        p.error("--data and at least one --model are needed (or --from-rows)")
     if args.refine < 0:
         p.error("--refine must not be negative")
     if args.refine > 0 and args.engine != "cpp":
@@ -217,30 +227,86 @@ def main(argv: list[str] | None = None) -> int:
     pb4u_cpp.set_num_threads(args.threads)
     scratch = tempfile.TemporaryDirectory(prefix="pb4u_evaluate_")
     models = dict(m.split("=", 1) for m in args.model)
+    command = "python -m pb4u.evaluate " + " ".join(argv or sys.argv[1:])
+    machine = (f"{platform.machine()}, {platform.processor() or 'CPU'}, {args.threads} threads, rollouts on the "
+               f"{'C++ engine' if args.engine == 'cpp' else 'torch reference'}")
+    kept = read_rows([args.rows]) if args.rows and Path(args.rows).exists() else []
     rows = []
     with Dataset(args.data) as data:
         pairs = select(data, args.quick, tuple(g for g in args.garments.split(",") if g), levels)
         for variant, path in models.items():
-            model = load_model(path)
-            weights = weight_file(path, Path(scratch.name)) if args.engine == "cpp" else None
+            model = weights = None
             for garment, motion in pairs:
                 frames = args.frames or (20 if args.quick else int(data.motion(motion)["frames"]) - 1)
+                same = {"variant": variant, "model": path, "garment": garment, "motion": motion, "frames": frames,
+                        "refine": args.refine, "engine": args.engine}
+                done = next((r for r in kept if all(r.get(k) == v for k, v in same.items())), None)
+                if done is not None:
+                    rows.append(done)
+                    continue
+                if model is None:
+                    model = load_model(path)
+                    weights = weight_file(path, Path(scratch.name)) if args.engine == "cpp" else None
                 row = measure(model, data, garment, motion, frames, weights, args.refine)
-                row["variant"] = variant
+                row.update(same, command=command, machine=machine, date=date.today().isoformat())
                 rows.append(row)
+                if args.rows:
+                    append_row(Path(args.rows), row)
                 print(json.dumps({k: row[k] for k in ("variant", "garment", "motion", "total_loss", "penetration",
                                                       "max_stretch", "K", "finite")}), flush=True)
-    table = summarise(rows)
-    if args.json:
-        Path(args.json).write_text(json.dumps(table, indent=1))
-    meta = {"date": date.today().isoformat(), "machine": f"{platform.machine()}, {platform.processor() or 'CPU'}, "
-            f"{args.threads} threads, rollouts on the {'C++ engine' if args.engine == 'cpp' else 'torch reference'}",
-            "notes": args.note, "command": "python -m pb4u.evaluate " + " ".join(argv or sys.argv[1:]),
+    meta = {"date": date.today().isoformat(), "machine": machine, "notes": args.note, "command": command,
             "models": ", ".join(f"{k} ({v})" for k, v in models.items()), "training": "see docs/TRAINING.md",
             "refine": args.refine}
+    return publish(args, rows, meta)
+
+
+def append_row(path: Path, row: dict) -> None:
+    """One rollout's row as a line of its own, after a line that a stopped process left cut short."""
+    cut = path.exists() and path.stat().st_size > 0 and not path.read_bytes().endswith(b"\n")
+    with open(path, "a") as out:
+        out.write(("\n" if cut else "") + json.dumps(row) + "\n")
+
+
+def read_rows(files) -> list[dict]:
+    """The rollout rows that --rows kept (a line cut short by a stopped process is left out)."""
+    rows = []
+    for name in files:
+        for line in Path(name).read_text().splitlines():
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+    return rows
+
+
+def publish(args, rows: list[dict], meta: dict) -> int:
+    table = summarise(rows)
+    if args.json:
+        write_atomic(Path(args.json), json.dumps(table, indent=1))
     write_markdown(Path(args.out), table, meta)
     print(json.dumps({"out": args.out, "rows": len(table)}))
     return 0
+
+
+def publish_rows(args, argv) -> int:
+    """--from-rows: the document of rollouts that other processes ran, with their commands."""
+    rows = read_rows(args.from_rows)
+    if not rows:
+        print("pb4u.evaluate: the row files hold no finished rollout", file=sys.stderr)
+        return 1
+    refines = {r.get("refine", 0) for r in rows}
+    if len(refines) > 1:
+        print(f"pb4u.evaluate: the rows mix refinement settings ({sorted(refines)}); merge one at a time",
+              file=sys.stderr)
+        return 1
+    commands = list(dict.fromkeys(r.get("command", "?") for r in rows))
+    models = dict.fromkeys(f"{r['variant']} ({r.get('model', '?')})" for r in rows)
+    meta = {"date": max(r.get("date", "") for r in rows) or date.today().isoformat(),
+            "machine": "; ".join(dict.fromkeys(r.get("machine", "?") for r in rows)), "notes": args.note,
+            "command": "`, `".join(commands) + "` (" + str(len(rows)) + " rollouts, merged with `python -m "
+                       "pb4u.evaluate " + " ".join(argv or sys.argv[1:]),
+            "models": ", ".join(models), "training": "see docs/TRAINING.md", "refine": refines.pop()}
+    return publish(args, rows, meta)
 
 
 if __name__ == "__main__":

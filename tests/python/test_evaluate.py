@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from pb4u.data import BuildConfig, Dataset, build
-from pb4u.evaluate import main, measure, weight_file
+from pb4u.evaluate import main, measure, read_rows, weight_file
 from pb4u.model import ModelConfig, Pb4uModel
 
 
@@ -94,3 +94,35 @@ def test_levels_keep_only_the_levels_asked_for(eval_set, tmp_path):
     assert {r["level"] for r in json.loads(rows.read_text())} == {2}
     with pytest.raises(SystemExit):
         main(["--data", str(path), "--model", f"full={checkpoint}", "--levels", "three", "--out", str(tmp_path / "x.md")])
+
+
+def test_rows_resume_and_merge_across_processes(eval_set, tmp_path, capsys):
+    path, _, checkpoint, _ = eval_set
+    common = ["--data", str(path), "--quick", "--frames", "2", "--threads", "1", "--out", str(tmp_path / "x.md")]
+    kept_a, kept_b = tmp_path / "a.jsonl", tmp_path / "b.jsonl"
+    assert main(common + ["--model", f"full={checkpoint}", "--rows", str(kept_a)]) == 0
+    assert main(common + ["--model", f"mgn={checkpoint}", "--rows", str(kept_b)]) == 0
+    first = kept_a.read_text().splitlines()
+    assert len(first) == 2 and all(json.loads(line)["variant"] == "full" for line in first)
+    with open(kept_a, "a") as cut:   # a process stopped while it wrote its line
+        cut.write('{"variant": "full", "garm')
+    capsys.readouterr()
+    assert main(common + ["--model", f"full={checkpoint}", "--rows", str(kept_a)]) == 0
+    assert '"garment"' not in capsys.readouterr().out   # both rollouts were kept: none ran again
+    assert kept_a.read_text().splitlines()[:2] == first
+    assert main(common + ["--model", f"no_update_scaling={checkpoint}", "--rows", str(kept_a)]) == 0
+    assert len(read_rows([kept_a])) == 4   # the rows after the cut line start on a line of their own
+    out, table = tmp_path / "RESULTS.md", tmp_path / "table.json"
+    assert main(["--from-rows", str(kept_a), str(kept_b), "--out", str(out), "--json", str(table)]) == 0
+    assert {(r["level"], r["variant"], r["rollouts"]) for r in json.loads(table.read_text())} == {
+        (1, "full", 1), (2, "full", 1), (1, "mgn", 1), (2, "mgn", 1), (1, "no_update_scaling", 1),
+        (2, "no_update_scaling", 1)}
+    text = out.read_text()
+    assert "6 rollouts, merged with" in text and f"mgn={checkpoint}" in text and "| Lv2 (" in text
+    refined = tmp_path / "refined.jsonl"
+    assert main(common + ["--model", f"full={checkpoint}", "--rows", str(refined), "--refine", "2"]) == 0
+    assert main(["--from-rows", str(kept_a), str(refined), "--out", str(out)]) == 1   # 0 and 2 sweeps mixed
+    (tmp_path / "empty.jsonl").write_text("")
+    assert main(["--from-rows", str(tmp_path / "empty.jsonl"), "--out", str(out)]) == 1
+    with pytest.raises(SystemExit):
+        main(["--out", str(out)])   # neither rollouts to run nor rows to merge
