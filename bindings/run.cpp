@@ -68,6 +68,9 @@ void bind_run(py::module_& m) {
         .def_readwrite("step_filter_graze", &RunSettings::step_filter_graze)
         .def_readwrite("start_search", &RunSettings::start_search)
         .def_readwrite("rigid_shift", &RunSettings::rigid_shift)
+        .def_readwrite("extra_sweeps_above", &RunSettings::extra_sweeps_above,
+                       "a solve stretched past this gets extra_sweeps more sweeps (0: off)")
+        .def_readwrite("extra_sweeps", &RunSettings::extra_sweeps, "-1: as many as the solve's own")
         .def_readwrite("outputs", &RunSettings::outputs)
         .def_readwrite("stats_json", &RunSettings::stats_json)
         .def_readwrite("measure", &RunSettings::measure)

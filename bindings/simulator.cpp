@@ -92,8 +92,8 @@ SimulatorOptions network_options(SimulatorOptions o, int refine) {
 class PySimulator : public Simulator {
 public:
     PySimulator(const Weights& weights, ConstRef<MatX3> rest, ConstRef<MatX3i> faces, const SimulatorOptions& options,
-                int refine, bool start_search, bool rigid_shift, bool step_filter, double substep_motion,
-                int max_substeps)
+                int refine, bool start_search, bool rigid_shift, bool step_filter, double step_filter_graze,
+                double substep_motion, int max_substeps, double extra_sweeps_above, int extra_sweeps)
         : Simulator(weights, rest, faces, network_options(options, refine)), refine_(refine),
           radius_(weights.config.contact_radius) {
         if (refine < 0) throw py::value_error("refine must not be negative, not " + std::to_string(refine) + ".");
@@ -105,12 +105,22 @@ public:
         settings_.start_search = start_search;
         settings_.rigid_shift = rigid_shift;
         settings_.step_filter = step_filter;
+        if (!(step_filter_graze >= 0.0 && step_filter_graze <= 0.1)) {
+            throw py::value_error("step_filter_graze must be between 0 and 0.1 metres.");
+        }
+        settings_.step_filter_graze = step_filter_graze;
         if (!(substep_motion >= 0.0 && std::isfinite(substep_motion))) {
             throw py::value_error("substep_motion must be 0 (no automatic substeps) or a distance in metres.");
         }
         if (max_substeps < 1) throw py::value_error("max_substeps must be at least 1.");
         settings_.substep_motion = substep_motion;
         settings_.max_substeps = max_substeps;
+        if (!(extra_sweeps_above == 0.0 || (extra_sweeps_above > 1.0 && std::isfinite(extra_sweeps_above)))) {
+            throw py::value_error("extra_sweeps_above must be 0 (off) or a stretch above 1.");
+        }
+        if (extra_sweeps < -1) throw py::value_error("extra_sweeps must be -1 (as many as refine) or 0 or more.");
+        settings_.extra_sweeps_above = extra_sweeps_above;
+        settings_.extra_sweeps = extra_sweeps;
         settings_.options = options;
         next_.resize(rest.rows(), 3);
     }
@@ -169,6 +179,8 @@ public:
     }
     /// The substeps the last refined step took (1 without refinement).
     int substeps() const { return stepper_ ? stepper_->substeps() : 1; }
+    /// The last refined step's solves that got extra sweeps.
+    int extra_sweep_solves() const { return stepper_ ? stepper_->extra_sweep_solves() : 0; }
     void reset_refined_guard() {
         if (stepper_) stepper_->reset_guard();
     }
@@ -345,15 +357,20 @@ void bind_simulator(py::module_& m) {
                           "external acceleration too, on a garment clear of the body)\n"
                           "(start_search=False: from the network's step), each sweep after a rigid shift of the whole garment\n"
                           "(rigid_shift=False: none; BlockDescent.step), no vertex crosses the body within the step\n"
-                          "(step_filter=False: off), each step takes one substep per substep_motion metres that the body\n"
-                          "moves near the garment (at most max_substeps; 0: one solve a step), and the guard checks the\n"
+                          "(step_filter=False: off; a path that comes out of the body after cutting at most\n"
+                          "step_filter_graze metres into it is a slide over a bump and is left as it is, 0: every entry\n"
+                          "is corrected), each step takes one substep per substep_motion metres that the body\n"
+                          "moves near the garment (at most max_substeps; 0: one solve a step), a solve whose result has\n"
+                          "an edge past extra_sweeps_above times its rest length gets extra_sweeps more sweeps (-1: refine;\n"
+                          "extra_sweeps_above=0: never), and the guard checks the\n"
                           "refined result: the step is pb4u_sim's own.\n"
                           "refine=None: the weights' own (the sweeps the network was trained with, Weights.config.refine);\n"
                           "0: the network alone.");
     cls.def(py::init([](const py::object& weights, const py::object& rest, const py::object& faces, int k,
                          const std::string& scaling, double max_stretch, double max_speed, double drift_stretch,
                          int drift_frames, std::optional<int> refine, bool start_search, bool rigid_shift, bool step_filter,
-                         double substep_motion, int max_substeps) {
+                         double step_filter_graze, double substep_motion, int max_substeps, double extra_sweeps_above,
+                         int extra_sweeps) {
                  const MeshArgs mesh(rest, faces, "rest");
                  SimulatorOptions o;
                  o.k = k;
@@ -365,7 +382,8 @@ void bind_simulator(py::module_& m) {
                  Weights w = weights_of(weights);
                  const int sweeps = refine ? *refine : w.config.refine;
                  return std::make_unique<PySimulator>(w, mesh.points(), mesh.triangles(), o, sweeps, start_search, rigid_shift,
-                                                      step_filter, substep_motion, max_substeps);
+                                                      step_filter, step_filter_graze, substep_motion, max_substeps,
+                                                      extra_sweeps_above, extra_sweeps);
              }),
              py::arg("weights"), py::arg("rest"), py::arg("faces"), py::arg("k") = 0, py::arg("scaling") = "",
              py::arg("max_stretch") = DivergenceLimits{}.max_stretch, py::arg("max_speed") = DivergenceLimits{}.max_speed,
@@ -373,10 +391,15 @@ void bind_simulator(py::module_& m) {
              py::arg("drift_frames") = DivergenceLimits{}.drift_frames, py::arg("refine") = py::none(),
              py::arg("start_search") = true,
              py::arg("rigid_shift") = RunSettings{}.rigid_shift, py::arg("step_filter") = true,
-             py::arg("substep_motion") = RunSettings{}.substep_motion, py::arg("max_substeps") = RunSettings{}.max_substeps)
+             py::arg("step_filter_graze") = RunSettings{}.step_filter_graze,
+             py::arg("substep_motion") = RunSettings{}.substep_motion, py::arg("max_substeps") = RunSettings{}.max_substeps,
+             py::arg("extra_sweeps_above") = RunSettings{}.extra_sweeps_above,
+             py::arg("extra_sweeps") = RunSettings{}.extra_sweeps)
         .def_property_readonly("refine", &PySimulator::refine, "Block descent sweeps after each step (0: the network alone).")
         .def_property_readonly("substeps", &PySimulator::substeps,
                                "With refine: the substeps the last step took (automatic substeps: substep_motion).")
+        .def_property_readonly("extra_sweep_solves", &PySimulator::extra_sweep_solves,
+                               "With refine: the last step's solves that got extra sweeps (extra_sweeps_above).")
         .def_property_readonly("start", &PySimulator::start,
                                "With refine: where the last step's sweeps started: 'network', 'inertial' or 'accelerated' "
                                "(the inertial prediction moved by the external acceleration).")

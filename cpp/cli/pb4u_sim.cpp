@@ -44,7 +44,8 @@ struct Options {
     std::optional<int> frames, k;
     std::string solver;
     std::optional<int> newton_iterations, vbd_iterations, refine, substeps, max_substeps;
-    std::optional<double> substep_motion, step_filter_graze;
+    std::optional<double> substep_motion, step_filter_graze, extra_sweeps_above;
+    std::optional<int> extra_sweeps;
     std::string step_filter, start_search, rigid_shift;
     std::optional<double> fps, friction, scale, max_stretch, max_speed, drift_stretch;
     std::optional<int> drift_frames;
@@ -193,6 +194,8 @@ pb4u::RunSettings settings_of(const Options& o) {
     if (o.step_filter_graze) scene.step_filter_graze = *o.step_filter_graze;
     if (!o.start_search.empty()) scene.start_search = o.start_search == "on";
     if (!o.rigid_shift.empty()) scene.rigid_shift = o.rigid_shift == "on";
+    if (o.extra_sweeps_above) scene.extra_sweeps_above = *o.extra_sweeps_above;
+    if (o.extra_sweeps) scene.extra_sweeps = *o.extra_sweeps;
     PB4U_CHECK(scene.substeps == 1 || scene.solver != pb4u::SolverKind::Network || scene.refine != 0,
                "--substeps divides the frames of --solver newton or vbd and of the network's refinement "
                "(--refine N); the network alone (--refine 0) steps whole frames.");
@@ -391,6 +394,14 @@ int main(int argc, char** argv) {
                    "on (default) or off: with --solver vbd or --refine, before each sweep move the whole garment by "
                    "the translation that lowers the potential most (not with pins)")
         ->check(CLI::IsMember({"on", "off"}));
+    app.add_option("--extra-sweeps-above", o.extra_sweeps_above,
+                   "with --solver vbd or --refine: a solve whose result has an edge stretched past this many times "
+                   "its rest length gets --extra-sweeps more sweeps, once (e.g. 1.4; default " +
+                       number_text(kRun.extra_sweeps_above) + ", 0: off)")
+        ->check(kPositiveOrZero);
+    app.add_option("--extra-sweeps", o.extra_sweeps,
+                   "the sweeps that --extra-sweeps-above adds (default: as many as the solve's own)")
+        ->check(kWholeOrZero);
     app.add_option("--max-stretch", o.max_stretch,
                    "stop with an error when an edge stretches past this many times its rest length (default " +
                        number_text(kLimits.max_stretch) + "; 0: off)")

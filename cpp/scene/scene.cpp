@@ -303,6 +303,16 @@ RunSettings read_scene(const toml::table& root, const fs::path& path) {
         scene.step_filter_graze = graze;
         scene.start_search = sim->boolean("start_search", scene.start_search);
         scene.rigid_shift = sim->boolean("rigid_shift", scene.rigid_shift);
+        const double above = sim->number("extra_sweeps_above", scene.extra_sweeps_above);
+        if (!(above == 0.0 || (above > 1.0 && above <= 100.0))) {
+            sim->fail_at("extra_sweeps_above", "must be 0 (off) or a stretch above 1 (up to 100).");
+        }
+        scene.extra_sweeps_above = above;
+        const std::int64_t extra = sim->integer("extra_sweeps", scene.extra_sweeps);
+        if (extra < -1 || extra > 10000) {
+            sim->fail_at("extra_sweeps", "must be -1 (as many as the solve's own) or between 0 and 10000.");
+        }
+        scene.extra_sweeps = static_cast<int>(extra);
         sim->finish();
     }
     if (auto env = top.table("environment")) {

@@ -102,6 +102,11 @@ void check_settings(const RunSettings& s) {
                s.substep_motion, ".");
     PB4U_CHECK(s.max_substeps >= 1 && s.max_substeps <= 1000, "The most substeps a frame may take must be between 1 "
                "and 1000, not ", s.max_substeps, ".");
+    PB4U_CHECK(s.extra_sweeps_above == 0 || (s.extra_sweeps_above > 1 && std::isfinite(s.extra_sweeps_above)),
+               "The stretch past which a solve gets extra sweeps must be 0 (off) or more than 1, not ",
+               s.extra_sweeps_above, ".");
+    PB4U_CHECK(s.extra_sweeps >= -1 && s.extra_sweeps <= 10000, "The extra sweeps must be -1 (as many as the solve's "
+               "own) or between 0 and 10000, not ", s.extra_sweeps, ".");
     PB4U_CHECK(s.options.k >= 0, "K must be 0 (from the mesh) or more, not ", s.options.k, ".");
     PB4U_CHECK(s.substeps == 1 || s.solver != SolverKind::Network || s.refine != 0,
                "Substeps divide the frames of the Newton and block descent solvers and of the network's refinement; "

@@ -200,6 +200,15 @@ public:
     const VertexContacts* now() const { return has_now_ ? &now_ : nullptr; }
     const EnergyConfig& config() const { return config_; }
     const StepHealth& health() const { return health_; }
+    /// The largest edge length over rest length of x (the guard's edges).
+    double largest_stretch(const MatX3d& x) const {
+        double largest = 0.0;
+        for (Index e = 0; e < edges_.edges.rows(); ++e) {
+            const double length = (x.row(edges_.edges(e, 1)) - x.row(edges_.edges(e, 0))).norm();
+            largest = std::max(largest, length / static_cast<double>(edges_.rest_length[e]));
+        }
+        return largest;
+    }
     int substeps() const { return frame_n_; }
     /// Reports the step filter's milliseconds of the last frame (as its own stage, inside the solver's).
     void time_filter(const StageTime& time) const {
@@ -295,6 +304,35 @@ BlockDescentOptions vbd_options(int iterations, double contact_radius, bool rigi
     return o;
 }
 
+/// RunSettings::extra_sweeps_above: more sweeps for a solve whose result is stretched past it.
+class ExtraSweeps {
+public:
+    ExtraSweeps(const RunSettings& s, const BlockDescentOptions& own) : above_(s.extra_sweeps_above), options_(own) {
+        options_.iterations = s.extra_sweeps >= 0 ? s.extra_sweeps : own.iterations;
+        options_.start_search = false;   // they go on from the solve's result
+    }
+    /// A frame starts: its count of solves with extra sweeps is cleared.
+    void begin_frame() { solves_ = 0; }
+    /// Runs `sweep(options)` once when x is stretched past the limit.
+    template <class Sweep>
+    void apply(const PhysicsFrame& frame, const MatX3d& x, Sweep&& sweep) {
+        if (above_ <= 0.0 || options_.iterations == 0 || !(frame.largest_stretch(x) > above_)) return;
+        sweep(options_);
+        ++solves_;
+    }
+    /// The frame's solves that got extra sweeps.
+    int solves() const { return solves_; }
+    void record(RunResult& r) const {
+        r.extra_sweeps = above_ > 0.0 && options_.iterations > 0;
+        r.extra_sweep_solves += solves_;
+    }
+
+private:
+    double above_;
+    BlockDescentOptions options_;
+    int solves_ = 0;
+};
+
 /// The network; with refinement, block descent sweeps from each of its steps.
 class NetworkStepper final : public Stepper {
 public:
@@ -307,6 +345,7 @@ public:
             vbd_ = std::make_unique<BlockDescent>(s.garment.vertices, s.garment.faces);
             options_ = vbd_options(refine_, contact_radius, s.rigid_shift);
             options_.start_search = s.start_search;
+            extra_ = std::make_unique<ExtraSweeps>(s, options_);
         }
     }
 
@@ -322,6 +361,7 @@ public:
         }
         if (refine_ == 0) return;
         const auto t0 = Clock::now();
+        extra_->begin_frame();
         guess_ = next.cast<double>();
         // the frame's own material and friction (a run's are its settings'; pb4u_cpp.Simulator's each step's)
         const EnergyConfig config = physics_config(friction_, in.params.friction);
@@ -329,11 +369,15 @@ public:
             in, next,
             [&](const PhysicsStep& p, MatX3d& out) {
                 out = *p.start;
+                const VertexContacts* now = p.now != nullptr ? p.now : contacts_now();
                 const BlockDescentReport report =
-                    vbd_->refine(*p.x_t, *p.v_t, in.params.material, p.dt, p.acceleration, config, p.body_end,
-                                 p.now != nullptr ? p.now : contacts_now(), physics_->pinned(), p.targets, options_,
-                                 out, p.inertial);
+                    vbd_->refine(*p.x_t, *p.v_t, in.params.material, p.dt, p.acceleration, config, p.body_end, now,
+                                 physics_->pinned(), p.targets, options_, out, p.inertial);
                 start_ = report.start;
+                extra_->apply(*physics_, out, [&](const BlockDescentOptions& more) {
+                    vbd_->refine(*p.x_t, *p.v_t, in.params.material, p.dt, p.acceleration, config, p.body_end, now,
+                                 physics_->pinned(), p.targets, more, out);
+                });
             },
             &guess_, options_.start_search);
         time("vbd", ms_since(t0));
@@ -345,10 +389,12 @@ public:
     void record(RunResult& r) const override {
         if (!physics_) return;
         physics_->record(r);
+        extra_->record(r);
         if (options_.start_search) r.starts.push_back(start_);
     }
     BlockDescentStart start() const override { return start_; }
     int substeps() const override { return physics_ ? physics_->substeps() : 1; }
+    int extra_sweep_solves() const override { return extra_ ? extra_->solves() : 0; }
     int drift_streak() const override { return physics_ ? physics_->guard().streak() : sim_.drift_streak(); }
     void reset_guard() override {
         if (physics_) physics_->guard().reset();
@@ -364,6 +410,7 @@ private:
     std::unique_ptr<PhysicsFrame> physics_;
     std::unique_ptr<BlockDescent> vbd_;
     BlockDescentOptions options_;
+    std::unique_ptr<ExtraSweeps> extra_;
     MatX3d guess_;
     BlockDescentStart start_ = BlockDescentStart::Guess;
 };
@@ -374,14 +421,20 @@ public:
     BlockDescentStepper(const RunSettings& s, const Topology& topology, const std::vector<std::uint8_t>& pinned,
                         bool friction, double contact_radius)
         : physics_(s, topology, pinned, friction, false, contact_radius), vbd_(s.garment.vertices, s.garment.faces),
-          options_(vbd_options(s.vbd_iterations, contact_radius, s.rigid_shift)), material_(s.material) {}
+          options_(vbd_options(s.vbd_iterations, contact_radius, s.rigid_shift)), extra_(s, options_),
+          material_(s.material) {}
 
     void step(const FrameInput& in, MatX3& next, const StageTime& time) override {
         const auto t0 = Clock::now();
+        extra_.begin_frame();
         physics_.advance(in, next, [&](const PhysicsStep& p, MatX3d& out) {
             out = *p.start;
             vbd_.refine(*p.x_t, *p.v_t, material_, p.dt, p.acceleration, physics_.config(), p.body_end, p.now,
                         physics_.pinned(), p.targets, options_, out);
+            extra_.apply(physics_, out, [&](const BlockDescentOptions& more) {
+                vbd_.refine(*p.x_t, *p.v_t, material_, p.dt, p.acceleration, physics_.config(), p.body_end, p.now,
+                            physics_.pinned(), p.targets, more, out);
+            });
         });
         time("vbd", ms_since(t0));
         physics_.time_filter(time);
@@ -389,13 +442,18 @@ public:
 
     const VertexContacts* contacts_now() const override { return physics_.now(); }
     const StepHealth& health() const override { return physics_.health(); }
-    void record(RunResult& r) const override { physics_.record(r); }
+    void record(RunResult& r) const override {
+        physics_.record(r);
+        extra_.record(r);
+    }
     int substeps() const override { return physics_.substeps(); }
+    int extra_sweep_solves() const override { return extra_.solves(); }
 
 private:
     PhysicsFrame physics_;
     BlockDescent vbd_;
     BlockDescentOptions options_;
+    ExtraSweeps extra_;
     Material material_;
 };
 

@@ -45,6 +45,8 @@ public:
     virtual BlockDescentStart start() const { return BlockDescentStart::Guess; }
     /// The solves the last step took (its substeps; 1 for the network alone).
     virtual int substeps() const { return 1; }
+    /// Block descent: the last step's solves that got extra sweeps (RunSettings::extra_sweeps_above).
+    virtual int extra_sweep_solves() const { return 0; }
     /// The divergence guard's count of stretched steps in a row so far.
     virtual int drift_streak() const { return 0; }
     /// A new sequence starts: the guard's count is cleared.

@@ -126,6 +126,14 @@ struct RunSettings {
     /// the translation that lowers the potential most (BlockDescentOptions::rigid_shift), so that
     /// the garment's mean motion is the one its forces ask for. Not with pins.
     bool rigid_shift = true;
+    /// Block descent, alone or refining the network: a solve whose result has an edge stretched past
+    /// this many times its rest length gets `extra_sweeps` more sweeps from there, once, before the
+    /// step filter (0 turns it off). A stretch like that marks a solve its sweeps left far from the
+    /// optimum, such as a fast body part hitting a fine mesh, whose sweeps reach only a few edges'
+    /// lengths; frames below it cost nothing more.
+    double extra_sweeps_above = 0.0;
+    /// The sweeps a solve past `extra_sweeps_above` gets in addition (-1: as many as its own).
+    int extra_sweeps = -1;
 
     // ---- what is kept and written
     /// Output files, written as the frames are simulated by pb4u::run (a folder or name_####.obj,

@@ -53,6 +53,8 @@ struct RunResult {
     std::vector<int> filter_corrections;                 ///< per frame with the filter: vertices it put back outside
     /// per frame with refinement and its start search: where the sweeps started
     std::vector<BlockDescentStart> starts;
+    bool extra_sweeps = false;                           ///< whether RunSettings::extra_sweeps_above was on
+    Index extra_sweep_solves = 0;                        ///< the solves that got extra sweeps
     std::vector<int> newton_iterations;                  ///< per frame, with the Newton solver
     int newton_unconverged = 0;                          ///< frames that hit the cap
     bool interrupted = false;                            ///< stopped early by the callback

@@ -297,3 +297,33 @@ def test_simulator_refined_guard_checks_the_refined_result(root, body):
         x = refined.step(v, v, body=query, body_next=bv)
         assert refined.start != "network"
         assert refined.health["max_stretch"] < 1.5 and np.isfinite(x).all()
+
+
+def test_extra_sweeps_go_on_where_a_solve_is_stretched(hanging):
+    """extra_sweeps_above: a refined step whose sweeps leave an edge past the limit gets extra_sweeps
+    more, once: lower potential and stretch than the sweeps alone; below the limit, or with the
+    limit off, the step is the plain one to the bit."""
+    from pb4u._paths import asset_path
+    v, f, _ = hanging
+    weights = str(asset_path("pb4u_default.h5"))
+    stretched = (v * np.float32(1.3)).astype(np.float32)   # every edge 1.3 times its rest length, at rest
+    guard = dict(max_stretch=0, max_speed=0, drift_stretch=0)
+
+    def largest_stretch(x):
+        e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+        return float((np.linalg.norm(x[e[:, 1]] - x[e[:, 0]], axis=1) / np.linalg.norm(v[e[:, 1]] - v[e[:, 0]], axis=1)).max())
+
+    plain = pb4u_cpp.Simulator(weights, v, f, refine=1, **guard)
+    x_plain = plain.step(stretched, stretched)
+    assert plain.extra_sweep_solves == 0 and largest_stretch(x_plain) > 1.1
+    more = pb4u_cpp.Simulator(weights, v, f, refine=1, extra_sweeps_above=1.1, extra_sweeps=30, **guard)
+    x_more = more.step(stretched, stretched)
+    assert more.extra_sweep_solves == 1
+    assert largest_stretch(x_more) < largest_stretch(x_plain)
+    assert potential(v, f, x_more, stretched, np.zeros_like(v)) < potential(v, f, x_plain, stretched, np.zeros_like(v))
+    for quiet in (pb4u_cpp.Simulator(weights, v, f, refine=1, extra_sweeps_above=5.0, **guard),
+                  pb4u_cpp.Simulator(weights, v, f, refine=1, extra_sweeps_above=1.1, extra_sweeps=0, **guard)):
+        assert np.array_equal(quiet.step(stretched, stretched), x_plain) and quiet.extra_sweep_solves == 0
+    for bad in ({"extra_sweeps_above": 0.5}, {"extra_sweeps_above": 1.2, "extra_sweeps": -2}):
+        with pytest.raises(ValueError, match="extra_sweeps"):
+            pb4u_cpp.Simulator(weights, v, f, refine=1, **bad)

@@ -182,6 +182,8 @@ def test_the_step_filter_keeps_a_fast_body_from_passing_through_the_garment(sim_
     (["--step-filter", "maybe", "--solver", "vbd"], "--step-filter"),
     (["--step-filter-graze", "-1", "--solver", "vbd"], "--step-filter-graze"),
     (["--rigid-shift", "maybe", "--solver", "vbd"], "--rigid-shift"),
+    (["--extra-sweeps-above", "0.5", "--solver", "vbd"], "extra sweeps"),
+    (["--extra-sweeps", "-3", "--solver", "vbd"], "--extra-sweeps"),
 ])
 def test_bad_substep_flags(sim_binary, small_garment, tmp_path, flags, needle):
     result = run(sim_binary, "--garment", small_garment, "--frames", 2, "--out", tmp_path / "o.pc2", *flags)
@@ -199,6 +201,14 @@ def test_scene_file_sets_substeps_and_the_filter(sim_binary, root, small_garment
     assert settings.step_filter_graze == pytest.approx(0.005)
     default = pb4u_cpp.load_scene_text(f'[garment]\nmesh = "{small_garment}"\n', tmp_path / "plain.toml")
     assert default.step_filter_graze == pytest.approx(0.002)
+    extra = pb4u_cpp.load_scene_text(f'[garment]\nmesh = "{small_garment}"\n[simulation]\nextra_sweeps_above = 1.4\n'
+                                     'extra_sweeps = 12\n', tmp_path / "extra.toml")
+    assert extra.extra_sweeps_above == pytest.approx(1.4) and extra.extra_sweeps == 12
+    assert default.extra_sweeps_above == 0.0 and default.extra_sweeps == -1
+    for key, value in (("extra_sweeps_above", "0.9"), ("extra_sweeps", "-2")):
+        with pytest.raises(pb4u_cpp.Error, match=key):
+            pb4u_cpp.load_scene_text(f'[garment]\nmesh = "{small_garment}"\n[simulation]\n{key} = {value}\n',
+                                     tmp_path / "bad_extra.toml")
     with pytest.raises(pb4u_cpp.Error, match="step_filter_graze"):
         pb4u_cpp.load_scene_text(f'[garment]\nmesh = "{small_garment}"\n[simulation]\nstep_filter_graze = -1\n',
                                  tmp_path / "bad.toml")
@@ -338,3 +348,16 @@ def test_the_weights_own_refinement_is_the_default(sim_binary, root, small_garme
     assert pb4u_cpp.Simulator(str(weights), mesh.vertices, mesh.faces, refine=0).refine == 0
     scene = write_scene(tmp_path, small_garment, f'weights = "{weights}"\nrefine = 0')
     assert "refine" not in run_scene(sim_binary, scene, tmp_path)
+
+
+def test_extra_sweeps_are_counted_in_the_statistics(sim_binary, root, small_garment, tmp_path):
+    body = root / "assets" / "body.obj"
+    plain = run_scene(sim_binary, write_scene(tmp_path, small_garment, 'solver = "vbd"\nvbd_iterations = 1', body),
+                      tmp_path)
+    assert "extra_sweep_solves" not in plain
+    low = run_scene(sim_binary, write_scene(tmp_path, small_garment, 'solver = "vbd"\nvbd_iterations = 1', body),
+                    tmp_path, "--extra-sweeps-above", "1.000001", "--extra-sweeps", "3")
+    assert low["extra_sweep_solves"] >= 1
+    high = run_scene(sim_binary, write_scene(tmp_path, small_garment, 'solver = "vbd"\nvbd_iterations = 1', body),
+                     tmp_path, "--extra-sweeps-above", "50")
+    assert high["extra_sweep_solves"] == 0
