@@ -327,3 +327,5 @@ def test_extra_sweeps_go_on_where_a_solve_is_stretched(hanging):
     for bad in ({"extra_sweeps_above": 0.5}, {"extra_sweeps_above": 1.2, "extra_sweeps": -2}):
         with pytest.raises(ValueError, match="extra_sweeps"):
             pb4u_cpp.Simulator(weights, v, f, refine=1, **bad)
+    with pytest.raises(ValueError, match="step_filter_graze"):
+        pb4u_cpp.Simulator(weights, v, f, refine=1, step_filter_graze=0.5)
