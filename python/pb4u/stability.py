@@ -55,12 +55,23 @@ def solver_args(spec: str) -> tuple[list[str], bool]:
     suffix a run takes pb4u_sim's automatic substeps (as many as the body's motion near the garment
     needs); a suffix @S divides each frame into exactly S substeps instead (newton, vbd and gnn+vbd;
     @1: one solve a frame), /F runs Newton or block descent alone over the first F frames of the case
-    instead of their usual share (newton/200), and a trailing ! turns the step filter off.
+    instead of their usual share (newton/200), a trailing ! turns the step filter off, and +xS after
+    the sweeps of vbd:N or gnn+vbd:N gives a solve left stretched past S its extra sweeps
+    (--extra-sweeps-above S: gnn+vbd:20+x1.4).
     """
     body, nofilter = (spec[:-1], True) if spec.endswith("!") else (spec, False)
     body, _ = run_frames(spec)
     body, _, sub = body.partition("@")
+    body, _, above = body.partition("+x")
     args: list[str] = []
+    if above:
+        try:
+            stretch = float(above)
+        except ValueError:
+            stretch = 0.0
+        if not stretch > 1.0 or not body.startswith(("vbd:", "gnn+vbd:")):
+            raise ValueError(f"{spec!r}: +xS (extra sweeps past a stretch S above 1) follows vbd:N or gnn+vbd:N")
+        args += ["--extra-sweeps-above", above]
     if body == "gnn":
         args += ["--refine", "0"]   # the network alone, whatever the weights were trained with
     elif body.startswith("gnn+vbd:"):
@@ -363,6 +374,8 @@ def run_case(binary: Path, case: Case, solver: str, weights: Path | None, work: 
         ok, m = judge(s)
         row.update(m, frames_done=s["frames"], ms_per_frame=s["ms_per_frame"]["median"],
                    triangles=s["triangles"], status="pass" if ok else "fail")
+        if "extra_sweep_solves" in s:   # --extra-sweeps-above was on
+            row["extra_sweep_solves"] = s["extra_sweep_solves"]
     elif rc == 1 and "diverged at frame" in err and len(err.splitlines()) == 1 and not leftovers:
         row.update(status="detected", frames_done=int(err.split("diverged at frame ")[1].split(":")[0]) - 1)
     else:

@@ -170,6 +170,9 @@ def test_fast_stability_cases_pass_or_are_detected(suite, sim_binary, tmp_path):
         case.frames = 40
         rows.append(suite.run_case(sim_binary, case, "gnn", None, tmp_path, 2, 300))
     rows.append(suite.run_case(sim_binary, cases["non_manifold"], "newton", None, tmp_path, 2, 300))
+    extra = suite.run_case(sim_binary, cases["tiny_garment"], "vbd:1+x1.000001/10", None, tmp_path, 2, 300)
+    assert extra["extra_sweep_solves"] >= 1 and "extra_sweep_solves" not in rows[-1]
+    rows.append(extra)
     for r in rows:
         assert r["status"] in ("pass", "detected"), r
         if r["status"] == "detected":
@@ -194,7 +197,11 @@ def test_solver_specs_give_flags_and_frames(suite):
     assert suite.frames_for("vbd:20@10/150!", 200) == 150
     args, _ = suite.solver_args("vbd:20@10/150!")
     assert args[:4] == ["--solver", "vbd", "--vbd-iters", "20"] and "--substeps" in args and args[-2:] == ["--step-filter", "off"]
-    for bad in ("newton/0", "newton/x", "gnn/100", "gnn+vbd:20/100", "solver"):
+    args, _ = suite.solver_args("gnn+vbd:20+x1.4@2")
+    assert args[:2] == ["--extra-sweeps-above", "1.4"] and "--refine" in args and "--substeps" in args
+    assert suite.frames_for("gnn+vbd:20+x1.4", 200) == 200
+    for bad in ("newton/0", "newton/x", "gnn/100", "gnn+vbd:20/100", "solver", "gnn+vbd:20+x0.9", "newton+x1.4",
+                "vbd:20+xhigh"):
         with pytest.raises(ValueError):
             suite.solver_args(bad)
 
