@@ -396,8 +396,8 @@ int main(int argc, char** argv) {
         ->check(CLI::IsMember({"on", "off"}));
     app.add_option("--extra-sweeps-above", o.extra_sweeps_above,
                    "with --solver vbd or --refine: a solve whose result has an edge stretched past this many times "
-                   "its rest length gets --extra-sweeps more sweeps, once (e.g. 1.4; default " +
-                       number_text(kRun.extra_sweeps_above) + ", 0: off)")
+                   "its rest length gets --extra-sweeps more sweeps, once (default " +
+                       number_text(kRun.extra_sweeps_above) + "; 0: off)")
         ->check(kPositiveOrZero);
     app.add_option("--extra-sweeps", o.extra_sweeps,
                    "the sweeps that --extra-sweeps-above adds (default: as many as the solve's own)")

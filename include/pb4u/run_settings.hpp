@@ -130,8 +130,9 @@ struct RunSettings {
     /// this many times its rest length gets `extra_sweeps` more sweeps from there, once, before the
     /// step filter (0 turns it off). A stretch like that marks a solve its sweeps left far from the
     /// optimum, such as a fast body part hitting a fine mesh, whose sweeps reach only a few edges'
-    /// lengths; frames below it cost nothing more.
-    double extra_sweeps_above = 0.0;
+    /// lengths; frames below it cost nothing more. The default, 1.4, is below the drift guard's 1.5
+    /// and above what the sample shirt reaches on the walking demo (about 1.28 at Lv1-Lv4).
+    double extra_sweeps_above = 1.4;
     /// The sweeps a solve past `extra_sweeps_above` gets in addition (-1: as many as its own).
     int extra_sweeps = -1;
 

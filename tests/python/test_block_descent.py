@@ -313,7 +313,7 @@ def test_extra_sweeps_go_on_where_a_solve_is_stretched(hanging):
         e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
         return float((np.linalg.norm(x[e[:, 1]] - x[e[:, 0]], axis=1) / np.linalg.norm(v[e[:, 1]] - v[e[:, 0]], axis=1)).max())
 
-    plain = pb4u_cpp.Simulator(weights, v, f, refine=1, **guard)
+    plain = pb4u_cpp.Simulator(weights, v, f, refine=1, extra_sweeps_above=0, **guard)
     x_plain = plain.step(stretched, stretched)
     assert plain.extra_sweep_solves == 0 and largest_stretch(x_plain) > 1.1
     more = pb4u_cpp.Simulator(weights, v, f, refine=1, extra_sweeps_above=1.1, extra_sweeps=30, **guard)

@@ -204,7 +204,7 @@ def test_scene_file_sets_substeps_and_the_filter(sim_binary, root, small_garment
     extra = pb4u_cpp.load_scene_text(f'[garment]\nmesh = "{small_garment}"\n[simulation]\nextra_sweeps_above = 1.4\n'
                                      'extra_sweeps = 12\n', tmp_path / "extra.toml")
     assert extra.extra_sweeps_above == pytest.approx(1.4) and extra.extra_sweeps == 12
-    assert default.extra_sweeps_above == 0.0 and default.extra_sweeps == -1
+    assert default.extra_sweeps_above == pytest.approx(1.4) and default.extra_sweeps == -1
     for key, value in (("extra_sweeps_above", "0.9"), ("extra_sweeps", "-2")):
         with pytest.raises(pb4u_cpp.Error, match=key):
             pb4u_cpp.load_scene_text(f'[garment]\nmesh = "{small_garment}"\n[simulation]\n{key} = {value}\n',
@@ -353,8 +353,11 @@ def test_the_weights_own_refinement_is_the_default(sim_binary, root, small_garme
 def test_extra_sweeps_are_counted_in_the_statistics(sim_binary, root, small_garment, tmp_path):
     body = root / "assets" / "body.obj"
     plain = run_scene(sim_binary, write_scene(tmp_path, small_garment, 'solver = "vbd"\nvbd_iterations = 1', body),
-                      tmp_path)
-    assert "extra_sweep_solves" not in plain
+                      tmp_path, "--extra-sweeps-above", "0")
+    assert "extra_sweep_solves" not in plain   # off
+    default = run_scene(sim_binary, write_scene(tmp_path, small_garment, 'solver = "vbd"\nvbd_iterations = 1', body),
+                        tmp_path)
+    assert default["extra_sweep_solves"] >= 0   # on by default
     low = run_scene(sim_binary, write_scene(tmp_path, small_garment, 'solver = "vbd"\nvbd_iterations = 1', body),
                     tmp_path, "--extra-sweeps-above", "1.000001", "--extra-sweeps", "3")
     assert low["extra_sweep_solves"] >= 1
