@@ -370,14 +370,12 @@ public:
             [&](const PhysicsStep& p, MatX3d& out) {
                 out = *p.start;
                 const VertexContacts* now = p.now != nullptr ? p.now : contacts_now();
-                const BlockDescentReport report =
-                    vbd_->refine(*p.x_t, *p.v_t, in.params.material, p.dt, p.acceleration, config, p.body_end, now,
-                                 physics_->pinned(), p.targets, options_, out, p.inertial);
-                start_ = report.start;
-                extra_->apply(*physics_, out, [&](const BlockDescentOptions& more) {
-                    vbd_->refine(*p.x_t, *p.v_t, in.params.material, p.dt, p.acceleration, config, p.body_end, now,
-                                 physics_->pinned(), p.targets, more, out);
-                });
+                auto sweeps = [&](const BlockDescentOptions& o, const MatX3d* inertial) {
+                    return vbd_->refine(*p.x_t, *p.v_t, in.params.material, p.dt, p.acceleration, config, p.body_end,
+                                        now, physics_->pinned(), p.targets, o, out, inertial);
+                };
+                start_ = sweeps(options_, p.inertial).start;
+                extra_->apply(*physics_, out, [&](const BlockDescentOptions& more) { sweeps(more, nullptr); });
             },
             &guess_, options_.start_search);
         time("vbd", ms_since(t0));
@@ -429,12 +427,12 @@ public:
         extra_.begin_frame();
         physics_.advance(in, next, [&](const PhysicsStep& p, MatX3d& out) {
             out = *p.start;
-            vbd_.refine(*p.x_t, *p.v_t, material_, p.dt, p.acceleration, physics_.config(), p.body_end, p.now,
-                        physics_.pinned(), p.targets, options_, out);
-            extra_.apply(physics_, out, [&](const BlockDescentOptions& more) {
+            auto sweeps = [&](const BlockDescentOptions& o) {
                 vbd_.refine(*p.x_t, *p.v_t, material_, p.dt, p.acceleration, physics_.config(), p.body_end, p.now,
-                            physics_.pinned(), p.targets, more, out);
-            });
+                            physics_.pinned(), p.targets, o, out);
+            };
+            sweeps(options_);
+            extra_.apply(physics_, out, sweeps);
         });
         time("vbd", ms_since(t0));
         physics_.time_filter(time);

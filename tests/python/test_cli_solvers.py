@@ -267,10 +267,11 @@ def test_automatic_substeps_follow_the_bodys_motion(sim_binary, root, small_garm
 def test_automatic_substeps_hold_a_fast_body(sim_binary, root, small_garment, tmp_path):
     """The body jumps sideways to 3 m/s (0.1 m a frame) inside the garment: with one block descent
     solve a frame an edge stretches past 2 (2.26 when written); with the automatic substeps (4 a
-    frame) none passes 1.5 (1.40)."""
+    frame) none passes 1.5 (1.40). The extra sweeps, which also help there (1.61 with one solve a
+    frame), are off so that the substeps are measured alone."""
     motion = sideways_body(root, tmp_path, 0.1, frames=4)
     common = ["--garment", small_garment, "--body", root / "assets" / "body.obj", "--body-motion", motion,
-              "--frames", 4, "--threads", 1, "--solver", "vbd", "--vbd-iters", 10]
+              "--frames", 4, "--threads", 1, "--solver", "vbd", "--vbd-iters", 10, "--extra-sweeps-above", 0]
     stretch = {}
     for name, flags in (("one", ["--substep-motion", 0]), ("auto", [])):
         path = tmp_path / f"{name}.json"
