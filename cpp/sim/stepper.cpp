@@ -307,29 +307,30 @@ BlockDescentOptions vbd_options(int iterations, double contact_radius, bool rigi
 /// RunSettings::extra_sweeps_above: more sweeps for a solve whose result is stretched past it.
 class ExtraSweeps {
 public:
-    ExtraSweeps(const RunSettings& s, const BlockDescentOptions& own) : above_(s.extra_sweeps_above), options_(own) {
+    ExtraSweeps(const RunSettings& s, const BlockDescentOptions& own) : options_(own) {
         options_.iterations = s.extra_sweeps >= 0 ? s.extra_sweeps : own.iterations;
         options_.start_search = false;   // they go on from the solve's result
+        above_ = options_.iterations > 0 ? s.extra_sweeps_above : 0.0;   // 0: off
     }
     /// A frame starts: its count of solves with extra sweeps is cleared.
     void begin_frame() { solves_ = 0; }
     /// Runs `sweep(options)` once when x is stretched past the limit.
     template <class Sweep>
     void apply(const PhysicsFrame& frame, const MatX3d& x, Sweep&& sweep) {
-        if (above_ <= 0.0 || options_.iterations == 0 || !(frame.largest_stretch(x) > above_)) return;
+        if (above_ <= 0.0 || !(frame.largest_stretch(x) > above_)) return;
         sweep(options_);
         ++solves_;
     }
     /// The frame's solves that got extra sweeps.
     int solves() const { return solves_; }
     void record(RunResult& r) const {
-        r.extra_sweeps = above_ > 0.0 && options_.iterations > 0;
+        r.extra_sweeps = above_ > 0.0;
         r.extra_sweep_solves += solves_;
     }
 
 private:
-    double above_;
     BlockDescentOptions options_;
+    double above_ = 0.0;
     int solves_ = 0;
 };
 

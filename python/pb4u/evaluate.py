@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import tempfile
@@ -262,7 +263,11 @@ def main(argv: list[str] | None = None) -> int:
 
 def append_row(path: Path, row: dict) -> None:
     """One rollout's row as a line of its own, after a line that a stopped process left cut short."""
-    cut = path.exists() and path.stat().st_size > 0 and not path.read_bytes().endswith(b"\n")
+    cut = False
+    if path.exists() and path.stat().st_size > 0:
+        with open(path, "rb") as kept:   # only its last byte
+            kept.seek(-1, os.SEEK_END)
+            cut = kept.read(1) != b"\n"
     with open(path, "a") as out:
         out.write(("\n" if cut else "") + json.dumps(row) + "\n")
 
