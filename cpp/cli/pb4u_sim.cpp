@@ -346,8 +346,8 @@ int main(int argc, char** argv) {
         ->check(kPositiveWhole);
     app.add_option("--k", o.k, "force the number of propagation steps K (default: from the mesh's edge length)")
         ->check(kPositiveWhole);
-    app.add_option("--scaling", o.scaling, "update scaling: vertex, global or off (default: the weights')")
-        ->check(CLI::IsMember({"vertex", "global", "off"}));
+    app.add_option("--scaling", o.scaling, "update scaling: vertex, global, off or observed (log S_i a feature, the update unscaled; default: the weights')")
+        ->check(CLI::IsMember({"vertex", "global", "off", "observed"}));
     app.add_option("--solver", o.solver,
                    "gnn (the network, default), newton (each frame's optimum of the same energy, by Newton's "
                    "method with CHOLMOD) or vbd (vertex block descent on that energy from the inertial prediction); "

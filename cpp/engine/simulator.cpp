@@ -51,12 +51,12 @@ Simulator::Simulator(const Weights& weights, ConstRef<MatX3> rest, ConstRef<MatX
     s.log_area.resize(s.V);
     for (Index i = 0; i < s.V; ++i) {
         double factor = 1.0;
-        if (s.scaling == UpdateScaling::Vertex) {
+        if (s.scaling == UpdateScaling::Vertex || s.scaling == UpdateScaling::Observed) {
             factor = static_cast<double>(s.geo.vertex_edge_lengths[i]) / cfg.l_base;
         } else if (s.scaling == UpdateScaling::Global) {
             factor = s.geo.mean_edge_length / cfg.l_base;
         }
-        s.scale[i] = static_cast<Scalar>(factor);
+        s.scale[i] = static_cast<Scalar>(s.scaling == UpdateScaling::Observed ? 1.0 : factor);   // observed: a feature only
         s.log_scale[i] = static_cast<Scalar>(std::log(std::max(factor, 1e-30)));
         // rest_geometry with density 1 gives each vertex its area (mass = density · area)
         s.log_area[i] = static_cast<Scalar>(std::log(std::max(static_cast<double>(s.geo.vertex_masses[i]), 1e-30)));

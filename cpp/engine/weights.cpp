@@ -40,6 +40,7 @@ const char* scaling_name(UpdateScaling s) {
         case UpdateScaling::Vertex: return "vertex";
         case UpdateScaling::Global: return "global";
         case UpdateScaling::Off: return "off";
+        case UpdateScaling::Observed: return "observed";
     }
     return "off";
 }
@@ -48,7 +49,8 @@ UpdateScaling parse_scaling(const std::string& name) {
     if (name == "vertex") return UpdateScaling::Vertex;
     if (name == "global") return UpdateScaling::Global;
     if (name == "off") return UpdateScaling::Off;
-    fail("Unknown update scaling '", name, "'; choose vertex, global or off.");
+    if (name == "observed") return UpdateScaling::Observed;
+    fail("Unknown update scaling '", name, "'; choose vertex, global, off or observed.");
 }
 namespace {
 

@@ -16,11 +16,13 @@ inline constexpr int kWeightFormatVersion = 2;
 
 /// How messages travel before the update: gated sums of neighbours' latents, an edge MLP, or not at all.
 enum class Propagation { Gated, EdgeMlp, None };
-/// How each vertex's update is scaled: by its local edge length, by the mean edge length, or not.
-enum class UpdateScaling { Vertex, Global, Off };
+/// How the resolution enters each vertex's update: Vertex scales it by S_i = L_i / L_base, Global by
+/// L̄ / L_base, Off not at all; Observed gives the network log S_i (parametrisation 2's feature) but
+/// leaves the update unscaled, so that the network itself decides how much of it to shrink.
+enum class UpdateScaling { Vertex, Global, Off, Observed };
 
 /// The names the weight files, the CLI and Python use: "gated", "edge_mlp", "none"; "vertex",
-/// "global", "off". The parsers throw pb4u::Error naming the choices for any other name.
+/// "global", "off", "observed". The parsers throw pb4u::Error naming the choices for any other name.
 const char* propagation_name(Propagation p);
 Propagation parse_propagation(const std::string& name);
 const char* scaling_name(UpdateScaling s);

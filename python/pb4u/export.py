@@ -15,7 +15,7 @@ import sys
 
 import torch
 
-from pb4u.model import ModelConfig, Pb4uModel
+from pb4u.model import SCALINGS, ModelConfig, Pb4uModel
 from pb4u.weights import model_from_checkpoint, save_weights
 
 
@@ -32,6 +32,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--refine", type=int, default=None,
                    help="block descent sweeps after each network step by default (default: those it was trained with)")
+    p.add_argument("--scaling", choices=SCALINGS, default=None,
+                   help="the update scaling the file uses (default: the one it was trained with); 'observed' keeps "
+                        "log S_i as a feature and leaves the update unscaled")
     args = p.parse_args(argv)
     if args.refine is not None and args.refine < 0:
         p.error(f"--refine must not be negative, not {args.refine}")
@@ -51,6 +54,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.refine is not None:
             training["trained_refine"] = model.config.refine
             model.config.refine = args.refine
+        if args.scaling is not None:
+            training["trained_scaling"] = model.config.scaling
+            model.config.scaling = args.scaling
         save_weights(model, args.out, training)
     except (OSError, KeyError, ValueError) as error:
         print(f"pb4u.export: error: {error}", file=sys.stderr)

@@ -16,6 +16,10 @@ Parametrisations of the inputs and the output (`parametrisation`):
      a bias learnt for holding it up; one in free space falls exactly, at any speed, whatever the
      network says. Weights of 2 load into 3 unchanged.
 
+Update scaling (`scaling`): "vertex" multiplies each residual by S_i = L_i / L_base, "global" by
+L̄ / L_base, "off" by 1; "observed" keeps log S_i (vertex) among the features but leaves the
+residual unscaled, so that the network, not a fixed factor, decides what shrinks on a finer mesh.
+
 Propagation variants:
   "gated"    the engine's fast path. Per-channel gates g_ij = sigmoid(W e_ij + b) come from the
              edge latents once per frame; each step aggregates s_i = Σ_j g_ij ⊙ a_j over the mesh
@@ -50,7 +54,8 @@ class ModelConfig:
     l_base: float = 0.019            # m, the reference mean edge length (the training level's)
     gamma: float = 0.9               # decay of the accumulated messages
     propagation: str = "gated"       # "gated", "edge_mlp" or "none"
-    scaling: str = "vertex"          # "vertex" (S_i = L_i / L_base), "global" (L̄ / L_base) or "off"
+    scaling: str = "vertex"          # "vertex" (S_i = L_i / L_base), "global" (L̄ / L_base), "off", or "observed"
+                                     # (log S_i a feature in parametrisation 2, the update not scaled)
     fixed_k: int = 0                 # > 0: always this K ("without propagation control")
     k_max: int = 96                  # training draws K from 1..k_max; covers the finest level run (89)
     contact_radius: float = 0.03     # m, body points farther away make no world edge
@@ -144,7 +149,7 @@ class Pb4uModel(nn.Module):
         if config.propagation != "none":
             self.propagation_norm = nn.LayerNorm(c)
             self.update = mlp(2 * c, c, hidden)
-        if config.scaling not in ("vertex", "global", "off"):
+        if config.scaling not in SCALINGS:
             raise ValueError(f"unknown update scaling '{config.scaling}'")
         self.layers = nn.ModuleList(MeshGraphLayer(c, hidden) for _ in range(config.mgn_layers))
         self.decoder = mlp(c, c, hidden, outputs=3, layer_norm=False)
@@ -166,13 +171,19 @@ class Pb4uModel(nn.Module):
         return propagation_steps(graph.mean_edge_length, self.config.k_base, self.config.l_base)
 
     def update_scale(self, graph: GarmentGraph) -> torch.Tensor:
-        """(V×1) resolution-aware factor of each vertex's update."""
-        if self.config.scaling == "vertex":
+        """(V×1) the resolution-aware factor S the features see (log S, parametrisation 2); the update
+        is scaled by it too, except with "observed" scaling (applied_scale)."""
+        if self.config.scaling in ("vertex", "observed"):
             return (graph.vertex_edge_length / self.config.l_base)[:, None]
         if self.config.scaling == "global":
             return torch.full((graph.num_vertices, 1), graph.mean_edge_length / self.config.l_base,
                               dtype=graph.rest.dtype)
         return torch.ones((graph.num_vertices, 1), dtype=graph.rest.dtype)
+
+    def applied_scale(self, scale: torch.Tensor) -> torch.Tensor:
+        """The factor each vertex's update is multiplied by: `scale` (update_scale), or 1 where the
+        scaling is only observed."""
+        return torch.ones_like(scale) if self.config.scaling == "observed" else scale
 
     def propagate(self, h0, e, graph: GarmentGraph, steps: int, trace: dict | None = None) -> torch.Tensor:
         a = h0
@@ -216,6 +227,7 @@ class Pb4uModel(nn.Module):
             if trace is not None:
                 trace.update({f"mgn.{i}.node": h, f"mgn.{i}.edge": e, f"mgn.{i}.world": w})
         decoded = self.decoder(h)
+        scale = self.applied_scale(scale)
         if p == 2:
             external = (acceleration.to(x_t.dtype) * (dt * dt)).expand(x_t.shape[0], 3)
             update = external + (decoded * self.config.output_scale) * scale.to(x_t.dtype)
@@ -233,6 +245,9 @@ class Pb4uModel(nn.Module):
             trace.update(decoded=decoded, update=update)
         return update
 
+
+#: the update scalings (ModelConfig.scaling)
+SCALINGS = ("vertex", "global", "off", "observed")
 
 #: parametrisation 3: the share of a piece's mass that must touch the body for the network's full net push
 SUPPORT_SHARE = 0.5

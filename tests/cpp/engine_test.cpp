@@ -59,9 +59,10 @@ TEST_CASE("forced K and update scaling override the weights") {
     Simulator forced(default_weights(), s.v, s.f, SimulatorOptions{3, UpdateScaling::Global, {}});
     CHECK(forced.steps() == 3);
     CHECK(forced.scaling() == UpdateScaling::Global);
-    CHECK_THROWS_WITH(parse_scaling("sideways"), Catch::Contains("choose vertex, global or off"));
+    CHECK_THROWS_WITH(parse_scaling("sideways"), Catch::Contains("choose vertex, global, off or observed"));
     CHECK_THROWS_WITH(parse_propagation("sideways"), Catch::Contains("choose gated, edge_mlp or none"));
     CHECK(parse_scaling(scaling_name(UpdateScaling::Off)) == UpdateScaling::Off);
+    CHECK(parse_scaling(scaling_name(UpdateScaling::Observed)) == UpdateScaling::Observed);
     CHECK(parse_propagation(propagation_name(Propagation::EdgeMlp)) == Propagation::EdgeMlp);
     CHECK_THROWS_AS(Simulator(default_weights(), s.v, s.f, SimulatorOptions{-2, std::nullopt, {}}), Error);
 }

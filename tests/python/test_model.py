@@ -69,6 +69,29 @@ def test_variants_and_propagation_depth(shirt_graph):
         assert out.shape == (shirt_graph.num_vertices, 3) and torch.isfinite(out).all()
 
 
+def test_observed_scaling_sees_s_but_leaves_the_update_unscaled(shirt_graph):
+    """"observed": the same features as "vertex" (log S_i among them), the residual not multiplied by
+    S_i; so with the same weights, observed residual × S_i is vertex's residual."""
+    vertex = randomise(Pb4uModel(TINY))
+    observed = Pb4uModel(dataclasses.replace(TINY, scaling="observed"))
+    observed.load_state_dict(vertex.state_dict())
+    torch.testing.assert_close(observed.update_scale(shirt_graph), vertex.update_scale(shirt_graph))
+    x, prev, world = inputs(shirt_graph)
+    pinned = torch.zeros(shirt_graph.num_vertices, dtype=torch.bool)
+    g, dt = torch.tensor([0.0, -9.81, 0.0]), 1 / 30
+    traces = ({}, {})
+    with torch.no_grad():
+        u_vertex, u_observed = (m(shirt_graph, x, prev, dt, g, Material(), 0.5, pinned, world, trace=t)
+                                for m, t in zip((vertex, observed), traces))
+    torch.testing.assert_close(traces[0]["node_features"], traces[1]["node_features"], rtol=0, atol=0)
+    external = (g * dt * dt).expand_as(u_vertex)
+    s = vertex.update_scale(shirt_graph)
+    assert not torch.allclose(s, torch.ones_like(s))   # the shirt's S_i differ from 1
+    torch.testing.assert_close((u_observed - external) * s, u_vertex - external, rtol=1e-5, atol=1e-9)
+    with pytest.raises(ValueError, match="update scaling"):
+        Pb4uModel(dataclasses.replace(TINY, scaling="sideways"))
+
+
 def test_an_untrained_model_is_an_exact_free_fall(shirt_graph):
     """Parametrisation 2: the zero-initialised decoder leaves the external acceleration alone, at any
     speed and with wind; parametrisation 1's untrained model flies without gravity."""

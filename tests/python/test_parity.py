@@ -72,6 +72,7 @@ VARIANTS = {
     "edge_mlp_vertex_body": ({"propagation": "edge_mlp"}, 0, True, False),
     "edge_mlp_off_forced_k_pins": ({"propagation": "edge_mlp", "scaling": "off"}, 5, False, True),
     "fixed_k_body": ({"fixed_k": 15}, 0, True, False),
+    "gated_observed_body": ({"scaling": "observed"}, 0, True, False),
     "mgn_body": ({"propagation": "none", "scaling": "off"}, 0, True, False),
     # the original parametrisation (absolute velocities in, acceleration units out), still read
     "p1_gated_vertex_body_pins": ({"parametrisation": 1, "output_scale": 9.81}, 0, True, True),

@@ -114,3 +114,10 @@ def test_export_sets_the_default_refinement_and_keeps_the_trained_one(tmp_path):
     assert pb4u_cpp.load_weights(tmp_path / "v.h5").config.refine == 5
     with pytest.raises(SystemExit):
         export.main(["--checkpoint", str(tmp_path / "c.pt"), "--refine", "-1", "--out", str(tmp_path / "x.h5")])
+    # --scaling: the file's update scaling, the trained one kept in the record
+    assert export.main(["--checkpoint", str(tmp_path / "c.pt"), "--scaling", "observed", "--out", str(tmp_path / "o.h5")]) == 0
+    o = pb4u_cpp.load_weights(tmp_path / "o.h5")
+    assert o.config.scaling == "observed" and json.loads(o.training)["trained_scaling"] == "vertex"
+    assert pb4u_cpp.load_weights(tmp_path / "v.h5").config.scaling == "vertex"
+    with pytest.raises(SystemExit):
+        export.main(["--checkpoint", str(tmp_path / "c.pt"), "--scaling", "sideways", "--out", str(tmp_path / "x.h5")])

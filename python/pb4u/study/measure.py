@@ -226,6 +226,8 @@ def study(args) -> dict:
                             gnns.append(GnnMethod(f"gnn K={k}", path, v, f, k=k))
                         gnns.append(GnnMethod("gnn global scaling", path, v, f, scaling="global"))
                         gnns.append(GnnMethod("gnn no scaling", path, v, f, scaling="off"))
+                        # log S_i still a feature, the update not scaled by it
+                        gnns.append(GnnMethod("gnn observed scaling", path, v, f, scaling="observed"))
                 default_gnn = next(g for g in gnns if g.name.startswith("gnn (formula"))
                 vbds = [BlockDescentMethod(f"vbd {n} sweeps", v, f, n) for n in VBD_ITERATIONS]
                 refined = [BlockDescentMethod(f"gnn+vbd {n} sweeps", v, f, n, gnn=default_gnn) for n in VBD_ITERATIONS]
