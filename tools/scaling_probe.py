@@ -1,0 +1,194 @@
+#!/usr/bin/env python3
+"""How the update scaling changes trained networks' single frames (docs/SCALING_PROBE.md).
+
+    .venv/bin/python tools/scaling_probe.py --model full=runs/recipe3_full/step_7500.pt \\
+        --model no_update_scaling=runs/recipe3_no_update_scaling/step_7500.pt --json docs/scaling_probe.json
+
+Each trained network (torch, a checkpoint or weight file) runs on the frame starts of the
+accuracy-vs-time study (pb4u.study.measure.reference_frames: the project and MakeHuman t-shirts
+under their motions, along a converged Newton trajectory) with its features exactly as trained, and
+its decoded residual r turned into the update in four ways:
+
+  as trained  the model's own scaling;
+  vertex      r · S_i, S_i = L_i / L_base;
+  off         r, unscaled (with log S_i still among the features: the "observed" scaling);
+  centred     r̄ + S_i (r − r̄), r̄ the mass-weighted mean of r over the garment piece: the motion of
+              the piece as a whole kept, only the deviation from it scaled.
+
+Each result is priced by the relative gap (E − E*)/(E₀ − E*) of the frame's incremental potential
+(0: the optimum, 1: no better than coasting), alone and followed by `--sweeps` block descent sweeps
+started as pb4u_sim --refine starts them (the lower of the network's step and the inertial
+prediction). Nothing is retrained: this measures what the trained weights do under each output.
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "python"))
+
+OUTPUTS = ("as trained", "vertex", "off", "centred")
+
+
+def network_step(model, graph, frame, dt: float) -> dict[str, np.ndarray]:
+    """The frame's result under each way of turning the decoded residual into the update."""
+    from pb4u.features import WorldEdges
+    from pb4u.gap import FRICTION, GRAVITY, RADIUS
+    from pb4u.model import integrate, piece_mean
+    from pb4u.physics import Material
+    from pb4u.simulate import world_edges
+    x = torch.as_tensor(frame.x_t)
+    prev = torch.as_tensor(frame.x_prev)
+    if frame.query_now is None:   # free space
+        world = WorldEdges.empty(x.dtype)
+    else:
+        world, _ = world_edges(frame.query_now, frame.query_faces, frame.body_now, frame.body_next, x, RADIUS)
+    acceleration = torch.tensor(GRAVITY)
+    trace: dict = {}
+    with torch.no_grad():
+        update = model(graph, x, prev, dt, acceleration, Material(), FRICTION,
+                       torch.zeros(graph.num_vertices, dtype=torch.bool), world, trace=trace)
+    r = trace["decoded"] * model.config.output_scale
+    s = (graph.vertex_edge_length / model.config.l_base)[:, None].to(r.dtype)
+    external = (acceleration * (dt * dt))[None, :].to(r.dtype)
+    mean = piece_mean(r, graph)
+    updates = {"as trained": update, "vertex": external + s * r, "off": external + r,
+               "centred": external + mean + s * (r - mean)}
+    return {name: integrate(x, prev, u).numpy() for name, u in updates.items()}
+
+
+def probe(args) -> list[dict]:
+    import pb4u_cpp
+    from pb4u.data import Dataset
+    from pb4u.evaluate import load_model
+    from pb4u.gap import TRAINING, BlockDescentMethod, energy, relative_gap
+    from pb4u.graph import GarmentGraph
+    from pb4u.study.measure import SETS, reference_frames
+    torch.set_num_threads(args.threads)
+    pb4u_cpp.set_num_threads(args.threads)
+    models = {}
+    for spec in args.model:
+        name, path = spec.split("=", 1)
+        models[name] = load_model(path).eval()
+        if models[name].config.parametrisation != 2:
+            raise SystemExit(f"scaling_probe: {name} is not of parametrisation 2 (no residual to scale)")
+    data = Dataset(args.data)
+    dt = 1.0 / data.fps
+    rows = []
+    for set_name in args.sets.split(","):
+        garment, motion = SETS[set_name]
+        for level in (int(x) for x in args.levels.split(",")):
+            started = time.time()
+            v, f, _, kept = reference_frames(data, garment, motion, level, args.warmup, args.frames)
+            graph = GarmentGraph.build(v, f)
+            emodel = pb4u_cpp.Energy(v, f)
+            sweeps = BlockDescentMethod("sweeps", v, f, args.sweeps)
+            gaps: dict[tuple[str, str, bool], list[float]] = {}
+            for frame, x_star, _, _ in kept:
+                e_star = energy(emodel, frame, x_star, dt, TRAINING)
+                e_zero = energy(emodel, frame, frame.x_t + frame.v_t, dt, TRAINING)
+                for name, model in models.items():
+                    for output, x in network_step(model, graph, frame, dt).items():
+                        x = np.ascontiguousarray(x, np.float32)
+                        refined, _ = sweeps.step(frame, dt, guess=(x, 0.0))
+                        for with_sweeps, result in ((False, x), (True, refined)):
+                            e = energy(emodel, frame, result, dt, TRAINING)
+                            gaps.setdefault((name, output, with_sweeps), []).append(relative_gap(e, e_star, e_zero))
+            for (name, output, with_sweeps), g in gaps.items():
+                rows.append({"set": set_name, "level": level, "vertices": int(len(v)), "model": name,
+                             "output": output, "sweeps": args.sweeps if with_sweeps else 0,
+                             "relative_gap": float(np.mean(g)), "frames": len(g)})
+            print(f"scaling_probe: {set_name} Lv{level}: {len(kept)} frame starts, {time.time() - started:.0f} s",
+                  flush=True)
+            for row in rows[-len(gaps):]:
+                print(f"   {row['model']:<20} {row['output']:<11} sweeps {row['sweeps']:3d}  gap {row['relative_gap']:.3g}",
+                      flush=True)
+    data.close()
+    return rows
+
+
+def write_markdown(meta: dict, path: Path) -> None:
+    rows = meta["rows"]
+    levels = sorted({r["level"] for r in rows})
+    lines = ["# Update scaling of trained networks, frame by frame", "",
+             f"Measured {meta['date']} on {meta['machine']} with `{meta['command']}`; {meta['frames']} frame "
+             f"starts per level after {meta['warmup']} warm-up frames, on a converged Newton trajectory "
+             "(the accuracy-vs-time study's starts). Relative gap (E − E*)/(E₀ − E*), mean over the starts: 0 "
+             "is the frame's optimum, 1 no better than coasting. The features are always as trained "
+             "(log S_i among them); only the decoded residual r becomes the update differently: *vertex* "
+             "r·S_i, *off* r (the `observed` scaling of the engine), *centred* r̄ + S_i(r − r̄) with r̄ the "
+             "residual's mass-weighted mean over the garment piece.", ""]
+    for sweeps in sorted({r["sweeps"] for r in rows}):
+        title = "the network alone" if sweeps == 0 else f"the network followed by {sweeps} block descent sweeps"
+        lines += [f"## {title}", "", "| set | model | output | " + " | ".join(f"Lv{l}" for l in levels) + " |",
+                  "|---|---|---|" + "---|" * len(levels)]
+        keys = []
+        for r in rows:
+            k = (r["set"], r["model"], r["output"])
+            if r["sweeps"] == sweeps and k not in keys:
+                keys.append(k)
+        for k in keys:
+            cells = []
+            for level in levels:
+                hit = [r for r in rows if (r["set"], r["model"], r["output"]) == k and r["level"] == level
+                       and r["sweeps"] == sweeps]
+                cells.append(f"{hit[0]['relative_gap']:.3g}" if hit else "–")
+            lines.append(f"| {k[0]} | {k[1]} | {k[2]} | " + " | ".join(cells) + " |")
+        lines.append("")
+    if meta.get("note"):
+        lines += ["## Reading", "", meta["note"], ""]
+    from pb4u.catalog import write_atomic
+    write_atomic(path, "\n".join(lines))
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--model", action="append", default=[], help="NAME=PATH (checkpoint .pt or weights .h5)")
+    p.add_argument("--data", default=str(ROOT / "data" / "eval.h5"))
+    p.add_argument("--sets", default="project,makehuman")
+    p.add_argument("--levels", default="1,2,3,4")
+    p.add_argument("--warmup", type=int, default=2)
+    p.add_argument("--frames", type=int, default=3)
+    p.add_argument("--sweeps", type=int, default=20)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--json", help="the rows and settings (written; with --render, read)")
+    p.add_argument("--out", default=str(ROOT / "docs" / "SCALING_PROBE.md"))
+    p.add_argument("--note", help="a paragraph for the document's reading")
+    p.add_argument("--render", action="store_true", help="only rewrite --out from --json")
+    args = p.parse_args(argv)
+    if args.render:
+        if not args.json:
+            p.error("--render needs --json")
+        meta = json.loads(Path(args.json).read_text())
+        if args.note:
+            meta["note"] = args.note
+            from pb4u.catalog import write_atomic
+            write_atomic(Path(args.json), json.dumps(meta, indent=1))
+        write_markdown(meta, Path(args.out))
+        print(f"wrote {args.out}")
+        return 0
+    if not args.model:
+        p.error("at least one --model NAME=PATH is needed")
+    from pb4u.machine import describe
+    rows = probe(args)
+    meta = {"date": datetime.date.today().isoformat(), "machine": describe(),
+            "command": "tools/scaling_probe.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+            "warmup": args.warmup, "frames": args.frames, "rows": rows, "note": args.note or ""}
+    if args.json:
+        from pb4u.catalog import write_atomic
+        write_atomic(Path(args.json), json.dumps(meta, indent=1))
+    write_markdown(meta, Path(args.out))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
