@@ -16,6 +16,15 @@ def root() -> Path:
     return ROOT
 
 
+def load_tool(name: str):
+    """A script of tools/ imported as a module (tools/NAME.py)."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(name, ROOT / "tools" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 @pytest.fixture(scope="session")
 def sim_binary() -> Path:
     path = BUILD / "bin" / "pb4u_sim"

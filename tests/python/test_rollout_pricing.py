@@ -3,18 +3,14 @@ frame against the reference, runs are reused while their command is the same, an
 lists every method (a failed one as failed)."""
 from __future__ import annotations
 
-import importlib.util
-
 import numpy as np
 import pytest
+from conftest import load_tool
 
 
 @pytest.fixture(scope="module")
-def pricing(root):
-    spec = importlib.util.spec_from_file_location("rollout_pricing", root / "tools" / "rollout_pricing.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def pricing():
+    return load_tool("rollout_pricing")
 
 
 def test_method_specs(pricing):

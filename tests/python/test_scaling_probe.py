@@ -3,10 +3,9 @@ are what they say, and the document lists every row."""
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
-
 import numpy as np
 import pytest
+from conftest import load_tool
 import torch
 
 from pb4u.gap import Frame
@@ -15,11 +14,8 @@ from pb4u.model import ModelConfig, Pb4uModel
 
 
 @pytest.fixture(scope="module")
-def probe(root):
-    spec = importlib.util.spec_from_file_location("scaling_probe", root / "tools" / "scaling_probe.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def probe():
+    return load_tool("scaling_probe")
 
 
 def test_outputs(probe):
