@@ -3,10 +3,11 @@ are what they say, and the document lists every row."""
 from __future__ import annotations
 
 import dataclasses
+
 import numpy as np
 import pytest
-from conftest import load_tool
 import torch
+from conftest import load_tool
 
 from pb4u.gap import Frame
 from pb4u.graph import GarmentGraph
