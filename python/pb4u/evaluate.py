@@ -211,7 +211,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--from-rows", nargs="+", metavar="FILE",
                    help="instead of running rollouts, write the document (and --json) from the rows that "
                         "--rows kept, of one or more processes")
+    p.add_argument("--variants", metavar="LIST",
+                   help="with --from-rows: publish only these variants, comma-separated; OLD=NEW publishes the "
+                        "rows of OLD under the name NEW (e.g. full_observed=full)")
     args = p.parse_args(argv)
+    if args.variants and not args.from_rows:
+        p.error("--variants goes with --from-rows")
     if args.from_rows:
         return publish_rows(args, argv)
     if not args.data or not args.model:
@@ -284,6 +289,23 @@ def read_rows(files) -> list[dict]:
     return rows
 
 
+def select_variants(rows: list[dict], spec: str) -> list[dict]:
+    """The rows of the variants `spec` names (comma-separated; OLD=NEW renames OLD's rows to NEW, the
+    name they had kept as `measured_as`)."""
+    names = {}
+    for item in (x.strip() for x in spec.split(",") if x.strip()):
+        old, _, new = item.partition("=")
+        names[old] = new or old
+    out = []
+    for r in rows:
+        if r["variant"] in names:
+            renamed = dict(r, variant=names[r["variant"]])
+            if renamed["variant"] != r["variant"]:
+                renamed["measured_as"] = r["variant"]
+            out.append(renamed)
+    return out
+
+
 def publish(args, rows: list[dict], meta: dict) -> int:
     table = summarise(rows)
     if args.json:
@@ -296,8 +318,11 @@ def publish(args, rows: list[dict], meta: dict) -> int:
 def publish_rows(args, argv) -> int:
     """--from-rows: the document of rollouts that other processes ran, with their commands."""
     rows = read_rows(args.from_rows)
+    if args.variants:
+        rows = select_variants(rows, args.variants)
     if not rows:
-        print("pb4u.evaluate: the row files hold no finished rollout", file=sys.stderr)
+        print("pb4u.evaluate: the row files hold no finished rollout" + (" of those variants" if args.variants else ""),
+              file=sys.stderr)
         return 1
     refines = {r.get("refine", 0) for r in rows}
     if len(refines) > 1:
@@ -305,7 +330,8 @@ def publish_rows(args, argv) -> int:
               file=sys.stderr)
         return 1
     commands = list(dict.fromkeys(r.get("command", "?") for r in rows))
-    models = dict.fromkeys(f"{r['variant']} ({r.get('model', '?')})" for r in rows)
+    models = dict.fromkeys(f"{r['variant']} ({r.get('model', '?')}"
+                           + (f", measured as {r['measured_as']})" if "measured_as" in r else ")") for r in rows)
     meta = {"date": max(r.get("date", "") for r in rows) or date.today().isoformat(),
             "machine": "; ".join(dict.fromkeys(r.get("machine", "?") for r in rows)), "notes": args.note,
             "command": "`, `".join(commands) + "` (" + str(len(rows)) + " rollouts, merged with `python -m "

@@ -119,6 +119,15 @@ def test_rows_resume_and_merge_across_processes(eval_set, tmp_path, capsys):
         (2, "no_update_scaling", 1)}
     text = out.read_text()
     assert "6 rollouts, merged with" in text and f"mgn={checkpoint}" in text and "| Lv2 (" in text
+    # --variants: only the named ones, mgn's rows published as full
+    assert main(["--from-rows", str(kept_a), str(kept_b), "--variants", "mgn=full,no_update_scaling", "--out", str(out),
+                 "--json", str(table)]) == 0
+    assert {(r["level"], r["variant"]) for r in json.loads(table.read_text())} == {
+        (1, "full"), (2, "full"), (1, "no_update_scaling"), (2, "no_update_scaling")}
+    assert "measured as mgn" in out.read_text()
+    assert main(["--from-rows", str(kept_a), "--variants", "sideways", "--out", str(out)]) == 1
+    with pytest.raises(SystemExit):
+        main(common + ["--model", f"full={checkpoint}", "--variants", "full"])   # only with --from-rows
     refined = tmp_path / "refined.jsonl"
     assert main(common + ["--model", f"full={checkpoint}", "--rows", str(refined), "--refine", "2"]) == 0
     assert main(["--from-rows", str(kept_a), str(refined), "--out", str(out)]) == 1   # 0 and 2 sweeps mixed
