@@ -40,6 +40,9 @@ def test_default_weights_reproduce_their_checkpoint():
     if checkpoint is None or not Path(checkpoint).exists():
         pytest.skip("the training checkpoint is not in this checkout")
     reference, state = model_from_checkpoint(checkpoint)
+    if "trained_scaling" in training:   # exported with another update scaling (pb4u.export --scaling)
+        assert reference.config.scaling == training["trained_scaling"]
+        reference.config.scaling = model.config.scaling
     if state["step"] != training["steps"]:
         pytest.skip(f"the checkpoint has moved on (step {state['step']}, weights from step {training['steps']})")
     shirt = pb4u_cpp.load_mesh(pb4u.asset_path("shirt.obj"))
