@@ -65,21 +65,17 @@ def network_step(model, graph, frame, dt: float) -> dict[str, np.ndarray]:
     return {name: integrate(x, prev, u).numpy() for name, u in updates.items()}
 
 
-def refine(solver, frame, dt: float, x: np.ndarray, sweeps: int) -> np.ndarray:
-    """`sweeps` block descent sweeps after the network's step x, started as pb4u_sim --refine
-    starts them (the start search: the lower potential of x and the inertial prediction)."""
-    from pb4u.gap import FRICTION, GRAVITY, RADIUS, TRAINING
-    out, _ = solver.step(frame.x_t, frame.v_t, x0=x, dt=dt, acceleration=GRAVITY, friction=FRICTION,
-                         body_next=frame.query_next, contact_t=frame.contact_t, iterations=sweeps,
-                         contact_radius=RADIUS, start_search=True, **TRAINING)
-    return np.asarray(out)
+def refine(sweeps, frame, dt: float, x: np.ndarray) -> np.ndarray:
+    """The sweeps of `sweeps` (a pb4u.gap.BlockDescentMethod) after the network's step x, started as
+    pb4u_sim --refine starts them (the start search: the lower potential of x and the inertial prediction)."""
+    return sweeps.step(frame, dt, guess=(x, 0.0))[0]
 
 
 def probe(args) -> list[dict]:
     import pb4u_cpp
     from pb4u.data import Dataset
     from pb4u.evaluate import load_model
-    from pb4u.gap import TRAINING, energy, relative_gap
+    from pb4u.gap import TRAINING, BlockDescentMethod, energy, relative_gap
     from pb4u.graph import GarmentGraph
     from pb4u.study.measure import SETS, reference_frames
     torch.set_num_threads(args.threads)
@@ -100,7 +96,7 @@ def probe(args) -> list[dict]:
             v, f, _, kept = reference_frames(data, garment, motion, level, args.warmup, args.frames)
             graph = GarmentGraph.build(v, f)
             emodel = pb4u_cpp.Energy(v, f)
-            solver = pb4u_cpp.BlockDescent(np.ascontiguousarray(v, np.float32), np.ascontiguousarray(f, np.int32))
+            sweeps = BlockDescentMethod("sweeps", v, f, args.sweeps)
             gaps: dict[tuple[str, str, bool], list[float]] = {}
             for frame, x_star, _, _ in kept:
                 e_star = energy(emodel, frame, x_star, dt, TRAINING)
@@ -108,7 +104,7 @@ def probe(args) -> list[dict]:
                 for name, model in models.items():
                     for output, x in network_step(model, graph, frame, dt).items():
                         x = np.ascontiguousarray(x, np.float32)
-                        refined = refine(solver, frame, dt, x, args.sweeps)
+                        refined = refine(sweeps, frame, dt, x)
                         for with_sweeps, result in ((False, x), (True, refined)):
                             e = energy(emodel, frame, result, dt, TRAINING)
                             gaps.setdefault((name, output, with_sweeps), []).append(relative_gap(e, e_star, e_zero))

@@ -129,11 +129,13 @@ class BlockDescentMethod:
         self.solver = pb4u_cpp.BlockDescent(np.ascontiguousarray(rest, np.float32), np.ascontiguousarray(faces, np.int32))
 
     def step(self, frame: Frame, dt: float, guess: tuple[np.ndarray, float] | None = None):
-        """The frame's result and its time (ms). `guess`: the network's (result, ms) on this frame,
-        when the caller has it already."""
+        """The frame's result and its time (ms). `guess`: a network's (result, ms) on this frame,
+        when the caller has it already (the sweeps then start by the start search from it)."""
         x0, ms = None, 0.0
-        if self.gnn is not None:
-            x0, ms = guess if guess is not None else self.gnn.step(frame, dt)
+        if guess is not None:
+            x0, ms = guess
+        elif self.gnn is not None:
+            x0, ms = self.gnn.step(frame, dt)
         started = time.perf_counter()
         x, _ = self.solver.step(frame.x_t, frame.v_t, x0=x0, dt=dt, acceleration=GRAVITY, friction=FRICTION,
                                 body_next=frame.query_next, contact_t=frame.contact_t, iterations=self.iterations,

@@ -65,15 +65,15 @@ def test_document_lists_every_row(probe, tmp_path):
 def test_refinement_starts_from_the_lower_potential(probe):
     """The sweeps after a step far worse than coasting start from the inertial prediction, as
     pb4u_sim --refine's start search does; after a good step they go on from it."""
-    import pb4u_cpp
     from pb4u.assets.garments import make_garment
+    from pb4u.gap import BlockDescentMethod
     v, f, _ = make_garment("tshirt", 600)
-    v, f = np.ascontiguousarray(v, np.float32), np.ascontiguousarray(f, np.int32)
-    solver = pb4u_cpp.BlockDescent(v, f)
+    v = np.ascontiguousarray(v, np.float32)
+    solver = BlockDescentMethod("sweeps", v, f, 2)
     frame = Frame(v, v)
     coasting = frame.x_t + frame.v_t
     bad = (coasting + np.random.default_rng(1).normal(0, 0.01, v.shape)).astype(np.float32)
-    np.testing.assert_array_equal(probe.refine(solver, frame, 1 / 30, bad, 2),
-                                  probe.refine(solver, frame, 1 / 30, coasting, 2))
+    np.testing.assert_array_equal(probe.refine(solver, frame, 1 / 30, bad),
+                                  probe.refine(solver, frame, 1 / 30, coasting))
     fallen = (coasting + np.array([0.0, -9.81, 0.0]) / 900).astype(np.float32)   # the exact free fall
-    np.testing.assert_allclose(probe.refine(solver, frame, 1 / 30, fallen, 2), fallen, atol=1e-6)
+    np.testing.assert_allclose(probe.refine(solver, frame, 1 / 30, fallen), fallen, atol=1e-6)
