@@ -71,6 +71,8 @@ void bind_run(py::module_& m) {
         .def_readwrite("extra_sweeps_above", &RunSettings::extra_sweeps_above,
                        "a solve stretched past this gets extra_sweeps more sweeps (0: off)")
         .def_readwrite("extra_sweeps", &RunSettings::extra_sweeps, "-1: as many as the solve's own")
+        .def_readwrite("extra_sweeps_after_filter", &RunSettings::extra_sweeps_after_filter,
+                       "the same check once more on the step filter's result")
         .def_readwrite("outputs", &RunSettings::outputs)
         .def_readwrite("stats_json", &RunSettings::stats_json)
         .def_readwrite("measure", &RunSettings::measure)

@@ -93,7 +93,8 @@ class PySimulator : public Simulator {
 public:
     PySimulator(const Weights& weights, ConstRef<MatX3> rest, ConstRef<MatX3i> faces, const SimulatorOptions& options,
                 int refine, bool start_search, bool rigid_shift, bool step_filter, double step_filter_graze,
-                double substep_motion, int max_substeps, double extra_sweeps_above, int extra_sweeps)
+                double substep_motion, int max_substeps, double extra_sweeps_above, int extra_sweeps,
+                bool extra_sweeps_after_filter)
         : Simulator(weights, rest, faces, network_options(options, refine)), refine_(refine),
           radius_(weights.config.contact_radius) {
         if (refine < 0) throw py::value_error("refine must not be negative, not " + std::to_string(refine) + ".");
@@ -121,6 +122,7 @@ public:
         if (extra_sweeps < -1) throw py::value_error("extra_sweeps must be -1 (as many as refine) or 0 or more.");
         settings_.extra_sweeps_above = extra_sweeps_above;
         settings_.extra_sweeps = extra_sweeps;
+        settings_.extra_sweeps_after_filter = extra_sweeps_after_filter;
         settings_.options = options;
         next_.resize(rest.rows(), 3);
     }
@@ -362,7 +364,8 @@ void bind_simulator(py::module_& m) {
                           "is corrected), each step takes one substep per substep_motion metres that the body\n"
                           "moves near the garment (at most max_substeps; 0: one solve a step), a solve whose result has\n"
                           "an edge past extra_sweeps_above times its rest length gets extra_sweeps more sweeps (-1: refine;\n"
-                          "extra_sweeps_above=0: never), and the guard checks the\n"
+                          "extra_sweeps_above=0: never; extra_sweeps_after_filter: the same check once more on the step\n"
+                          "filter's result), and the guard checks the\n"
                           "refined result: the step is pb4u_sim's own.\n"
                           "refine=None: the weights' own (the sweeps the network was trained with, Weights.config.refine);\n"
                           "0: the network alone.");
@@ -370,7 +373,7 @@ void bind_simulator(py::module_& m) {
                          const std::string& scaling, double max_stretch, double max_speed, double drift_stretch,
                          int drift_frames, std::optional<int> refine, bool start_search, bool rigid_shift, bool step_filter,
                          double step_filter_graze, double substep_motion, int max_substeps, double extra_sweeps_above,
-                         int extra_sweeps) {
+                         int extra_sweeps, bool extra_sweeps_after_filter) {
                  const MeshArgs mesh(rest, faces, "rest");
                  SimulatorOptions o;
                  o.k = k;
@@ -383,7 +386,7 @@ void bind_simulator(py::module_& m) {
                  const int sweeps = refine ? *refine : w.config.refine;
                  return std::make_unique<PySimulator>(w, mesh.points(), mesh.triangles(), o, sweeps, start_search, rigid_shift,
                                                       step_filter, step_filter_graze, substep_motion, max_substeps,
-                                                      extra_sweeps_above, extra_sweeps);
+                                                      extra_sweeps_above, extra_sweeps, extra_sweeps_after_filter);
              }),
              py::arg("weights"), py::arg("rest"), py::arg("faces"), py::arg("k") = 0, py::arg("scaling") = "",
              py::arg("max_stretch") = DivergenceLimits{}.max_stretch, py::arg("max_speed") = DivergenceLimits{}.max_speed,
@@ -394,7 +397,8 @@ void bind_simulator(py::module_& m) {
              py::arg("step_filter_graze") = RunSettings{}.step_filter_graze,
              py::arg("substep_motion") = RunSettings{}.substep_motion, py::arg("max_substeps") = RunSettings{}.max_substeps,
              py::arg("extra_sweeps_above") = RunSettings{}.extra_sweeps_above,
-             py::arg("extra_sweeps") = RunSettings{}.extra_sweeps)
+             py::arg("extra_sweeps") = RunSettings{}.extra_sweeps,
+             py::arg("extra_sweeps_after_filter") = RunSettings{}.extra_sweeps_after_filter)
         .def_property_readonly("refine", &PySimulator::refine, "Block descent sweeps after each step (0: the network alone).")
         .def_property_readonly("substeps", &PySimulator::substeps,
                                "With refine: the substeps the last step took (automatic substeps: substep_motion).")

@@ -46,7 +46,7 @@ struct Options {
     std::optional<int> newton_iterations, vbd_iterations, refine, substeps, max_substeps;
     std::optional<double> substep_motion, step_filter_graze, extra_sweeps_above;
     std::optional<int> extra_sweeps;
-    std::string step_filter, start_search, rigid_shift;
+    std::string step_filter, start_search, rigid_shift, extra_after_filter;
     std::optional<double> fps, friction, scale, max_stretch, max_speed, drift_stretch;
     std::optional<int> drift_frames;
     std::string gravity, wind;
@@ -196,6 +196,7 @@ pb4u::RunSettings settings_of(const Options& o) {
     if (!o.rigid_shift.empty()) scene.rigid_shift = o.rigid_shift == "on";
     if (o.extra_sweeps_above) scene.extra_sweeps_above = *o.extra_sweeps_above;
     if (o.extra_sweeps) scene.extra_sweeps = *o.extra_sweeps;
+    if (!o.extra_after_filter.empty()) scene.extra_sweeps_after_filter = o.extra_after_filter == "on";
     PB4U_CHECK(scene.substeps == 1 || scene.solver != pb4u::SolverKind::Network || scene.refine != 0,
                "--substeps divides the frames of --solver newton or vbd and of the network's refinement "
                "(--refine N); the network alone (--refine 0) steps whole frames.");
@@ -402,6 +403,10 @@ int main(int argc, char** argv) {
     app.add_option("--extra-sweeps", o.extra_sweeps,
                    "the sweeps that --extra-sweeps-above adds (default: as many as the solve's own)")
         ->check(kWholeOrZero);
+    app.add_option("--extra-sweeps-after-filter", o.extra_after_filter,
+                   std::string("on or off (default ") + (kRun.extra_sweeps_after_filter ? "on" : "off") +
+                       "): check --extra-sweeps-above once more on the step filter's result, and sweep on from there")
+        ->check(CLI::IsMember({"on", "off"}));
     app.add_option("--max-stretch", o.max_stretch,
                    "stop with an error when an edge stretches past this many times its rest length (default " +
                        number_text(kLimits.max_stretch) + "; 0: off)")

@@ -313,6 +313,7 @@ RunSettings read_scene(const toml::table& root, const fs::path& path) {
             sim->fail_at("extra_sweeps", "must be -1 (as many as the solve's own) or between 0 and 10000.");
         }
         scene.extra_sweeps = static_cast<int>(extra);
+        scene.extra_sweeps_after_filter = sim->boolean("extra_sweeps_after_filter", scene.extra_sweeps_after_filter);
         sim->finish();
     }
     if (auto env = top.table("environment")) {

@@ -118,7 +118,10 @@ std::string stats_json(const RunResult& r) {
         for (const int c : r.filter_corrections) corrections += c;
         j << "  \"step_filter_corrections\": " << corrections << ",\n";
     }
-    if (r.extra_sweeps) j << "  \"extra_sweep_solves\": " << r.extra_sweep_solves << ",\n";
+    if (r.extra_sweeps) {
+        j << "  \"extra_sweep_solves\": " << r.extra_sweep_solves << ",\n";
+        j << "  \"extra_sweep_solves_after_filter\": " << r.extra_sweep_filtered << ",\n";
+    }
     if (!r.starts.empty()) {   // the refinement's start search: frames started at each point
         std::array<int, 3> count{};
         for (const BlockDescentStart s : r.starts) ++count[static_cast<size_t>(s)];

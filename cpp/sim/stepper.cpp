@@ -3,6 +3,8 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstddef>
+#include <type_traits>
 
 #include "../core/clock.hpp"
 #include "pb4u/error.hpp"
@@ -105,9 +107,11 @@ public:
     /// runs on the start (so that the solve sees vertices the body swept over on its surface, and
     /// pulls their neighbours along) and on the result. Throws DivergenceError when the frame's
     /// result fails the guard.
-    template <class Solve>
+    /// `polish(step, out)`, when given, runs after the step filter on its result and returns whether
+    /// it moved it; if so the filter runs again.
+    template <class Solve, class Polish = std::nullptr_t>
     void advance(const FrameInput& in, MatX3& next, Solve&& solve, const MatX3d* guess = nullptr,
-                 bool with_inertial = false) {
+                 bool with_inertial = false, Polish&& polish = nullptr) {
         const int n = frame_substeps(in);
         frame_n_ = n;
         const bool has_body = in.query_now != nullptr;
@@ -178,6 +182,13 @@ public:
                 const auto t0 = Clock::now();
                 corrections_ += swept_->filter(x_, out_, kFilterMargin, 4, pinned_, graze_).corrected;
                 filter_ms_ += ms_since(t0);
+                if constexpr (!std::is_same_v<std::decay_t<Polish>, std::nullptr_t>) {
+                    if (polish(step, out_)) {
+                        const auto t1 = Clock::now();
+                        corrections_ += swept_->filter(x_, out_, kFilterMargin, 4, pinned_, graze_).corrected;
+                        filter_ms_ += ms_since(t1);
+                    }
+                }
             }
             v_ = out_ - x_;
             x_.swap(out_);
@@ -311,27 +322,40 @@ public:
         options_.iterations = s.extra_sweeps >= 0 ? s.extra_sweeps : own.iterations;
         options_.start_search = false;   // they go on from the solve's result
         above_ = options_.iterations > 0 ? s.extra_sweeps_above : 0.0;   // 0: off
+        after_filter_ = above_ > 0.0 && s.extra_sweeps_after_filter;
     }
-    /// A frame starts: its count of solves with extra sweeps is cleared.
-    void begin_frame() { solves_ = 0; }
-    /// Runs `sweep(options)` once when x is stretched past the limit.
+    /// A frame starts: its counts of solves with extra sweeps are cleared.
+    void begin_frame() { solves_ = filtered_ = 0; }
+    /// Runs `sweep(options)` once when the solve's result x is stretched past the limit.
     template <class Sweep>
     void apply(const PhysicsFrame& frame, const MatX3d& x, Sweep&& sweep) {
         if (above_ <= 0.0 || !(frame.largest_stretch(x) > above_)) return;
         sweep(options_);
         ++solves_;
     }
-    /// The frame's solves that got extra sweeps.
-    int solves() const { return solves_; }
+    /// The same check on the step filter's result (RunSettings::extra_sweeps_after_filter), which
+    /// catches the stretch that the filter's corrections make; returns whether it swept.
+    template <class Sweep>
+    bool apply_filtered(const PhysicsFrame& frame, const MatX3d& x, Sweep&& sweep) {
+        if (!after_filter_ || !(frame.largest_stretch(x) > above_)) return false;
+        sweep(options_);
+        ++filtered_;
+        return true;
+    }
+    /// The frame's solves that got extra sweeps, before and after the step filter.
+    int solves() const { return solves_ + filtered_; }
     void record(RunResult& r) const {
         r.extra_sweeps = above_ > 0.0;
         r.extra_sweep_solves += solves_;
+        r.extra_sweep_filtered += filtered_;
     }
 
 private:
     BlockDescentOptions options_;
     double above_ = 0.0;
+    bool after_filter_ = false;
     int solves_ = 0;
+    int filtered_ = 0;
 };
 
 /// The network; with refinement, block descent sweeps from each of its steps.
@@ -378,7 +402,13 @@ public:
                 start_ = sweeps(options_, p.inertial).start;
                 extra_->apply(*physics_, out, [&](const BlockDescentOptions& more) { sweeps(more, nullptr); });
             },
-            &guess_, options_.start_search);
+            &guess_, options_.start_search, [&](const PhysicsStep& p, MatX3d& out) {
+                const VertexContacts* now = p.now != nullptr ? p.now : contacts_now();
+                return extra_->apply_filtered(*physics_, out, [&](const BlockDescentOptions& more) {
+                    vbd_->refine(*p.x_t, *p.v_t, in.params.material, p.dt, p.acceleration, config, p.body_end, now,
+                                 physics_->pinned(), p.targets, more, out, nullptr);
+                });
+            });
         time("vbd", ms_since(t0));
         physics_->time_filter(time);
     }
@@ -426,15 +456,20 @@ public:
     void step(const FrameInput& in, MatX3& next, const StageTime& time) override {
         const auto t0 = Clock::now();
         extra_.begin_frame();
-        physics_.advance(in, next, [&](const PhysicsStep& p, MatX3d& out) {
-            out = *p.start;
-            auto sweeps = [&](const BlockDescentOptions& o) {
-                vbd_.refine(*p.x_t, *p.v_t, material_, p.dt, p.acceleration, physics_.config(), p.body_end, p.now,
-                            physics_.pinned(), p.targets, o, out);
-            };
-            sweeps(options_);
-            extra_.apply(physics_, out, sweeps);
-        });
+        auto sweeps = [&](const PhysicsStep& p, MatX3d& out, const BlockDescentOptions& o) {
+            vbd_.refine(*p.x_t, *p.v_t, material_, p.dt, p.acceleration, physics_.config(), p.body_end, p.now,
+                        physics_.pinned(), p.targets, o, out);
+        };
+        physics_.advance(
+            in, next,
+            [&](const PhysicsStep& p, MatX3d& out) {
+                out = *p.start;
+                sweeps(p, out, options_);
+                extra_.apply(physics_, out, [&](const BlockDescentOptions& more) { sweeps(p, out, more); });
+            },
+            nullptr, false, [&](const PhysicsStep& p, MatX3d& out) {
+                return extra_.apply_filtered(physics_, out, [&](const BlockDescentOptions& more) { sweeps(p, out, more); });
+            });
         time("vbd", ms_since(t0));
         physics_.time_filter(time);
     }

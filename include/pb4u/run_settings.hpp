@@ -135,6 +135,11 @@ struct RunSettings {
     double extra_sweeps_above = 1.4;
     /// The sweeps a solve past `extra_sweeps_above` gets in addition (-1: as many as its own).
     int extra_sweeps = -1;
+    /// With `extra_sweeps_above` and the step filter: the same check once more on the filter's
+    /// result, whose corrections (a vertex put back on the body while its neighbours moved on) can
+    /// stretch an edge that the solve had left below the limit; the extra sweeps go on from the
+    /// filtered result, and the filter runs again on theirs.
+    bool extra_sweeps_after_filter = false;
 
     // ---- what is kept and written
     /// Output files, written as the frames are simulated by pb4u::run (a folder or name_####.obj,

@@ -55,6 +55,7 @@ struct RunResult {
     std::vector<BlockDescentStart> starts;
     bool extra_sweeps = false;                           ///< whether RunSettings::extra_sweeps_above was on
     Index extra_sweep_solves = 0;                        ///< the solves that got extra sweeps
+    Index extra_sweep_filtered = 0;                      ///< ... after the step filter (extra_sweeps_after_filter)
     std::vector<int> newton_iterations;                  ///< per frame, with the Newton solver
     int newton_unconverged = 0;                          ///< frames that hit the cap
     bool interrupted = false;                            ///< stopped early by the callback

@@ -319,6 +319,10 @@ def test_extra_sweeps_go_on_where_a_solve_is_stretched(hanging):
     more = pb4u_cpp.Simulator(weights, v, f, refine=1, extra_sweeps_above=1.1, extra_sweeps=30, **guard)
     x_more = more.step(stretched, stretched)
     assert more.extra_sweep_solves == 1
+    # without a body the step filter has nothing to correct: the check after it never sweeps
+    after = pb4u_cpp.Simulator(weights, v, f, refine=1, extra_sweeps_above=1.1, extra_sweeps=30,
+                               extra_sweeps_after_filter=True, **guard)
+    assert np.array_equal(after.step(stretched, stretched), x_more) and after.extra_sweep_solves == 1
     assert largest_stretch(x_more) < largest_stretch(x_plain)
     assert potential(v, f, x_more, stretched, np.zeros_like(v)) < potential(v, f, x_plain, stretched, np.zeros_like(v))
     for quiet in (pb4u_cpp.Simulator(weights, v, f, refine=1, extra_sweeps_above=5.0, **guard),

@@ -365,3 +365,37 @@ def test_extra_sweeps_are_counted_in_the_statistics(sim_binary, root, small_garm
     high = run_scene(sim_binary, write_scene(tmp_path, small_garment, 'solver = "vbd"\nvbd_iterations = 1', body),
                      tmp_path, "--extra-sweeps-above", "50")
     assert high["extra_sweep_solves"] == 0
+
+
+def test_extra_sweeps_after_the_step_filter(sim_binary, root, small_garment, tmp_path):
+    """The body rises through the garment at 4.5 m/s: the step filter puts the vertices it swept over
+    back on its surface while their neighbours stay where the sweeps left them, which stretches
+    edges past the limit after a solve that had checked below it. --extra-sweeps-after-filter
+    checks the filter's result too and sweeps on from there: those solves are counted on their own,
+    and every frame ends less stretched; off (the default) or with the extra sweeps off, none run."""
+    body = pb4u_cpp.load_mesh(str(root / "assets" / "body.obj"))
+    bv = np.asarray(body.vertices, np.float32)
+    motion = tmp_path / "rise.pc2"
+    pb4u_cpp.write_pc2(str(motion), np.stack([bv + np.float32([0.0, 0.15 * t - 0.9, 0.0]) for t in range(5)]))
+    common = ["--garment", small_garment, "--body", root / "assets" / "body.obj", "--body-motion", motion,
+              "--frames", 4, "--threads", 1, "--solver", "vbd", "--vbd-iters", 10, "--max-stretch", 0,
+              "--drift-stretch", 0, "--max-speed", 0, "--substep-motion", 0]
+    stats = {}
+    for name, extra in (("before", ["--extra-sweeps-above", 1.2]),
+                        ("after", ["--extra-sweeps-above", 1.2, "--extra-sweeps-after-filter", "on"]),
+                        ("none", ["--extra-sweeps-above", 0, "--extra-sweeps-after-filter", "on"])):
+        path = tmp_path / f"{name}.json"
+        result = run(sim_binary, *common, *extra, "--stats-json", path)
+        assert result.returncode == 0, result.stderr
+        stats[name] = json.loads(path.read_text())
+    before, after = stats["before"], stats["after"]
+    assert before["extra_sweep_solves"] >= 1 and before["extra_sweep_solves_after_filter"] == 0
+    assert after["extra_sweep_solves"] == before["extra_sweep_solves"] and after["extra_sweep_solves_after_filter"] >= 1
+    assert "extra_sweep_solves_after_filter" not in stats["none"]
+    stretch_before, stretch_after = before["per_frame"]["stretch"], after["per_frame"]["stretch"]
+    assert max(stretch_after) < max(stretch_before) - 0.05
+    assert all(a <= b + 1e-6 for a, b in zip(stretch_after, stretch_before))
+    assert max(after["per_frame"]["penetration"]) == 0.0
+    settings = pb4u_cpp.load_scene_text(f'[garment]\nmesh = "{small_garment}"\n[simulation]\n'
+                                        'extra_sweeps_after_filter = true\n', tmp_path / "after.toml")
+    assert settings.extra_sweeps_after_filter and not pb4u_cpp.RunSettings().extra_sweeps_after_filter
