@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import hashlib
 import json
 import os
 import platform
@@ -345,6 +346,16 @@ def judge(stats: dict) -> tuple[bool, dict]:
     return bool(ok), m
 
 
+def weights_digest(weights: Path | None) -> str:
+    """SHA-256 of the weight file a run used (None: the shipped default)."""
+    from pb4u._paths import asset_path
+    digest = hashlib.sha256()
+    with open(weights if weights is not None else asset_path("pb4u_default.h5"), "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
 def run_case(binary: Path, case: Case, solver: str, weights: Path | None, work: Path, threads: int,
              timeout: float) -> dict:
     tag = "".join(c if c.isalnum() else "_" for c in solver)
@@ -368,6 +379,7 @@ def run_case(binary: Path, case: Case, solver: str, weights: Path | None, work: 
         rc, err = None, f"timed out after {timeout:.0f} s"
     row = {"case": case.name, "what": case.what, "solver": solver, "frames": frames, "seconds": round(time.time() - started, 1),
            "rc": rc, "message": err.splitlines()[-1] if err else ""}
+    row["weights_sha256"] = weights_digest(weights)   # which weights ran it (pb4u.gates reads the rows by it)
     leftovers = [p.name for p in work.glob(f"{case.name}_{tag}.*")] if rc != 0 else []
     if rc == 0:
         s = json.loads(stats.read_text())

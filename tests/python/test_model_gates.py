@@ -239,3 +239,37 @@ def test_render_rewrites_the_document_from_the_json(gates, measured, tiny):
     out = folder / "again.md"
     assert gates.main(["--json", str(folder / "gates.json"), "--md", str(out), "--render"]) == 0
     assert out.read_text() == md == gates.document(result)
+
+
+def test_the_stability_gate_reads_the_suites_rows_of_these_weights(gates, tmp_path, sim_binary, monkeypatch):
+    """--stability-json: the gate counts tools/stability.py's rows of the measured method on these
+    very weights (their SHA-256), and is not measured while a case of the suite has no such row."""
+    from types import SimpleNamespace
+
+    from pb4u import stability as suite
+    from pb4u._paths import asset_path
+    weights = asset_path("pb4u_default.h5")
+    names = [f"case_{i}" for i in range(22)]
+    monkeypatch.setattr(suite, "build_cases", lambda work, quick, only=None: [SimpleNamespace(name=n) for n in names])
+    digest = suite.weights_digest(None)
+    assert digest == suite.weights_digest(weights) == gates.sha256(weights)
+    rows = [{"case": n, "solver": "gnn+vbd:20", "status": "pass" if i < 20 else "detected", "frames": 10,
+             "frames_done": 10, "message": "", "weights_sha256": digest} for i, n in enumerate(names)]
+    rows.append({"case": "case_0", "solver": "gnn", "status": "fail", "weights_sha256": digest})    # another method
+    rows.append({"case": "case_1", "solver": "gnn+vbd:20", "status": "fail", "weights_sha256": "0" * 64})
+    rows = rows[1:] + rows[:1]   # order does not matter
+
+    def gate(rows):
+        path = tmp_path / "stability.json"
+        path.write_text(json.dumps({"meta": {}, "rows": rows}))
+        out = tmp_path / "g.json"
+        assert gates.main(["--weights", str(weights), "--json", str(out), "--md", str(tmp_path / "G.md"), "--only",
+                           "stability", "--stability-json", str(path), "--binary", str(sim_binary),
+                           "--work", str(tmp_path / "work")]) == 0
+        return next(g for g in json.loads(out.read_text())["gates"] if g["name"] == "stability")
+
+    g = gate(rows)
+    assert g["measured"]["passed"] == 20 and g["measured"]["detected"] == 2 and g["pass"] is True
+    assert "read from" in g["commands"][0]
+    g = gate([r for r in rows if not (r["case"] == "case_5" and r["solver"] == "gnn+vbd:20")])
+    assert g["measured"] == gates.NOT_MEASURED and g["pass"] is None and "case_5" in g["note"]

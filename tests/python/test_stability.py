@@ -172,6 +172,7 @@ def test_fast_stability_cases_pass_or_are_detected(suite, sim_binary, tmp_path):
     rows.append(suite.run_case(sim_binary, cases["non_manifold"], "newton", None, tmp_path, 2, 300))
     extra = suite.run_case(sim_binary, cases["tiny_garment"], "vbd:1+x1.000001/10", None, tmp_path, 2, 300)
     assert extra["extra_sweep_solves"] >= 1 and "extra_sweep_solves" not in rows[-1]
+    assert extra["weights_sha256"] == suite.weights_digest(None) and len(extra["weights_sha256"]) == 64
     rows.append(extra)
     for r in rows:
         assert r["status"] in ("pass", "detected"), r

@@ -24,6 +24,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--skip-slow", action="store_true",
                    help="leave out the gates of minutes (200-frame runs, the levels, the speed)")
     p.add_argument("--slow", action="store_true", help="also run the stability suite's GNN cases (~12 min)")
+    p.add_argument("--stability-json", default="", metavar="STABILITY.json",
+                   help="instead of running the suite (--slow), read the stability gate from tools/stability.py's rows "
+                        "(docs/stability.json): every case with the measured method on these weights (by SHA-256)")
     p.add_argument("--study-json", default="", help="accuracy study (docs/accuracy_vs_time.json is the current "
                                                     "default's); without it the accuracy gate is not measured")
     p.add_argument("--results-json", default=str(ROOT / "docs" / "results.json"), help="pb4u.evaluate's rows")

@@ -506,6 +506,8 @@ class Measure:
         from pb4u import stability as suite
         work = self.inputs.work / "stability"
         cases = suite.build_cases(work, quick=False)
+        if getattr(self.args, "stability_json", ""):
+            return self.stability_read(Path(self.args.stability_json), [c.name for c in cases])
         rows = []
         started = time.time()
         for case in cases:
@@ -518,6 +520,24 @@ class Measure:
         return {"passed": sum(r["status"] == "pass" for r in rows), "detected": sum(r["status"] == "detected" for r in rows),
                 "failed": sum(r["status"] == "fail" for r in rows), "cases": len(rows), "rows": rows,
                 "minutes": (time.time() - started) / 60}
+
+    def stability_read(self, path: Path, names: list[str]):
+        """The stability gate from tools/stability.py's rows (--stability-json): every case of the
+        suite run with the measured method on these very weights (the rows' weights_sha256)."""
+        data = json.loads(path.read_text())
+        digest = sha256(Path(self.args.weights))
+        solver = self.solver()
+        mine = {r["case"]: r for r in data["rows"] if r["solver"] == solver and r.get("weights_sha256") == digest}
+        missing = [n for n in names if n not in mine]
+        if missing:
+            return NOT_MEASURED, (f"{rel(path)} has no {solver} rows of these weights (sha256 {digest[:12]}...) "
+                                  f"for {', '.join(missing)}")
+        rows = [{k: mine[n].get(k) for k in ("case", "status", "frames", "frames_done", "message")} for n in names]
+        self.commands["stability"] = [f"read from {rel(path)} (tools/stability.py, the solver {solver}, rows of these "
+                                      f"weights by their SHA-256; its commands are in docs/STABILITY.md)"]
+        return {"passed": sum(r["status"] == "pass" for r in rows), "detected": sum(r["status"] == "detected" for r in rows),
+                "failed": sum(r["status"] == "fail" for r in rows), "cases": len(rows), "rows": rows,
+                "source": rel(path)}
 
     def solver(self) -> str:
         """The measured method as tools/stability.py names it: gnn, or gnn+vbd:N with refinement."""
