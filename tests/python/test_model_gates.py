@@ -179,6 +179,9 @@ def test_judging_a_measurement(gates):
     assert gates.judge("free_fall_gap", {"gap": "inf"}) is False
     assert gates.judge("free_fall_gap", {"gap": "nan"}) is False
     assert gates.judge("stability", {"passed": 20}) is True
+    # the drape holds its height: a shirt flung upwards fails as one that slid down does
+    assert gates.judge("drape_drop", {"drop_m": 0.02, "moved_m": 0.02}) is True
+    assert gates.judge("drape_drop", {"drop_m": -154.0, "moved_m": 154.0}) is False
     assert gates.judge("stability", {"passed": 19}) is False
     assert gates.judge("demo_levels", {"stopped": 1, "p99": 1.0}) is False
     assert gates.judge("demo_levels", {"stopped": 0, "p99": None}) is False

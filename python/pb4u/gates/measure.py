@@ -72,7 +72,8 @@ GATES = [
     Gate("shirt_fall_stretch", "the same: p99 / max edge stretch over the run", "≤ 1.01 / 1.05",
          [("p99", "<=", 1.01), ("max", "<=", 1.05)], "fast"),
     Gate("drape_drop", f"assets/shirt.obj on the still assets/body.obj, {DRAPE_FRAMES} frames: mean height drop "
-         f"from frame 30 to {DRAPE_FRAMES}", "≤ 3 cm", [("drop_m", "<=", 0.03)], "minutes"),
+         f"from frame 30 to {DRAPE_FRAMES} (a rise counts as much as a drop: the shirt must hold its height)",
+         "≤ 3 cm", [("moved_m", "<=", 0.03)], "minutes"),
     Gate("drape_shape", f"the same: p99 / max stretch at frame {DRAPE_FRAMES}; share of vertices inside the body",
          "≤ 1.15 / 1.3; ≤ 1%", [("p99", "<=", 1.15), ("max", "<=", 1.3), ("inside", "<=", 0.01)], "minutes"),
     Gate("demo_levels", f"the tools/demo.sh scene with the guard on, the t-shirt at Lv1–Lv4, {DEMO_FRAMES} frames "
@@ -470,7 +471,8 @@ class Measure:
         run = self._drape()
         y = run["positions"][:, :, 1].astype(np.float64)
         self.commands["drape_drop"] = [run["command"]]
-        return {"drop_m": float(y[30].mean() - y[DRAPE_FRAMES].mean())}
+        drop = float(y[30].mean() - y[DRAPE_FRAMES].mean())
+        return {"drop_m": drop, "moved_m": abs(drop)}   # a shirt flung upwards does not hold either
 
     def drape_shape(self):
         run = self._drape()
