@@ -386,8 +386,9 @@ def run_case(binary: Path, case: Case, solver: str, weights: Path | None, work: 
         ok, m = judge(s)
         row.update(m, frames_done=s["frames"], ms_per_frame=s["ms_per_frame"]["median"],
                    triangles=s["triangles"], status="pass" if ok else "fail")
-        if "extra_sweep_solves" in s:   # --extra-sweeps-above was on
-            row["extra_sweep_solves"] = s["extra_sweep_solves"]
+        for key in ("extra_sweep_solves", "extra_sweep_solves_after_filter"):   # --extra-sweeps-above was on
+            if key in s:
+                row[key] = s[key]
     elif rc == 1 and "diverged at frame" in err and len(err.splitlines()) == 1 and not leftovers:
         row.update(status="detected", frames_done=int(err.split("diverged at frame ")[1].split(":")[0]) - 1)
     else:
