@@ -138,8 +138,9 @@ struct RunSettings {
     /// With `extra_sweeps_above` and the step filter: the same check once more on the filter's
     /// result, whose corrections (a vertex put back on the body while its neighbours moved on) can
     /// stretch an edge that the solve had left below the limit; the extra sweeps go on from the
-    /// filtered result, and the filter runs again on theirs.
-    bool extra_sweeps_after_filter = false;
+    /// filtered result, and the filter runs again on theirs. On the stability suite's 1,000-frame
+    /// walk at 100K triangles, the spikes past the guard's 1.5 that were left came from there.
+    bool extra_sweeps_after_filter = true;
 
     // ---- what is kept and written
     /// Output files, written as the frames are simulated by pb4u::run (a folder or name_####.obj,

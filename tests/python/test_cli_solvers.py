@@ -372,7 +372,7 @@ def test_extra_sweeps_after_the_step_filter(sim_binary, root, small_garment, tmp
     back on its surface while their neighbours stay where the sweeps left them, which stretches
     edges past the limit after a solve that had checked below it. --extra-sweeps-after-filter
     checks the filter's result too and sweeps on from there: those solves are counted on their own,
-    and every frame ends less stretched; off (the default) or with the extra sweeps off, none run."""
+    and every frame ends less stretched; off, or with the extra sweeps off, none run."""
     body = pb4u_cpp.load_mesh(str(root / "assets" / "body.obj"))
     bv = np.asarray(body.vertices, np.float32)
     motion = tmp_path / "rise.pc2"
@@ -381,8 +381,8 @@ def test_extra_sweeps_after_the_step_filter(sim_binary, root, small_garment, tmp
               "--frames", 4, "--threads", 1, "--solver", "vbd", "--vbd-iters", 10, "--max-stretch", 0,
               "--drift-stretch", 0, "--max-speed", 0, "--substep-motion", 0]
     stats = {}
-    for name, extra in (("before", ["--extra-sweeps-above", 1.2]),
-                        ("after", ["--extra-sweeps-above", 1.2, "--extra-sweeps-after-filter", "on"]),
+    for name, extra in (("before", ["--extra-sweeps-above", 1.2, "--extra-sweeps-after-filter", "off"]),
+                        ("after", ["--extra-sweeps-above", 1.2]),   # on by default
                         ("none", ["--extra-sweeps-above", 0, "--extra-sweeps-after-filter", "on"])):
         path = tmp_path / f"{name}.json"
         result = run(sim_binary, *common, *extra, "--stats-json", path)
@@ -397,5 +397,5 @@ def test_extra_sweeps_after_the_step_filter(sim_binary, root, small_garment, tmp
     assert all(a <= b + 1e-6 for a, b in zip(stretch_after, stretch_before))
     assert max(after["per_frame"]["penetration"]) == 0.0
     settings = pb4u_cpp.load_scene_text(f'[garment]\nmesh = "{small_garment}"\n[simulation]\n'
-                                        'extra_sweeps_after_filter = true\n', tmp_path / "after.toml")
-    assert settings.extra_sweeps_after_filter and not pb4u_cpp.RunSettings().extra_sweeps_after_filter
+                                        'extra_sweeps_after_filter = false\n', tmp_path / "after.toml")
+    assert not settings.extra_sweeps_after_filter and pb4u_cpp.RunSettings().extra_sweeps_after_filter
