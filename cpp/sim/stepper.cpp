@@ -390,24 +390,22 @@ public:
         guess_ = next.cast<double>();
         // the frame's own material and friction (a run's are its settings'; pb4u_cpp.Simulator's each step's)
         const EnergyConfig config = physics_config(friction_, in.params.friction);
+        // block descent on the step p from out (in place); a start search when `inertial` is given
+        auto sweeps = [&](const PhysicsStep& p, MatX3d& out, const BlockDescentOptions& o, const MatX3d* inertial) {
+            const VertexContacts* now = p.now != nullptr ? p.now : contacts_now();
+            return vbd_->refine(*p.x_t, *p.v_t, in.params.material, p.dt, p.acceleration, config, p.body_end, now,
+                                physics_->pinned(), p.targets, o, out, inertial);
+        };
         physics_->advance(
             in, next,
             [&](const PhysicsStep& p, MatX3d& out) {
                 out = *p.start;
-                const VertexContacts* now = p.now != nullptr ? p.now : contacts_now();
-                auto sweeps = [&](const BlockDescentOptions& o, const MatX3d* inertial) {
-                    return vbd_->refine(*p.x_t, *p.v_t, in.params.material, p.dt, p.acceleration, config, p.body_end,
-                                        now, physics_->pinned(), p.targets, o, out, inertial);
-                };
-                start_ = sweeps(options_, p.inertial).start;
-                extra_->apply(*physics_, out, [&](const BlockDescentOptions& more) { sweeps(more, nullptr); });
+                start_ = sweeps(p, out, options_, p.inertial).start;
+                extra_->apply(*physics_, out, [&](const BlockDescentOptions& more) { sweeps(p, out, more, nullptr); });
             },
             &guess_, options_.start_search, [&](const PhysicsStep& p, MatX3d& out) {
-                const VertexContacts* now = p.now != nullptr ? p.now : contacts_now();
-                return extra_->apply_filtered(*physics_, out, [&](const BlockDescentOptions& more) {
-                    vbd_->refine(*p.x_t, *p.v_t, in.params.material, p.dt, p.acceleration, config, p.body_end, now,
-                                 physics_->pinned(), p.targets, more, out, nullptr);
-                });
+                return extra_->apply_filtered(*physics_, out,
+                                              [&](const BlockDescentOptions& more) { sweeps(p, out, more, nullptr); });
             });
         time("vbd", ms_since(t0));
         physics_->time_filter(time);
