@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import hashlib
 import json
 import os
 import platform
@@ -347,13 +346,10 @@ def judge(stats: dict) -> tuple[bool, dict]:
 
 
 def weights_digest(weights: Path | None) -> str:
-    """SHA-256 of the weight file a run used (None: the shipped default)."""
+    """SHA-256 of the weight file a run used (None: the shipped default), as pb4u.gates names weights."""
     from pb4u._paths import asset_path
-    digest = hashlib.sha256()
-    with open(weights if weights is not None else asset_path("pb4u_default.h5"), "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
+    from pb4u.gates.measure import sha256
+    return sha256(Path(weights) if weights is not None else asset_path("pb4u_default.h5"))
 
 
 def run_case(binary: Path, case: Case, solver: str, weights: Path | None, work: Path, threads: int,

@@ -213,6 +213,15 @@ def speed_trade(gates: list[dict], alone: dict | None, alone_name: str, sha: str
 
 # ---------------------------------------------------------------- inputs
 
+STABILITY_KEYS = ("case", "status", "frames", "frames_done", "message")   # what the gate keeps of a suite row
+
+
+def stability_counts(rows: list[dict]) -> dict:
+    """The stability gate's measurement from the suite's rows of every case."""
+    return {"passed": sum(r["status"] == "pass" for r in rows), "detected": sum(r["status"] == "detected" for r in rows),
+            "failed": sum(r["status"] == "fail" for r in rows), "cases": len(rows), "rows": rows}
+
+
 def sha256(path: Path) -> str:
     digest = hashlib.sha256()
     with open(path, "rb") as f:
@@ -508,20 +517,18 @@ class Measure:
         from pb4u import stability as suite
         work = self.inputs.work / "stability"
         cases = suite.build_cases(work, quick=False)
-        if getattr(self.args, "stability_json", ""):
+        if self.args.stability_json:
             return self.stability_read(Path(self.args.stability_json), [c.name for c in cases])
         rows = []
         started = time.time()
         for case in cases:
             row = suite.run_case(self.sim.binary, case, self.solver(), Path(self.weights), work, self.sim.threads, 1800.0)
-            rows.append({k: row.get(k) for k in ("case", "status", "frames", "frames_done", "message")})
+            rows.append({k: row.get(k) for k in STABILITY_KEYS})
             print(f"   stability {case.name}: {row['status']}", file=sys.stderr, flush=True)
         self.commands["stability"] = [
             f"tools/stability.py's cases (build_cases, quick off) run by its run_case with the solver {self.solver()} only, "
             f"--weights {self.sim.shown_weights}, {self.sim.threads} thread(s): guard at its defaults"]
-        return {"passed": sum(r["status"] == "pass" for r in rows), "detected": sum(r["status"] == "detected" for r in rows),
-                "failed": sum(r["status"] == "fail" for r in rows), "cases": len(rows), "rows": rows,
-                "minutes": (time.time() - started) / 60}
+        return stability_counts(rows) | {"minutes": (time.time() - started) / 60}
 
     def stability_read(self, path: Path, names: list[str]):
         """The stability gate from tools/stability.py's rows (--stability-json): every case of the
@@ -534,12 +541,10 @@ class Measure:
         if missing:
             return NOT_MEASURED, (f"{rel(path)} has no {solver} rows of these weights (sha256 {digest[:12]}...) "
                                   f"for {', '.join(missing)}")
-        rows = [{k: mine[n].get(k) for k in ("case", "status", "frames", "frames_done", "message")} for n in names]
+        rows = [{k: mine[n].get(k) for k in STABILITY_KEYS} for n in names]
         self.commands["stability"] = [f"read from {rel(path)} (tools/stability.py, the solver {solver}, rows of these "
                                       f"weights by their SHA-256; its commands are in docs/STABILITY.md)"]
-        return {"passed": sum(r["status"] == "pass" for r in rows), "detected": sum(r["status"] == "detected" for r in rows),
-                "failed": sum(r["status"] == "fail" for r in rows), "cases": len(rows), "rows": rows,
-                "source": rel(path)}
+        return stability_counts(rows) | {"source": rel(path)}
 
     def solver(self) -> str:
         """The measured method as tools/stability.py names it: gnn, or gnn+vbd:N with refinement."""

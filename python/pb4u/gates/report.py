@@ -42,7 +42,7 @@ def measure_all(args, selected: set[str]) -> dict:
             reason = None
             if gate.name not in selected:
                 reason = "not selected (--only)"
-            elif gate.cost == "slow" and not (args.slow or getattr(args, "stability_json", "")):
+            elif gate.cost == "slow" and not (args.slow or args.stability_json):
                 reason = "slow (the stability suite, about 12 minutes): run with --slow"
             elif gate.cost == "minutes" and args.skip_slow:
                 reason = "skipped (--skip-slow)"
