@@ -150,7 +150,65 @@ def summarise(rows: list[dict]) -> list[dict]:
     return out
 
 
-def write_markdown(path: Path, table: list[dict], meta: dict) -> None:
+ABLATIONS = ("no_propagation_control", "no_update_scaling", "mgn")
+
+
+def paired(rows: list[dict], resamples: int = 10000, seed: int = 0) -> list[dict]:
+    """The full model against each ablation on the same rollouts (garment, motion and level): per
+    garment set, level and ablation, the mean of the paired differences of total loss (full − the
+    ablation; below zero: full is better), its 95% bootstrap interval (percentiles of `resamples`
+    means of the differences drawn with replacement, a fixed seed) and on how many of the rollouts
+    full is better. A rollout one of the two did not finish is left out of the pair."""
+    by_rollout = defaultdict(dict)
+    for r in rows:
+        if r.get("finite", True):
+            by_rollout[(r["set"], r["level"], r["garment"], r["motion"])][r["variant"]] = r["total_loss"]
+    rng = np.random.default_rng(seed)
+    out = []
+    for gset, level in sorted({(k[0], k[1]) for k in by_rollout}):
+        cells = [v for k, v in by_rollout.items() if k[:2] == (gset, level) and "full" in v]
+        for ablation in ABLATIONS:
+            d = np.array([v["full"] - v[ablation] for v in cells if ablation in v])
+            if len(d) == 0:
+                continue
+            means = d[rng.integers(0, len(d), size=(resamples, len(d)))].mean(axis=1)
+            low, high = np.percentile(means, [2.5, 97.5])
+            out.append({"garments": gset, "level": level, "ablation": ablation, "rollouts": int(len(d)),
+                        "mean_difference": float(d.mean()), "low": float(low), "high": float(high),
+                        "full_better": int((d < 0).sum())})
+    return out
+
+
+def paired_lines(comparisons: list[dict]) -> list[str]:
+    """The paired comparison as a section of the document, with its verdict per pair."""
+    if not comparisons:
+        return []
+    def verdict(c: dict) -> str:
+        if c["high"] < 0:
+            return "full better"
+        if c["low"] > 0:
+            return "full worse"
+        return "not distinguished"
+    lines = ["## Paired comparison: full against each ablation", "",
+             "The same rollouts (garment, motion, level) run by both models: the mean of the differences of "
+             "total loss, full − the ablation (below zero: full is better), with its 95% bootstrap interval "
+             "(10,000 resamples of the rollouts, a fixed seed; with three rollouts the interval is a rough "
+             "one), and on how many rollouts full is better. Where the interval holds zero, these rollouts do "
+             "not tell the two apart.", "",
+             "| garments | level | against | rollouts | mean difference (J a frame) | 95% interval | full better on | verdict |",
+             "|---|---|---|---|---|---|---|---|"]
+    for c in comparisons:
+        garments = {"project": "project", "held_out": "held-out", "makehuman": "MakeHuman"}.get(c["garments"], c["garments"])
+        lines.append(f"| {garments} | Lv{c['level']} | {c['ablation']} | {c['rollouts']} | "
+                     f"{c['mean_difference']:+.2e} | [{c['low']:+.2e}, {c['high']:+.2e}] | "
+                     f"{c['full_better']} of {c['rollouts']} | {verdict(c)} |")
+    counts = {v: sum(verdict(c) == v for c in comparisons) for v in ("full better", "full worse", "not distinguished")}
+    lines += ["", f"Of {len(comparisons)} pairs: full better on {counts['full better']}, worse on "
+              f"{counts['full worse']}, not distinguished on {counts['not distinguished']}.", ""]
+    return lines
+
+
+def write_markdown(path: Path, table: list[dict], meta: dict, comparisons: list[dict] | None = None) -> None:
     variants = sorted({r["variant"] for r in table}, key=lambda v: ["full", "no_propagation_control",
                                                                      "no_update_scaling", "mgn"].index(v)
                       if v in ("full", "no_propagation_control", "no_update_scaling", "mgn") else 9)
@@ -183,7 +241,9 @@ def write_markdown(path: Path, table: list[dict], meta: dict) -> None:
             lines.append(f"| Lv{r['level']} | {r['variant']} | {100 * r['penetration']:.2f}% | {r['max_stretch']:.3f} | "
                          f"{r['K']} | {r['rollouts']} |")
         lines.append("")
-    lines += meta.get("notes", [])
+    lines += paired_lines(comparisons or [])
+    for note in meta.get("notes", []):   # one paragraph each
+        lines += [note, ""]
     write_atomic(path, "\n".join(lines) + "\n")
 
 
@@ -310,7 +370,7 @@ def publish(args, rows: list[dict], meta: dict) -> int:
     table = summarise(rows)
     if args.json:
         write_atomic(Path(args.json), json.dumps(table, indent=1))
-    write_markdown(Path(args.out), table, meta)
+    write_markdown(Path(args.out), table, meta, paired(rows))
     print(json.dumps({"out": args.out, "rows": len(table)}))
     return 0
 

@@ -135,3 +135,36 @@ def test_rows_resume_and_merge_across_processes(eval_set, tmp_path, capsys):
     assert main(["--from-rows", str(tmp_path / "empty.jsonl"), "--out", str(out)]) == 1
     with pytest.raises(SystemExit):
         main(["--out", str(out)])   # neither rollouts to run nor rows to merge
+
+
+def test_paired_comparison_tells_better_worse_and_undecided_apart(tmp_path):
+    from pb4u.evaluate import paired, write_markdown, summarise
+    rows = []
+    for k, motion in enumerate(["walk", "raise", "spin", "bow", "jump", "turn"]):
+        base = 0.05 + 0.01 * k   # rollouts differ far more than the models
+        losses = {"full": base, "no_propagation_control": base + 0.002,          # full better on every rollout
+                  "no_update_scaling": base - 0.003,                              # full worse on every rollout
+                  "mgn": base + (0.004 if k % 2 else -0.004)}                     # either way
+        for variant, loss in losses.items():
+            rows.append({"set": "project", "level": 3, "garment": "tshirt/lv3", "motion": motion, "variant": variant,
+                         "total_loss": loss, "finite": True, "penetration": 0.0, "max_stretch": 1.1,
+                         "triangles": 100, "K": 4})
+    for variant in ("full", "no_propagation_control", "no_update_scaling", "mgn"):   # full blew up here: no pair
+        rows.append(dict(rows[-1], motion="fell", variant=variant, total_loss=float("nan") if variant == "full" else 0.1,
+                         finite=variant != "full"))
+    got = {c["ablation"]: c for c in paired(rows)}
+    assert set(got) == {"no_propagation_control", "no_update_scaling", "mgn"}
+    npc, nus, mgn = got["no_propagation_control"], got["no_update_scaling"], got["mgn"]
+    assert npc["rollouts"] == 6 and npc["full_better"] == 6
+    assert npc["mean_difference"] == pytest.approx(-0.002) and npc["high"] < 0
+    assert nus["full_better"] == 0 and nus["low"] > 0
+    assert mgn["full_better"] == 3 and mgn["low"] < 0 < mgn["high"]
+    assert paired(rows) == paired(rows)   # a fixed seed: the same document every time
+    out = tmp_path / "RESULTS.md"
+    write_markdown(out, summarise([r for r in rows if r["finite"]]),
+                   {"date": "d", "machine": "m", "command": "c", "models": "x", "training": "t", "refine": 20},
+                   paired(rows))
+    text = out.read_text()
+    assert "## Paired comparison" in text
+    assert "| project | Lv3 | no_update_scaling | 6 |" in text and "full worse" in text
+    assert "full better on 1, worse on 1, not distinguished on 1" in text
