@@ -24,6 +24,8 @@ py::dict report_dict(const BlockDescentReport& r) {
     py::dict d;
     d["iterations"] = r.iterations;
     d["energy_history"] = r.energy_history;
+    d["sweep_ms"] = r.sweep_ms;
+    d["iteration_ms"] = r.iteration_ms;
     d["rejected"] = r.rejected;
     d["accelerated"] = r.accelerated;
     d["largest_move"] = r.largest_move;
@@ -52,7 +54,8 @@ void bind_block_descent(py::module_& m) {
                 const Material& material, double dt, const std::array<double, 3>& acceleration, double collision_weight,
                 double collision_epsilon, double friction, const BodyQuery* body_next, const py::object& contact_t,
                 const py::object& pinned, const py::object& pin_targets, int iterations, double chebyshev_rho,
-                int requery_iterations, double contact_radius, bool record_energy, bool start_search, bool rigid_shift) {
+                int requery_iterations, double contact_radius, bool record_energy, bool start_search, bool rigid_shift,
+                bool record_time) {
                  const Index V = b.energy().num_vertices();
                  const MatX3d xt = points_of(x_t, "x_t", V), vt = points_of(v_t, "v_t", V);
                  const EnergyConfig config = energy_config(collision_weight, collision_epsilon, friction);
@@ -66,6 +69,7 @@ void bind_block_descent(py::module_& m) {
                  o.requery_iterations = requery_iterations;
                  o.contact_radius = contact_radius;
                  o.record_energy = record_energy;
+                 o.record_time = record_time;
                  o.start_search = start_search;
                  o.rigid_shift = rigid_shift;
                  MatX3d x;
@@ -93,12 +97,15 @@ void bind_block_descent(py::module_& m) {
              py::arg("requery_iterations") = BlockDescentOptions{}.requery_iterations,
              py::arg("contact_radius") = BlockDescentOptions{}.contact_radius, py::arg("record_energy") = false,
              py::arg("start_search") = false, py::arg("rigid_shift") = BlockDescentOptions{}.rigid_shift,
+             py::arg("record_time") = false,
              "One frame from x_t with per-frame velocity v_t (V, 3 float32): returns (x_next, report). Starts from\n"
              "x0 when given (refinement of a guess), else from x_t + v_t. body_next is the body's BodyQuery at t+1;\n"
              "contact_t the friction contacts at t (dict of point, normal, active, body_motion as for Energy.terms);\n"
              "pinned / pin_targets hold vertices; chebyshev_rho 0 turns the acceleration off. report: iterations,\n"
              "energy_history (with record_energy: the potential at the start and after each sweep), rejected,\n"
-             "accelerated, largest_move, shift, start. rigid_shift (without pins): before each sweep, move the whole\n"
+             "accelerated, largest_move, shift, start, and with record_time sweep_ms and iteration_ms (each\n"
+             "iteration's sweep, and the whole iteration with its body query, shift and Chebyshev step, in ms).\n"
+             "rigid_shift (without pins): before each sweep, move the whole\n"
              "garment by the translation that lowers the potential most; report['shift'] is the length of their sum.\n"
              "start_search (with x0): start from the lowest potential of x0, x_t + v_t\n"
              "and, clear of the body, x_t + v_t + dt²·acceleration; report['start'] names it ('guess', 'inertial',\n"

@@ -10,7 +10,8 @@ float32, no_grad, body contact through pb4u_cpp as in the reference rollout), bo
 `--threads` threads, each in its own process so that peak memory is the engine's own. It also
 measures the machine's SGEMM throughput (torch.matmul, 2048², same threads) and reports the
 dense layers' FLOP rate against it. Writes docs/BENCHMARKS.md and, with --json, one row per
-level and model.
+level and model. Then block descent (the sweeps of `--refine N`): the median ms of one sweep and of
+one iteration at each level, with the targets for it (tools/bench_vbd.py studies it in full).
 """
 from __future__ import annotations
 
@@ -26,7 +27,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "python"))
 from pb4u.bench import STAGES, run_worker  # noqa: E402  (the workers, each in its own process)
+from pb4u.catalog import write_atomic  # noqa: E402
 TARGET_MS = {("default", 1): 30.0, ("default", 4): 150.0}
+VBD_TARGET_MS = {1: 1.5, 4: 6.0}   # one block descent iteration on 2 cores
 PAPER_SIZE = {"latent": 128, "hidden_layers": 2, "mgn_layers": 15}
 
 
@@ -61,7 +64,7 @@ def machine() -> str:
     return describe()
 
 
-def write_markdown(rows, sgemm, args, path: Path, command: str) -> None:
+def write_markdown(rows, sgemm, args, path: Path, command: str, vbd: list[dict] | None = None) -> None:
     lines = [
         "# Engine benchmark: libpb4u against the torch reference", "",
         f"Measured {datetime.date.today().isoformat()} on {machine()}, with `{command}`.", "",
@@ -92,8 +95,9 @@ def write_markdown(rows, sgemm, args, path: Path, command: str) -> None:
     for model in dict.fromkeys(r["model"] for r in rows):
         lines.append(f"| {model} | " + " | ".join(f"{1e6 * r['cpp_ms'] / (r['vertices'] * max(r['K'], 1)):.0f}"
                                                    for r in rows if r["model"] == model) + " |")
+    lines += vbd_lines(vbd or [])
     lines += ["", "## Targets", ""]
-    checks = targets(rows, sgemm)
+    checks = targets(rows, sgemm) + vbd_targets(vbd or [])
     for check in checks:
         lines.append(f"- {check}")
     missed = " ".join(checks)
@@ -113,7 +117,66 @@ def write_markdown(rows, sgemm, args, path: Path, command: str) -> None:
                      "with the level, and timings on this shared machine vary by ±20% from run to run.")
     if notes:
         lines += ["", "## Why targets are missed", ""] + [f"- {n}" for n in notes]
-    path.write_text("\n".join(lines) + "\n")
+    write_atomic(path, "\n".join(lines) + "\n")
+
+
+def vbd_rows(levels, threads: int, sweeps: int = 20, repeats: int = 5) -> list[dict]:
+    """One row per level for block descent (`--refine N`'s sweeps, tools/bench_vbd.py's frame: the frame
+    after one converged Newton frame from rest): the median ms of one sweep and of one whole
+    iteration with Chebyshev acceleration, by the solver's own clock, over `repeats` steps of `sweeps`."""
+    import pb4u_cpp
+    from pb4u._paths import asset_path
+    sys.path.insert(0, str(ROOT / "tools"))
+    from bench_vbd import make_frame, time_step, timed_steps
+    mesh = pb4u_cpp.load_mesh(str(asset_path("body.obj")))
+    body = (np.ascontiguousarray(mesh.vertices, np.float32), np.ascontiguousarray(mesh.faces, np.int32))
+    query = pb4u_cpp.BodyQuery(*body)
+    pb4u_cpp.set_num_threads(threads)
+    rho = pb4u_cpp.BlockDescent.default_chebyshev_rho
+    out = []
+    for level in levels:
+        rest, faces, x0, x1, _ = make_frame(level, body, 200)
+        v_t = np.ascontiguousarray(x1 - x0, np.float32)
+        vbd = pb4u_cpp.BlockDescent(rest, faces)
+        time_step(vbd, x1, v_t, query, sweeps, rho, 1)   # warm-up
+        t = timed_steps(vbd, x1, v_t, query, sweeps, rho, repeats)
+        out.append({"level": level, "vertices": len(rest), "threads": threads, "sweeps": sweeps,
+                    "sweep_ms": t["sweep"], "iteration_ms": t["iteration"], "step_ms": t["step"]})
+        print(f"Lv{level} block descent: sweep {t['sweep']:.2f} ms, iteration {t['iteration']:.2f} ms", file=sys.stderr)
+    return out
+
+
+def vbd_lines(rows: list[dict]) -> list[str]:
+    if not rows:
+        return []
+    lines = ["", "## Block descent", "",
+             f"One iteration of block descent (`pb4u_sim --refine N` runs N of them after each network step) with "
+             f"{rows[0]['threads']} threads, on the frame after one converged Newton frame from rest (tools/bench_vbd.py's "
+             f"frame, which docs/BLOCK_DESCENT.md studies in full): the median over {rows[0]['sweeps']} iterations of "
+             "5 steps, by the solver's own clock. *Iteration*: the sweep, the rigid shift before it, the Chebyshev "
+             "step and, in the first 8, the body query.", "",
+             "| level | vertices | sweep ms | iteration ms | ns per vertex and iteration | target ms |",
+             "|---|---|---|---|---|---|"]
+    for r in rows:
+        target = VBD_TARGET_MS.get(r["level"])
+        lines.append(f"| Lv{r['level']} | {r['vertices']} | {r['sweep_ms']:.2f} | {r['iteration_ms']:.2f} | "
+                     f"{1e6 * r['iteration_ms'] / r['vertices']:.0f} | " + (f"{target:.1f}" if target else "–") + " |")
+    return lines
+
+
+def vbd_targets(rows: list[dict]) -> list[str]:
+    out = []
+    for r in rows:
+        limit = VBD_TARGET_MS.get(r["level"])
+        if limit is not None:
+            ok = r["iteration_ms"] <= limit and r["threads"] >= 2
+            out.append(f"{'met' if ok else 'MISSED'}: one block descent iteration at most {limit:.1f} ms at Lv{r['level']} "
+                       f"on 2 cores: {r['iteration_ms']:.2f} ms with {r['threads']} threads")
+    if len(rows) > 1:
+        first, last = (1e6 * r["iteration_ms"] / r["vertices"] for r in (rows[0], rows[-1]))
+        out.append(f"{'met' if last <= 1.1 * first else 'MISSED'}: block descent's cost linear in vertices (within 10%): "
+                   f"{first:.0f} ns a vertex at Lv{rows[0]['level']}, {last:.0f} ns at Lv{rows[-1]['level']}")
+    return out
 
 
 def targets(rows, sgemm) -> list[str]:
@@ -148,8 +211,9 @@ def main(argv=None) -> int:
     p.add_argument("--frames", type=int, default=20, help="timed frames per run")
     p.add_argument("--warmup", type=int, default=3, help="untimed frames first")
     p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--json", help="write one row per level and model")
+    p.add_argument("--json", help="write the rows: {'engine': one per level and model, 'block_descent': one per level}")
     p.add_argument("--out", default=str(ROOT / "docs" / "BENCHMARKS.md"))
+    p.add_argument("--no-vbd", action="store_true", help="leave out the block descent rows")
     args = p.parse_args(argv)
 
     from pb4u._paths import asset_path
@@ -184,11 +248,12 @@ def main(argv=None) -> int:
                 print(f"Lv{level} {model:7s} tris {row['triangles']:6d} K {row['K']:3d}  C++ {row['cpp_ms']:8.1f} ms  "
                       f"torch {row['torch_ms']:8.1f} ms  {row['ratio']:5.1f}×  MLP {row['gflops']:5.0f} GFLOP/s "
                       f"({100 * row['gflops'] / sgemm:.0f}% of SGEMM)  RSS {row['peak_rss_mb']:.0f} MB")
-    write_markdown(rows, sgemm, args, Path(args.out), command)
-    for line in targets(rows, sgemm):
+    vbd = [] if args.no_vbd else vbd_rows(levels, args.threads)
+    write_markdown(rows, sgemm, args, Path(args.out), command, vbd)
+    for line in targets(rows, sgemm) + vbd_targets(vbd):
         print(line)
     if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=1) + "\n")
+        write_atomic(Path(args.json), json.dumps({"engine": rows, "block_descent": vbd}, indent=1) + "\n")
     print(f"wrote {args.out}" + (f" and {args.json}" if args.json else ""))
     return 0
 

@@ -7,10 +7,12 @@ For each level (the t-shirt at Lv1–Lv4 on the still sample body, 30 fps, gravi
 training's collision penalty, no friction) it takes the frame after one converged Newton frame from
 rest, solves that frame by Newton's method to convergence (E*), and runs block descent from its
 inertial prediction (E0): the relative gap (E − E*)/(E0 − E*) after 1 to 200 sweeps, with and
-without Chebyshev acceleration. The time of one sweep is the median difference between steps of
-`--sweeps` and 2×`--sweeps` sweeps (so it leaves out the conversions and the contact queries of the
-first sweeps); the time of a whole step of `--sweeps` sweeps is given beside it. Writes
-docs/BLOCK_DESCENT.md and, with --json, one row per level and thread count.
+without Chebyshev acceleration. Times come from the solver's own clock (`record_time`): the median
+sweep (the colours' vertex solves), the same without bending (what the hinges cost), and the median
+whole iteration with Chebyshev acceleration (sweep, rigid shift, Chebyshev step and, in the first
+sweeps, the body query), against which the targets are held; the wall time of a whole step of
+`--sweeps` sweeps is given beside them. Writes docs/BLOCK_DESCENT.md and, with --json, one row per
+level and thread count.
 """
 from __future__ import annotations
 
@@ -65,14 +67,29 @@ def gaps(history, e0: float, e_opt: float) -> dict[int, float]:
     return {k: (history[k] - e_opt) / (e0 - e_opt) for k in GAP_SWEEPS if k < len(history)}
 
 
-def time_step(vbd, x_t, v_t, query, sweeps: int, rho: float, repeats: int, rigid_shift: bool = True) -> float:
+def time_step(vbd, x_t, v_t, query, sweeps: int, rho: float, repeats: int, rigid_shift: bool = True, **options) -> float:
     times = []
-    extra = {} if rigid_shift else {"rigid_shift": False}   # a baseline build may have no rigid shift
+    extra = dict(options) if rigid_shift else dict(options, rigid_shift=False)   # a baseline build may have no rigid shift
     for _ in range(repeats):
         t0 = time.perf_counter()
         vbd.step(x_t, v_t, friction=0.0, body_next=query, iterations=sweeps, chebyshev_rho=rho, **extra)
         times.append(1e3 * (time.perf_counter() - t0))
     return float(np.median(times))
+
+
+def timed_steps(vbd, x_t, v_t, query, sweeps: int, rho: float, repeats: int, **options) -> dict[str, float]:
+    """`repeats` steps of `sweeps` sweeps timed by the solver's own clock (record_time): the median ms
+    of one sweep and of one whole iteration (its body query, rigid shift and Chebyshev step too) over
+    every iteration of every run, and the median wall ms of a whole step."""
+    sweep, iteration, step = [], [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        _, r = vbd.step(x_t, v_t, friction=0.0, body_next=query, iterations=sweeps, chebyshev_rho=rho,
+                        record_time=True, **options)
+        step.append(1e3 * (time.perf_counter() - t0))
+        sweep += r["sweep_ms"]
+        iteration += r["iteration_ms"]
+    return {"sweep": float(np.median(sweep)), "iteration": float(np.median(iteration)), "step": float(np.median(step))}
 
 
 def worker(args) -> int:
@@ -132,12 +149,23 @@ def bench_level(level: int, threads: list[int], body, args) -> list[dict]:
         row = {"level": level, "vertices": len(rest), "triangles": len(faces), "colours": vbd.num_colours,
                "threads": n, "sweeps": args.sweeps, "repeats": args.repeats, "rho": rho_default, "newton_converged": bool(rep["converged"]),
                "newton_iterations": int(rep["iterations"]), "newton_ms": newton_ms, "gap": accuracy}
-        for name, rho in (("plain", 0.0), ("chebyshev", rho_default)):
-            time_step(vbd, x_t, v_t, query, args.sweeps, rho, 1)   # warm-up: buffers and thread team
-            short = time_step(vbd, x_t, v_t, query, args.sweeps, rho, args.repeats)
-            long = time_step(vbd, x_t, v_t, query, 2 * args.sweeps, rho, args.repeats)
-            row[f"{name}_sweep_ms"] = (long - short) / args.sweeps
-            row[f"{name}_step_ms"] = short
+        # the same sweeps without bending (material bending 0): what the hinges cost
+        flat = pb4u_cpp.Material()
+        flat.bending = 0.0
+        kinds = {"plain": (0.0, {}), "chebyshev": (rho_default, {}), "no_bending": (0.0, {"material": flat})}
+        for rho, options in kinds.values():
+            time_step(vbd, x_t, v_t, query, args.sweeps, rho, 1, **options)   # warm-up: buffers and thread team
+        # in rounds, the kinds taken in turns, and the median over the rounds: a shared machine's slow
+        # spells then fall on every kind alike and on few rounds
+        rounds = {name: [] for name in kinds}
+        for _ in range(args.rounds):
+            for name, (rho, options) in kinds.items():
+                rounds[name].append(timed_steps(vbd, x_t, v_t, query, args.sweeps, rho, args.repeats, **options))
+        for name in ("plain", "chebyshev"):
+            for key in ("sweep", "iteration", "step"):
+                row[f"{name}_{key}_ms"] = float(np.median([t[key] for t in rounds[name]]))
+        row["plain_sweep_ms_no_bending"] = float(np.median([t["sweep"] for t in rounds["no_bending"]]))
+        row["rounds"] = args.rounds
         # the same whole step without the rigid shift before each sweep: what the shift costs
         row["chebyshev_unshifted_step_ms"] = time_step(vbd, x_t, v_t, query, args.sweeps, rho_default, args.repeats,
                                                        rigid_shift=False)
@@ -149,7 +177,8 @@ def bench_level(level: int, threads: list[int], body, args) -> list[dict]:
                 row["baseline"] = args.baseline_label or args.baseline
         rows.append(row)
         print(f"Lv{level} V {row['vertices']:6d} colours {row['colours']:2d} threads {n}: sweep "
-              f"{row['plain_sweep_ms']:.2f} ms (Chebyshev {row['chebyshev_sweep_ms']:.2f}), step of {args.sweeps} "
+              f"{row['plain_sweep_ms']:.2f} ms (no bending {row['plain_sweep_ms_no_bending']:.2f}), iteration "
+              f"{row['chebyshev_iteration_ms']:.2f} ms with Chebyshev, step of {args.sweeps} "
               f"{row['chebyshev_step_ms']:.1f} ms; gap after 20/100/200 sweeps "
               + " / ".join(f"{accuracy['chebyshev'].get(k, float('nan')):.1e}" for k in (20, 100, 200))
               + " (plain " + " / ".join(f"{accuracy['plain'].get(k, float('nan')):.1e}" for k in (20, 100, 200))
@@ -167,19 +196,31 @@ def write_markdown(rows, args, path: Path, command: str, load: tuple[str, str], 
         + "", "",
         "The t-shirt at each level on the still sample body, 30 fps, gravity, cotton, the training's collision "
         f"penalty ({defaults.text(defaults.SOLVER_COLLISION_WEIGHT)}, ε = 2 mm), no friction; the frame after one converged Newton frame from rest. "
-        f"*Sweep* is the median over {args.repeats} runs of (time of {2 * args.sweeps} sweeps − time of "
-        f"{args.sweeps}) / {args.sweeps}; *step* is a whole step of {args.sweeps} sweeps (conversions, body queries "
-        f"before each of the first 8 sweeps, the rigid shift before each sweep, the sweeps); *no shift*: the same step "
-        f"without the rigid shift. Chebyshev: ρ = {rows[0]['rho']}, each extrapolation checked "
-        "against a full evaluation of the potential.", "",
-        "| level | vertices | colours | threads | sweep ms | sweep ms, Chebyshev | step ms, Chebyshev | step ms, no shift | step ms / sweeps | target ms/sweep (2 cores) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        + (f"*Sweep*: the median over {rows[0].get('rounds', 1)} rounds (plain, Chebyshev and no bending taken in turns) "
+           f"of the median over the {args.sweeps} sweeps of {args.repeats} steps of one sweep (the colours' "
+           "vertex solves), timed by the solver's own clock (`record_time`); *no bending*: the same with the "
+           "material's bending at 0, so the difference is what the hinges cost; *iteration*: the median of a whole "
+           f"iteration with Chebyshev acceleration, its sweep, the rigid shift before it, its Chebyshev step and, in "
+           f"the first 8, the body query; *step*: the wall time of a whole step of {args.sweeps} iterations (with the "
+           "conversions and the first body query); *no shift*: the same step without the rigid shift."
+           if "chebyshev_iteration_ms" in rows[0] else
+           f"*Sweep* is the median over {args.repeats} runs of (time of {2 * args.sweeps} sweeps − time of "
+           f"{args.sweeps}) / {args.sweeps}; *step* is a whole step of {args.sweeps} sweeps (conversions, body queries "
+           f"before each of the first 8 sweeps, the rigid shift before each sweep, the sweeps); *no shift*: the same step "
+           f"without the rigid shift.")
+        + f" Chebyshev: ρ = {rows[0]['rho']}, each extrapolation checked against a full evaluation of the potential.", "",
+        "| level | vertices | colours | threads | sweep ms | sweep ms, no bending | sweep ms, Chebyshev | iteration ms, Chebyshev | step ms, Chebyshev | step ms, no shift | step ms / sweeps | target ms/iteration (2 cores) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
+
+    def cell(r, key, digits):
+        return f"{r[key]:.{digits}f}" if key in r else "–"
     for r in rows:
         target = TARGET_MS.get(r["level"])
         lines.append(f"| Lv{r['level']} | {r['vertices']} | {r['colours']} | {r['threads']} | {r['plain_sweep_ms']:.2f} | "
-                     f"{r['chebyshev_sweep_ms']:.2f} | {r['chebyshev_step_ms']:.1f} | "
-                     + (f"{r['chebyshev_unshifted_step_ms']:.1f}" if "chebyshev_unshifted_step_ms" in r else "–") + " | "
+                     f"{cell(r, 'plain_sweep_ms_no_bending', 2)} | {r['chebyshev_sweep_ms']:.2f} | "
+                     f"{cell(r, 'chebyshev_iteration_ms', 2)} | {r['chebyshev_step_ms']:.1f} | "
+                     f"{cell(r, 'chebyshev_unshifted_step_ms', 1)} | "
                      f"{r['chebyshev_step_ms'] / r['sweeps']:.2f} | " + (f"{target:.1f}" if target else "–") + " |")
     if any("baseline_step_ms" in r for r in rows):
         base = next(r for r in rows if "baseline_step_ms" in r)
@@ -191,9 +232,14 @@ def write_markdown(rows, args, path: Path, command: str, load: tuple[str, str], 
             if "baseline_step_ms" in r:
                 lines.append(f"| Lv{r['level']} | {r['threads']} | {r['baseline_step_ms']:.1f} | "
                              f"{r['compared_step_ms']:.1f} | {r['baseline_step_ms'] / r['compared_step_ms']:.2f}× |")
-    lines += ["", "On a loaded machine the difference of two medians (*sweep*) is noisy; *step ms / sweeps* (a whole "
-              "step with its conversions and body queries, divided by its sweeps) is an upper bound that noise "
-              "disturbs less, and it is what the targets below are held against."]
+    if "chebyshev_iteration_ms" in rows[0]:
+        lines += ["", "The targets below are held against *iteration ms, Chebyshev*: one iteration of the default "
+                  "solver, timed by its own clock; *step ms / sweeps* (a whole step, with its conversions and its "
+                  "first body query, divided by its sweeps) is given beside it."]
+    else:
+        lines += ["", "On a loaded machine the difference of two medians (*sweep*) is noisy; *step ms / sweeps* (a whole "
+                  "step with its conversions and body queries, divided by its sweeps) is an upper bound that noise "
+                  "disturbs less, and it is what the targets below are held against."]
     lines += ["", "Relative gap (E − E*)/(E0 − E*) after so many sweeps, E* from Newton's method (converged), E0 at "
               "the inertial prediction; plain sweeps / with Chebyshev acceleration:", "",
               "| level | Newton iterations, ms | " + " | ".join(f"{k} sweeps" for k in GAP_SWEEPS) + " |",
@@ -207,7 +253,9 @@ def write_markdown(rows, args, path: Path, command: str, load: tuple[str, str], 
         cells = [f"{g['plain'].get(k, float('nan')):.1e} / {g['chebyshev'].get(k, float('nan')):.1e}" for k in GAP_SWEEPS]
         conv = "" if r["newton_converged"] else " (not converged)"
         lines.append(f"| Lv{r['level']} | {r['newton_iterations']}{conv}, {r['newton_ms']:.0f} | " + " | ".join(cells) + " |")
-    lines += ["", "Against the targets (one sweep on 2 cores):", ""] + [f"- {t}" for t in targets(rows)] + [""]
+    lines += ["", "Against the targets (one iteration on 2 cores):", ""] + [f"- {t}" for t in targets(rows)] + [""]
+    for note in getattr(args, "note", None) or []:
+        lines += [note, ""]
     if max(float(load[0].split()[0]), float(load[1].split()[0])) > (os.cpu_count() or 1):
         lines += ["The load average was above the number of cores: other processes held them, so threads waited "
                   "for each other at every colour's barrier, and the times with more than one thread measure that "
@@ -222,9 +270,12 @@ def targets(rows) -> list[str]:
             if r["level"] != level:
                 continue
             per_sweep = r["chebyshev_step_ms"] / r["sweeps"]
-            verdict = "met" if per_sweep <= limit and r["threads"] >= 2 else "MISSED" if r["threads"] >= 2 else "for reference"
+            measured = r.get("chebyshev_iteration_ms", per_sweep)   # rows from before record_time: the step's share
+            verdict = "met" if measured <= limit and r["threads"] >= 2 else "MISSED" if r["threads"] >= 2 else "for reference"
+            what = (f"{measured:.2f} ms an iteration ({per_sweep:.2f} ms per sweep of a whole step)"
+                    if "chebyshev_iteration_ms" in r else f"{per_sweep:.2f} ms per sweep of a whole step")
             out.append(f"{verdict}: Lv{level}, {r['threads']} thread{'s' if r['threads'] > 1 else ''}: "
-                       f"{per_sweep:.2f} ms per sweep of a whole step (target {limit:.1f} ms on 2 cores)")
+                       f"{what} (target {limit:.1f} ms on 2 cores)")
     return out
 
 
@@ -234,6 +285,7 @@ def main(argv=None) -> int:
     p.add_argument("--threads", default="1,2", help="comma-separated thread counts")
     p.add_argument("--sweeps", type=int, default=20, help="sweeps of the shorter timed step")
     p.add_argument("--repeats", type=int, default=5, help="timed runs per measurement (median)")
+    p.add_argument("--rounds", type=int, default=3, help="rounds of every timed measurement, taken in turns (median)")
     p.add_argument("--newton-iters", type=int, default=200, help="cap on Newton's iterations for E*")
     p.add_argument("--json", help="write one row per level and thread count")
     p.add_argument("--out", default=str(ROOT / "docs" / "BLOCK_DESCENT.md"))
@@ -243,6 +295,7 @@ def main(argv=None) -> int:
                         "its whole step is timed beside this one's, in turns, and the speed-up reported; a build with a "
                         "shared libpb4u needs a copy of its libpb4u.so.0 in the folder too")
     p.add_argument("--baseline-label", help="how the document names the baseline (default: its folder)")
+    p.add_argument("--note", action="append", default=[], help="a paragraph to add at the end of the document")
     p.add_argument("--worker", metavar="NPZ", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.worker:
@@ -253,6 +306,7 @@ def main(argv=None) -> int:
         for r in rows:   # JSON keys are strings: the sweep counts back to numbers
             r["gap"] = {name: {int(k): v for k, v in g.items()} for name, g in r["gap"].items()}
         args.sweeps, args.repeats = rows[0]["sweeps"], rows[0].get("repeats", 5)
+        args.note = args.note or meta.get("notes", [])
         write_markdown(rows, args, Path(args.out), meta["command"], tuple(meta["load_average"]),
                        (meta["date"], meta["machine"]), meta.get("stolen"))
         print(f"wrote {args.out}")
@@ -274,7 +328,8 @@ def main(argv=None) -> int:
     for line in targets(rows):
         print(line)
     if args.json:
-        meta = {"date": when[0], "machine": when[1], "command": command, "load_average": list(load), "stolen": stolen}
+        meta = {"date": when[0], "machine": when[1], "command": command, "load_average": list(load), "stolen": stolen,
+                "notes": args.note}
         write_atomic(Path(args.json), json.dumps({"meta": meta, "rows": rows}, indent=1) + "\n")
     print(f"wrote {args.out}" + (f" and {args.json}" if args.json else ""))
     return 0

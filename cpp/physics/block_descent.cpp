@@ -1,6 +1,7 @@
 #include "pb4u/block_descent.hpp"
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <limits>
 
@@ -1179,7 +1180,14 @@ BlockDescentReport BlockDescent::refine(const MatX3d& x_t, const MatX3d& v_t, co
     bool energy_known = false;
     const bool shifting = options.rigid_shift && std::none_of(pinned.begin(), pinned.end(), [](std::uint8_t p) { return p != 0; });
     Vec3d total_shift = Vec3d::Zero();
+    using Clock = std::chrono::steady_clock;
+    const auto ms_since = [](Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); };
+    if (options.record_time) {
+        report.sweep_ms.reserve(static_cast<size_t>(std::max(options.iterations, 0)));
+        report.iteration_ms.reserve(static_cast<size_t>(std::max(options.iterations, 0)));
+    }
     for (int k = 0; k < options.iterations; ++k) {
+        const Clock::time_point iteration_start = Clock::now();
         if (k > 0 && k < options.requery_iterations && body_next != nullptr) {
             query_contacts(f, x, true);
             energy_known = false;
@@ -1193,7 +1201,9 @@ BlockDescentReport BlockDescent::refine(const MatX3d& x_t, const MatX3d& v_t, co
             previous_ = x;
             if (!energy_known) energy = potential(f, x, delta_);
         }
+        const Clock::time_point sweep_start = Clock::now();
         sweep(f, x, report);
+        if (options.record_time) report.sweep_ms.push_back(ms_since(sweep_start));
         ++report.iterations;
         if (rho > 0) {
             double swept = energy;
@@ -1211,6 +1221,7 @@ BlockDescentReport BlockDescent::refine(const MatX3d& x_t, const MatX3d& v_t, co
             energy_known = true;
             before_previous_.swap(previous_);
         }
+        if (options.record_time) report.iteration_ms.push_back(ms_since(iteration_start));
         if (options.record_energy) report.energy_history.push_back(total_energy(f, x));
     }
     report.shift = total_shift.norm();

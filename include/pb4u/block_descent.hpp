@@ -39,6 +39,9 @@ struct BlockDescentOptions {
     /// Evaluate the whole potential after every sweep (a full evaluation each, with allocations):
     /// fills BlockDescentReport::energy_history.
     bool record_energy = false;
+    /// Time each iteration with the steady clock: fills BlockDescentReport::sweep_ms and
+    /// iteration_ms (allocates).
+    bool record_time = false;
     /// refine only: before the sweeps, compare the potential at the guess, at the inertial
     /// prediction and, when no vertex of either is within the contact radius of the body, at the
     /// inertial prediction moved by the external acceleration (x_t + v_t + dt²·a); each with its own
@@ -67,6 +70,9 @@ const char* start_name(BlockDescentStart start);
 struct BlockDescentReport {
     int iterations = 0;                   ///< sweeps done
     std::vector<double> energy_history;   ///< with record_energy: total at the start, then after each sweep
+    /// with record_time, per iteration: ms of its sweep (the colours' vertex solves), and ms of the
+    /// whole iteration (with its body query, rigid shift and Chebyshev step)
+    std::vector<double> sweep_ms, iteration_ms;
     Index rejected = 0;                   ///< vertex steps of the last sweep the energy check refused
     int accelerated = 0;                  ///< sweeps whose Chebyshev extrapolation was kept
     double largest_move = 0.0;            ///< m, the largest vertex displacement of the last sweep

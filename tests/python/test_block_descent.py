@@ -49,6 +49,18 @@ def test_step_returns_float32_positions_and_a_report(hanging):
     assert x[~pinned, 1].min() < 0   # the free part falls
 
 
+def test_record_time_times_every_iteration_and_changes_nothing(hanging):
+    v, f, pinned = hanging
+    vbd = pb4u_cpp.BlockDescent(v, f)
+    plain, untimed = vbd.step(v, np.zeros_like(v), pinned=pinned, pin_targets=v, iterations=6)
+    assert untimed["sweep_ms"] == [] and untimed["iteration_ms"] == []
+    x, report = vbd.step(v, np.zeros_like(v), pinned=pinned, pin_targets=v, iterations=6, record_time=True)
+    assert np.array_equal(x, plain)   # the clock only watches
+    sweeps, iterations = np.array(report["sweep_ms"]), np.array(report["iteration_ms"])
+    assert len(sweeps) == len(iterations) == 6
+    assert np.all(sweeps > 0) and np.all(iterations >= sweeps)   # an iteration holds its sweep
+
+
 def test_converges_to_newtons_optimum(hanging):
     v, f, pinned = hanging
     v_t = np.zeros_like(v)
