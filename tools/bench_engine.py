@@ -18,6 +18,8 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
+import os
+import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -120,10 +122,11 @@ def write_markdown(rows, sgemm, args, path: Path, command: str, vbd: list[dict] 
     write_atomic(path, "\n".join(lines) + "\n")
 
 
-def vbd_rows(levels, threads: int, sweeps: int = 20, repeats: int = 5) -> list[dict]:
+def vbd_rows(levels, threads: int, sweeps: int = 20, repeats: int = 3, rounds_of: int = 7) -> list[dict]:
     """One row per level for block descent (`--refine N`'s sweeps, tools/bench_vbd.py's frame: the frame
     after one converged Newton frame from rest): the median ms of one sweep and of one whole
-    iteration with Chebyshev acceleration, by the solver's own clock, over `repeats` steps of `sweeps`."""
+    iteration with Chebyshev acceleration, by the solver's own clock, over `repeats` steps of `sweeps`,
+    the median of `rounds_of` such rounds."""
     import pb4u_cpp
     from pb4u._paths import asset_path
     sys.path.insert(0, str(ROOT / "tools"))
@@ -133,17 +136,37 @@ def vbd_rows(levels, threads: int, sweeps: int = 20, repeats: int = 5) -> list[d
     query = pb4u_cpp.BodyQuery(*body)
     pb4u_cpp.set_num_threads(threads)
     rho = pb4u_cpp.BlockDescent.default_chebyshev_rho
+    frames = {level: make_frame(level, body, 200) for level in levels}   # Newton first, all of it
+    solvers = {}
+    for level in levels:
+        rest, faces, x0, x1, _ = frames[level]
+        solvers[level] = (pb4u_cpp.BlockDescent(rest, faces), x1, np.ascontiguousarray(x1 - x0, np.float32))
+        time_step(*solvers[level], query, sweeps, rho, 3)   # warm-up
+    # in rounds, the levels taken in turns, and the median over the rounds: a shared machine's slow
+    # spells then fall on every level alike and on few rounds
+    rounds = {level: [] for level in levels}
+    for _ in range(rounds_of):
+        for level in levels:
+            rounds[level].append(timed_steps(*solvers[level], query, sweeps, rho, repeats))
     out = []
     for level in levels:
-        rest, faces, x0, x1, _ = make_frame(level, body, 200)
-        v_t = np.ascontiguousarray(x1 - x0, np.float32)
-        vbd = pb4u_cpp.BlockDescent(rest, faces)
-        time_step(vbd, x1, v_t, query, sweeps, rho, 1)   # warm-up
-        t = timed_steps(vbd, x1, v_t, query, sweeps, rho, repeats)
-        out.append({"level": level, "vertices": len(rest), "threads": threads, "sweeps": sweeps,
-                    "sweep_ms": t["sweep"], "iteration_ms": t["iteration"], "step_ms": t["step"]})
+        t = {key: float(np.median([r[key] for r in rounds[level]])) for key in ("sweep", "iteration", "step")}
+        out.append({"level": level, "vertices": len(frames[level][0]), "threads": threads, "sweeps": sweeps,
+                    "rounds": rounds_of, "sweep_ms": t["sweep"], "iteration_ms": t["iteration"], "step_ms": t["step"]})
         print(f"Lv{level} block descent: sweep {t['sweep']:.2f} ms, iteration {t['iteration']:.2f} ms", file=sys.stderr)
     return out
+
+
+def vbd_in_own_process(levels, threads: int) -> list[dict]:
+    """vbd_rows in a process of its own, as the engines run: torch, loaded here for the paper-size
+    weights, keeps its own OpenMP threads, which would wait beside the solver's."""
+    # one BLAS thread: Newton's factorisations (which make the frames) would otherwise leave
+    # OpenBLAS threads spinning beside the sweeps that follow
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+    out = subprocess.run([sys.executable, __file__, "--vbd-worker", "--levels", ",".join(map(str, levels)),
+                          "--threads", str(threads)], check=True, capture_output=True, text=True, env=env)
+    sys.stderr.write(out.stderr)
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def vbd_lines(rows: list[dict]) -> list[str]:
@@ -152,8 +175,9 @@ def vbd_lines(rows: list[dict]) -> list[str]:
     lines = ["", "## Block descent", "",
              f"One iteration of block descent (`pb4u_sim --refine N` runs N of them after each network step) with "
              f"{rows[0]['threads']} threads, on the frame after one converged Newton frame from rest (tools/bench_vbd.py's "
-             f"frame, which docs/BLOCK_DESCENT.md studies in full): the median over {rows[0]['sweeps']} iterations of "
-             "5 steps, by the solver's own clock. *Iteration*: the sweep, the rigid shift before it, the Chebyshev "
+             f"frame, which docs/BLOCK_DESCENT.md studies in full), by the solver's own clock: the median over "
+             f"{rows[0].get('rounds', 1)} rounds, the levels taken in turns, of the median over {rows[0]['sweeps']} "
+             "iterations of 3 steps. *Iteration*: the sweep, the rigid shift before it, the Chebyshev "
              "step and, in the first 8, the body query.", "",
              "| level | vertices | sweep ms | iteration ms | ns per vertex and iteration | target ms |",
              "|---|---|---|---|---|---|"]
@@ -214,7 +238,11 @@ def main(argv=None) -> int:
     p.add_argument("--json", help="write the rows: {'engine': one per level and model, 'block_descent': one per level}")
     p.add_argument("--out", default=str(ROOT / "docs" / "BENCHMARKS.md"))
     p.add_argument("--no-vbd", action="store_true", help="leave out the block descent rows")
+    p.add_argument("--vbd-worker", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.vbd_worker:
+        print(json.dumps(vbd_rows([int(x) for x in args.levels.split(",") if x], args.threads)))
+        return 0
 
     from pb4u._paths import asset_path
     import pb4u_cpp
@@ -248,7 +276,7 @@ def main(argv=None) -> int:
                 print(f"Lv{level} {model:7s} tris {row['triangles']:6d} K {row['K']:3d}  C++ {row['cpp_ms']:8.1f} ms  "
                       f"torch {row['torch_ms']:8.1f} ms  {row['ratio']:5.1f}×  MLP {row['gflops']:5.0f} GFLOP/s "
                       f"({100 * row['gflops'] / sgemm:.0f}% of SGEMM)  RSS {row['peak_rss_mb']:.0f} MB")
-    vbd = [] if args.no_vbd else vbd_rows(levels, args.threads)
+    vbd = [] if args.no_vbd else vbd_in_own_process(levels, args.threads)
     write_markdown(rows, sgemm, args, Path(args.out), command, vbd)
     for line in targets(rows, sgemm) + vbd_targets(vbd):
         print(line)
