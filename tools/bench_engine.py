@@ -30,8 +30,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "python"))
 from pb4u.bench import STAGES, run_worker  # noqa: E402  (the workers, each in its own process)
 from pb4u.catalog import write_atomic  # noqa: E402
+sys.path.insert(0, str(ROOT / "tools"))
+from bench_vbd import TARGET_MS as VBD_TARGET_MS  # noqa: E402  (one block descent iteration on 2 cores)
 TARGET_MS = {("default", 1): 30.0, ("default", 4): 150.0}
-VBD_TARGET_MS = {1: 1.5, 4: 6.0}   # one block descent iteration on 2 cores
 PAPER_SIZE = {"latent": 128, "hidden_layers": 2, "mgn_layers": 15}
 
 
@@ -129,8 +130,7 @@ def vbd_rows(levels, threads: int, sweeps: int = 20, repeats: int = 3, rounds_of
     the median of `rounds_of` such rounds."""
     import pb4u_cpp
     from pb4u._paths import asset_path
-    sys.path.insert(0, str(ROOT / "tools"))
-    from bench_vbd import make_frame, time_step, timed_steps
+    from bench_vbd import make_frame, median_of_rounds, time_step, timed_steps
     mesh = pb4u_cpp.load_mesh(str(asset_path("body.obj")))
     body = (np.ascontiguousarray(mesh.vertices, np.float32), np.ascontiguousarray(mesh.faces, np.int32))
     query = pb4u_cpp.BodyQuery(*body)
@@ -142,15 +142,11 @@ def vbd_rows(levels, threads: int, sweeps: int = 20, repeats: int = 3, rounds_of
         rest, faces, x0, x1, _ = frames[level]
         solvers[level] = (pb4u_cpp.BlockDescent(rest, faces), x1, np.ascontiguousarray(x1 - x0, np.float32))
         time_step(*solvers[level], query, sweeps, rho, 3)   # warm-up
-    # in rounds, the levels taken in turns, and the median over the rounds: a shared machine's slow
-    # spells then fall on every level alike and on few rounds
-    rounds = {level: [] for level in levels}
-    for _ in range(rounds_of):
-        for level in levels:
-            rounds[level].append(timed_steps(*solvers[level], query, sweeps, rho, repeats))
+    timed = median_of_rounds({level: (lambda level=level: timed_steps(*solvers[level], query, sweeps, rho, repeats))
+                              for level in levels}, rounds_of)
     out = []
     for level in levels:
-        t = {key: float(np.median([r[key] for r in rounds[level]])) for key in ("sweep", "iteration", "step")}
+        t = timed[level]
         out.append({"level": level, "vertices": len(frames[level][0]), "threads": threads, "sweeps": sweeps,
                     "rounds": rounds_of, "sweep_ms": t["sweep"], "iteration_ms": t["iteration"], "step_ms": t["step"]})
         print(f"Lv{level} block descent: sweep {t['sweep']:.2f} ms, iteration {t['iteration']:.2f} ms", file=sys.stderr)

@@ -32,7 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "python"))
 from pb4u import defaults  # noqa: E402
 from pb4u.catalog import write_atomic  # noqa: E402
-TARGET_MS = {1: 1.5, 4: 6.0}      # one sweep on 2 cores
+TARGET_MS = {1: 1.5, 4: 6.0}      # one iteration on 2 cores (tools/bench_engine.py holds it too)
 GAP_SWEEPS = (1, 10, 20, 50, 100, 200)
 
 
@@ -90,6 +90,17 @@ def timed_steps(vbd, x_t, v_t, query, sweeps: int, rho: float, repeats: int, **o
         sweep += r["sweep_ms"]
         iteration += r["iteration_ms"]
     return {"sweep": float(np.median(sweep)), "iteration": float(np.median(iteration)), "step": float(np.median(step))}
+
+
+def median_of_rounds(measures: dict, rounds: int) -> dict[str, dict[str, float]]:
+    """Each of `measures` (name: a call returning timed_steps' figures) `rounds` times, the measures
+    taken in turns, and per measure the median of each figure over the rounds: a shared machine's
+    slow spells then fall on every measure alike and on few rounds."""
+    got = {name: [] for name in measures}
+    for _ in range(rounds):
+        for name, measure in measures.items():
+            got[name].append(measure())
+    return {name: {key: float(np.median([t[key] for t in ts])) for key in ts[0]} for name, ts in got.items()}
 
 
 def worker(args) -> int:
@@ -155,16 +166,13 @@ def bench_level(level: int, threads: list[int], body, args) -> list[dict]:
         kinds = {"plain": (0.0, {}), "chebyshev": (rho_default, {}), "no_bending": (0.0, {"material": flat})}
         for rho, options in kinds.values():
             time_step(vbd, x_t, v_t, query, args.sweeps, rho, 1, **options)   # warm-up: buffers and thread team
-        # in rounds, the kinds taken in turns, and the median over the rounds: a shared machine's slow
-        # spells then fall on every kind alike and on few rounds
-        rounds = {name: [] for name in kinds}
-        for _ in range(args.rounds):
-            for name, (rho, options) in kinds.items():
-                rounds[name].append(timed_steps(vbd, x_t, v_t, query, args.sweeps, rho, args.repeats, **options))
+        timed = median_of_rounds({name: (lambda rho=rho, options=options: timed_steps(
+            vbd, x_t, v_t, query, args.sweeps, rho, args.repeats, **options)) for name, (rho, options) in kinds.items()},
+            args.rounds)
         for name in ("plain", "chebyshev"):
             for key in ("sweep", "iteration", "step"):
-                row[f"{name}_{key}_ms"] = float(np.median([t[key] for t in rounds[name]]))
-        row["plain_sweep_ms_no_bending"] = float(np.median([t["sweep"] for t in rounds["no_bending"]]))
+                row[f"{name}_{key}_ms"] = timed[name][key]
+        row["plain_sweep_ms_no_bending"] = timed["no_bending"]["sweep"]
         row["rounds"] = args.rounds
         # the same whole step without the rigid shift before each sweep: what the shift costs
         row["chebyshev_unshifted_step_ms"] = time_step(vbd, x_t, v_t, query, args.sweeps, rho_default, args.repeats,

@@ -1180,14 +1180,16 @@ BlockDescentReport BlockDescent::refine(const MatX3d& x_t, const MatX3d& v_t, co
     bool energy_known = false;
     const bool shifting = options.rigid_shift && std::none_of(pinned.begin(), pinned.end(), [](std::uint8_t p) { return p != 0; });
     Vec3d total_shift = Vec3d::Zero();
+    // the clock is read only with record_time
     using Clock = std::chrono::steady_clock;
+    const auto now_if_timed = [&options] { return options.record_time ? Clock::now() : Clock::time_point{}; };
     const auto ms_since = [](Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); };
     if (options.record_time) {
         report.sweep_ms.reserve(static_cast<size_t>(std::max(options.iterations, 0)));
         report.iteration_ms.reserve(static_cast<size_t>(std::max(options.iterations, 0)));
     }
     for (int k = 0; k < options.iterations; ++k) {
-        const Clock::time_point iteration_start = Clock::now();
+        const Clock::time_point iteration_start = now_if_timed();
         if (k > 0 && k < options.requery_iterations && body_next != nullptr) {
             query_contacts(f, x, true);
             energy_known = false;
@@ -1201,7 +1203,7 @@ BlockDescentReport BlockDescent::refine(const MatX3d& x_t, const MatX3d& v_t, co
             previous_ = x;
             if (!energy_known) energy = potential(f, x, delta_);
         }
-        const Clock::time_point sweep_start = Clock::now();
+        const Clock::time_point sweep_start = now_if_timed();
         sweep(f, x, report);
         if (options.record_time) report.sweep_ms.push_back(ms_since(sweep_start));
         ++report.iterations;

@@ -31,6 +31,7 @@ import pb4u_cpp
 from pb4u.catalog import write_atomic
 from pb4u.data import Dataset
 from pb4u.graph import GarmentGraph
+from pb4u.model import VARIANTS
 from pb4u.physics import EVALUATION, Material
 from pb4u.simulate import GUARD_OFF, SceneState, rollout, rollout_energy
 from pb4u.weights import load_weights, model_from_checkpoint, save_weights
@@ -150,10 +151,12 @@ def summarise(rows: list[dict]) -> list[dict]:
     return out
 
 
-ABLATIONS = ("no_propagation_control", "no_update_scaling", "mgn")
+ABLATIONS = tuple(v for v in VARIANTS if v != "full")
+RESAMPLES = 10000   # the paired comparison's bootstrap
+SET_NAMES = {"project": "project", "held_out": "held-out", "makehuman": "MakeHuman"}   # short, for tables
 
 
-def paired(rows: list[dict], resamples: int = 10000, seed: int = 0) -> list[dict]:
+def paired(rows: list[dict], resamples: int = RESAMPLES, seed: int = 0) -> list[dict]:
     """The full model against each ablation on the same rollouts (garment, motion and level): per
     garment set, level and ablation, the mean of the paired differences of total loss (full − the
     ablation; below zero: full is better), its 95% bootstrap interval (percentiles of `resamples`
@@ -192,14 +195,13 @@ def paired_lines(comparisons: list[dict]) -> list[str]:
     lines = ["## Paired comparison: full against each ablation", "",
              "The same rollouts (garment, motion, level) run by both models: the mean of the differences of "
              "total loss, full − the ablation (below zero: full is better), with its 95% bootstrap interval "
-             "(10,000 resamples of the rollouts, a fixed seed; with three rollouts the interval is a rough "
+             f"({RESAMPLES:,} resamples of the rollouts, a fixed seed; with three rollouts the interval is a rough "
              "one), and on how many rollouts full is better. Where the interval holds zero, these rollouts do "
              "not tell the two apart.", "",
              "| garments | level | against | rollouts | mean difference (J a frame) | 95% interval | full better on | verdict |",
              "|---|---|---|---|---|---|---|---|"]
     for c in comparisons:
-        garments = {"project": "project", "held_out": "held-out", "makehuman": "MakeHuman"}.get(c["garments"], c["garments"])
-        lines.append(f"| {garments} | Lv{c['level']} | {c['ablation']} | {c['rollouts']} | "
+        lines.append(f"| {SET_NAMES.get(c['garments'], c['garments'])} | Lv{c['level']} | {c['ablation']} | {c['rollouts']} | "
                      f"{c['mean_difference']:+.2e} | [{c['low']:+.2e}, {c['high']:+.2e}] | "
                      f"{c['full_better']} of {c['rollouts']} | {verdict(c)} |")
     counts = {v: sum(verdict(c) == v for c in comparisons) for v in ("full better", "full worse", "not distinguished")}
@@ -209,9 +211,8 @@ def paired_lines(comparisons: list[dict]) -> list[str]:
 
 
 def write_markdown(path: Path, table: list[dict], meta: dict, comparisons: list[dict] | None = None) -> None:
-    variants = sorted({r["variant"] for r in table}, key=lambda v: ["full", "no_propagation_control",
-                                                                     "no_update_scaling", "mgn"].index(v)
-                      if v in ("full", "no_propagation_control", "no_update_scaling", "mgn") else 9)
+    order = list(VARIANTS)
+    variants = sorted({r["variant"] for r in table}, key=lambda v: order.index(v) if v in order else len(order))
     lines = ["# Results: total loss by resolution level", "",
              f"Measured {meta['date']} on {meta['machine']} with `{meta['command']}`.", "",
              ("Each network step is refined by " + str(meta["refine"]) + " block descent sweeps, as pb4u_sim --refine "
