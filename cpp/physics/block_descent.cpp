@@ -992,12 +992,12 @@ bool BlockDescent::within_contact_bound(const Frame& f, Index i, const Vec3d& fr
 
 bool BlockDescent::accelerate(const Frame& f, double omega, double swept_energy, MatX3d& x, double& energy) {
     const Index V = energy_.num_vertices();
-    for (Index i = 0; i < V; ++i) {
+    detail::parallel_for(V, [&](Index i, int) {
         const bool pinned = !f.pinned->empty() && (*f.pinned)[static_cast<size_t>(i)];
         const Vec3d swept = row_of(x, i);
         const Vec3d jump = row_of(before_previous_, i) + omega * (swept - row_of(before_previous_, i));
         extrapolated_.row(i) = (!pinned && within_contact_bound(f, i, swept, jump) ? jump : swept).transpose();
-    }
+    });
     const double jumped = potential(f, extrapolated_, delta_other_);
     if (!(jumped < swept_energy)) {
         energy = swept_energy;
