@@ -67,13 +67,17 @@ def machine() -> str:
     return describe()
 
 
-def write_markdown(rows, sgemm, args, path: Path, command: str, vbd: list[dict] | None = None) -> None:
+def write_markdown(rows, sgemm, args, path: Path, command: str, vbd: list[dict] | None = None,
+                   when: tuple[str, str] | None = None) -> None:
+    """docs/BENCHMARKS.md from the rows; `when`: the (date, machine) of the run (default: today, here)."""
+    date, where = when or (datetime.date.today().isoformat(), machine())
     lines = [
         "# Engine benchmark: libpb4u against the torch reference", "",
-        f"Measured {datetime.date.today().isoformat()} on {machine()}, with `{command}`.", "",
+        f"Measured {date} on {where}, with `{command}`.", "",
         f"Both engines with {args.threads} threads, the same weights and the same scene (the t-shirt at each level "
         "on the still sample body, 30 fps, gravity, cotton), each in its own process; median of "
-        f"{args.frames} frames after {args.warmup} warm-up frames. `default` is the shipped weight file; `paper` is "
+        f"{args.frames} frames after {args.warmup} warm-up frames. `default` is the shipped weight file's network "
+        "alone (`--refine 0`; its 20 sweeps a frame are timed in the block descent section below); `paper` is "
         "random weights of the paper's size (latent 128, 2 hidden layers, 15 MGN layers). torch is eager float32 "
         "under no_grad, with its body contact from pb4u_cpp as in the reference rollout.", "",
         f"SGEMM peak on this machine in this run (torch.matmul 2048², {args.threads} threads): "
@@ -117,7 +121,12 @@ def write_markdown(rows, sgemm, args, path: Path, command: str, vbd: list[dict] 
                      "coarse levels. Its lead grows with the level, where torch's gathers and scatters dominate.")
     if "MISSED: shipped default" in missed:
         notes.append("A per-frame time above the target: see the per-stage table; contact and propagation grow "
-                     "with the level, and timings on this shared machine vary by ±20% from run to run.")
+                     "with the level, and timings on this shared machine vary from run to run (the same sweeps "
+                     "have taken up to 2.5 times as long within an hour, docs/BLOCK_DESCENT.md).")
+    if "MISSED: one block descent iteration" in missed:
+        notes.append("Block descent's iteration above its target: bending is about two thirds of a sweep, and each "
+                     "vertex's solve measures its faces and hinges twice (derivatives, then the energy check at "
+                     "the trial position); docs/BLOCK_DESCENT.md says where the time goes and what was tried.")
     if notes:
         lines += ["", "## Why targets are missed", ""] + [f"- {n}" for n in notes]
     write_atomic(path, "\n".join(lines) + "\n")
@@ -231,11 +240,21 @@ def main(argv=None) -> int:
     p.add_argument("--frames", type=int, default=20, help="timed frames per run")
     p.add_argument("--warmup", type=int, default=3, help="untimed frames first")
     p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--json", help="write the rows: {'engine': one per level and model, 'block_descent': one per level}")
+    p.add_argument("--json", help="write the rows: {'meta': the run, 'engine': one per level and model, "
+                                  "'block_descent': one per level}")
     p.add_argument("--out", default=str(ROOT / "docs" / "BENCHMARKS.md"))
     p.add_argument("--no-vbd", action="store_true", help="leave out the block descent rows")
     p.add_argument("--vbd-worker", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--render", metavar="JSON", help="write --out again from a run's --json, without measuring")
     args = p.parse_args(argv)
+    if args.render:
+        data = json.loads(Path(args.render).read_text())
+        meta = data["meta"]
+        args.threads, args.frames, args.warmup = meta["threads"], meta["frames"], meta["warmup"]
+        write_markdown(data["engine"], meta["sgemm_gflops"], args, Path(args.out), meta["command"],
+                       data["block_descent"], (meta["date"], meta["machine"]))
+        print(f"wrote {args.out}")
+        return 0
     if args.vbd_worker:
         print(json.dumps(vbd_rows([int(x) for x in args.levels.split(",") if x], args.threads)))
         return 0
@@ -277,7 +296,9 @@ def main(argv=None) -> int:
     for line in targets(rows, sgemm) + vbd_targets(vbd):
         print(line)
     if args.json:
-        write_atomic(Path(args.json), json.dumps({"engine": rows, "block_descent": vbd}, indent=1) + "\n")
+        meta = {"command": command, "date": datetime.date.today().isoformat(), "machine": machine(),
+                "threads": args.threads, "frames": args.frames, "warmup": args.warmup, "sgemm_gflops": sgemm}
+        write_atomic(Path(args.json), json.dumps({"meta": meta, "engine": rows, "block_descent": vbd}, indent=1) + "\n")
     print(f"wrote {args.out}" + (f" and {args.json}" if args.json else ""))
     return 0
 

@@ -76,7 +76,7 @@ inline double lane_atan2(double y, double x) {
     const double u = (t - tc) / (1.0 + t * tc);
     double r = base + u * atan_series<25>(u * u);           // atan t, in [0, π/4]
     r = swap ? 0.5 * pi - r : r;       // atan of |y|/|x|, in [0, π/2]
-    r = x < 0.0 || std::signbit(x) ? pi - r : r;
+    r = std::copysign(1.0, x) < 0.0 ? pi - r : r;   // x's sign bit, −0 too (std::signbit kept the lanes scalar)
     return std::copysign(r, y);
 }
 
