@@ -107,8 +107,9 @@ bool project_stvk(const Eigen::Matrix<double, 3, 2>& F, double mu, double lambda
     if (S0 >= 0.0 && S1 >= 0.0 && a.eigenvalues()[0] >= 0.0 && b.eigenvalues()[0] >= 0.0) return true;   // PSD already
     // vec(x·yᵀ) in K's layout: column j of F is entries 3j..3j+2
     auto mode = [](const Vec3d& x, const Eigen::Vector2d& y) {
-        Eigen::Matrix<double, 6, 1> m;
-        m << y[0] * x, y[1] * x;
+        Eigen::Matrix<double, 6, 1> m;   // fixed-size segments, not the comma initialiser (GCC 12 -Warray-bounds)
+        m.segment<3>(0) = y[0] * x;
+        m.segment<3>(3) = y[1] * x;
         return m;
     };
     Eigen::Matrix<double, 6, 6> out = Eigen::Matrix<double, 6, 6>::Zero();
