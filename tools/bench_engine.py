@@ -122,7 +122,7 @@ def write_markdown(rows, sgemm, args, path: Path, command: str, vbd: list[dict] 
     if "MISSED: shipped default" in missed:
         notes.append("A per-frame time above the target: see the per-stage table; contact and propagation grow "
                      "with the level, and timings on this shared machine vary from run to run (the same sweeps "
-                     "have taken up to 2.5 times as long within an hour, docs/BLOCK_DESCENT.md).")
+                     "have taken about 2.5 times as long at one time as at another within an hour, docs/BLOCK_DESCENT.md).")
     if "MISSED: one block descent iteration" in missed:
         notes.append("Block descent's iteration above its target: bending is about two thirds of a sweep, and each "
                      "vertex's solve measures its faces and hinges twice (derivatives, then the energy check at "

@@ -188,7 +188,7 @@ Eigen::Matrix<T, 12, 1> dihedral_gradient(const V3<T>& x0, const V3<T>& x1, cons
     const V3<T> n0 = e.cross(x2 - x0), n1 = (x3 - x0).cross(e);
     const V3<T> g2 = -len * n0 / n0.squaredNorm(), g3 = -len * n1 / n1.squaredNorm();
     const V3<T> g0 = ((x2 - x1).dot(e) / len2) * g2 + ((x3 - x1).dot(e) / len2) * g3;
-    Eigen::Matrix<T, 12, 1> g;   // fixed-size segments: the comma initialiser's dynamic blocks read GCC 12 out of bounds
+    Eigen::Matrix<T, 12, 1> g;   // by fixed-size segments: through the comma initialiser GCC 12 warns of reads past a Vec3d
     g.template segment<3>(0) = g0;
     g.template segment<3>(3) = -g0 - g2 - g3;
     g.template segment<3>(6) = g2;
