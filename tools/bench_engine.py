@@ -138,10 +138,8 @@ def vbd_rows(levels, threads: int, sweeps: int = 20, repeats: int = 3, rounds_of
     iteration with Chebyshev acceleration, by the solver's own clock, over `repeats` steps of `sweeps`,
     the median of `rounds_of` such rounds."""
     import pb4u_cpp
-    from pb4u._paths import asset_path
-    from bench_vbd import make_frame, median_of_rounds, time_step, timed_steps
-    mesh = pb4u_cpp.load_mesh(str(asset_path("body.obj")))
-    body = (np.ascontiguousarray(mesh.vertices, np.float32), np.ascontiguousarray(mesh.faces, np.int32))
+    from bench_vbd import make_frame, median_of_rounds, sample_body, time_step, timed_steps
+    body = sample_body()
     query = pb4u_cpp.BodyQuery(*body)
     pb4u_cpp.set_num_threads(threads)
     rho = pb4u_cpp.BlockDescent.default_chebyshev_rho
@@ -157,7 +155,7 @@ def vbd_rows(levels, threads: int, sweeps: int = 20, repeats: int = 3, rounds_of
     for level in levels:
         t = timed[level]
         out.append({"level": level, "vertices": len(frames[level][0]), "threads": threads, "sweeps": sweeps,
-                    "rounds": rounds_of, "sweep_ms": t["sweep"], "iteration_ms": t["iteration"], "step_ms": t["step"]})
+                    "repeats": repeats, "rounds": rounds_of, "sweep_ms": t["sweep"], "iteration_ms": t["iteration"], "step_ms": t["step"]})
         print(f"Lv{level} block descent: sweep {t['sweep']:.2f} ms, iteration {t['iteration']:.2f} ms", file=sys.stderr)
     return out
 
@@ -181,8 +179,8 @@ def vbd_lines(rows: list[dict]) -> list[str]:
              f"One iteration of block descent (`pb4u_sim --refine N` runs N of them after each network step) with "
              f"{rows[0]['threads']} threads, on the frame after one converged Newton frame from rest (tools/bench_vbd.py's "
              f"frame, which docs/BLOCK_DESCENT.md studies in full), by the solver's own clock: the median over "
-             f"{rows[0].get('rounds', 1)} rounds, the levels taken in turns, of the median over {rows[0]['sweeps']} "
-             "iterations of 3 steps. *Iteration*: the sweep, the rigid shift before it, the Chebyshev "
+             f"{rows[0]['rounds']} rounds, the levels taken in turns, of the median over {rows[0]['sweeps']} "
+             f"iterations of {rows[0]['repeats']} steps. *Iteration*: the sweep, the rigid shift before it, the Chebyshev "
              "step and, in the first 8, the body query.", "",
              "| level | vertices | sweep ms | iteration ms | ns per vertex and iteration | target ms |",
              "|---|---|---|---|---|---|"]

@@ -48,6 +48,14 @@ def load_average() -> str:
         return "unknown"
 
 
+def sample_body():
+    """The shipped sample body (assets/body.obj) as float32 vertices and int32 faces."""
+    import pb4u_cpp
+    from pb4u._paths import asset_path
+    mesh = pb4u_cpp.load_mesh(str(asset_path("body.obj")))
+    return np.ascontiguousarray(mesh.vertices, np.float32), np.ascontiguousarray(mesh.faces, np.int32)
+
+
 def make_frame(level: int, body, newton_iterations: int):
     """The t-shirt at `level` one converged Newton frame after rest: (rest, faces, x_t, v_t)."""
     import pb4u_cpp
@@ -204,31 +212,23 @@ def write_markdown(rows, args, path: Path, command: str, load: tuple[str, str], 
         + "", "",
         "The t-shirt at each level on the still sample body, 30 fps, gravity, cotton, the training's collision "
         f"penalty ({defaults.text(defaults.SOLVER_COLLISION_WEIGHT)}, ε = 2 mm), no friction; the frame after one converged Newton frame from rest. "
-        + (f"*Sweep*: the median over {rows[0].get('rounds', 1)} rounds (plain, Chebyshev and no bending taken in turns) "
+        + (f"*Sweep*: the median over {rows[0]['rounds']} rounds (plain, Chebyshev and no bending taken in turns) "
            f"of the median over the {args.sweeps} sweeps of {args.repeats} steps of one sweep (the colours' "
            "vertex solves), timed by the solver's own clock (`record_time`); *no bending*: the same with the "
            "material's bending at 0, so the difference is what the hinges cost; *iteration*: the median of a whole "
            f"iteration with Chebyshev acceleration, its sweep, the rigid shift before it, its Chebyshev step and, in "
            f"the first 8, the body query; *step*: the wall time of a whole step of {args.sweeps} iterations (with the "
-           "conversions and the first body query); *no shift*: the same step without the rigid shift."
-           if "chebyshev_iteration_ms" in rows[0] else
-           f"*Sweep* is the median over {args.repeats} runs of (time of {2 * args.sweeps} sweeps − time of "
-           f"{args.sweeps}) / {args.sweeps}; *step* is a whole step of {args.sweeps} sweeps (conversions, body queries "
-           f"before each of the first 8 sweeps, the rigid shift before each sweep, the sweeps); *no shift*: the same step "
-           f"without the rigid shift.")
+           "conversions and the first body query); *no shift*: the same step without the rigid shift.")
         + f" Chebyshev: ρ = {rows[0]['rho']}, each extrapolation checked against a full evaluation of the potential.", "",
         "| level | vertices | colours | threads | sweep ms | sweep ms, no bending | sweep ms, Chebyshev | iteration ms, Chebyshev | step ms, Chebyshev | step ms, no shift | step ms / sweeps | target ms/iteration (2 cores) |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-
-    def cell(r, key, digits):
-        return f"{r[key]:.{digits}f}" if key in r else "–"
     for r in rows:
         target = TARGET_MS.get(r["level"])
         lines.append(f"| Lv{r['level']} | {r['vertices']} | {r['colours']} | {r['threads']} | {r['plain_sweep_ms']:.2f} | "
-                     f"{cell(r, 'plain_sweep_ms_no_bending', 2)} | {r['chebyshev_sweep_ms']:.2f} | "
-                     f"{cell(r, 'chebyshev_iteration_ms', 2)} | {r['chebyshev_step_ms']:.1f} | "
-                     f"{cell(r, 'chebyshev_unshifted_step_ms', 1)} | "
+                     f"{r['plain_sweep_ms_no_bending']:.2f} | {r['chebyshev_sweep_ms']:.2f} | "
+                     f"{r['chebyshev_iteration_ms']:.2f} | {r['chebyshev_step_ms']:.1f} | "
+                     f"{r['chebyshev_unshifted_step_ms']:.1f} | "
                      f"{r['chebyshev_step_ms'] / r['sweeps']:.2f} | " + (f"{target:.1f}" if target else "–") + " |")
     if any("baseline_step_ms" in r for r in rows):
         base = next(r for r in rows if "baseline_step_ms" in r)
@@ -240,14 +240,9 @@ def write_markdown(rows, args, path: Path, command: str, load: tuple[str, str], 
             if "baseline_step_ms" in r:
                 lines.append(f"| Lv{r['level']} | {r['threads']} | {r['baseline_step_ms']:.1f} | "
                              f"{r['compared_step_ms']:.1f} | {r['baseline_step_ms'] / r['compared_step_ms']:.2f}× |")
-    if "chebyshev_iteration_ms" in rows[0]:
-        lines += ["", "The targets below are held against *iteration ms, Chebyshev*: one iteration of the default "
-                  "solver, timed by its own clock; *step ms / sweeps* (a whole step, with its conversions and its "
-                  "first body query, divided by its sweeps) is given beside it."]
-    else:
-        lines += ["", "On a loaded machine the difference of two medians (*sweep*) is noisy; *step ms / sweeps* (a whole "
-                  "step with its conversions and body queries, divided by its sweeps) is an upper bound that noise "
-                  "disturbs less, and it is what the targets below are held against."]
+    lines += ["", "The targets below are held against *iteration ms, Chebyshev*: one iteration of the default "
+              "solver, timed by its own clock; *step ms / sweeps* (a whole step, with its conversions and its "
+              "first body query, divided by its sweeps) is given beside it."]
     lines += ["", "Relative gap (E − E*)/(E0 − E*) after so many sweeps, E* from Newton's method (converged), E0 at "
               "the inertial prediction; plain sweeps / with Chebyshev acceleration:", "",
               "| level | Newton iterations, ms | " + " | ".join(f"{k} sweeps" for k in GAP_SWEEPS) + " |",
@@ -278,12 +273,11 @@ def targets(rows) -> list[str]:
             if r["level"] != level:
                 continue
             per_sweep = r["chebyshev_step_ms"] / r["sweeps"]
-            measured = r.get("chebyshev_iteration_ms", per_sweep)   # rows from before record_time: the step's share
+            measured = r["chebyshev_iteration_ms"]
             verdict = "met" if measured <= limit and r["threads"] >= 2 else "MISSED" if r["threads"] >= 2 else "for reference"
-            what = (f"{measured:.2f} ms an iteration ({per_sweep:.2f} ms per sweep of a whole step)"
-                    if "chebyshev_iteration_ms" in r else f"{per_sweep:.2f} ms per sweep of a whole step")
             out.append(f"{verdict}: Lv{level}, {r['threads']} thread{'s' if r['threads'] > 1 else ''}: "
-                       f"{what} (target {limit:.1f} ms on 2 cores)")
+                       f"{measured:.2f} ms an iteration ({per_sweep:.2f} ms per sweep of a whole step) "
+                       f"(target {limit:.1f} ms on 2 cores)")
     return out
 
 
@@ -319,10 +313,7 @@ def main(argv=None) -> int:
                        (meta["date"], meta["machine"]), meta.get("stolen"))
         print(f"wrote {args.out}")
         return 0
-    import pb4u_cpp
-    from pb4u._paths import asset_path
-    mesh = pb4u_cpp.load_mesh(str(asset_path("body.obj")))
-    body = (np.ascontiguousarray(mesh.vertices, np.float32), np.ascontiguousarray(mesh.faces, np.int32))
+    body = sample_body()
     levels = [int(x) for x in args.levels.split(",") if x]
     threads = [int(x) for x in args.threads.split(",") if x]
     command = "tools/bench_vbd.py " + " ".join(argv if argv is not None else sys.argv[1:])

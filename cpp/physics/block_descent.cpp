@@ -1185,8 +1185,8 @@ BlockDescentReport BlockDescent::refine(const MatX3d& x_t, const MatX3d& v_t, co
     const auto now_if_timed = [&options] { return options.record_time ? Clock::now() : Clock::time_point{}; };
     const auto ms_since = [](Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); };
     if (options.record_time) {
-        report.sweep_ms.reserve(static_cast<size_t>(std::max(options.iterations, 0)));
-        report.iteration_ms.reserve(static_cast<size_t>(std::max(options.iterations, 0)));
+        report.sweep_ms.reserve(static_cast<size_t>(options.iterations));   // positive here (checked, and 0 returned)
+        report.iteration_ms.reserve(static_cast<size_t>(options.iterations));
     }
     for (int k = 0; k < options.iterations; ++k) {
         const Clock::time_point iteration_start = now_if_timed();
