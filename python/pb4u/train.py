@@ -13,7 +13,10 @@ optimizer step (Adam, lr × (0.5^(step/decay) + 0.01), gradient-norm clip). Thre
                Σ m_i |x_pred − x_target|² / (Σ m_i σ²) with σ = 1 mm, plus the squared error of each
                edge's strain (σ = 1%); no gradient through the target. On a share of the frames
                (`teacher_advance`) the stored state advances with the teacher's result, so states
-               stay physical.
+               stay physical. With `lowpass_length` ℓ > 0 the position term scores only the
+               error's long-range part S_ℓ(x_pred − x_target) (pb4u.lowpass: what block descent
+               sweeps are slow to make), and the refined state's sweeps start from the inertial
+               prediction plus the low-passed step.
   newton_step  the Newton-preconditioned variant: the target is one Newton iteration started at
                x_pred itself (its gradient is M H⁻¹ ∇E).
   unroll       for fixed scenes (--overfit): a bank of the scene's converged Newton trajectory;
@@ -52,6 +55,7 @@ import torch
 from pb4u.data import BuildConfig, build
 from pb4u.model import ModelConfig, Pb4uModel, integrate, variant_config
 from pb4u.physics import TERMS, LossConfig, energy_terms, total
+from pb4u.lowpass import LowPass
 from pb4u.simulate import Refiner, contact_next, world_edges
 
 
@@ -97,6 +101,15 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
         torch.manual_seed(config.seed + 7919 * step)
     teacher = Teacher(config)
     refiners: dict[int, Refiner] = {}
+    lowpasses: dict[int, LowPass] = {}
+
+    def lowpass_of(graph) -> LowPass | None:
+        """The garment's low-pass filter of the configured length (None: the loss scores the whole error)."""
+        if config.lowpass_length <= 0:
+            return None
+        if id(graph) not in lowpasses:
+            lowpasses[id(graph)] = LowPass(graph.rest.numpy(), graph.faces.numpy(), config.lowpass_length)
+        return lowpasses[id(graph)]
     bank = None
     if config.loss == "unroll":
         bank = torch.as_tensor(make_bank(sequences[0], config.bank_frames, out / "bank.npz"))
@@ -106,7 +119,9 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
     except ImportError:  # pragma: no cover
         bar = None
     started = time.time()
-    names = TERMS if config.loss == "hood" else ("position", "strain")
+    # teacher losses also log `coast`: the position term of the inertial prediction moved by the
+    # external acceleration (what an untrained network gives), the reference a trained one must beat
+    names = TERMS if config.loss == "hood" else ("position", "strain", "coast")
     sums = {k: 0.0 for k in names}
     count = skipped = 0
     seq = None
@@ -120,7 +135,7 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
         torch.nn.utils.clip_grad_norm_(model.parameters(), config.clip)
         optimizer.step()
         for k in names:
-            sums[k] += parts[k]
+            sums[k] += parts.get(k, 0.0)
         count += 1
         return True
 
@@ -170,7 +185,13 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
                 start = detached if config.loss == "newton_step" and healthy else None
                 target, _ = teacher.target(seq, dt, contact_t, start=start,
                                            iterations=1 if start is not None else None)
-                loss, parts = teacher_loss(x_pred, target, seq.graph, seq.material, config.strain_weight)
+                loss, parts = teacher_loss(x_pred, target, seq.graph, seq.material, config.strain_weight,
+                                           lowpass_of(seq.graph))
+                with torch.no_grad():
+                    coast = integrate(seq.x, seq.prev, (seq.acceleration * dt * dt).to(seq.x.dtype).expand_as(seq.x),
+                                      seq.pinned, seq.targets)
+                    parts["coast"] = teacher_loss(coast, target, seq.graph, seq.material, 0.0,
+                                                  lowpass_of(seq.graph))[1]["position"]
             # a frame that broke the guard's limits teaches nothing but its own blow-up
             learned = not warm and healthy and learn(loss, parts)
             skipped += int(not warm and not learned)
@@ -182,7 +203,13 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
                 key = id(seq.graph)
                 if key not in refiners:
                     refiners[key] = Refiner(seq.graph, config.refine, radius)
-                nxt = refiners[key](detached, seq.x, seq.prev, dt, seq.acceleration, seq.material, seq.friction,
+                start = detached
+                lowpass = lowpass_of(seq.graph)
+                if lowpass is not None:   # the sweeps start where the low-passed step puts them
+                    inertial = 2 * seq.x - seq.prev
+                    start = inertial + torch.as_tensor(lowpass.apply((detached - inertial).numpy()), dtype=detached.dtype)
+                    start = torch.where(seq.pinned[:, None], detached, start)
+                nxt = refiners[key](start, seq.x, seq.prev, dt, seq.acceleration, seq.material, seq.friction,
                                     seq.next, contact_t, seq.pinned, seq.targets)
             bad = not torch.isfinite(nxt).all() or (config.loss == "hood" and stretch > config.reset_stretch)
             if bad or (target is None and not healthy):

@@ -18,6 +18,7 @@ import pb4u_cpp
 from pb4u.data import Dataset
 from pb4u.features import MATERIAL_RANGES
 from pb4u.graph import GarmentGraph
+from pb4u.lowpass import LowPass
 from pb4u.model import ModelConfig, Pb4uModel, integrate
 from pb4u.physics import Material, masses
 from pb4u.simulate import SceneState, contact_dict, push_out_mesh, rollout, world_edges
@@ -49,6 +50,9 @@ class TrainConfig:
     teacher_advance: float = 0.5      # share of frames whose stored state advances with the teacher's result
     teacher_collision: float = defaults.SOLVER_COLLISION_WEIGHT    # the teacher's collision weight (the accuracy reference's)
     strain_weight: float = 1.0        # weight of the teacher loss's edge-strain term
+    lowpass_length: float = 0.0       # > 0: the teacher loss's position term scores only the long-range part of the
+                                      # error, S_ℓ(x_pred − x_target) of this length ℓ in metres (pb4u.lowpass), and
+                                      # the refined state starts from the inertial prediction plus the low-passed step
     unroll_start: int = 1             # "unroll": frames the model rolls out from a bank state, growing ...
     unroll_end: int = 5               # ... to this many ...
     unroll_steps: int = 3000          # ... over this many steps, the gradient through the whole chain
@@ -251,10 +255,14 @@ class Teacher:
 
 
 def teacher_loss(x_pred: torch.Tensor, x_target: torch.Tensor, graph: GarmentGraph, material: Material,
-                 strain_weight: float) -> tuple[torch.Tensor, dict]:
-    """Σ m |x_pred − x_target|² / (Σ m (1 mm)²) + w · mean((strain_pred − strain_target)²) / (1 %)²."""
+                 strain_weight: float, lowpass: LowPass | None = None) -> tuple[torch.Tensor, dict]:
+    """Σ m |x_pred − x_target|² / (Σ m (1 mm)²) + w · mean((strain_pred − strain_target)²) / (1 %)²;
+    with `lowpass`, the position term of the error's long-range part S_ℓ(x_pred − x_target) only."""
     m = masses(graph, material).to(x_pred.dtype)
-    position = (m[:, None] * (x_pred - x_target).pow(2)).sum() / (m.sum() * 1e-6)
+    error = x_pred - x_target
+    if lowpass is not None:
+        error = lowpass.torch(error)
+    position = (m[:, None] * error.pow(2)).sum() / (m.sum() * 1e-6)
     strain = (edge_stretch(x_pred, graph) - edge_stretch(x_target, graph)).pow(2).mean() / 1e-4
     return position + strain_weight * strain, {"position": float(position.detach()), "strain": float(strain.detach())}
 

@@ -1,0 +1,109 @@
+"""pb4u.lowpass: the long-range part of a displacement keeps uniform motion, damps short waves by
+the stated factor whatever the mesh's resolution, and its torch gradient is the adjoint; the
+teacher loss with it scores only the long-range error, and tools/lowpass_probe.py writes its rows."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from conftest import load_tool
+
+from pb4u.graph import GarmentGraph
+from pb4u.lowpass import LowPass, cotangent_stiffness, lumped_areas
+from pb4u.physics import Material
+from pb4u.train import teacher_loss
+
+
+def grid(n: int, size: float = 1.0):
+    """An n×n-vertex square sheet in the xz plane, size metres wide."""
+    s = np.linspace(0.0, size, n)
+    xx, zz = np.meshgrid(s, s, indexing="ij")
+    v = np.stack([xx.ravel(), np.zeros(n * n), zz.ravel()], 1).astype(np.float32)
+    idx = np.arange(n * n).reshape(n, n)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    f = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)]).astype(np.int32)
+    return v, f
+
+
+def test_the_stiffness_has_rows_that_sum_to_zero_and_the_areas_sum_to_the_mesh_area():
+    v, f = grid(9, 0.5)
+    k = cotangent_stiffness(v, f)
+    np.testing.assert_allclose(np.asarray(k.sum(1)).ravel(), 0.0, atol=1e-12)
+    assert abs(k - k.T).max() < 1e-12
+    assert lumped_areas(v, f).sum() == pytest.approx(0.25, rel=1e-6)
+    # the cotangent form of a linear field's Dirichlet energy: ½ dᵀKd = ½ |∇d|² · area
+    d = v[:, 0].astype(np.float64)
+    assert 0.5 * d @ (k @ d) == pytest.approx(0.5 * 0.25, rel=1e-9)
+
+
+def test_uniform_motion_is_kept_exactly_and_a_short_wave_is_damped_by_the_stated_factor():
+    length = 0.05
+    # the same sheet at two resolutions (10 and 20 edges a wavelength): the damping is in metres,
+    # not hops, up to the discretisation of the wave (2% at 10 edges)
+    for n in (41, 81):
+        v, f = grid(n, 1.0)
+        lp = LowPass(v, f, length)
+        uniform = np.tile([0.003, -0.01, 0.002], (len(v), 1))
+        np.testing.assert_allclose(lp.apply(uniform), uniform, rtol=0, atol=1e-12)
+        wavelength = 0.25
+        k = 2 * np.pi / wavelength
+        wave = np.zeros((len(v), 3))
+        wave[:, 1] = np.cos(k * v[:, 0])   # a wave along x, constant along z: free ends, an eigenvector
+        smoothed = lp.apply(wave)[:, 1]
+        inner = (v[:, 0] > 0.25) & (v[:, 0] < 0.75)   # away from the sheet's rim
+        ratio = smoothed[inner] @ wave[inner, 1] / (wave[inner, 1] @ wave[inner, 1])
+        expected = 1.0 / (1.0 + (k * length) ** 2)
+        assert ratio == pytest.approx(expected, rel=0.025)
+
+
+def test_the_torch_filter_has_the_adjoint_as_its_gradient():
+    v, f = grid(7, 0.3)
+    lp = LowPass(v, f, 0.04)
+    d = torch.randn(len(v), 3, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda x: lp.torch(x), (d,), eps=1e-6, atol=1e-8)
+    with pytest.raises(ValueError, match="positive"):
+        LowPass(v, f, 0.0)
+
+
+def test_the_teacher_loss_with_the_filter_sees_a_rigid_offset_and_ignores_a_short_ripple():
+    v, f = grid(41, 1.0)
+    graph = GarmentGraph.build(v, f)
+    lp = LowPass(v, f, 0.05)
+    x = graph.rest.double()
+    offset = x + 1e-3
+    whole, _ = teacher_loss(offset, x, graph, Material(), 0.0)
+    low, _ = teacher_loss(offset, x, graph, Material(), 0.0, lp)
+    assert float(low) == pytest.approx(float(whole), rel=1e-6)   # 1 mm everywhere: 3 units either way
+    ripple = x.clone()
+    ripple[:, 1] += 1e-3 * torch.cos(2 * np.pi / 0.05 * x[:, 0])   # a 5 cm ripple: the sweeps' business
+    whole, _ = teacher_loss(ripple, x, graph, Material(), 0.0)
+    low, _ = teacher_loss(ripple, x, graph, Material(), 0.0, lp)
+    assert float(low) < 0.01 * float(whole)
+
+
+def test_the_training_logs_the_coast_reference_and_trains_with_the_filter(tmp_path):
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-m", "pb4u.train", "--smoke", "--out", str(tmp_path), "--lowpass-length",
+                          "0.05", "--refine", "2", "--quiet"], check=True, capture_output=True, text=True).stdout
+    last = json.loads(out.strip().splitlines()[-1])["last"]
+    # coast: the untrained network's position term against the same targets, the reference to beat
+    assert last["coast"] > 0 and np.isfinite(last["position"]) and np.isfinite(last["strain"])
+
+
+def test_the_probe_prices_every_start_and_writes_its_document(tmp_path):
+    tool = load_tool("lowpass_probe")
+    rows = [{"set": "project", "level": 1, "vertices": 10, "start": "inertial", "frames": 3,
+             "gap_0": 1.0, "gap_5": 1e-4, "gap_20": 3e-5},
+            {"set": "project", "level": 1, "vertices": 10, "start": "full, search", "frames": 3,
+             "gap_0": 0.9, "gap_5": 9e-5, "gap_20": 2e-5, "network_share": 2 / 3}]
+    meta = {"date": "2026-12-24", "machine": "test", "command": "tools/lowpass_probe.py", "warmup": 2, "frames": 3,
+            "length": 0.05, "models": {"full": "runs/x.pt"}, "rows": rows, "note": "A reading."}
+    (tmp_path / "p.json").write_text(json.dumps(meta))
+    assert tool.main(["--render", "--json", str(tmp_path / "p.json"), "--out", str(tmp_path / "P.md")]) == 0
+    text = (tmp_path / "P.md").read_text()
+    assert "| project | Lv1 | inertial | 1 | 0.0001 | 3e-05 |  |" in text
+    assert "| project | Lv1 | full, search | 0.9 | 9e-05 | 2e-05 | 67% |" in text
+    assert "ℓ = 0.05 m" in text and "A reading." in text and "full = `runs/x.pt`" in text

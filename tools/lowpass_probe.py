@@ -1,0 +1,207 @@
+#!/usr/bin/env python3
+"""Does a network's step give block descent a better start than the inertial prediction?
+(docs/LOWPASS_PROBE.md)
+
+    .venv/bin/python tools/lowpass_probe.py --model full=runs/recipe3_full/step_7500.pt \\
+        --model lowpass=runs/lowpass_full/latest.pt --json docs/lowpass_probe.json
+
+On the frame starts of the accuracy-vs-time study (pb4u.study.measure.reference_frames: the project
+and MakeHuman t-shirts under their motions, along a converged Newton trajectory), each start is
+priced by its relative gap (E − E*)/(E₀ − E*) (0: the frame's optimum, 1: the inertial prediction),
+alone and after 5 and 20 block descent sweeps that start exactly there:
+
+  inertial          x_t + v_t, where pb4u_sim's sweeps start when the network's step loses;
+  optimum, lowpass  x₀ + S_ℓ(x* − x₀), the long-range part of the optimum's own displacement
+                    (pb4u.lowpass): what a network that knew the long-range part alone would give;
+  teacher, lowpass  the same of 3 Newton iterations, the training's teacher;
+  NAME              the network's step (torch, its features as trained);
+  NAME, lowpass     x₀ + S_ℓ(x_net − x₀);
+  NAME, search      whichever of the inertial prediction and NAME, lowpass has the lower potential,
+                    as pb4u_sim's start search picks, with the share of frames it picks the network's.
+
+A network earns its place in the refined loop where its rows after the sweeps are below the
+inertial row's; the optimum row says how far that can go.
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "python"))
+
+SWEEPS = (0, 5, 20)
+
+
+def network_step(model, graph, frame, dt: float) -> np.ndarray:
+    """The network's result on the frame (torch; the features and scaling as trained)."""
+    from pb4u.features import WorldEdges
+    from pb4u.gap import FRICTION, GRAVITY, RADIUS
+    from pb4u.model import integrate
+    from pb4u.physics import Material
+    from pb4u.simulate import world_edges
+    x = torch.as_tensor(frame.x_t)
+    prev = torch.as_tensor(frame.x_prev)
+    if frame.query_now is None:
+        world = WorldEdges.empty(x.dtype)
+    else:
+        world, _ = world_edges(frame.query_now, frame.query_faces, frame.body_now, frame.body_next, x, RADIUS)
+    with torch.no_grad():
+        update = model(graph, x, prev, dt, torch.tensor(GRAVITY), Material(), FRICTION,
+                       torch.zeros(graph.num_vertices, dtype=torch.bool), world)
+        return integrate(x, prev, update).numpy()
+
+
+def probe(args) -> list[dict]:
+    import pb4u_cpp
+    from pb4u.data import Dataset
+    from pb4u.evaluate import load_model
+    from pb4u.gap import FRICTION, GRAVITY, RADIUS, TRAINING, energy, newton_step, relative_gap
+    from pb4u.graph import GarmentGraph
+    from pb4u.lowpass import LowPass
+    from pb4u.study.measure import SETS, reference_frames
+    torch.set_num_threads(args.threads)
+    pb4u_cpp.set_num_threads(args.threads)
+    models = {}
+    for spec in args.model:
+        name, path = spec.split("=", 1)
+        models[name] = load_model(path).eval()
+    data = Dataset(args.data)
+    dt = 1.0 / data.fps
+    rows = []
+    for set_name in args.sets.split(","):
+        garment, motion = SETS[set_name]
+        for level in (int(x) for x in args.levels.split(",")):
+            started = time.time()
+            v, f, newton, kept = reference_frames(data, garment, motion, level, args.warmup, args.frames)
+            rest, faces = np.ascontiguousarray(v, np.float32), np.ascontiguousarray(f, np.int32)
+            graph = GarmentGraph.build(v, f)
+            emodel = pb4u_cpp.Energy(rest, faces)
+            solver = pb4u_cpp.BlockDescent(rest, faces)
+            lowpass = LowPass(rest, faces, args.length)
+            gaps: dict[str, list[list[float]]] = {}
+            picks: dict[str, list[bool]] = {}
+            for frame, x_star, _, _ in kept:
+                e_star = energy(emodel, frame, x_star, dt, TRAINING)
+                x0 = (frame.x_t + frame.v_t).astype(np.float64)
+                e_zero = energy(emodel, frame, x0, dt, TRAINING)
+
+                def priced(x):
+                    x = np.ascontiguousarray(x, np.float32)
+                    out = []
+                    for n in SWEEPS:
+                        y = x
+                        if n > 0:
+                            y, _ = solver.step(frame.x_t, frame.v_t, x0=x, dt=dt, acceleration=GRAVITY, friction=FRICTION,
+                                               body_next=frame.query_next, contact_t=frame.contact_t, iterations=n,
+                                               contact_radius=RADIUS, start_search=False, **TRAINING)
+                        out.append(relative_gap(energy(emodel, frame, np.asarray(y), dt, TRAINING), e_star, e_zero))
+                    return out
+
+                def low(x):
+                    return x0 + lowpass.apply(np.asarray(x, np.float64) - x0)
+
+                teacher = np.asarray(newton_step(newton, frame, dt, 3)[0])
+                starts = {"inertial": x0, "optimum, lowpass": low(x_star), "teacher, lowpass": low(teacher)}
+                for name, model in models.items():
+                    x_net = network_step(model, graph, frame, dt)
+                    starts[name] = x_net
+                    starts[name + ", lowpass"] = low(x_net)
+                for name, x in starts.items():
+                    gaps.setdefault(name, []).append(priced(x))
+                for name in models:   # the start search between the inertial prediction and the low-passed step
+                    net = gaps[name + ", lowpass"][-1]
+                    took = net[0] < gaps["inertial"][-1][0]
+                    picks.setdefault(name, []).append(took)
+                    gaps.setdefault(name + ", search", []).append(net if took else gaps["inertial"][-1])
+            for name, g in gaps.items():
+                g = np.asarray(g)
+                row = {"set": set_name, "level": level, "vertices": int(len(v)), "start": name, "frames": len(g),
+                       **{f"gap_{n}": float(np.mean(g[:, j])) for j, n in enumerate(SWEEPS)}}
+                if name.endswith(", search"):
+                    row["network_share"] = float(np.mean(picks[name[:-len(", search")]]))
+                rows.append(row)
+                print(f"lowpass_probe: {set_name} Lv{level} {name:<24} " +
+                      "  ".join(f"+{n} {row[f'gap_{n}']:.3g}" for n in SWEEPS) +
+                      (f"  network start on {row['network_share']:.0%}" if "network_share" in row else ""), flush=True)
+            print(f"lowpass_probe: {set_name} Lv{level}: {len(kept)} frame starts, {time.time() - started:.0f} s", flush=True)
+    data.close()
+    return rows
+
+
+def write_markdown(meta: dict, path: Path) -> None:
+    from pb4u.catalog import write_atomic
+    rows = meta["rows"]
+    lines = ["# Starts for block descent: the inertial prediction, a network's step, their long-range parts", "",
+             f"Measured {meta['date']} on {meta['machine']} with `{meta['command']}`; {meta['frames']} frame starts "
+             f"per level after {meta['warmup']} warm-up frames on a converged Newton trajectory (the accuracy-vs-time "
+             "study's starts). Relative gap (E − E*)/(E₀ − E*), mean over the starts: 0 is the frame's optimum, 1 the "
+             "inertial prediction. Each start alone, then after 5 and 20 block descent sweeps started exactly there. "
+             f"*lowpass*: x₀ + S_ℓ(x − x₀) with ℓ = {meta['length']} m (pb4u.lowpass), x₀ the inertial prediction; "
+             "*optimum* is the frame's converged Newton result, *teacher* 3 Newton iterations (the training's target); "
+             "*search*: the lower potential of the inertial prediction and the network's low-passed step, with the "
+             "share of frames that take the network's.", "",
+             "| set | level | start | alone | +5 sweeps | +20 sweeps | network start |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        share = f"{r['network_share']:.0%}" if "network_share" in r else ""
+        lines.append(f"| {r['set']} | Lv{r['level']} | {r['start']} | {r['gap_0']:.3g} | {r['gap_5']:.3g} | "
+                     f"{r['gap_20']:.3g} | {share} |")
+    lines.append("")
+    if meta.get("models"):
+        lines += ["Models: " + ", ".join(f"{k} = `{v}`" for k, v in meta["models"].items()) + ".", ""]
+    if meta.get("note"):
+        lines += ["## Reading", "", meta["note"], ""]
+    write_atomic(path, "\n".join(lines))
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--model", action="append", default=[], help="NAME=PATH (checkpoint .pt or weights .h5)")
+    p.add_argument("--data", default=str(ROOT / "data" / "eval.h5"))
+    p.add_argument("--sets", default="project,makehuman")
+    p.add_argument("--levels", default="1")
+    p.add_argument("--warmup", type=int, default=2)
+    p.add_argument("--frames", type=int, default=3)
+    p.add_argument("--length", type=float, default=0.05, help="the low-pass length ℓ, m")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--json", help="the rows and settings (written; with --render, read)")
+    p.add_argument("--out", default=str(ROOT / "docs" / "LOWPASS_PROBE.md"))
+    p.add_argument("--note", help="a paragraph for the document's reading")
+    p.add_argument("--render", action="store_true", help="only rewrite --out from --json")
+    args = p.parse_args(argv)
+    from pb4u.catalog import write_atomic
+    if args.render:
+        if not args.json:
+            p.error("--render needs --json")
+        meta = json.loads(Path(args.json).read_text())
+        if args.note:
+            meta["note"] = args.note
+            write_atomic(Path(args.json), json.dumps(meta, indent=1))
+        write_markdown(meta, Path(args.out))
+        print(f"wrote {args.out}")
+        return 0
+    if not args.length > 0:
+        p.error("--length must be positive")
+    from pb4u.machine import describe
+    rows = probe(args)
+    meta = {"date": datetime.date.today().isoformat(), "machine": describe(),
+            "command": "tools/lowpass_probe.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+            "warmup": args.warmup, "frames": args.frames, "length": args.length,
+            "models": dict(spec.split("=", 1) for spec in args.model), "rows": rows, "note": args.note or ""}
+    if args.json:
+        write_atomic(Path(args.json), json.dumps(meta, indent=1))
+    write_markdown(meta, Path(args.out))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
