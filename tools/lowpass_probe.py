@@ -11,6 +11,8 @@ priced by its relative gap (E − E*)/(E₀ − E*) (0: the frame's optimum, 1: 
 alone and after 5 and 20 block descent sweeps that start exactly there:
 
   inertial          x_t + v_t, where pb4u_sim's sweeps start when the network's step loses;
+  inertial, projected  the same with every vertex within the collision's ε of the body moved out
+                    to ε along its normal (what the contact term alone costs a start);
   optimum, lowpass  x₀ + S_ℓ(x* − x₀), the long-range part of the optimum's own displacement
                     (pb4u.lowpass): what a network that knew the long-range part alone would give;
   teacher, lowpass  the same of 3 Newton iterations, the training's teacher;
@@ -57,6 +59,21 @@ def network_step(model, graph, frame, dt: float) -> np.ndarray:
         update = model(graph, x, prev, dt, torch.tensor(GRAVITY), Material(), FRICTION,
                        torch.zeros(graph.num_vertices, dtype=torch.bool), world)
         return integrate(x, prev, update).numpy()
+
+
+def projected(frame, x: np.ndarray) -> np.ndarray:
+    """x with every vertex nearer the body at t+1 than the collision's ε (or inside it) moved out
+    along the body's normal to ε: the start without the contact term's excess."""
+    from pb4u.gap import RADIUS, TRAINING
+    x = np.array(x, np.float64)
+    if frame.query_next is None:
+        return x
+    c = frame.query_next.closest(np.ascontiguousarray(x, np.float32), RADIUS)
+    eps = TRAINING["collision_epsilon"]
+    depth = np.einsum("ij,ij->i", x - c["point"], c["normal"])
+    near = (c["face"] >= 0) & (depth < eps)
+    x[near] += (eps - depth[near])[:, None] * c["normal"][near]
+    return x
 
 
 def probe(args) -> list[dict]:
@@ -109,7 +126,8 @@ def probe(args) -> list[dict]:
                     return x0 + lowpass.apply(np.asarray(x, np.float64) - x0)
 
                 teacher = np.asarray(newton_step(newton, frame, dt, 3)[0])
-                starts = {"inertial": x0, "optimum, lowpass": low(x_star), "teacher, lowpass": low(teacher)}
+                starts = {"inertial": x0, "inertial, projected": projected(frame, x0),
+                          "optimum, lowpass": low(x_star), "teacher, lowpass": low(teacher)}
                 for name, model in models.items():
                     x_net = network_step(model, graph, frame, dt)
                     starts[name] = x_net
@@ -145,6 +163,7 @@ def write_markdown(meta: dict, path: Path) -> None:
              "study's starts). Relative gap (E − E*)/(E₀ − E*), mean over the starts: 0 is the frame's optimum, 1 the "
              "inertial prediction. Each start alone, then after 5 and 20 block descent sweeps started exactly there. "
              f"*lowpass*: x₀ + S_ℓ(x − x₀) with ℓ = {meta['length']} m (pb4u.lowpass), x₀ the inertial prediction; "
+             "*projected*: every vertex within the collision's ε of the body moved out to ε along its normal; "
              "*optimum* is the frame's converged Newton result, *teacher* 3 Newton iterations (the training's target); "
              "*search*: the lower potential of the inertial prediction and the network's low-passed step, with the "
              "share of frames that take the network's.", "",

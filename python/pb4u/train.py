@@ -119,9 +119,10 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
     except ImportError:  # pragma: no cover
         bar = None
     started = time.time()
-    # teacher losses also log `coast`: the position term of the inertial prediction moved by the
-    # external acceleration (what an untrained network gives), the reference a trained one must beat
-    names = TERMS if config.loss == "hood" else ("position", "strain", "coast")
+    # teacher losses also log two references for the position term: `coast`, the inertial prediction
+    # moved by the external acceleration (what an untrained network gives), and `inertial`, x_t + v_t
+    # (where pb4u_sim's sweeps start when the network's step loses the start search)
+    names = TERMS if config.loss == "hood" else ("position", "strain", "coast", "inertial")
     sums = {k: 0.0 for k in names}
     count = skipped = 0
     seq = None
@@ -192,6 +193,9 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
                                       seq.pinned, seq.targets)
                     parts["coast"] = teacher_loss(coast, target, seq.graph, seq.material, 0.0,
                                                   lowpass_of(seq.graph))[1]["position"]
+                    inertial = integrate(seq.x, seq.prev, torch.zeros_like(seq.x), seq.pinned, seq.targets)
+                    parts["inertial"] = teacher_loss(inertial, target, seq.graph, seq.material, 0.0,
+                                                     lowpass_of(seq.graph))[1]["position"]
             # a frame that broke the guard's limits teaches nothing but its own blow-up
             learned = not warm and healthy and learn(loss, parts)
             skipped += int(not warm and not learned)

@@ -89,8 +89,8 @@ def test_the_training_logs_the_coast_reference_and_trains_with_the_filter(tmp_pa
     out = subprocess.run([sys.executable, "-m", "pb4u.train", "--smoke", "--out", str(tmp_path), "--lowpass-length",
                           "0.05", "--refine", "2", "--quiet"], check=True, capture_output=True, text=True).stdout
     last = json.loads(out.strip().splitlines()[-1])["last"]
-    # coast: the untrained network's position term against the same targets, the reference to beat
-    assert last["coast"] > 0 and np.isfinite(last["position"]) and np.isfinite(last["strain"])
+    # coast and inertial: the untrained network's and x_t + v_t's position terms against the same targets
+    assert last["coast"] > 0 and last["inertial"] > 0 and np.isfinite(last["position"]) and np.isfinite(last["strain"])
 
 
 def test_the_probe_prices_every_start_and_writes_its_document(tmp_path):
@@ -107,3 +107,19 @@ def test_the_probe_prices_every_start_and_writes_its_document(tmp_path):
     assert "| project | Lv1 | inertial | 1 | 0.0001 | 3e-05 |  |" in text
     assert "| project | Lv1 | full, search | 0.9 | 9e-05 | 2e-05 | 67% |" in text
     assert "ℓ = 0.05 m" in text and "A reading." in text and "full = `runs/x.pt`" in text
+
+
+def test_the_projected_start_moves_only_the_vertices_within_epsilon_of_the_body_out_to_epsilon():
+    from pb4u.gap import TRAINING, Frame
+    tool = load_tool("lowpass_probe")
+    floor = np.array([[-1, 0, -1], [1, 0, -1], [1, 0, 1], [-1, 0, 1]], np.float32)   # the plane y = 0, normal +y
+    faces = np.array([[0, 2, 1], [0, 3, 2]], np.int32)
+    x = np.array([[0.0, -0.004, 0.0], [0.1, 0.001, 0.0], [0.2, 0.01, 0.0]], np.float32)
+    frame = Frame(x, x, floor, floor, faces)
+    np.testing.assert_allclose(frame.query_next.closest(x, 0.03)["normal"][0], [0, 1, 0], atol=1e-6)
+    out = tool.projected(frame, x)
+    eps = TRAINING["collision_epsilon"]
+    np.testing.assert_allclose(out[:2, 1], [eps, eps], atol=1e-7)   # 4 mm inside and 1 mm out: both to ε
+    np.testing.assert_allclose(out[2], x[2], atol=0)   # 1 cm away: untouched
+    np.testing.assert_allclose(out[:, [0, 2]], x[:, [0, 2]], atol=1e-7)   # moved along the normal only
+    assert tool.projected(Frame(x, x), x).tolist() == np.asarray(x, np.float64).tolist()   # free space: as it was
