@@ -123,3 +123,10 @@ def test_the_projected_start_moves_only_the_vertices_within_epsilon_of_the_body_
     np.testing.assert_allclose(out[2], x[2], atol=0)   # 1 cm away: untouched
     np.testing.assert_allclose(out[:, [0, 2]], x[:, [0, 2]], atol=1e-7)   # moved along the normal only
     assert tool.projected(Frame(x, x), x).tolist() == np.asarray(x, np.float64).tolist()   # free space: as it was
+
+
+def test_the_committed_probe_document_is_the_rendering_of_its_rows(root, tmp_path):
+    out = tmp_path / "again.md"
+    assert load_tool("lowpass_probe").main(["--render", "--json", str(root / "docs/lowpass_probe.json"),
+                                            "--out", str(out)]) == 0
+    assert out.read_text() == (root / "docs/LOWPASS_PROBE.md").read_text()
