@@ -26,9 +26,6 @@ inertial row's; the optimum row says how far that can go.
 """
 from __future__ import annotations
 
-import argparse
-import datetime
-import json
 import sys
 import time
 from pathlib import Path
@@ -182,44 +179,14 @@ def write_markdown(meta: dict, path: Path) -> None:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--model", action="append", default=[], help="NAME=PATH (checkpoint .pt or weights .h5)")
-    p.add_argument("--data", default=str(ROOT / "data" / "eval.h5"))
-    p.add_argument("--sets", default="project,makehuman")
-    p.add_argument("--levels", default="1")
-    p.add_argument("--warmup", type=int, default=2)
-    p.add_argument("--frames", type=int, default=3)
+    from pb4u.study import probe_cli
+    p = probe_cli.arguments(__doc__, "LOWPASS_PROBE.md", "1")
     p.add_argument("--length", type=float, default=0.05, help="the low-pass length ℓ, m")
-    p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--json", help="the rows and settings (written; with --render, read)")
-    p.add_argument("--out", default=str(ROOT / "docs" / "LOWPASS_PROBE.md"))
-    p.add_argument("--note", help="a paragraph for the document's reading")
-    p.add_argument("--render", action="store_true", help="only rewrite --out from --json")
     args = p.parse_args(argv)
-    from pb4u.catalog import write_atomic
-    if args.render:
-        if not args.json:
-            p.error("--render needs --json")
-        meta = json.loads(Path(args.json).read_text())
-        if args.note:
-            meta["note"] = args.note
-            write_atomic(Path(args.json), json.dumps(meta, indent=1))
-        write_markdown(meta, Path(args.out))
-        print(f"wrote {args.out}")
-        return 0
-    if not args.length > 0:
+    if not args.render and not args.length > 0:
         p.error("--length must be positive")
-    from pb4u.machine import describe
-    rows = probe(args)
-    meta = {"date": datetime.date.today().isoformat(), "machine": describe(),
-            "command": "tools/lowpass_probe.py " + " ".join(argv if argv is not None else sys.argv[1:]),
-            "warmup": args.warmup, "frames": args.frames, "length": args.length,
-            "models": dict(spec.split("=", 1) for spec in args.model), "rows": rows, "note": args.note or ""}
-    if args.json:
-        write_atomic(Path(args.json), json.dumps(meta, indent=1))
-    write_markdown(meta, Path(args.out))
-    print(f"wrote {args.out}")
-    return 0
+    return probe_cli.run(p, args, argv, "lowpass_probe", probe, write_markdown,
+                         {"length": args.length, "models": dict(spec.split("=", 1) for spec in args.model)})
 
 
 if __name__ == "__main__":

@@ -22,9 +22,6 @@ prediction). Nothing is retrained: this measures what the trained weights do und
 """
 from __future__ import annotations
 
-import argparse
-import datetime
-import json
 import sys
 import time
 from pathlib import Path
@@ -156,44 +153,11 @@ def write_markdown(meta: dict, path: Path) -> None:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--model", action="append", default=[], help="NAME=PATH (checkpoint .pt or weights .h5)")
-    p.add_argument("--data", default=str(ROOT / "data" / "eval.h5"))
-    p.add_argument("--sets", default="project,makehuman")
-    p.add_argument("--levels", default="1,2,3,4")
-    p.add_argument("--warmup", type=int, default=2)
-    p.add_argument("--frames", type=int, default=3)
+    from pb4u.study import probe_cli
+    p = probe_cli.arguments(__doc__, "SCALING_PROBE.md", "1,2,3,4")
     p.add_argument("--sweeps", type=int, default=20)
-    p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--json", help="the rows and settings (written; with --render, read)")
-    p.add_argument("--out", default=str(ROOT / "docs" / "SCALING_PROBE.md"))
-    p.add_argument("--note", help="a paragraph for the document's reading")
-    p.add_argument("--render", action="store_true", help="only rewrite --out from --json")
     args = p.parse_args(argv)
-    if args.render:
-        if not args.json:
-            p.error("--render needs --json")
-        meta = json.loads(Path(args.json).read_text())
-        if args.note:
-            meta["note"] = args.note
-            from pb4u.catalog import write_atomic
-            write_atomic(Path(args.json), json.dumps(meta, indent=1))
-        write_markdown(meta, Path(args.out))
-        print(f"wrote {args.out}")
-        return 0
-    if not args.model:
-        p.error("at least one --model NAME=PATH is needed")
-    from pb4u.machine import describe
-    rows = probe(args)
-    meta = {"date": datetime.date.today().isoformat(), "machine": describe(),
-            "command": "tools/scaling_probe.py " + " ".join(argv if argv is not None else sys.argv[1:]),
-            "warmup": args.warmup, "frames": args.frames, "rows": rows, "note": args.note or ""}
-    if args.json:
-        from pb4u.catalog import write_atomic
-        write_atomic(Path(args.json), json.dumps(meta, indent=1))
-    write_markdown(meta, Path(args.out))
-    print(f"wrote {args.out}")
-    return 0
+    return probe_cli.run(p, args, argv, "scaling_probe", probe, write_markdown)
 
 
 if __name__ == "__main__":

@@ -43,7 +43,9 @@ struct BodyQuery::Impl {
             const Vec3d centre = (corner(f, 0) + corner(f, 1) + corner(f, 2)) / 3.0;
             double r = 0.0;
             for (int c = 0; c < 3; ++c) r = std::max(r, (corner(f, c) - centre).norm());
-            face_spheres.row(f) << centre.transpose(), r * (1.0 + 1e-9) + 1e-12;   // a margin for rounding
+            // a fixed-size segment, not a comma initialiser (GCC 12 reads a 4-wide packet from the Vec3d)
+            face_spheres.row(f).head<3>() = centre.transpose();
+            face_spheres(f, 3) = r * (1.0 + 1e-9) + 1e-12;   // a margin for rounding
         }
         face_normals.setZero(faces.rows(), 3);
         edge_normals.setZero(face_edges.maxCoeff() + 1, 3);
