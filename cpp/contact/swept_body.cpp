@@ -40,7 +40,7 @@ double first_falling_root(const double c[4]) {
     } else if (qb != 0.0) {
         keep(-qc / qb);
     }
-    std::sort(cuts + 1, cuts + n);
+    if (n == 3 && cuts[2] < cuts[1]) std::swap(cuts[1], cuts[2]);   // at most two critical points, in order
     cuts[n++] = 1.0;
     for (int k = 0; k + 1 < n; ++k) {
         double lo = cuts[k], hi = cuts[k + 1];
