@@ -210,8 +210,8 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
                 start = detached
                 lowpass = lowpass_of(seq.graph)
                 if lowpass is not None:   # the sweeps start where the low-passed step puts them
-                    inertial = 2 * seq.x - seq.prev
-                    start = inertial + torch.as_tensor(lowpass.apply((detached - inertial).numpy()), dtype=detached.dtype)
+                    x0 = 2 * seq.x - seq.prev   # the inertial prediction
+                    start = x0 + torch.as_tensor(lowpass.apply((detached - x0).numpy()), dtype=detached.dtype)
                     start = torch.where(seq.pinned[:, None], detached, start)
                 nxt = refiners[key](start, seq.x, seq.prev, dt, seq.acceleration, seq.material, seq.friction,
                                     seq.next, contact_t, seq.pinned, seq.targets)
