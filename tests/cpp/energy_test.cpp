@@ -214,7 +214,7 @@ TEST_CASE("A hinge's bending fades out continuously as one of its faces collapse
     // edge's line while x3 holds its fold, so face 0 shrinks to zero area and comes out flipped:
     // its dihedral angle jumps by π there, the faded energy does not
     MatX3 rest(4, 3);
-    rest << 0, 0, 0, 1, 0, 0, 0.4, 0.8, 0, 0.6f, -0.8f * std::cos(0.6f), 0.8f * std::sin(0.6f);
+    rest << 0, 0, 0, 1, 0, 0, 0.4f, 0.8f, 0, 0.6f, -0.8f * std::cos(0.6f), 0.8f * std::sin(0.6f);
     MatX3i faces(2, 3);
     faces << 0, 1, 2, 1, 0, 3;
     const Energy energy(rest, faces);
