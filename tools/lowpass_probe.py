@@ -75,78 +75,67 @@ def projected(frame, x: np.ndarray) -> np.ndarray:
 
 def probe(args) -> list[dict]:
     import pb4u_cpp
-    from pb4u.data import Dataset
-    from pb4u.evaluate import load_model
     from pb4u.gap import FRICTION, GRAVITY, RADIUS, TRAINING, energy, newton_step, relative_gap
     from pb4u.graph import GarmentGraph
     from pb4u.lowpass import LowPass
-    from pb4u.study.measure import SETS, reference_frames
-    torch.set_num_threads(args.threads)
-    pb4u_cpp.set_num_threads(args.threads)
-    models = {}
-    for spec in args.model:
-        name, path = spec.split("=", 1)
-        models[name] = load_model(path).eval()
-    data = Dataset(args.data)
-    dt = 1.0 / data.fps
+    from pb4u.study import probe_cli
+    models, data, dt = probe_cli.load(args)
     rows = []
-    for set_name in args.sets.split(","):
-        garment, motion = SETS[set_name]
-        for level in (int(x) for x in args.levels.split(",")):
-            started = time.time()
-            v, f, newton, kept = reference_frames(data, garment, motion, level, args.warmup, args.frames)
-            rest, faces = np.ascontiguousarray(v, np.float32), np.ascontiguousarray(f, np.int32)
-            graph = GarmentGraph.build(v, f)
-            emodel = pb4u_cpp.Energy(rest, faces)
-            solver = pb4u_cpp.BlockDescent(rest, faces)
-            lowpass = LowPass(rest, faces, args.length)
-            gaps: dict[str, list[list[float]]] = {}
-            picks: dict[str, list[bool]] = {}
-            for frame, x_star, _, _ in kept:
-                e_star = energy(emodel, frame, x_star, dt, TRAINING)
-                x0 = (frame.x_t + frame.v_t).astype(np.float64)
-                e_zero = energy(emodel, frame, x0, dt, TRAINING)
+    started = time.time()
+    for set_name, level, v, f, newton, kept in probe_cli.scenes(args, data):
+        rest, faces = np.ascontiguousarray(v, np.float32), np.ascontiguousarray(f, np.int32)
+        graph = GarmentGraph.build(v, f)
+        emodel = pb4u_cpp.Energy(rest, faces)
+        solver = pb4u_cpp.BlockDescent(rest, faces)
+        lowpass = LowPass(rest, faces, args.length)
+        gaps: dict[str, list[list[float]]] = {}
+        picks: dict[str, list[bool]] = {}
+        for frame, x_star, _, _ in kept:
+            e_star = energy(emodel, frame, x_star, dt, TRAINING)
+            x0 = (frame.x_t + frame.v_t).astype(np.float64)
+            e_zero = energy(emodel, frame, x0, dt, TRAINING)
 
-                def priced(x):
-                    x = np.ascontiguousarray(x, np.float32)
-                    out = []
-                    for n in SWEEPS:
-                        y = x
-                        if n > 0:
-                            y, _ = solver.step(frame.x_t, frame.v_t, x0=x, dt=dt, acceleration=GRAVITY, friction=FRICTION,
-                                               body_next=frame.query_next, contact_t=frame.contact_t, iterations=n,
-                                               contact_radius=RADIUS, start_search=False, **TRAINING)
-                        out.append(relative_gap(energy(emodel, frame, np.asarray(y), dt, TRAINING), e_star, e_zero))
-                    return out
+            def priced(x):
+                x = np.ascontiguousarray(x, np.float32)
+                out = []
+                for n in SWEEPS:
+                    y = x
+                    if n > 0:
+                        y, _ = solver.step(frame.x_t, frame.v_t, x0=x, dt=dt, acceleration=GRAVITY, friction=FRICTION,
+                                           body_next=frame.query_next, contact_t=frame.contact_t, iterations=n,
+                                           contact_radius=RADIUS, start_search=False, **TRAINING)
+                    out.append(relative_gap(energy(emodel, frame, np.asarray(y), dt, TRAINING), e_star, e_zero))
+                return out
 
-                def low(x):
-                    return x0 + lowpass.apply(np.asarray(x, np.float64) - x0)
+            def low(x):
+                return x0 + lowpass.apply(np.asarray(x, np.float64) - x0)
 
-                teacher = np.asarray(newton_step(newton, frame, dt, 3)[0])
-                starts = {"inertial": x0, "inertial, projected": projected(frame, x0),
-                          "optimum, lowpass": low(x_star), "teacher, lowpass": low(teacher)}
-                for name, model in models.items():
-                    x_net = network_step(model, graph, frame, dt)
-                    starts[name] = x_net
-                    starts[name + ", lowpass"] = low(x_net)
-                for name, x in starts.items():
-                    gaps.setdefault(name, []).append(priced(x))
-                for name in models:   # the start search between the inertial prediction and the low-passed step
-                    net = gaps[name + ", lowpass"][-1]
-                    took = net[0] < gaps["inertial"][-1][0]
-                    picks.setdefault(name, []).append(took)
-                    gaps.setdefault(name + ", search", []).append(net if took else gaps["inertial"][-1])
-            for name, g in gaps.items():
-                g = np.asarray(g)
-                row = {"set": set_name, "level": level, "vertices": int(len(v)), "start": name, "frames": len(g),
-                       **{f"gap_{n}": float(np.mean(g[:, j])) for j, n in enumerate(SWEEPS)}}
-                if name.endswith(", search"):
-                    row["network_share"] = float(np.mean(picks[name[:-len(", search")]]))
-                rows.append(row)
-                print(f"lowpass_probe: {set_name} Lv{level} {name:<24} " +
-                      "  ".join(f"+{n} {row[f'gap_{n}']:.3g}" for n in SWEEPS) +
-                      (f"  network start on {row['network_share']:.0%}" if "network_share" in row else ""), flush=True)
-            print(f"lowpass_probe: {set_name} Lv{level}: {len(kept)} frame starts, {time.time() - started:.0f} s", flush=True)
+            teacher = np.asarray(newton_step(newton, frame, dt, 3)[0])
+            starts = {"inertial": x0, "inertial, projected": projected(frame, x0),
+                      "optimum, lowpass": low(x_star), "teacher, lowpass": low(teacher)}
+            for name, model in models.items():
+                x_net = network_step(model, graph, frame, dt)
+                starts[name] = x_net
+                starts[name + ", lowpass"] = low(x_net)
+            for name, x in starts.items():
+                gaps.setdefault(name, []).append(priced(x))
+            for name in models:   # the start search between the inertial prediction and the low-passed step
+                net = gaps[name + ", lowpass"][-1]
+                took = net[0] < gaps["inertial"][-1][0]
+                picks.setdefault(name, []).append(took)
+                gaps.setdefault(name + ", search", []).append(net if took else gaps["inertial"][-1])
+        for name, g in gaps.items():
+            g = np.asarray(g)
+            row = {"set": set_name, "level": level, "vertices": int(len(v)), "start": name, "frames": len(g),
+                   **{f"gap_{n}": float(np.mean(g[:, j])) for j, n in enumerate(SWEEPS)}}
+            if name.endswith(", search"):
+                row["network_share"] = float(np.mean(picks[name[:-len(", search")]]))
+            rows.append(row)
+            print(f"lowpass_probe: {set_name} Lv{level} {name:<24} " +
+                  "  ".join(f"+{n} {row[f'gap_{n}']:.3g}" for n in SWEEPS) +
+                  (f"  network start on {row['network_share']:.0%}" if "network_share" in row else ""), flush=True)
+        print(f"lowpass_probe: {set_name} Lv{level}: {len(kept)} frame starts, {time.time() - started:.0f} s", flush=True)
+        started = time.time()
     data.close()
     return rows
 

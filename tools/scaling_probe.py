@@ -70,50 +70,40 @@ def refine(sweeps, frame, dt: float, x: np.ndarray) -> np.ndarray:
 
 def probe(args) -> list[dict]:
     import pb4u_cpp
-    from pb4u.data import Dataset
-    from pb4u.evaluate import load_model
     from pb4u.gap import TRAINING, BlockDescentMethod, energy, relative_gap
     from pb4u.graph import GarmentGraph
-    from pb4u.study.measure import SETS, reference_frames
-    torch.set_num_threads(args.threads)
-    pb4u_cpp.set_num_threads(args.threads)
-    models = {}
-    for spec in args.model:
-        name, path = spec.split("=", 1)
-        models[name] = load_model(path).eval()
-        if models[name].config.parametrisation != 2:
+    from pb4u.study import probe_cli
+    models, data, dt = probe_cli.load(args)
+    for name, model in models.items():
+        if model.config.parametrisation != 2:
             raise SystemExit(f"scaling_probe: {name} is not of parametrisation 2 (no residual to scale)")
-    data = Dataset(args.data)
-    dt = 1.0 / data.fps
     rows = []
-    for set_name in args.sets.split(","):
-        garment, motion = SETS[set_name]
-        for level in (int(x) for x in args.levels.split(",")):
-            started = time.time()
-            v, f, _, kept = reference_frames(data, garment, motion, level, args.warmup, args.frames)
-            graph = GarmentGraph.build(v, f)
-            emodel = pb4u_cpp.Energy(v, f)
-            sweeps = BlockDescentMethod("sweeps", v, f, args.sweeps)
-            gaps: dict[tuple[str, str, bool], list[float]] = {}
-            for frame, x_star, _, _ in kept:
-                e_star = energy(emodel, frame, x_star, dt, TRAINING)
-                e_zero = energy(emodel, frame, frame.x_t + frame.v_t, dt, TRAINING)
-                for name, model in models.items():
-                    for output, x in network_step(model, graph, frame, dt).items():
-                        x = np.ascontiguousarray(x, np.float32)
-                        refined = refine(sweeps, frame, dt, x)
-                        for with_sweeps, result in ((False, x), (True, refined)):
-                            e = energy(emodel, frame, result, dt, TRAINING)
-                            gaps.setdefault((name, output, with_sweeps), []).append(relative_gap(e, e_star, e_zero))
-            for (name, output, with_sweeps), g in gaps.items():
-                rows.append({"set": set_name, "level": level, "vertices": int(len(v)), "model": name,
-                             "output": output, "sweeps": args.sweeps if with_sweeps else 0,
-                             "relative_gap": float(np.mean(g)), "frames": len(g)})
-            print(f"scaling_probe: {set_name} Lv{level}: {len(kept)} frame starts, {time.time() - started:.0f} s",
+    started = time.time()
+    for set_name, level, v, f, _, kept in probe_cli.scenes(args, data):
+        graph = GarmentGraph.build(v, f)
+        emodel = pb4u_cpp.Energy(v, f)
+        sweeps = BlockDescentMethod("sweeps", v, f, args.sweeps)
+        gaps: dict[tuple[str, str, bool], list[float]] = {}
+        for frame, x_star, _, _ in kept:
+            e_star = energy(emodel, frame, x_star, dt, TRAINING)
+            e_zero = energy(emodel, frame, frame.x_t + frame.v_t, dt, TRAINING)
+            for name, model in models.items():
+                for output, x in network_step(model, graph, frame, dt).items():
+                    x = np.ascontiguousarray(x, np.float32)
+                    refined = refine(sweeps, frame, dt, x)
+                    for with_sweeps, result in ((False, x), (True, refined)):
+                        e = energy(emodel, frame, result, dt, TRAINING)
+                        gaps.setdefault((name, output, with_sweeps), []).append(relative_gap(e, e_star, e_zero))
+        for (name, output, with_sweeps), g in gaps.items():
+            rows.append({"set": set_name, "level": level, "vertices": int(len(v)), "model": name,
+                         "output": output, "sweeps": args.sweeps if with_sweeps else 0,
+                         "relative_gap": float(np.mean(g)), "frames": len(g)})
+        print(f"scaling_probe: {set_name} Lv{level}: {len(kept)} frame starts, {time.time() - started:.0f} s",
+              flush=True)
+        for row in rows[-len(gaps):]:
+            print(f"   {row['model']:<20} {row['output']:<11} sweeps {row['sweeps']:3d}  gap {row['relative_gap']:.3g}",
                   flush=True)
-            for row in rows[-len(gaps):]:
-                print(f"   {row['model']:<20} {row['output']:<11} sweeps {row['sweeps']:3d}  gap {row['relative_gap']:.3g}",
-                      flush=True)
+        started = time.time()
     data.close()
     return rows
 

@@ -57,3 +57,31 @@ def run(p: argparse.ArgumentParser, args, argv, tool: str, probe: Callable[[argp
     write_markdown(meta, Path(args.out))
     print(f"wrote {args.out}")
     return 0
+
+
+def load(args) -> tuple[dict, "object", float]:
+    """The run's threads set, its models by NAME (torch, from checkpoints or weight files), the
+    evaluation data and its frame time: (models, data, dt)."""
+    import pb4u_cpp
+    import torch
+    from pb4u.data import Dataset
+    from pb4u.evaluate import load_model
+    torch.set_num_threads(args.threads)
+    pb4u_cpp.set_num_threads(args.threads)
+    models = {}
+    for spec in args.model:
+        name, path = spec.split("=", 1)
+        models[name] = load_model(path).eval()
+    data = Dataset(args.data)
+    return models, data, 1.0 / data.fps
+
+
+def scenes(args, data):
+    """Each set and level of the run: (set, level, rest, faces, newton, kept), `kept` the frame
+    starts on the converged Newton trajectory (pb4u.study.measure.reference_frames)."""
+    from pb4u.study.measure import SETS, reference_frames
+    for set_name in args.sets.split(","):
+        garment, motion = SETS[set_name]
+        for level in (int(x) for x in args.levels.split(",")):
+            v, f, newton, kept = reference_frames(data, garment, motion, level, args.warmup, args.frames)
+            yield set_name, level, v, f, newton, kept
