@@ -41,21 +41,10 @@ SWEEPS = (0, 5, 20)
 
 def network_step(model, graph, frame, dt: float) -> np.ndarray:
     """The network's result on the frame (torch; the features and scaling as trained)."""
-    from pb4u.features import WorldEdges
-    from pb4u.gap import FRICTION, GRAVITY, RADIUS
     from pb4u.model import integrate
-    from pb4u.physics import Material
-    from pb4u.simulate import world_edges
-    x = torch.as_tensor(frame.x_t)
-    prev = torch.as_tensor(frame.x_prev)
-    if frame.query_now is None:
-        world = WorldEdges.empty(x.dtype)
-    else:
-        world, _ = world_edges(frame.query_now, frame.query_faces, frame.body_now, frame.body_next, x, RADIUS)
-    with torch.no_grad():
-        update = model(graph, x, prev, dt, torch.tensor(GRAVITY), Material(), FRICTION,
-                       torch.zeros(graph.num_vertices, dtype=torch.bool), world)
-        return integrate(x, prev, update).numpy()
+    from pb4u.study.probe_cli import network_update
+    x, prev, update = network_update(model, graph, frame, dt)
+    return integrate(x, prev, update).numpy()
 
 
 def projected(frame, x: np.ndarray) -> np.ndarray:
@@ -87,7 +76,7 @@ def probe(args) -> list[dict]:
         graph = GarmentGraph.build(v, f)
         emodel = pb4u_cpp.Energy(rest, faces)
         solver = pb4u_cpp.BlockDescent(rest, faces)
-        lowpass = LowPass(rest, faces, args.length)
+        lowpass = LowPass(graph, args.length)
         gaps: dict[str, list[list[float]]] = {}
         picks: dict[str, list[bool]] = {}
         for frame, x_star, _, _ in kept:

@@ -37,22 +37,12 @@ OUTPUTS = ("as trained", "vertex", "off", "centred")
 
 def network_step(model, graph, frame, dt: float) -> dict[str, np.ndarray]:
     """The frame's result under each way of turning the decoded residual into the update."""
-    from pb4u.features import WorldEdges
-    from pb4u.gap import FRICTION, GRAVITY, RADIUS
+    from pb4u.gap import GRAVITY
     from pb4u.model import integrate, piece_mean
-    from pb4u.physics import Material
-    from pb4u.simulate import world_edges
-    x = torch.as_tensor(frame.x_t)
-    prev = torch.as_tensor(frame.x_prev)
-    if frame.query_now is None:   # free space
-        world = WorldEdges.empty(x.dtype)
-    else:
-        world, _ = world_edges(frame.query_now, frame.query_faces, frame.body_now, frame.body_next, x, RADIUS)
-    acceleration = torch.tensor(GRAVITY)
+    from pb4u.study.probe_cli import network_update
     trace: dict = {}
-    with torch.no_grad():
-        update = model(graph, x, prev, dt, acceleration, Material(), FRICTION,
-                       torch.zeros(graph.num_vertices, dtype=torch.bool), world, trace=trace)
+    x, prev, update = network_update(model, graph, frame, dt, trace)
+    acceleration = torch.tensor(GRAVITY)
     r = trace["decoded"] * model.config.output_scale
     s = (graph.vertex_edge_length / model.config.l_base)[:, None].to(r.dtype)
     external = (acceleration * (dt * dt))[None, :].to(r.dtype)

@@ -40,28 +40,20 @@ def cotangent_stiffness(rest: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
     return sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n)).tocsr()
 
 
-def lumped_areas(rest: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(V) a third of the incident faces' rest area, m² (as GarmentGraph.vertex_area)."""
-    p = np.asarray(rest, np.float64)
-    f = np.asarray(faces, np.int64)
-    area = 0.5 * np.linalg.norm(np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]]), axis=1)
-    return np.bincount(f.ravel(), np.repeat(area / 3.0, 3), len(p))
-
-
 class LowPass:
-    """S_ℓ of one rest mesh, factorised once; `apply` filters (V×3) arrays, `torch` tensors with
-    their gradient (S_ℓ's adjoint, M⁻¹ S_ℓᵀ M = S_ℓ in the M inner product, is applied backwards)."""
+    """S_ℓ of one garment's rest mesh (a GarmentGraph: its rest shape, faces and lumped vertex
+    areas), factorised once; `apply` filters (V×3) arrays, `torch` tensors with their gradient
+    (S_ℓ's adjoint, M⁻¹ S_ℓᵀ M = S_ℓ in the M inner product, is applied backwards)."""
 
-    def __init__(self, rest: np.ndarray, faces: np.ndarray, length: float):
+    def __init__(self, graph, length: float):
         if not length > 0:
             raise ValueError(f"the low-pass length must be positive, not {length}")
         self.length = float(length)
-        area = lumped_areas(rest, faces)
-        if not (area > 0).all():
-            # a vertex in no face of area keeps its own displacement (its row of A is its area, or 1)
-            area = np.where(area > 0, area, 1.0)
-        self.area = area
-        a = sp.diags(area) + (length * length) * cotangent_stiffness(rest, faces)
+        area = graph.vertex_area.double().numpy()
+        # a vertex in no face of area keeps its own displacement (its row of A is 1, its stiffness 0)
+        self.area = np.where(area > 0, area, 1.0)
+        rest, faces = graph.rest.double().numpy(), graph.faces.numpy()
+        a = sp.diags(self.area) + (length * length) * cotangent_stiffness(rest, faces)
         self._solve = spl.factorized(a.tocsc())
 
     def apply(self, d: np.ndarray) -> np.ndarray:

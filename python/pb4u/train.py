@@ -62,7 +62,7 @@ from pb4u.simulate import Refiner, contact_next, world_edges
 # the training's pieces, here for callers
 from pb4u.train_parts import (  # noqa: F401
     TrainConfig, Sequence, Teacher, FREE_OFFSET, draw_material, edge_stretch, training_k, horizon,
-    collision_weight, save_atomic, write_gates, teacher_loss, load_sequences, overfit_gates,
+    collision_weight, save_atomic, write_gates, teacher_loss, position_term, load_sequences, overfit_gates,
     make_bank, unroll_length, unroll_step, init_from_run, load_matching)
 
 
@@ -108,7 +108,7 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
         if config.lowpass_length <= 0:
             return None
         if id(graph) not in lowpasses:
-            lowpasses[id(graph)] = LowPass(graph.rest.numpy(), graph.faces.numpy(), config.lowpass_length)
+            lowpasses[id(graph)] = LowPass(graph, config.lowpass_length)
         return lowpasses[id(graph)]
     bank = None
     if config.loss == "unroll":
@@ -191,11 +191,10 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
                 with torch.no_grad():
                     coast = integrate(seq.x, seq.prev, (seq.acceleration * dt * dt).to(seq.x.dtype).expand_as(seq.x),
                                       seq.pinned, seq.targets)
-                    parts["coast"] = teacher_loss(coast, target, seq.graph, seq.material, 0.0,
-                                                  lowpass_of(seq.graph))[1]["position"]
                     inertial = integrate(seq.x, seq.prev, torch.zeros_like(seq.x), seq.pinned, seq.targets)
-                    parts["inertial"] = teacher_loss(inertial, target, seq.graph, seq.material, 0.0,
-                                                     lowpass_of(seq.graph))[1]["position"]
+                    lowpass = lowpass_of(seq.graph)
+                    for name, x_ref in (("coast", coast), ("inertial", inertial)):
+                        parts[name] = float(position_term(x_ref, target, seq.graph, seq.material, lowpass))
             # a frame that broke the guard's limits teaches nothing but its own blow-up
             learned = not warm and healthy and learn(loss, parts)
             skipped += int(not warm and not learned)

@@ -254,15 +254,21 @@ class Teacher:
         return torch.as_tensor(x), report
 
 
-def teacher_loss(x_pred: torch.Tensor, x_target: torch.Tensor, graph: GarmentGraph, material: Material,
-                 strain_weight: float, lowpass: LowPass | None = None) -> tuple[torch.Tensor, dict]:
-    """Σ m |x_pred − x_target|² / (Σ m (1 mm)²) + w · mean((strain_pred − strain_target)²) / (1 %)²;
-    with `lowpass`, the position term of the error's long-range part S_ℓ(x_pred − x_target) only."""
+def position_term(x_pred: torch.Tensor, x_target: torch.Tensor, graph: GarmentGraph, material: Material,
+                  lowpass: LowPass | None = None) -> torch.Tensor:
+    """Σ m |x_pred − x_target|² / (Σ m (1 mm)²); with `lowpass`, of the error's long-range part
+    S_ℓ(x_pred − x_target) only."""
     m = masses(graph, material).to(x_pred.dtype)
     error = x_pred - x_target
     if lowpass is not None:
         error = lowpass.torch(error)
-    position = (m[:, None] * error.pow(2)).sum() / (m.sum() * 1e-6)
+    return (m[:, None] * error.pow(2)).sum() / (m.sum() * 1e-6)
+
+
+def teacher_loss(x_pred: torch.Tensor, x_target: torch.Tensor, graph: GarmentGraph, material: Material,
+                 strain_weight: float, lowpass: LowPass | None = None) -> tuple[torch.Tensor, dict]:
+    """position_term + w · mean((strain_pred − strain_target)²) / (1 %)²."""
+    position = position_term(x_pred, x_target, graph, material, lowpass)
     strain = (edge_stretch(x_pred, graph) - edge_stretch(x_target, graph)).pow(2).mean() / 1e-4
     return position + strain_weight * strain, {"position": float(position.detach()), "strain": float(strain.detach())}
 

@@ -11,7 +11,7 @@ import torch
 from conftest import load_tool
 
 from pb4u.graph import GarmentGraph
-from pb4u.lowpass import LowPass, cotangent_stiffness, lumped_areas
+from pb4u.lowpass import LowPass, cotangent_stiffness
 from pb4u.physics import Material
 from pb4u.train import teacher_loss
 
@@ -32,7 +32,7 @@ def test_the_stiffness_has_rows_that_sum_to_zero_and_the_areas_sum_to_the_mesh_a
     k = cotangent_stiffness(v, f)
     np.testing.assert_allclose(np.asarray(k.sum(1)).ravel(), 0.0, atol=1e-12)
     assert abs(k - k.T).max() < 1e-12
-    assert lumped_areas(v, f).sum() == pytest.approx(0.25, rel=1e-6)
+    assert LowPass(GarmentGraph.build(v, f), 0.05).area.sum() == pytest.approx(0.25, rel=1e-6)
     # the cotangent form of a linear field's Dirichlet energy: ½ dᵀKd = ½ |∇d|² · area
     d = v[:, 0].astype(np.float64)
     assert 0.5 * d @ (k @ d) == pytest.approx(0.5 * 0.25, rel=1e-9)
@@ -44,7 +44,7 @@ def test_uniform_motion_is_kept_exactly_and_a_short_wave_is_damped_by_the_stated
     # not hops, up to the discretisation of the wave (2% at 10 edges)
     for n in (41, 81):
         v, f = grid(n, 1.0)
-        lp = LowPass(v, f, length)
+        lp = LowPass(GarmentGraph.build(v, f), length)
         uniform = np.tile([0.003, -0.01, 0.002], (len(v), 1))
         np.testing.assert_allclose(lp.apply(uniform), uniform, rtol=0, atol=1e-12)
         wavelength = 0.25
@@ -60,17 +60,17 @@ def test_uniform_motion_is_kept_exactly_and_a_short_wave_is_damped_by_the_stated
 
 def test_the_torch_filter_has_the_adjoint_as_its_gradient():
     v, f = grid(7, 0.3)
-    lp = LowPass(v, f, 0.04)
+    lp = LowPass(GarmentGraph.build(v, f), 0.04)
     d = torch.randn(len(v), 3, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(lambda x: lp.torch(x), (d,), eps=1e-6, atol=1e-8)
     with pytest.raises(ValueError, match="positive"):
-        LowPass(v, f, 0.0)
+        LowPass(GarmentGraph.build(v, f), 0.0)
 
 
 def test_the_teacher_loss_with_the_filter_sees_a_rigid_offset_and_ignores_a_short_ripple():
     v, f = grid(41, 1.0)
     graph = GarmentGraph.build(v, f)
-    lp = LowPass(v, f, 0.05)
+    lp = LowPass(graph, 0.05)
     x = graph.rest.double()
     offset = x + 1e-3
     whole, _ = teacher_loss(offset, x, graph, Material(), 0.0)

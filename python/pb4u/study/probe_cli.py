@@ -85,3 +85,24 @@ def scenes(args, data):
         for level in (int(x) for x in args.levels.split(",")):
             v, f, newton, kept = reference_frames(data, garment, motion, level, args.warmup, args.frames)
             yield set_name, level, v, f, newton, kept
+
+
+def network_update(model, graph, frame, dt: float, trace: dict | None = None):
+    """The torch model's update on a frame start (pb4u.gap.Frame; its features as trained, cotton,
+    the study's friction and contact radius): (x_t, x_{t−1}, update) as tensors; `trace` gets the
+    model's intermediate values."""
+    import torch
+    from pb4u.features import WorldEdges
+    from pb4u.gap import FRICTION, GRAVITY, RADIUS
+    from pb4u.physics import Material
+    from pb4u.simulate import world_edges
+    x = torch.as_tensor(frame.x_t)
+    prev = torch.as_tensor(frame.x_prev)
+    if frame.query_now is None:   # free space
+        world = WorldEdges.empty(x.dtype)
+    else:
+        world, _ = world_edges(frame.query_now, frame.query_faces, frame.body_now, frame.body_next, x, RADIUS)
+    with torch.no_grad():
+        update = model(graph, x, prev, dt, torch.tensor(GRAVITY), Material(), FRICTION,
+                       torch.zeros(graph.num_vertices, dtype=torch.bool), world, trace=trace)
+    return x, prev, update
