@@ -11,11 +11,13 @@ priced by its relative gap (E − E*)/(E₀ − E*) (0: the frame's optimum, 1: 
 alone and after 5 and 20 block descent sweeps that start exactly there:
 
   inertial          x_t + v_t, where pb4u_sim's sweeps start when the network's step loses;
+  coast             x_t + v_t + g dt², what an untrained network gives (its residual is zero);
   inertial, projected  the same with every vertex within the collision's ε of the body moved out
                     to ε along its normal (what the contact term alone costs a start);
   optimum, lowpass  x₀ + S_ℓ(x* − x₀), the long-range part of the optimum's own displacement
                     (pb4u.lowpass): what a network that knew the long-range part alone would give;
-  teacher, lowpass  the same of 3 Newton iterations, the training's teacher;
+  teacher, lowpass  the same of 3 Newton iterations, the training's teacher (teacher k: of k, with
+                    --teacher-iterations);
   NAME              the network's step (torch, its features as trained);
   NAME, lowpass     x₀ + S_ℓ(x_net − x₀);
   NAME, search      whichever of the inertial prediction and NAME, lowpass has the lower potential,
@@ -69,6 +71,7 @@ def probe(args) -> list[dict]:
     from pb4u.lowpass import LowPass
     from pb4u.study import probe_cli
     models, data, dt = probe_cli.load(args)
+    teachers = [int(k) for k in args.teacher_iterations.split(",")]
     rows = []
     started = time.time()
     for set_name, level, v, f, newton, kept in probe_cli.scenes(args, data):
@@ -79,6 +82,7 @@ def probe(args) -> list[dict]:
         lowpass = LowPass(graph, args.length)
         gaps: dict[str, list[list[float]]] = {}
         picks: dict[str, list[bool]] = {}
+        errors: dict[str, list[tuple[float, float]]] = {}
         for frame, x_star, _, _ in kept:
             e_star = energy(emodel, frame, x_star, dt, TRAINING)
             x0 = (frame.x_t + frame.v_t).astype(np.float64)
@@ -99,29 +103,45 @@ def probe(args) -> list[dict]:
             def low(x):
                 return x0 + lowpass.apply(np.asarray(x, np.float64) - x0)
 
-            teacher = np.asarray(newton_step(newton, frame, dt, 3)[0])
-            starts = {"inertial": x0, "inertial, projected": projected(frame, x0),
-                      "optimum, lowpass": low(x_star), "teacher, lowpass": low(teacher)}
+            starts = {"inertial": x0, "coast": x0 + np.asarray(GRAVITY, np.float64) * dt * dt,
+                      "inertial, projected": projected(frame, x0), "optimum, lowpass": low(x_star)}
+            for k in teachers:
+                teacher = np.asarray(newton_step(newton, frame, dt, k)[0])
+                starts["teacher, lowpass" if k == 3 else f"teacher {k}, lowpass"] = low(teacher)
             for name, model in models.items():
                 x_net = network_step(model, graph, frame, dt)
                 starts[name] = x_net
                 starts[name + ", lowpass"] = low(x_net)
+            # the long-range error itself, the training's criterion: ‖S_ℓ(x − x*)‖²_M of each start (M the
+            # vertex areas; one material), over the inertial prediction's
+            area = lowpass.area[:, None]
+
+            def long_range(x):
+                return float((area * lowpass.apply(np.asarray(x, np.float64) - x_star) ** 2).sum() / area.sum())
+            reference = long_range(x0)
             for name, x in starts.items():
                 gaps.setdefault(name, []).append(priced(x))
+                error = long_range(x)
+                errors.setdefault(name, []).append((error / max(reference, 1e-300), np.sqrt(error) * 1e3))
             for name in models:   # the start search between the inertial prediction and the low-passed step
                 net = gaps[name + ", lowpass"][-1]
                 took = net[0] < gaps["inertial"][-1][0]
                 picks.setdefault(name, []).append(took)
                 gaps.setdefault(name + ", search", []).append(net if took else gaps["inertial"][-1])
+                errors.setdefault(name + ", search", []).append(errors[name + ", lowpass"][-1] if took
+                                                                else errors["inertial"][-1])
         for name, g in gaps.items():
             g = np.asarray(g)
             row = {"set": set_name, "level": level, "vertices": int(len(v)), "start": name, "frames": len(g),
-                   **{f"gap_{n}": float(np.mean(g[:, j])) for j, n in enumerate(SWEEPS)}}
+                   **{f"gap_{n}": float(np.mean(g[:, j])) for j, n in enumerate(SWEEPS)},
+                   "long_range": float(np.mean([e[0] for e in errors[name]])),
+                   "long_range_mm": float(np.mean([e[1] for e in errors[name]]))}
             if name.endswith(", search"):
                 row["network_share"] = float(np.mean(picks[name[:-len(", search")]]))
             rows.append(row)
             print(f"lowpass_probe: {set_name} Lv{level} {name:<24} " +
                   "  ".join(f"+{n} {row[f'gap_{n}']:.3g}" for n in SWEEPS) +
+                  f"  long-range {row['long_range']:.3g} ({row['long_range_mm']:.3g} mm)" +
                   (f"  network start on {row['network_share']:.0%}" if "network_share" in row else ""), flush=True)
         print(f"lowpass_probe: {set_name} Lv{level}: {len(kept)} frame starts, {time.time() - started:.0f} s", flush=True)
         started = time.time()
@@ -141,13 +161,20 @@ def write_markdown(meta: dict, path: Path) -> None:
              "*projected*: every vertex within the collision's ε of the body moved out to ε along its normal; "
              "*optimum* is the frame's converged Newton result, *teacher* 3 Newton iterations (the training's target); "
              "*search*: the lower potential of the inertial prediction and the network's low-passed step, with the "
-             "share of frames that take the network's.", "",
-             "| set | level | start | alone | +5 sweeps | +20 sweeps | network start |",
-             "|---|---|---|---|---|---|---|"]
+             "share of frames that take the network's.", ""]
+    measured = all("long_range" in r for r in rows)
+    if measured:
+        lines += ["*Long-range error*: ‖S_ℓ(x − x*)‖²_M of the start against the frame's optimum x* (M the vertex "
+                  "areas), over the inertial prediction's, mean over the starts (the training's criterion, "
+                  "`--lowpass-length`), and its RMS in mm.", ""]
+    lines += ["| set | level | start | alone | +5 sweeps | +20 sweeps | network start |"
+              + (" long-range error | RMS mm |" if measured else ""),
+              "|---|---|---|---|---|---|---|" + ("---|---|" if measured else "")]
     for r in rows:
         share = f"{r['network_share']:.0%}" if "network_share" in r else ""
         lines.append(f"| {r['set']} | Lv{r['level']} | {r['start']} | {r['gap_0']:.3g} | {r['gap_5']:.3g} | "
-                     f"{r['gap_20']:.3g} | {share} |")
+                     f"{r['gap_20']:.3g} | {share} |"
+                     + (f" {r['long_range']:.3g} | {r['long_range_mm']:.3g} |" if measured else ""))
     lines.append("")
     if meta.get("models"):
         lines += ["Models: " + ", ".join(f"{k} = `{v}`" for k, v in meta["models"].items()) + ".", ""]
@@ -160,6 +187,8 @@ def main(argv=None) -> int:
     from pb4u.study import probe_cli
     p = probe_cli.arguments(__doc__, "LOWPASS_PROBE.md", "1")
     p.add_argument("--length", type=float, default=0.05, help="the low-pass length ℓ, m")
+    p.add_argument("--teacher-iterations", default="3",
+                   help="Newton iterations of the teacher rows, comma-separated (3: the training's teacher)")
     args = p.parse_args(argv)
     if not args.render and not args.length > 0:
         p.error("--length must be positive")

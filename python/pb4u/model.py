@@ -39,6 +39,7 @@ from torch import nn
 from pb4u.features import (WorldEdges, edge_features, feature_specs, node_features, normalized_mask, std_floors,
                            width, world_features)
 from pb4u.graph import GarmentGraph, propagation_steps
+from pb4u.lowpass import LowPass
 from pb4u.normalizer import Normalizer
 from pb4u.physics import Material
 
@@ -63,6 +64,9 @@ class ModelConfig:
     parametrisation: int = 2         # 2: residual output, invariant inputs; 1: the original (module docstring)
     refine: int = 0                  # block descent sweeps that follow the network by default (pb4u_sim --refine):
                                      # its training loop's, unless `pb4u.export --refine` set others; 0: alone
+    spread_length: float = 0.0       # m; > 0 (parametrisations 2 and 3, training only so far): the residual is the
+                                     # decoded field spread by S_ℓ = (M + ℓ²K)⁻¹M of the rest mesh (pb4u.lowpass), so
+                                     # the network predicts local sources of a smooth displacement
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), sort_keys=True)
@@ -185,6 +189,17 @@ class Pb4uModel(nn.Module):
         scaling is only observed."""
         return torch.ones_like(scale) if self.config.scaling == "observed" else scale
 
+    def spread(self, graph: GarmentGraph, residual: torch.Tensor) -> torch.Tensor:
+        """The residual as it is applied: itself, or with `spread_length` ℓ > 0 the smooth displacement
+        S_ℓ(residual) (the garment's filter factorised once and kept while the graph lives)."""
+        if self.config.spread_length <= 0:
+            return residual
+        cache = self.__dict__.setdefault("_spreads", {})
+        kept = cache.get(id(graph))
+        if kept is None or kept[0] is not graph:
+            kept = cache[id(graph)] = (graph, LowPass(graph, self.config.spread_length))
+        return kept[1].torch(residual)
+
     def propagate(self, h0, e, graph: GarmentGraph, steps: int, trace: dict | None = None) -> torch.Tensor:
         a = h0
         n = h0.shape[0]
@@ -230,10 +245,10 @@ class Pb4uModel(nn.Module):
         scale = self.applied_scale(scale)
         if p == 2:
             external = (acceleration.to(x_t.dtype) * (dt * dt)).expand(x_t.shape[0], 3)
-            update = external + (decoded * self.config.output_scale) * scale.to(x_t.dtype)
+            update = external + self.spread(graph, (decoded * self.config.output_scale) * scale.to(x_t.dtype))
         elif p == 3:
             external = (acceleration.to(x_t.dtype) * (dt * dt)).expand(x_t.shape[0], 3)
-            residual = (decoded * self.config.output_scale) * scale.to(x_t.dtype)
+            residual = self.spread(graph, (decoded * self.config.output_scale) * scale.to(x_t.dtype))
             touching = torch.zeros(x_t.shape[0], 1, dtype=x_t.dtype)
             if world.vertex.numel():
                 touching[world.vertex] = 1.0

@@ -122,7 +122,7 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
     # teacher losses also log two references for the position term: `coast`, the inertial prediction
     # moved by the external acceleration (what an untrained network gives), and `inertial`, x_t + v_t
     # (where pb4u_sim's sweeps start when the network's step loses the start search)
-    names = TERMS if config.loss == "hood" else ("position", "strain", "coast", "inertial")
+    names = TERMS if config.loss == "hood" else ("position", "strain", "coast", "inertial", "ratio")
     sums = {k: 0.0 for k in names}
     count = skipped = 0
     seq = None
@@ -195,6 +195,14 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
                     lowpass = lowpass_of(seq.graph)
                     for name, x_ref in (("coast", coast), ("inertial", inertial)):
                         parts[name] = float(position_term(x_ref, target, seq.graph, seq.material, lowpass))
+                # the frame's own share of the inertial prediction's error that remains, with a floor (that
+                # of relative_floor, or (1 mm)²) so that frames the inertial prediction already gets right do
+                # not swamp it: its mean over a window is the log's `ratio` (position / inertial there is a
+                # ratio of means, which the largest corrections decide)
+                floor = config.relative_floor if config.relative_floor > 0 else 1.0
+                parts["ratio"] = parts["position"] / (parts["inertial"] + floor)
+                if config.relative_floor > 0:
+                    loss = loss / (parts["inertial"] + config.relative_floor)
             # a frame that broke the guard's limits teaches nothing but its own blow-up
             learned = not warm and healthy and learn(loss, parts)
             skipped += int(not warm and not learned)

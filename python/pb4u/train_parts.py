@@ -53,6 +53,11 @@ class TrainConfig:
     lowpass_length: float = 0.0       # > 0: the teacher loss's position term scores only the long-range part of the
                                       # error, S_ℓ(x_pred − x_target) of this length ℓ in metres (pb4u.lowpass), and
                                       # the refined state starts from the inertial prediction plus the low-passed step
+    relative_floor: float = 0.0       # > 0: each teacher frame's loss is divided by its `inertial` reference (the same
+                                      # position term for x_t + v_t) plus this floor, in the term's units ((1 mm)²):
+                                      # every frame counts by how much of the inertial prediction's long-range error
+                                      # it removes, not by the size of its correction (a few violent frames dominate
+                                      # the plain mean)
     unroll_start: int = 1             # "unroll": frames the model rolls out from a bank state, growing ...
     unroll_end: int = 5               # ... to this many ...
     unroll_steps: int = 3000          # ... over this many steps, the gradient through the whole chain

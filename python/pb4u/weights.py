@@ -86,14 +86,19 @@ def check_seal(path: Path) -> None:
 
 def save_weights(model: Pb4uModel, path: str | Path, training: dict | None = None) -> None:
     """Writes the model's weights, normalisers and hyper-parameters, whole or not at all."""
+    if model.config.spread_length > 0:
+        raise WeightFileError(f"This model spreads its output over the mesh (spread_length {model.config.spread_length} m), "
+                              "which the C++ engine does not run; it cannot be exported as a weight file.")
     target = Path(path)
     tmp = target.with_name(target.name + ".tmp")
     with h5py.File(tmp, "w", userblock_size=SEAL_SIZE) as h5:
         h5.attrs["format"] = FORMAT
         h5.attrs["format_version"] = model.config.parametrisation
         h5.attrs["architecture"] = ARCHITECTURE
-        h5.attrs["config"] = model.config.to_json()
-        for key, value in json.loads(model.config.to_json()).items():
+        config = json.loads(model.config.to_json())
+        config.pop("spread_length")   # training only (refused above): the engine's files never carry it
+        h5.attrs["config"] = json.dumps(config, sort_keys=True)
+        for key, value in config.items():
             h5.attrs["config." + key] = value
         h5.attrs["training"] = json.dumps(training or {})
         for short, attr in NORMALIZERS.items():

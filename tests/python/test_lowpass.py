@@ -107,6 +107,14 @@ def test_the_probe_prices_every_start_and_writes_its_document(tmp_path):
     assert "| project | Lv1 | inertial | 1 | 0.0001 | 3e-05 |  |" in text
     assert "| project | Lv1 | full, search | 0.9 | 9e-05 | 2e-05 | 67% |" in text
     assert "ℓ = 0.05 m" in text and "A reading." in text and "full = `runs/x.pt`" in text
+    assert "long-range error" not in text   # rows measured before the column existed
+    for r, (ratio, mm) in zip(rows, ((1.0, 0.61), (2.46, 0.903))):
+        r.update(long_range=ratio, long_range_mm=mm)
+    (tmp_path / "p.json").write_text(json.dumps(meta))
+    assert tool.main(["--render", "--json", str(tmp_path / "p.json"), "--out", str(tmp_path / "P.md")]) == 0
+    text = (tmp_path / "P.md").read_text()
+    assert "| project | Lv1 | full, search | 0.9 | 9e-05 | 2e-05 | 67% | 2.46 | 0.903 |" in text
+    assert "| network start | long-range error | RMS mm |" in text
 
 
 def test_the_projected_start_moves_only_the_vertices_within_epsilon_of_the_body_out_to_epsilon():
@@ -130,3 +138,56 @@ def test_the_committed_probe_document_is_the_rendering_of_its_rows(root, tmp_pat
     assert load_tool("lowpass_probe").main(["--render", "--json", str(root / "docs/lowpass_probe.json"),
                                             "--out", str(out)]) == 0
     assert out.read_text() == (root / "docs/LOWPASS_PROBE.md").read_text()
+
+
+def test_a_spread_output_is_the_low_passed_residual_and_cannot_be_exported(tmp_path):
+    """ModelConfig.spread_length: the decoded residual goes through S_ℓ of the garment's rest mesh, so
+    an untrained model is still an exact free fall and a trained one's residual is smooth; the C++
+    engine does not run it, so the weight file refuses it."""
+    import dataclasses
+
+    from pb4u.features import WorldEdges
+    from pb4u.model import ModelConfig, Pb4uModel
+    from pb4u.weights import WeightFileError, save_weights
+    v, f = grid(12, 0.3)
+    graph = GarmentGraph.build(v, f)
+    config = ModelConfig(latent=16, hidden_layers=1, mgn_layers=1, k_max=4)
+    g = torch.tensor([0.0, -9.81, 0.0])
+    x = graph.rest.clone()
+    pinned = torch.zeros(graph.num_vertices, dtype=torch.bool)
+    world = WorldEdges(torch.zeros(0, dtype=torch.long), torch.zeros(0, 3), torch.zeros(0, 3), torch.zeros(0, 3))
+    spread = Pb4uModel(dataclasses.replace(config, spread_length=0.05))
+    update = spread(graph, x, x, 1 / 30, g, Material(), 0.5, pinned, world)
+    torch.testing.assert_close(update, (g * (1 / 30 * (1 / 30))).expand_as(update), rtol=0, atol=0)
+    plain = Pb4uModel(config)
+    torch.manual_seed(3)
+    for p in plain.decoder.parameters():
+        torch.nn.init.normal_(p, std=0.3)
+    spread.load_state_dict(plain.state_dict())
+    x = x + 0.001 * torch.randn(x.shape)
+    raw = plain(graph, x, x, 1 / 30, g, Material(), 0.5, pinned, world) - g * (1 / 30 * (1 / 30))
+    smooth = spread(graph, x, x, 1 / 30, g, Material(), 0.5, pinned, world) - g * (1 / 30 * (1 / 30))
+    expected = LowPass(graph, 0.05).apply(raw.detach().numpy())
+    np.testing.assert_allclose(smooth.detach().numpy(), expected, rtol=1e-4, atol=1e-9)
+    # the residual's gradient reaches the decoder through the filter
+    smooth.sum().backward()
+    assert spread.decoder[-1].weight.grad.abs().sum() > 0
+    with pytest.raises(WeightFileError, match="spreads its output"):
+        save_weights(spread, tmp_path / "spread.h5")
+    assert not (tmp_path / "spread.h5").exists()
+    # a plain model's file does not carry the training-only option
+    import h5py
+    save_weights(plain, tmp_path / "plain.h5")
+    with h5py.File(tmp_path / "plain.h5") as h5:
+        assert "spread_length" not in json.loads(h5.attrs["config"]) and "config.spread_length" not in h5.attrs
+
+
+def test_the_relative_loss_trains_and_logs_each_frames_remaining_share(tmp_path):
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-m", "pb4u.train", "--smoke", "--out", str(tmp_path), "--lowpass-length",
+                          "0.05", "--relative-floor", "1.0", "--model-spread-length", "0.05", "--quiet"],
+                         check=True, capture_output=True, text=True).stdout
+    last = json.loads(out.strip().splitlines()[-1])["last"]
+    # ratio: the mean over the window of each frame's position / inertial
+    assert np.isfinite(last["ratio"]) and last["ratio"] >= 0 and last["inertial"] > 0
