@@ -164,3 +164,38 @@ def world_features(x_t, world: WorldEdges, dt: float, x_prev=None, parametrisati
         nxt = xi - world.point_next
     dt_col = torch.full((xi.shape[0], 1), dt, dtype=x_t.dtype)
     return torch.cat([now, now.norm(dim=-1, keepdim=True), nxt, nxt.norm(dim=-1, keepdim=True), dt_col, world.normal], 1)
+
+
+#: the force feature's scale (ModelConfig.force_feature): linear below it, logarithmic above, m per frame
+FORCE_SCALE = 1e-3
+
+
+def force_feature(graph: GarmentGraph, x_t, x_prev, dt: float, material: Material, world: WorldEdges) -> torch.Tensor:
+    """(V×3) where the garment's own forces at the inertial prediction x₀ = x_t + v_t would move each
+    vertex in one frame, u = dt² f / m, squashed as a·asinh(u / a) (a = FORCE_SCALE): f is the
+    membrane's and the hinges' force −∇(E_stretch + E_bend)(x₀) plus the body's collision force at
+    t+1 (the solver's penalty, from the world edges). In equilibrium it is zero, which the edges'
+    strains show only far below the noise the training adds; invariant to a uniform motion or
+    offset of the scene. No gradient flows through it."""
+    from pb4u import defaults
+    from pb4u.physics import bending_energy, masses, stretching_energy
+    dtype = x_t.dtype
+    # in double precision about the garment's centre: float32 positions a few metres from the origin
+    # would leave strain rounding of 1e-7, tens of µm of this feature on a stiff membrane
+    x_t, x_prev = x_t.detach().double(), x_prev.detach().double()
+    centre = x_t.mean(0)
+    x0 = 2.0 * x_t - x_prev
+    graph = graph.to(torch.float64)
+    with torch.enable_grad():
+        y = (x0 - centre).requires_grad_(True)
+        energy = stretching_energy(y, graph, material) + bending_energy(y, graph, material)
+        (gradient,) = torch.autograd.grad(energy, y)
+    force = -gradient
+    if world.vertex.numel():
+        n = world.normal.double()
+        depth = (defaults.COLLISION_EPSILON - ((x0[world.vertex] - world.point_next.double()) * n).sum(-1)).clamp_min(0.0)
+        push = (3.0 * defaults.SOLVER_COLLISION_WEIGHT) * depth.pow(2)[:, None] * n
+        force = force.index_add(0, world.vertex, push)
+    m = masses(graph, material).to(x0.dtype)[:, None]
+    u = torch.where(m > 0, force * (dt * dt) / m.clamp_min(1e-30), torch.zeros_like(force))
+    return (FORCE_SCALE * torch.asinh(u / FORCE_SCALE)).to(dtype)

@@ -36,8 +36,8 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from pb4u.features import (WorldEdges, edge_features, feature_specs, node_features, normalized_mask, std_floors,
-                           width, world_features)
+from pb4u.features import (WorldEdges, edge_features, feature_specs, force_feature, node_features, normalized_mask,
+                           std_floors, width, world_features)
 from pb4u.graph import GarmentGraph, propagation_steps
 from pb4u.lowpass import LowPass
 from pb4u.normalizer import Normalizer
@@ -67,6 +67,8 @@ class ModelConfig:
     spread_length: float = 0.0       # m; > 0 (parametrisations 2 and 3, training only so far): the residual is the
                                      # decoded field spread by S_ℓ = (M + ℓ²K)⁻¹M of the rest mesh (pb4u.lowpass), so
                                      # the network predicts local sources of a smooth displacement
+    force_feature: bool = False      # parametrisations 2 and 3, training only so far: the node features also carry
+                                     # the garment's own forces at the inertial prediction (features.force_feature)
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), sort_keys=True)
@@ -137,6 +139,8 @@ class Pb4uModel(nn.Module):
         self.config = config
         c, hidden = config.latent, config.hidden_layers
         node_spec, edge_spec, world_spec = feature_specs(config.parametrisation)
+        if config.force_feature:
+            node_spec = node_spec + (("force", 3, True),)
         floors = (lambda spec: std_floors(spec)) if config.parametrisation >= 2 else (lambda spec: None)
         self.node_normalizer = Normalizer(normalized_mask(node_spec), floors=floors(node_spec))
         self.edge_normalizer = Normalizer(normalized_mask(edge_spec), floors=floors(edge_spec))
@@ -225,6 +229,8 @@ class Pb4uModel(nn.Module):
         p = self.config.parametrisation
         scale = self.update_scale(graph)
         nf = node_features(graph, x_t, x_prev, dt, acceleration, material, friction, pinned, p, scale)
+        if self.config.force_feature:
+            nf = torch.cat([nf, force_feature(graph, x_t, x_prev, dt, material, world).to(nf.dtype)], 1)
         ef = edge_features(graph, x_t, dt, material, x_prev, p)
         wf = world_features(x_t, world, dt, x_prev, p)
         h = self.node_encoder(self.node_normalizer(nf))

@@ -295,11 +295,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--init-from", default=None,
                    help="a checkpoint (latest.pt) to start a new run from: its model configuration and every weight "
                         "whose shape fits, with the parametrisation of --parametrisation (default 2)")
+    def kind(default):
+        """The option's parser: a flag's value is on/off (1, true, yes / 0, false, no), others their type's."""
+        if not isinstance(default, bool):
+            return type(default)
+
+        def flag(text: str) -> bool:
+            if text.lower() not in ("1", "true", "yes", "on", "0", "false", "no", "off"):
+                raise argparse.ArgumentTypeError(f"'{text}' is not on or off (1 / 0, true / false)")
+            return text.lower() in ("1", "true", "yes", "on")
+        return flag
     for f in dataclasses.fields(TrainConfig):
-        p.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=None)
+        p.add_argument("--" + f.name.replace("_", "-"), type=kind(f.default), default=None)
     for f in dataclasses.fields(ModelConfig):
         if f.name not in ("propagation", "scaling", "fixed_k", "l_base", "parametrisation"):
-            p.add_argument("--model-" + f.name.replace("_", "-"), type=type(f.default), default=None)
+            p.add_argument("--model-" + f.name.replace("_", "-"), type=kind(f.default), default=None)
     p.add_argument("--model-l-base", type=float, default=0.0, help="reference edge length (default: the data's)")
     p.add_argument("--quiet", action="store_true")
     args = p.parse_args(argv)

@@ -89,6 +89,9 @@ def save_weights(model: Pb4uModel, path: str | Path, training: dict | None = Non
     if model.config.spread_length > 0:
         raise WeightFileError(f"This model spreads its output over the mesh (spread_length {model.config.spread_length} m), "
                               "which the C++ engine does not run; it cannot be exported as a weight file.")
+    if model.config.force_feature:
+        raise WeightFileError("This model reads the garment's forces as a feature, which the C++ engine does not compute; "
+                              "it cannot be exported as a weight file.")
     target = Path(path)
     tmp = target.with_name(target.name + ".tmp")
     with h5py.File(tmp, "w", userblock_size=SEAL_SIZE) as h5:
@@ -96,7 +99,8 @@ def save_weights(model: Pb4uModel, path: str | Path, training: dict | None = Non
         h5.attrs["format_version"] = model.config.parametrisation
         h5.attrs["architecture"] = ARCHITECTURE
         config = json.loads(model.config.to_json())
-        config.pop("spread_length")   # training only (refused above): the engine's files never carry it
+        for key in ("spread_length", "force_feature"):
+            config.pop(key)   # training only (refused above): the engine's files never carry them
         h5.attrs["config"] = json.dumps(config, sort_keys=True)
         for key, value in config.items():
             h5.attrs["config." + key] = value

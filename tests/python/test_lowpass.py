@@ -191,3 +191,36 @@ def test_the_relative_loss_trains_and_logs_each_frames_remaining_share(tmp_path)
     last = json.loads(out.strip().splitlines()[-1])["last"]
     # ratio: the mean over the window of each frame's position / inertial
     assert np.isfinite(last["ratio"]) and last["ratio"] >= 0 and last["inertial"] > 0
+
+
+def test_the_force_feature_is_zero_in_equilibrium_and_points_where_the_forces_push():
+    """features.force_feature: nothing at the rest shape at rest; a stretched sheet is pulled back
+    towards its rest shape; a vertex inside the collision's ε is pushed out along the body normal;
+    the same for the scene moved and moving uniformly; a model with it refuses export."""
+    from pb4u.features import FORCE_SCALE, WorldEdges, force_feature
+    from pb4u.model import ModelConfig, Pb4uModel
+    from pb4u.weights import WeightFileError, save_weights
+    v, f = grid(9, 0.2)
+    graph = GarmentGraph.build(v, f)
+    x = graph.rest.clone()
+    none = WorldEdges.empty()
+    assert float(force_feature(graph, x, x, 1 / 30, Material(), none).abs().max()) < 1e-5   # the float32 rest shape: µm
+    stretched = x * 1.05
+    u = force_feature(graph, stretched, stretched, 1 / 30, Material(), none)
+    centre = x.mean(0)
+    inward = ((centre - stretched) * u).sum(1)
+    corner = int(torch.argmax((stretched - centre).norm(dim=1)))
+    assert inward[corner] > 0 and float(u.abs().max()) > FORCE_SCALE   # the corner is pulled in, strongly
+    offset, velocity = torch.tensor([0.3, -2.0, 1.0]), torch.tensor([0.0, -0.1, 0.02])
+    moved = force_feature(graph, stretched + offset, stretched + offset - velocity, 1 / 30, Material(), none)
+    torch.testing.assert_close(moved, u, rtol=1e-4, atol=5e-5)   # float32 positions 2 m out: 0.2 µm, strain 1e-5
+    # the body just below vertex 0 at t+1: the vertex is 1 mm inside ε (2 mm), pushed up along +y
+    world = WorldEdges(torch.tensor([0]), x[:1] - torch.tensor([0.0, 0.001, 0.0]),
+                       x[:1] - torch.tensor([0.0, 0.001, 0.0]), torch.tensor([[0.0, 1.0, 0.0]]))
+    pushed = force_feature(graph, x, x, 1 / 30, Material(), world)
+    assert pushed[0, 1] > 1e-3 and float(pushed[0, [0, 2]].abs().max()) < 1e-5 and float(pushed[1:].abs().max()) < 1e-5
+    model = Pb4uModel(ModelConfig(latent=16, hidden_layers=1, mgn_layers=1, k_max=4, force_feature=True))
+    assert model.node_encoder[0].in_features == Pb4uModel(ModelConfig(latent=16, hidden_layers=1, mgn_layers=1,
+                                                                      k_max=4)).node_encoder[0].in_features + 3
+    with pytest.raises(WeightFileError, match="forces as a feature"):
+        save_weights(model, "/nonexistent/never.h5")
