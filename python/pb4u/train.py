@@ -76,7 +76,7 @@ def train(data_path: Path, out: Path, model_config: ModelConfig, config: TrainCo
     checkpoint = out / "latest.pt"
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
-    sequences, data = load_sequences(data_path, overfit)
+    sequences, data = load_sequences(data_path, overfit, config.scene)
     start_weights = None
     if init_from is not None and not checkpoint.exists():
         model_config, start_weights = init_from_run(model_config, init_from, model_config.parametrisation)

@@ -58,6 +58,9 @@ class TrainConfig:
                                       # every frame counts by how much of the inertial prediction's long-range error
                                       # it removes, not by the size of its correction (a few violent frames dominate
                                       # the plain mean)
+    scene: str = ""                   # "GARMENT:MOTION" (e.g. tshirt/lv0:mannequin_arm_raise_0): train on that one sample
+                                      # only, as the overfit test does (the default material, no wind, no pins) but
+                                      # with its body moving: can the network fit one moving scene's frames?
     unroll_start: int = 1             # "unroll": frames the model rolls out from a bank state, growing ...
     unroll_end: int = 5               # ... to this many ...
     unroll_steps: int = 3000          # ... over this many steps, the gradient through the whole chain
@@ -101,13 +104,14 @@ class Sequence:
     """The persistent state of one (garment, motion) sample."""
 
     def __init__(self, graph: GarmentGraph, frames: np.ndarray, faces: np.ndarray,
-                 queries: tuple[pb4u_cpp.BodyQuery, pb4u_cpp.BodyQuery], fixed: bool = False):
+                 queries: tuple[pb4u_cpp.BodyQuery, pb4u_cpp.BodyQuery], fixed: bool = False, moving: bool = False):
         """`queries`: BVHs for the body now and next, shared by the sequences of one motion (each
         step moves them to its own frames before use). `fixed`: one scene, always the same (the
-        overfit test): the default material, no wind, no pins, the default friction, the body still."""
+        overfit test): the default material, no wind, no pins, the default friction, the body still
+        unless `moving`."""
         self.graph, self.frames, self.faces = graph, frames, faces
         self.now, self.next = queries
-        self.fixed = fixed
+        self.fixed, self.moving = fixed, moving
         self.shape = (1.0, 1.0)   # the body's girth and height factors
         self.free = False         # the body out of reach: the garment falls freely
         axis = frames[0].mean(0)
@@ -134,7 +138,7 @@ class Sequence:
         self.pinned = torch.zeros(n, dtype=torch.bool)
         self.targets = self.x.clone()
         if self.fixed:
-            self.settling, self.still = False, True
+            self.settling, self.still = False, not self.moving
             self.material, self.friction = Material(), defaults.FRICTION
             self.acceleration = torch.tensor([0.0, -9.81, 0.0])
             return
@@ -278,10 +282,19 @@ def teacher_loss(x_pred: torch.Tensor, x_target: torch.Tensor, graph: GarmentGra
     return position + strain_weight * strain, {"position": float(position.detach()), "strain": float(strain.detach())}
 
 
-def load_sequences(data_path: Path, overfit: bool) -> tuple[list[Sequence], Dataset]:
+def load_sequences(data_path: Path, overfit: bool, scene: str = "") -> tuple[list[Sequence], Dataset]:
+    """The training's sequences: one per sample of the data, the first only with `overfit` (its body
+    still), or the one sample `scene` names ("GARMENT:MOTION", its body moving)."""
     data = Dataset(data_path)
     graphs, bodies, sequences = {}, {}, []
     samples = data.samples[:1] if overfit else data.samples
+    if scene:
+        garment, _, motion = scene.partition(":")
+        samples = [(g, m) for g, m in data.samples if g == garment and m == motion]
+        if not samples:
+            data.close()
+            raise ValueError(f"the training data has no sample '{scene}' (GARMENT:MOTION, e.g. "
+                             f"{data.samples[0][0]}:{data.samples[0][1]})")
     for g, m in samples:
         if g not in graphs:
             v, f, _ = data.garment(g)
@@ -290,7 +303,7 @@ def load_sequences(data_path: Path, overfit: bool) -> tuple[list[Sequence], Data
             body_name = data.motion(m)["body"]
             frames, faces = np.ascontiguousarray(data.body_frames(m), np.float32), data.body(body_name)["faces"]
             bodies[m] = (frames, faces, (pb4u_cpp.BodyQuery(frames[0], faces), pb4u_cpp.BodyQuery(frames[0], faces)))
-        sequences.append(Sequence(graphs[g], *bodies[m], fixed=overfit))
+        sequences.append(Sequence(graphs[g], *bodies[m], fixed=overfit or bool(scene), moving=bool(scene)))
     return sequences, data
 
 

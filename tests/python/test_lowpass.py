@@ -224,3 +224,28 @@ def test_the_force_feature_is_zero_in_equilibrium_and_points_where_the_forces_pu
                                                                       k_max=4)).node_encoder[0].in_features + 3
     with pytest.raises(WeightFileError, match="forces as a feature"):
         save_weights(model, "/nonexistent/never.h5")
+
+
+def test_one_moving_scene_can_be_trained_alone(tmp_path):
+    """TrainConfig.scene: the one sample it names, the overfit test's fixed material and forces but
+    the body moving along its motion; a name the data lacks is refused with the names it has."""
+    import subprocess
+    import sys
+
+    from pb4u.train import TrainConfig, load_sequences
+    subprocess.run([sys.executable, "-m", "pb4u.train", "--smoke", "--out", str(tmp_path), "--steps", "1", "--quiet"],
+                   check=True, capture_output=True)
+    from pb4u.data import Dataset
+    with Dataset(tmp_path / "smoke.h5") as data:
+        garment, motion = data.samples[-1]
+    sequences, data = load_sequences(tmp_path / "smoke.h5", False, f"{garment}:{motion}")
+    data.close()
+    assert len(sequences) == 1 and sequences[0].fixed and sequences[0].moving
+    seq = sequences[0]
+    seq.reset(np.random.default_rng(0), TrainConfig())
+    seq.frame = 3
+    now, after, dt = seq.bodies()
+    assert not seq.still and dt == pytest.approx(1 / 30) and not np.array_equal(now, after)
+    assert seq.material == Material() and not bool(seq.pinned.any())
+    with pytest.raises(ValueError, match="has no sample 'nothing:here'"):
+        load_sequences(tmp_path / "smoke.h5", False, "nothing:here")
