@@ -249,3 +249,23 @@ def test_one_moving_scene_can_be_trained_alone(tmp_path):
     assert seq.material == Material() and not bool(seq.pinned.any())
     with pytest.raises(ValueError, match="has no sample 'nothing:here'"):
         load_sequences(tmp_path / "smoke.h5", False, "nothing:here")
+
+
+def test_the_bank_fit_fits_one_frame_of_a_moving_scene(tmp_path):
+    """tools/bank_fit.py: a fresh model fitted to one teacher frame of a moving scene ends far below
+    the inertial prediction on it (what more frames make hard is docs/TRAINING.md's finding)."""
+    import subprocess
+    import sys
+    subprocess.run([sys.executable, "-m", "pb4u.train", "--smoke", "--out", str(tmp_path), "--steps", "1", "--quiet"],
+                   check=True, capture_output=True)
+    from pb4u.data import Dataset
+    with Dataset(tmp_path / "smoke.h5") as data:
+        garment, motion = data.samples[-1]
+    tool = load_tool("bank_fit")
+    out = tmp_path / "fit.json"
+    assert tool.main(["--data", str(tmp_path / "smoke.h5"), "--scene", f"{garment}:{motion}", "--frames", "1",
+                      "--skip", "3", "--iterations", "150", "--latent", "16", "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    rows = result["rows"]
+    assert result["frames"] == 1 and result["skip"] == 3 and rows[0]["iteration"] == 0 and rows[-1]["iteration"] == 150
+    assert result["inertial_mean"] > 0 and rows[-1]["median_ratio"] < 0.3 and result["best_median_ratio"] < 0.3
