@@ -133,11 +133,13 @@ def test_the_projected_start_moves_only_the_vertices_within_epsilon_of_the_body_
     assert tool.projected(Frame(x, x), x).tolist() == np.asarray(x, np.float64).tolist()   # free space: as it was
 
 
-def test_the_committed_probe_document_is_the_rendering_of_its_rows(root, tmp_path):
+@pytest.mark.parametrize("rows, document", [("lowpass_probe.json", "LOWPASS_PROBE.md"),
+                                            ("lowpass_probe_lv0.json", "LOWPASS_PROBE_LV0.md"),
+                                            ("lowpass_probe_steady.json", "LOWPASS_PROBE_STEADY.md")])
+def test_the_committed_probe_document_is_the_rendering_of_its_rows(root, tmp_path, rows, document):
     out = tmp_path / "again.md"
-    assert load_tool("lowpass_probe").main(["--render", "--json", str(root / "docs/lowpass_probe.json"),
-                                            "--out", str(out)]) == 0
-    assert out.read_text() == (root / "docs/LOWPASS_PROBE.md").read_text()
+    assert load_tool("lowpass_probe").main(["--render", "--json", str(root / "docs" / rows), "--out", str(out)]) == 0
+    assert out.read_text() == (root / "docs" / document).read_text()
 
 
 def test_a_spread_output_is_the_low_passed_residual_and_cannot_be_exported(tmp_path):
