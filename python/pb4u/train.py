@@ -3,6 +3,7 @@
     python -m pb4u.train --data data/train.h5 --out runs/full [--variant full] [--steps 50000] [--loss teacher]
     python -m pb4u.train --overfit --out runs/overfit        # one scene until its own rollout drapes (minutes)
     python -m pb4u.train --smoke --out /tmp/smoke            # a tiny model on a tiny mesh, seconds
+    python -m pb4u.train --data data/train.h5 --scene tshirt/lv0:mannequin_arm_raise_0 --out runs/one   # one moving scene
 
 The model learns on its *own* rollout states: each (garment, motion) sample keeps the state its
 last frames left, so the network meets, and learns to correct, its own drift. Every frame is one
@@ -16,7 +17,9 @@ optimizer step (Adam, lr × (0.5^(step/decay) + 0.01), gradient-norm clip). Thre
                stay physical. With `lowpass_length` ℓ > 0 the position term scores only the
                error's long-range part S_ℓ(x_pred − x_target) (pb4u.lowpass: what block descent
                sweeps are slow to make), and the refined state's sweeps start from the inertial
-               prediction plus the low-passed step.
+               prediction plus the low-passed step. With `relative_floor` f > 0 each frame's loss is
+               divided by the same term of x_t + v_t plus f, so that calm frames count as much as
+               violent ones.
   newton_step  the Newton-preconditioned variant: the target is one Newton iteration started at
                x_pred itself (its gradient is M H⁻¹ ∇E).
   unroll       for fixed scenes (--overfit): a bank of the scene's converged Newton trajectory;
@@ -295,6 +298,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--init-from", default=None,
                    help="a checkpoint (latest.pt) to start a new run from: its model configuration and every weight "
                         "whose shape fits, with the parametrisation of --parametrisation (default 2)")
+
     def kind(default):
         """The option's parser: a flag's value is on/off (1, true, yes / 0, false, no), others their type's."""
         if not isinstance(default, bool):
