@@ -66,13 +66,18 @@ def fit(args) -> dict:
     config = variant_config(config, args.variant)
     if args.mgn_layers is not None:
         config = dataclasses.replace(config, mgn_layers=args.mgn_layers)
+    if args.k_base is not None:
+        config = dataclasses.replace(config, k_base=args.k_base)
     seq, bank, teacher_s = make_bank(Path(args.data), args.scene, args.frames, args.teacher_iterations,
                                      config.contact_radius, args.skip)
     model = Pb4uModel(dataclasses.replace(config, l_base=seq.graph.mean_edge_length))
     lowpass = LowPass(seq.graph, args.length)
 
+    # --inertial-base: the scene's external acceleration is withheld, so that a zero output is x_t + v_t
+    acceleration = torch.zeros(3) if args.inertial_base else seq.acceleration
+
     def run(x, prev, world, dt):
-        return model(seq.graph, x, prev, dt, seq.acceleration, seq.material, seq.friction, seq.pinned, world)
+        return model(seq.graph, x, prev, dt, acceleration, seq.material, seq.friction, seq.pinned, world)
 
     def inertial_term(x, prev, target):
         return float(position_term(integrate(x, prev, torch.zeros_like(x)), target, seq.graph, seq.material, lowpass))
@@ -115,7 +120,7 @@ def fit(args) -> dict:
                   f"means {rows[-1]['ratio_of_means']:.3g}", flush=True)
     return {"scene": args.scene, "frames": len(bank), "skip": args.skip, "teacher_iterations": args.teacher_iterations,
             "inertial_mean": float(np.mean(references)), "model_config": json.loads(model.config.to_json()),
-            "lr": args.lr, "iterations": args.iterations, "length": args.length, "rows": rows,
+            "inertial_base": args.inertial_base, "lr": args.lr, "iterations": args.iterations, "length": args.length, "rows": rows,
             "best_median_ratio": min(r["median_ratio"] for r in rows[1:]) if len(rows) > 1 else None}
 
 
@@ -133,7 +138,10 @@ def main(argv=None) -> int:
     p.add_argument("--latent", type=int, default=32)
     p.add_argument("--variant", default="full", choices=["full", "no_propagation_control", "no_update_scaling", "mgn"])
     p.add_argument("--mgn-layers", type=int, default=None)
+    p.add_argument("--k-base", type=int, default=None, help="propagation steps at the training level (default 15)")
     p.add_argument("--force-feature", action="store_true")
+    p.add_argument("--inertial-base", action="store_true",
+                   help="withhold gravity from the model, so that its zero output is x_t + v_t, not the free fall")
     p.add_argument("--spread-length", type=float, default=0.0)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)

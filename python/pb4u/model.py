@@ -69,6 +69,10 @@ class ModelConfig:
                                      # the network predicts local sources of a smooth displacement
     force_feature: bool = False      # parametrisations 2 and 3, training only so far: the node features also carry
                                      # the garment's own forces at the inertial prediction (features.force_feature)
+    supported_base: bool = False     # parametrisations 2 and 3, training only so far: the external acceleration is
+                                     # scaled by 1 − g (support_gate: g = 1 on a piece resting on the body), so that a
+                                     # zero output is x_t + v_t where the body holds the garment and the free fall
+                                     # where nothing does; the network no longer has to cancel gravity to hold it up
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), sort_keys=True)
@@ -251,14 +255,15 @@ class Pb4uModel(nn.Module):
         scale = self.applied_scale(scale)
         if p == 2:
             external = (acceleration.to(x_t.dtype) * (dt * dt)).expand(x_t.shape[0], 3)
+            if self.config.supported_base:
+                external = (1.0 - support_gate(world, graph, x_t)) * external
             update = external + self.spread(graph, (decoded * self.config.output_scale) * scale.to(x_t.dtype))
         elif p == 3:
             external = (acceleration.to(x_t.dtype) * (dt * dt)).expand(x_t.shape[0], 3)
             residual = self.spread(graph, (decoded * self.config.output_scale) * scale.to(x_t.dtype))
-            touching = torch.zeros(x_t.shape[0], 1, dtype=x_t.dtype)
-            if world.vertex.numel():
-                touching[world.vertex] = 1.0
-            gate = (piece_mean(touching, graph) / SUPPORT_SHARE).clamp(max=1.0)
+            gate = support_gate(world, graph, x_t)
+            if self.config.supported_base:
+                external = (1.0 - gate) * external
             update = external + residual - (1.0 - gate) * piece_mean(residual, graph)
         else:
             update = decoded * (self.config.output_scale * dt * dt) * scale
@@ -272,6 +277,15 @@ SCALINGS = ("vertex", "global", "off", "observed")
 
 #: parametrisation 3: the share of a piece's mass that must touch the body for the network's full net push
 SUPPORT_SHARE = 0.5
+
+
+def support_gate(world: WorldEdges, graph: GarmentGraph, x_t: torch.Tensor) -> torch.Tensor:
+    """(V×1) g = min(1, touching share / SUPPORT_SHARE) of each vertex's piece: the share of the piece's
+    area with a world edge (a body point within the contact radius)."""
+    touching = torch.zeros(x_t.shape[0], 1, dtype=x_t.dtype)
+    if world.vertex.numel():
+        touching[world.vertex] = 1.0
+    return (piece_mean(touching, graph) / SUPPORT_SHARE).clamp(max=1.0)
 
 
 def piece_mean(r: torch.Tensor, graph: GarmentGraph) -> torch.Tensor:

@@ -89,6 +89,9 @@ def save_weights(model: Pb4uModel, path: str | Path, training: dict | None = Non
     if model.config.spread_length > 0:
         raise WeightFileError(f"This model spreads its output over the mesh (spread_length {model.config.spread_length} m), "
                               "which the C++ engine does not run; it cannot be exported as a weight file.")
+    if model.config.supported_base:
+        raise WeightFileError("This model takes its base from the body's support, which the C++ engine does not do; "
+                              "it cannot be exported as a weight file.")
     if model.config.force_feature:
         raise WeightFileError("This model reads the garment's forces as a feature, which the C++ engine does not compute; "
                               "it cannot be exported as a weight file.")
@@ -99,7 +102,7 @@ def save_weights(model: Pb4uModel, path: str | Path, training: dict | None = Non
         h5.attrs["format_version"] = model.config.parametrisation
         h5.attrs["architecture"] = ARCHITECTURE
         config = json.loads(model.config.to_json())
-        for key in ("spread_length", "force_feature"):
+        for key in ("spread_length", "force_feature", "supported_base"):
             config.pop(key)   # training only (refused above): the engine's files never carry them
         h5.attrs["config"] = json.dumps(config, sort_keys=True)
         for key, value in config.items():

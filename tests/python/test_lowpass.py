@@ -271,3 +271,38 @@ def test_the_bank_fit_fits_one_frame_of_a_moving_scene(tmp_path):
     rows = result["rows"]
     assert result["frames"] == 1 and result["skip"] == 3 and rows[0]["iteration"] == 0 and rows[-1]["iteration"] == 150
     assert result["inertial_mean"] > 0 and rows[-1]["median_ratio"] < 0.3 and result["best_median_ratio"] < 0.3
+
+
+@pytest.mark.parametrize("parametrisation", [2, 3])
+def test_a_supported_base_is_the_inertial_prediction_on_the_body_and_the_free_fall_off_it(tmp_path, parametrisation):
+    """ModelConfig.supported_base: an untrained model leaves a garment that rests on the body (world
+    edges on more than SUPPORT_SHARE of it) at x_t + v_t, and lets one in free space fall exactly;
+    the weight file refuses it."""
+    from pb4u.features import WorldEdges
+    from pb4u.model import SUPPORT_SHARE, ModelConfig, Pb4uModel
+    from pb4u.weights import WeightFileError, save_weights
+    v, f = grid(8, 0.2)
+    graph = GarmentGraph.build(v, f)
+    x = graph.rest.clone()
+    model = Pb4uModel(ModelConfig(latent=16, hidden_layers=1, mgn_layers=1, k_max=4, parametrisation=parametrisation,
+                                  supported_base=True))
+    g = torch.tensor([0.0, -9.81, 0.0])
+    pinned = torch.zeros(graph.num_vertices, dtype=torch.bool)
+    n = graph.num_vertices
+    near = torch.arange(0, n)   # every vertex has a body point within the contact radius
+    below = x - torch.tensor([0.0, 0.01, 0.0])
+    world = WorldEdges(near, below, below, torch.tensor([[0.0, 1.0, 0.0]]).expand(n, 3).contiguous())
+    on_body = model(graph, x, x, 1 / 30, g, Material(), 0.5, pinned, world)
+    assert float(on_body.abs().max()) == 0.0
+    free = model(graph, x, x, 1 / 30, g, Material(), 0.5, pinned, WorldEdges.empty())
+    torch.testing.assert_close(free, (g * (1 / 30 * (1 / 30))).expand_as(free), rtol=0, atol=0)
+    # a quarter of the piece near the body: half of SUPPORT_SHARE, half the gravity
+    few = torch.arange(0, n)[: int(round(0.25 * n))]
+    assert SUPPORT_SHARE == 0.5
+    partly = model(graph, x, x, 1 / 30, g, Material(), 0.5, pinned,
+                   WorldEdges(few, below[few], below[few], world.normal[few]))
+    share = float(graph.vertex_area[few].sum() / graph.vertex_area.sum())
+    torch.testing.assert_close(partly[:, 1], torch.full((n,), -9.81 / 900 * (1 - share / SUPPORT_SHARE)),
+                               rtol=1e-5, atol=1e-9)
+    with pytest.raises(WeightFileError, match="support"):
+        save_weights(model, tmp_path / "never.h5")
