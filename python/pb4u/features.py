@@ -185,7 +185,8 @@ def force_feature(graph: GarmentGraph, x_t, x_prev, dt: float, material: Materia
     x_t, x_prev = x_t.detach().double(), x_prev.detach().double()
     centre = x_t.mean(0)
     x0 = 2.0 * x_t - x_prev
-    graph = graph.to(torch.float64)
+    if graph.rest.dtype != torch.float64:   # callers that run it every frame pass the graph in double once
+        graph = graph.to(torch.float64)
     with torch.enable_grad():
         y = (x0 - centre).requires_grad_(True)
         energy = stretching_energy(y, graph, material) + bending_energy(y, graph, material)

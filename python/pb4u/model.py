@@ -202,11 +202,15 @@ class Pb4uModel(nn.Module):
         S_ℓ(residual) (the garment's filter factorised once and kept while the graph lives)."""
         if self.config.spread_length <= 0:
             return residual
-        cache = self.__dict__.setdefault("_spreads", {})
-        kept = cache.get(id(graph))
+        return self.per_graph("spread", graph, lambda: LowPass(graph, self.config.spread_length)).torch(residual)
+
+    def per_graph(self, name: str, graph: GarmentGraph, make):
+        """`make()`, made once for each garment graph and kept while the graph lives."""
+        cache = self.__dict__.setdefault("_per_graph", {})
+        kept = cache.get((name, id(graph)))
         if kept is None or kept[0] is not graph:
-            kept = cache[id(graph)] = (graph, LowPass(graph, self.config.spread_length))
-        return kept[1].torch(residual)
+            kept = cache[(name, id(graph))] = (graph, make())
+        return kept[1]
 
     def propagate(self, h0, e, graph: GarmentGraph, steps: int, trace: dict | None = None) -> torch.Tensor:
         a = h0
@@ -234,7 +238,8 @@ class Pb4uModel(nn.Module):
         scale = self.update_scale(graph)
         nf = node_features(graph, x_t, x_prev, dt, acceleration, material, friction, pinned, p, scale)
         if self.config.force_feature:
-            nf = torch.cat([nf, force_feature(graph, x_t, x_prev, dt, material, world).to(nf.dtype)], 1)
+            double = self.per_graph("double", graph, lambda: graph.to(torch.float64))
+            nf = torch.cat([nf, force_feature(double, x_t, x_prev, dt, material, world).to(nf.dtype)], 1)
         ef = edge_features(graph, x_t, dt, material, x_prev, p)
         wf = world_features(x_t, world, dt, x_prev, p)
         h = self.node_encoder(self.node_normalizer(nf))
