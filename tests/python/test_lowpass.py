@@ -292,7 +292,8 @@ def test_a_supported_base_is_the_inertial_prediction_on_the_body_and_the_free_fa
     near = torch.arange(0, n)   # every vertex has a body point within the contact radius
     below = x - torch.tensor([0.0, 0.01, 0.0])
     world = WorldEdges(near, below, below, torch.tensor([[0.0, 1.0, 0.0]]).expand(n, 3).contiguous())
-    on_body = model(graph, x, x, 1 / 30, g, Material(), 0.5, pinned, world)
+    with torch.no_grad():
+        on_body = model(graph, x, x, 1 / 30, g, Material(), 0.5, pinned, world)
     assert float(on_body.abs().max()) == 0.0
     free = model(graph, x, x, 1 / 30, g, Material(), 0.5, pinned, WorldEdges.empty())
     torch.testing.assert_close(free, (g * (1 / 30 * (1 / 30))).expand_as(free), rtol=0, atol=0)
