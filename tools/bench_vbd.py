@@ -145,6 +145,30 @@ def compare_with_baseline(frame: Path, threads: int, args) -> tuple[float, float
     return float(np.median(base)), float(np.median(new))
 
 
+def iteration_parts(level: int, threads: list[int], body, args) -> None:
+    """--parts: where an iteration's time goes beyond its sweep. The median iteration (the solver's
+    clock, every iteration of `repeats` steps, `rounds` rounds taken in turns) with the rigid shift
+    and the Chebyshev step each on or off; printed, not written to the document."""
+    import pb4u_cpp
+    rest, faces, x0, x1, _ = make_frame(level, body, args.newton_iters)
+    query = pb4u_cpp.BodyQuery(*body)
+    x_t, v_t = x1, np.ascontiguousarray(x1 - x0, np.float32)
+    vbd = pb4u_cpp.BlockDescent(rest, faces)
+    rho = pb4u_cpp.BlockDescent.default_chebyshev_rho
+    kinds = {"Chebyshev + shift": (rho, {}), "Chebyshev": (rho, {"rigid_shift": False}),
+             "plain + shift": (0.0, {}), "plain": (0.0, {"rigid_shift": False})}
+    for n in threads:
+        pb4u_cpp.set_num_threads(n)
+        for r, options in kinds.values():
+            time_step(vbd, x_t, v_t, query, args.sweeps, r, 1, **options)   # warm-up
+        timed = median_of_rounds({name: (lambda r=r, options=options: timed_steps(
+            vbd, x_t, v_t, query, args.sweeps, r, args.repeats, **options)) for name, (r, options) in kinds.items()},
+            args.rounds)
+        print(f"Lv{level}, {n} thread(s): median ms of a sweep / of an iteration")
+        for name, t in timed.items():
+            print(f"  {name:18s} {t['sweep']:7.3f} / {t['iteration']:7.3f}")
+
+
 def bench_level(level: int, threads: list[int], body, args) -> list[dict]:
     import pb4u_cpp
     rho_default = pb4u_cpp.BlockDescent.default_chebyshev_rho
@@ -298,10 +322,17 @@ def main(argv=None) -> int:
                         "shared libpb4u needs a copy of its libpb4u.so.0 in the folder too")
     p.add_argument("--baseline-label", help="how the document names the baseline (default: its folder)")
     p.add_argument("--note", action="append", default=[], help="a paragraph to add at the end of the document")
+    p.add_argument("--parts", action="store_true",
+                   help="only print the median iteration with the rigid shift and the Chebyshev step each on or off")
     p.add_argument("--worker", metavar="NPZ", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.worker:
         return worker(args)
+    if args.parts:
+        body = sample_body()
+        for level in (int(x) for x in args.levels.split(",") if x):
+            iteration_parts(level, [int(x) for x in args.threads.split(",") if x], body, args)
+        return 0
     if args.render:
         data = json.loads(Path(args.render).read_text())
         meta, rows = data["meta"], data["rows"]

@@ -16,3 +16,21 @@ def test_render_writes_the_committed_document_again(root, tmp_path, tool, rows, 
     out = tmp_path / "again.md"
     assert load_tool(tool).main(["--render", str(root / rows), "--out", str(out)]) == 0
     assert out.read_text() == (root / document).read_text()
+
+
+def test_vbd_parts_prints_each_combination_of_shift_and_chebyshev(capsys):
+    """--parts times an iteration with the rigid shift and the Chebyshev step each on or off, and
+    prints the four medians (sweep / iteration) without writing the document."""
+    import pb4u_cpp
+    threads = pb4u_cpp.num_threads()
+    try:
+        assert load_tool("bench_vbd").main(["--parts", "--levels", "1", "--threads", "1", "--rounds", "1",
+                                            "--repeats", "1", "--sweeps", "2", "--newton-iters", "5"]) == 0
+    finally:
+        pb4u_cpp.set_num_threads(threads)
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == "Lv1, 1 thread(s): median ms of a sweep / of an iteration"
+    rows = {line[:20].strip(): line[20:].split("/") for line in lines[1:]}
+    assert set(rows) == {"Chebyshev + shift", "Chebyshev", "plain + shift", "plain"}
+    for sweep, iteration in rows.values():
+        assert 0 < float(sweep) <= float(iteration)
