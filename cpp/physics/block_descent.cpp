@@ -75,8 +75,10 @@ inline bool solve_spd3(const Eigen::Matrix3d& a, const Vec3d& b, Vec3d& x) {
 
 #if defined(_OPENMP)
 #define PB4U_LANES _Pragma("omp simd")
+#define PB4U_HALF_LANES _Pragma("omp simd simdlen(4)")
 #else
 #define PB4U_LANES
+#define PB4U_HALF_LANES
 #endif
 
 /// A vertex's faces and hinges are measured kLanes at a time, one per lane of loops that the
@@ -87,6 +89,11 @@ inline bool solve_spd3(const Eigen::Matrix3d& a, const Vec3d& b, Vec3d& x) {
 /// own position. A vertex's elements fill whole blocks of kLanes slots; the slots past them are
 /// padding whose corners are the vertex itself, with weight 0.
 constexpr int kLanes = 8;
+/// A vertex's last block of hinges with at most this many real ones is measured in its first
+/// kHalf lanes only (an inner vertex's 12 hinges as 8 + 4 lanes, not 8 + 8): the lanes skipped
+/// would have added exact zeros, so every sum is the same to the bit. Its loops are given 4-wide
+/// vectors explicitly (simdlen), which GCC otherwise narrows to 2.
+constexpr int kHalf = kLanes / 2;
 
 /// Rounds up to whole blocks of lanes.
 inline Index whole_blocks(Index n) { return (n + kLanes - 1) / kLanes * kLanes; }
@@ -136,10 +143,10 @@ inline double lane_sum(const double* v) {
 /// points at a time are loaded whole and transposed in registers, and the lanes are written by
 /// full-width stores: the lanes' vector loads that follow cannot be served from the narrower
 /// stores of a scalar copy, and stalled on them.
-inline void gather_points(const double* const* p, double* x, double* y, double* z) {
+inline void gather_points(const double* const* p, double* x, double* y, double* z, int n = kLanes) {
 #if defined(__AVX__)
     const __m256i first_three = _mm256_set_epi64x(0, -1, -1, -1);
-    for (int g = 0; g < kLanes; g += 4) {
+    for (int g = 0; g < n; g += 4) {
         const __m256d r0 = _mm256_maskload_pd(p[g], first_three), r1 = _mm256_maskload_pd(p[g + 1], first_three);
         const __m256d r2 = _mm256_maskload_pd(p[g + 2], first_three), r3 = _mm256_maskload_pd(p[g + 3], first_three);
         const __m256d xz01 = _mm256_unpacklo_pd(r0, r1), y01 = _mm256_unpackhi_pd(r0, r1);
@@ -149,7 +156,7 @@ inline void gather_points(const double* const* p, double* x, double* y, double* 
         _mm256_store_pd(z + g, _mm256_permute2f128_pd(xz01, xz23, 0x31));
     }
 #else
-    for (int l = 0; l < kLanes; ++l) {
+    for (int l = 0; l < n; ++l) {
         x[l] = p[l][0];
         y[l] = p[l][1];
         z[l] = p[l][2];
@@ -208,16 +215,17 @@ inline double lane_fade(const HingeGeometry& h, double c0, double c1) {
 /// The same for the four corners of the hinges in slots [s0, s0 + kLanes); with `at`, the
 /// vertex's own corner is taken from there (its trial position).
 template <class Slots>
-inline void gather_hinges(const Slots& hs, const double* X, const double* at, Index s0, double (*q)[kLanes]) {
+inline void gather_hinges(const Slots& hs, const double* X, const double* at, Index s0, double (*q)[kLanes],
+                          int n = kLanes) {
     const double* p[4][kLanes];
-    for (int l = 0; l < kLanes; ++l) {
+    for (int l = 0; l < n; ++l) {
         const size_t k = static_cast<size_t>(s0 + l);
         const Index v[4] = {hs.v0[k], hs.v1[k], hs.v2[k], hs.v3[k]};
         const int own = static_cast<int>(hs.corner[k]);
         for (int corner = 0; corner < 4; ++corner)
             p[corner][l] = at != nullptr && corner == own ? at : X + 3 * static_cast<size_t>(v[corner]);
     }
-    for (int corner = 0; corner < 4; ++corner) gather_points(p[corner], q[3 * corner], q[3 * corner + 1], q[3 * corner + 2]);
+    for (int corner = 0; corner < 4; ++corner) gather_points(p[corner], q[3 * corner], q[3 * corner + 1], q[3 * corner + 2], n);
 }
 
 /// One face seen from one of its corners i (the constructor's scratch, copied into the slots): with
@@ -526,13 +534,19 @@ double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, cons
     const Index real_end = first + (hinge_start_[static_cast<size_t>(i) + 1] - hinge_start_[static_cast<size_t>(i)]);
     alignas(64) double sum[kLanes] = {};
     alignas(64) double y[kLanes], xx[kLanes], energy[kLanes], fade[kLanes];
-    alignas(64) int route[kLanes];   // 0: series, 1: std::atan2, 2: measured afresh
+    // 0: series, 1: std::atan2, 2: measured afresh (64-bit, as wide as the doubles: a narrower type
+    // would set the vectors' lanes by its own width, and give the half block 2-wide vectors)
+    alignas(64) std::int64_t route[kLanes];
     for (Index s0 = first; s0 < last; s0 += kLanes) {
+        const int lanes = real_end - s0 <= kHalf ? kHalf : kLanes;   // the lanes measured, as local_derivatives
         double* trial = trial_delta_.data() + s0;
         alignas(64) double q[12][kLanes];   // the four corners, coordinate-major, the vertex at xi
-        gather_hinges(hs, X, xi.data(), s0, q);
-        PB4U_LANES
-        for (int l = 0; l < kLanes; ++l) {
+        gather_hinges(hs, X, xi.data(), s0, q, lanes);
+        // each hinge's δ at x, read before the lanes: the lanes then hold no 32-bit index, which would
+        // set their vectors' width by its own and give the half block 2-wide vectors
+        alignas(64) double deltas[kLanes];
+        for (int l = 0; l < lanes; ++l) deltas[l] = delta_[static_cast<size_t>(hs.hinge[static_cast<size_t>(s0 + l)])];
+        const auto lane = [&](int l) __attribute__((always_inline)) {
             const size_t k = static_cast<size_t>(s0 + l);
             const HingeGeometry h = hinge_geometry(q, l);
             const double sine = h.sine, cosine = h.cosine, len = h.clamped;
@@ -541,7 +555,7 @@ double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, cons
             const double yy = sine * c0v - cosine * s0v, xv = cosine * c0v + sine * s0v;
             const bool series = (xv > 0.0) & (std::abs(yy) <= 0.125 * xv);
             const double t = series ? yy / xv : 0.0;
-            double dl = delta_[static_cast<size_t>(hs.hinge[k])] + t * detail::atan_series<17>(t * t);
+            double dl = deltas[l] + t * detail::atan_series<17>(t * t);
             dl = dl > pi ? dl - 2.0 * pi : dl;
             dl = dl <= -pi ? dl + 2.0 * pi : dl;
             trial[l] = dl;
@@ -550,11 +564,18 @@ double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, cons
             energy[l] = hinge_lane_energy(m.bending, hs.weight[k], dl, s);
             y[l] = yy;
             xx[l] = xv;
-            const int r = fresh ? 2 : series ? 0 : 1;
+            const std::int64_t r = fresh ? 2 : series ? 0 : 1;
             route[l] = r;
+        };
+        if (lanes == kLanes) {
+            PB4U_LANES
+            for (int l = 0; l < kLanes; ++l) lane(l);
+        } else {
+            PB4U_HALF_LANES
+            for (int l = 0; l < kHalf; ++l) lane(l);
         }
-        int slow = 0;
-        for (int l = 0; l < kLanes; ++l) slow |= route[l];
+        std::int64_t slow = 0;
+        for (int l = 0; l < lanes; ++l) slow |= route[l];
         if (slow != 0) {
             const int n = static_cast<int>(std::min<Index>(kLanes, real_end - s0));
             for (int l = 0; l < n; ++l) {
@@ -576,7 +597,7 @@ double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, cons
                 energy[l] = hinge_lane_energy(m.bending, hs.weight[k], dl, fade[l]);
             }
         }
-        for (int l = 0; l < kLanes; ++l) sum[l] += energy[l];
+        for (int l = 0; l < lanes; ++l) sum[l] += energy[l];
     }
     return e + lane_sum(sum);
 }
@@ -635,15 +656,19 @@ double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i,
         const double nan = std::numeric_limits<double>::quiet_NaN();
         const HingeSlots& hs = hinge_slots_;
         alignas(64) double sum[kLanes] = {};
+        const Index real_end = hinge_slot_[static_cast<size_t>(i)].begin +
+                               (hinge_start_[static_cast<size_t>(i) + 1] - hinge_start_[static_cast<size_t>(i)]);
         for (Index s0 = hinge_slot_[static_cast<size_t>(i)].begin; s0 < hinge_slot_[static_cast<size_t>(i)].end; s0 += kLanes) {
+            const int lanes = real_end - s0 <= kHalf ? kHalf : kLanes;   // the lanes measured
             alignas(64) double q[12][kLanes];
-            gather_hinges(hs, X, nullptr, s0, q);
+            gather_hinges(hs, X, nullptr, s0, q, lanes);
+            alignas(64) double deltas[kLanes];   // as in local_energy
+            for (int l = 0; l < lanes; ++l) deltas[l] = delta_[static_cast<size_t>(hs.hinge[static_cast<size_t>(s0 + l)])];
             // the angles go to lane arrays first: a store into a member inside the lanes could
             // alias the slots' fields the lanes read, which keeps the loop scalar
             alignas(64) double sines[kLanes], cosines[kLanes];
-            alignas(64) int faded[kLanes];
-            PB4U_LANES
-            for (int l = 0; l < kLanes; ++l) {
+            alignas(64) std::int64_t faded[kLanes];   // 64-bit: see route in local_energy
+            const auto lane = [&](int l) __attribute__((always_inline)) {
                 const size_t k = static_cast<size_t>(s0 + l);
                 const HingeGeometry h = hinge_geometry(q, l);
                 const double ex = h.ex, ey = h.ey, ez = h.ez, n0x = h.n0x, n0y = h.n0y, n0z = h.n0z;
@@ -668,7 +693,7 @@ double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i,
                 const double ux = c == 0.0 ? g0x : c == 1.0 ? -g0x - g2x - g3x : c == 2.0 ? g2x : g3x;
                 const double uy = c == 0.0 ? g0y : c == 1.0 ? -g0y - g2y - g3y : c == 2.0 ? g2y : g3y;
                 const double uz = c == 0.0 ? g0z : c == 1.0 ? -g0z - g2z - g3z : c == 2.0 ? g2z : g3z;
-                const double delta = delta_[static_cast<size_t>(hs.hinge[k])];   // bend_delta at x, kept up to date
+                const double delta = deltas[l];   // bend_delta at x, kept up to date
                 const double s = lane_fade(a0, hs.fade0[k], a1, hs.fade1[k]);
                 const double force = ok ? kw * s * delta : 0.0, stiff = ok ? kw * s : 0.0;
                 faded[l] = ok & (s < 1.0);
@@ -682,13 +707,20 @@ double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i,
                 acc[7][l] += stiff * uy * uy;
                 acc[8][l] += stiff * uy * uz;
                 acc[9][l] += stiff * uz * uz;
+            };
+            if (lanes == kLanes) {
+                PB4U_LANES
+                for (int l = 0; l < kLanes; ++l) lane(l);
+            } else {
+                PB4U_HALF_LANES
+                for (int l = 0; l < kHalf; ++l) lane(l);
             }
             // a hinge whose face has collapsed below kBendFadeArea: the fade's own gradient,
             // ½ k w δ² ∇s, from the closed form (rare, so outside the lanes)
-            int any = 0;
-            for (int l = 0; l < kLanes; ++l) any |= faded[l];
+            std::int64_t any = 0;
+            for (int l = 0; l < lanes; ++l) any |= faded[l];
             if (any != 0) {
-                for (int l = 0; l < kLanes; ++l) {
+                for (int l = 0; l < lanes; ++l) {
                     if (faded[l] == 0) continue;
                     const size_t k = static_cast<size_t>(s0 + l);
                     Vec3d p[4];
@@ -704,8 +736,8 @@ double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i,
                     acc[3][l] += u[2];
                 }
             }
-            std::copy(sines, sines + kLanes, angle_sine_.begin() + s0);
-            std::copy(cosines, cosines + kLanes, angle_cosine_.begin() + s0);
+            std::copy(sines, sines + lanes, angle_sine_.begin() + s0);
+            std::copy(cosines, cosines + lanes, angle_cosine_.begin() + s0);
         }
         e += lane_sum(sum);
     }
