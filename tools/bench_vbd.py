@@ -145,18 +145,21 @@ def compare_with_baseline(frame: Path, threads: int, args) -> tuple[float, float
     return float(np.median(base)), float(np.median(new))
 
 
-def iteration_parts(level: int, threads: list[int], body, args) -> None:
+def iteration_parts(level: int, threads: list[int], body, args) -> dict[int, float]:
     """--parts: where an iteration's time goes beyond its sweep. The median iteration (the solver's
     clock, every iteration of `repeats` steps, `rounds` rounds taken in turns) with the rigid shift
-    and the Chebyshev step each on or off; printed, not written to the document."""
+    and the Chebyshev step each on or off; printed, not written to the document. Returns the
+    default's (Chebyshev + shift) median iteration per thread count."""
     import pb4u_cpp
-    rest, faces, x0, x1, _ = make_frame(level, body, args.newton_iters)
+    if level not in FRAMES:
+        rest, faces, x0, x1, _ = make_frame(level, body, args.newton_iters)
+        FRAMES[level] = (rest, faces, x1, np.ascontiguousarray(x1 - x0, np.float32), pb4u_cpp.BlockDescent(rest, faces))
+    rest, faces, x_t, v_t, vbd = FRAMES[level]
     query = pb4u_cpp.BodyQuery(*body)
-    x_t, v_t = x1, np.ascontiguousarray(x1 - x0, np.float32)
-    vbd = pb4u_cpp.BlockDescent(rest, faces)
     rho = pb4u_cpp.BlockDescent.default_chebyshev_rho
     kinds = {"Chebyshev + shift": (rho, {}), "Chebyshev": (rho, {"rigid_shift": False}),
              "plain + shift": (0.0, {}), "plain": (0.0, {"rigid_shift": False})}
+    default = {}
     for n in threads:
         pb4u_cpp.set_num_threads(n)
         for r, options in kinds.values():
@@ -167,6 +170,35 @@ def iteration_parts(level: int, threads: list[int], body, args) -> None:
         print(f"Lv{level}, {n} thread(s): median ms of a sweep / of an iteration")
         for name, t in timed.items():
             print(f"  {name:18s} {t['sweep']:7.3f} / {t['iteration']:7.3f}")
+        default[n] = timed["Chebyshev + shift"]["iteration"]
+    return default
+
+
+FRAMES: dict = {}   # --parts: each level's frame and solver, made once for all samples
+
+
+def parts_samples(args) -> None:
+    """--parts --samples N: N samples of iteration_parts `--spacing` seconds apart (this machine's
+    speed drifts over minutes), then the median over the samples of the default's iteration."""
+    body = sample_body()
+    levels = [int(x) for x in args.levels.split(",") if x]
+    threads = [int(x) for x in args.threads.split(",") if x]
+    got: dict[tuple[int, int], list[float]] = {}
+    for k in range(args.samples):
+        if k > 0:
+            time.sleep(args.spacing)
+        print(f"sample {k + 1} of {args.samples}, {datetime.datetime.now().strftime('%H:%M:%S')}")
+        for level in levels:
+            for n, ms in iteration_parts(level, threads, body, args).items():
+                got.setdefault((level, n), []).append(ms)
+    if args.samples > 1:
+        print("median iteration (Chebyshev + shift) over the samples:")
+        for (level, n), ms in got.items():
+            target = TARGET_MS.get(level)
+            within = sum(m <= target for m in ms) if target else 0
+            print(f"  Lv{level}, {n} thread(s): {float(np.median(ms)):.3f} ms (samples "
+                  + ", ".join(f"{m:.2f}" for m in ms) + ")"
+                  + (f"; target {target} ms, met by {within} of {len(ms)}" if target else ""))
 
 
 def bench_level(level: int, threads: list[int], body, args) -> list[dict]:
@@ -324,14 +356,14 @@ def main(argv=None) -> int:
     p.add_argument("--note", action="append", default=[], help="a paragraph to add at the end of the document")
     p.add_argument("--parts", action="store_true",
                    help="only print the median iteration with the rigid shift and the Chebyshev step each on or off")
+    p.add_argument("--samples", type=int, default=1, help="--parts: samples, --spacing seconds apart")
+    p.add_argument("--spacing", type=float, default=30.0, help="--parts: seconds between samples")
     p.add_argument("--worker", metavar="NPZ", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.worker:
         return worker(args)
     if args.parts:
-        body = sample_body()
-        for level in (int(x) for x in args.levels.split(",") if x):
-            iteration_parts(level, [int(x) for x in args.threads.split(",") if x], body, args)
+        parts_samples(args)
         return 0
     if args.render:
         data = json.loads(Path(args.render).read_text())

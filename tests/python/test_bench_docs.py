@@ -20,17 +20,28 @@ def test_render_writes_the_committed_document_again(root, tmp_path, tool, rows, 
 
 def test_vbd_parts_prints_each_combination_of_shift_and_chebyshev(capsys):
     """--parts times an iteration with the rigid shift and the Chebyshev step each on or off, and
-    prints the four medians (sweep / iteration) without writing the document."""
+    prints the four medians (sweep / iteration) without writing the document; with --samples, once
+    per sample, then the default's median over the samples against the target."""
     import pb4u_cpp
     threads = pb4u_cpp.num_threads()
     try:
         assert load_tool("bench_vbd").main(["--parts", "--levels", "1", "--threads", "1", "--rounds", "1",
-                                            "--repeats", "1", "--sweeps", "2", "--newton-iters", "5"]) == 0
+                                            "--repeats", "1", "--sweeps", "2", "--newton-iters", "5",
+                                            "--samples", "2", "--spacing", "0"]) == 0
     finally:
         pb4u_cpp.set_num_threads(threads)
     lines = capsys.readouterr().out.splitlines()
-    assert lines[0] == "Lv1, 1 thread(s): median ms of a sweep / of an iteration"
-    rows = {line[:20].strip(): line[20:].split("/") for line in lines[1:]}
-    assert set(rows) == {"Chebyshev + shift", "Chebyshev", "plain + shift", "plain"}
-    for sweep, iteration in rows.values():
-        assert 0 < float(sweep) <= float(iteration)
+    assert lines[0].startswith("sample 1 of 2, ") and lines[6].startswith("sample 2 of 2, ")
+    defaults = []
+    for first in (1, 7):
+        assert lines[first] == "Lv1, 1 thread(s): median ms of a sweep / of an iteration"
+        rows = {line[:20].strip(): line[20:].split("/") for line in lines[first + 1:first + 5]}
+        assert set(rows) == {"Chebyshev + shift", "Chebyshev", "plain + shift", "plain"}
+        for sweep, iteration in rows.values():
+            assert 0 < float(sweep) <= float(iteration)
+        defaults.append(float(rows["Chebyshev + shift"][1]))
+    # the median over the samples, each sample's figure, and how many meet the target
+    assert lines[12] == "median iteration (Chebyshev + shift) over the samples:"
+    import numpy as np
+    assert lines[13].startswith(f"  Lv1, 1 thread(s): {float(np.median(defaults)):.3f} ms (samples "
+                                + ", ".join(f"{m:.2f}" for m in defaults) + "); target 1.5 ms, met by ")
