@@ -91,8 +91,9 @@ inline bool solve_spd3(const Eigen::Matrix3d& a, const Vec3d& b, Vec3d& x) {
 constexpr int kLanes = 8;
 /// A vertex's last block of hinges with at most this many real ones is measured in its first
 /// kHalf lanes only (an inner vertex's 12 hinges as 8 + 4 lanes, not 8 + 8): the lanes skipped
-/// would have added exact zeros, so every sum is the same to the bit. Its loops are given 4-wide
-/// vectors explicitly (simdlen), which GCC otherwise narrows to 2.
+/// would have added exact zeros, so every sum is the same to the bit. Its loops ask for 4-wide
+/// vectors (simdlen) and hold no 32-bit types: GCC 12 sets a loop's vector width by its narrowest
+/// type, and a 32-bit index or flag had given the half block 2-wide vectors.
 constexpr int kHalf = kLanes / 2;
 
 /// Rounds up to whole blocks of lanes.
