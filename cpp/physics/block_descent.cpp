@@ -96,6 +96,19 @@ constexpr int kLanes = 8;
 /// type, and a 32-bit index or flag had given the half block 2-wide vectors.
 constexpr int kHalf = kLanes / 2;
 
+/// Calls lane(l) for every lane of a block, or for the first kHalf of a half block (`lanes`), in
+/// loops of vector instructions (the caller's lambda is inlined into them).
+template <class Lane>
+__attribute__((always_inline)) inline void for_lanes(int lanes, const Lane& lane) {
+    if (lanes == kLanes) {
+        PB4U_LANES
+        for (int l = 0; l < kLanes; ++l) lane(l);
+    } else {
+        PB4U_HALF_LANES
+        for (int l = 0; l < kHalf; ++l) lane(l);
+    }
+}
+
 /// Rounds up to whole blocks of lanes.
 inline Index whole_blocks(Index n) { return (n + kLanes - 1) / kLanes * kLanes; }
 
@@ -568,13 +581,7 @@ double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, cons
             const std::int64_t r = fresh ? 2 : series ? 0 : 1;
             route[l] = r;
         };
-        if (lanes == kLanes) {
-            PB4U_LANES
-            for (int l = 0; l < kLanes; ++l) lane(l);
-        } else {
-            PB4U_HALF_LANES
-            for (int l = 0; l < kHalf; ++l) lane(l);
-        }
+        for_lanes(lanes, lane);
         std::int64_t slow = 0;
         for (int l = 0; l < lanes; ++l) slow |= route[l];
         if (slow != 0) {
@@ -709,13 +716,7 @@ double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i,
                 acc[8][l] += stiff * uy * uz;
                 acc[9][l] += stiff * uz * uz;
             };
-            if (lanes == kLanes) {
-                PB4U_LANES
-                for (int l = 0; l < kLanes; ++l) lane(l);
-            } else {
-                PB4U_HALF_LANES
-                for (int l = 0; l < kHalf; ++l) lane(l);
-            }
+            for_lanes(lanes, lane);
             // a hinge whose face has collapsed below kBendFadeArea: the fade's own gradient,
             // ½ k w δ² ∇s, from the closed form (rare, so outside the lanes)
             std::int64_t any = 0;
