@@ -40,8 +40,16 @@ def test_vbd_parts_prints_each_combination_of_shift_and_chebyshev(capsys):
         for sweep, iteration in rows.values():
             assert 0 < float(sweep) <= float(iteration)
         defaults.append(float(rows["Chebyshev + shift"][1]))
-    # the median over the samples, each sample's figure, and how many meet the target
+    # the median over the samples, each sample's figure, and how many meet the target (the figures
+    # printed above are rounded to 3 decimals, so they are compared within that rounding)
     assert lines[12] == "median iteration (Chebyshev + shift) over the samples:"
+    import re
     import numpy as np
-    assert lines[13].startswith(f"  Lv1, 1 thread(s): {float(np.median(defaults)):.3f} ms (samples "
-                                + ", ".join(f"{m:.2f}" for m in defaults) + "); target 1.5 ms, met by ")
+    m = re.fullmatch(r"  Lv1, 1 thread\(s\): ([0-9.]+) ms \(samples ([0-9.]+), ([0-9.]+)\); target 1\.5 ms, met by (\d) of 2",
+                     lines[13])
+    assert m, lines[13]
+    assert abs(float(m.group(1)) - float(np.median(defaults))) <= 0.0011
+    for listed, sample in zip((float(m.group(2)), float(m.group(3))), defaults):
+        assert abs(listed - sample) <= 0.0051
+    if all(abs(d - 1.5) > 0.001 for d in defaults):
+        assert int(m.group(4)) == sum(d <= 1.5 for d in defaults)
