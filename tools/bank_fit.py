@@ -79,10 +79,11 @@ def fit(args) -> dict:
     def run(x, prev, world, dt):
         return model(seq.graph, x, prev, dt, acceleration, seq.material, seq.friction, seq.pinned, world)
 
-    def inertial_term(x, prev, target):
-        return float(position_term(integrate(x, prev, torch.zeros_like(x)), target, seq.graph, seq.material, lowpass))
+    def term(x, prev, update, target):
+        """The low-pass position term of the step x_t + v_t + update against the teacher's target."""
+        return position_term(integrate(x, prev, update), target, seq.graph, seq.material, lowpass)
 
-    references = [inertial_term(x, prev, target) for x, prev, _, target, _ in bank]
+    references = [float(term(x, prev, torch.zeros_like(x), target)) for x, prev, _, target, _ in bank]
     model.set_accumulating(True)
     with torch.no_grad():
         for x, prev, world, _, dt in bank:
@@ -93,8 +94,7 @@ def fit(args) -> dict:
         terms = []
         with torch.no_grad():
             for x, prev, world, target, dt in bank:
-                terms.append(float(position_term(integrate(x, prev, run(x, prev, world, dt)), target, seq.graph,
-                                                 seq.material, lowpass)))
+                terms.append(float(term(x, prev, run(x, prev, world, dt), target)))
         terms = np.asarray(terms)
         return {"median_ratio": float(np.median(terms / np.maximum(references, 1e-12))),
                 "ratio_of_means": float(terms.mean() / max(np.mean(references), 1e-12))}
@@ -110,8 +110,7 @@ def fit(args) -> dict:
         k = int(rng.integers(len(bank)))
         x, prev, world, target, dt = bank[k]
         optimizer.zero_grad()
-        loss = position_term(integrate(x, prev, run(x, prev, world, dt)), target, seq.graph, seq.material,
-                             lowpass) / (references[k] + args.floor)
+        loss = term(x, prev, run(x, prev, world, dt), target) / (references[k] + args.floor)
         loss.backward()
         optimizer.step()
         if it % every == 0 or it == args.iterations:

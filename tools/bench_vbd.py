@@ -153,8 +153,8 @@ def iteration_parts(level: int, threads: list[int], body, args) -> dict[int, flo
     import pb4u_cpp
     if level not in FRAMES:
         rest, faces, x0, x1, _ = make_frame(level, body, args.newton_iters)
-        FRAMES[level] = (rest, faces, x1, np.ascontiguousarray(x1 - x0, np.float32), pb4u_cpp.BlockDescent(rest, faces))
-    rest, faces, x_t, v_t, vbd = FRAMES[level]
+        FRAMES[level] = (x1, np.ascontiguousarray(x1 - x0, np.float32), pb4u_cpp.BlockDescent(rest, faces))
+    x_t, v_t, vbd = FRAMES[level]
     query = pb4u_cpp.BodyQuery(*body)
     rho = pb4u_cpp.BlockDescent.default_chebyshev_rho
     kinds = {"Chebyshev + shift": (rho, {}), "Chebyshev": (rho, {"rigid_shift": False}),

@@ -109,6 +109,10 @@ __attribute__((always_inline)) inline void for_lanes(int lanes, const Lane& lane
     }
 }
 
+/// The lanes that a block of a vertex's hinges from slot s0 is measured in (see kHalf); real_end is
+/// the end of the vertex's real hinge slots.
+inline int block_lanes(Index real_end, Index s0) { return real_end - s0 <= kHalf ? kHalf : kLanes; }
+
 /// Rounds up to whole blocks of lanes.
 inline Index whole_blocks(Index n) { return (n + kLanes - 1) / kLanes * kLanes; }
 
@@ -240,6 +244,13 @@ inline void gather_hinges(const Slots& hs, const double* X, const double* at, In
             p[corner][l] = at != nullptr && corner == own ? at : X + 3 * static_cast<size_t>(v[corner]);
     }
     for (int corner = 0; corner < 4; ++corner) gather_points(p[corner], q[3 * corner], q[3 * corner + 1], q[3 * corner + 2], n);
+}
+
+/// Each hinge's δ (`delta`, kept at x) of the hinges in slots [s0, s0 + n), read before the lanes: the
+/// lanes then hold no 32-bit index, which would set their vectors' width by its own (see kHalf).
+template <class Slots>
+inline void gather_deltas(const Slots& hs, const std::vector<double>& delta, Index s0, int n, double* out) {
+    for (int l = 0; l < n; ++l) out[l] = delta[static_cast<size_t>(hs.hinge[static_cast<size_t>(s0 + l)])];
 }
 
 /// One face seen from one of its corners i (the constructor's scratch, copied into the slots): with
@@ -545,21 +556,19 @@ double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, cons
     constexpr double pi = 3.14159265358979323846;
     const HingeSlots& hs = hinge_slots_;
     const Index first = hinge_slot_[static_cast<size_t>(i)].begin, last = hinge_slot_[static_cast<size_t>(i)].end;
-    const Index real_end = first + (hinge_start_[static_cast<size_t>(i) + 1] - hinge_start_[static_cast<size_t>(i)]);
+    const Index real_end = hinge_real_end(i);
     alignas(64) double sum[kLanes] = {};
     alignas(64) double y[kLanes], xx[kLanes], energy[kLanes], fade[kLanes];
     // 0: series, 1: std::atan2, 2: measured afresh (64-bit, as wide as the doubles: a narrower type
     // would set the vectors' lanes by its own width, and give the half block 2-wide vectors)
     alignas(64) std::int64_t route[kLanes];
     for (Index s0 = first; s0 < last; s0 += kLanes) {
-        const int lanes = real_end - s0 <= kHalf ? kHalf : kLanes;   // the lanes measured, as local_derivatives
+        const int lanes = block_lanes(real_end, s0);
         double* trial = trial_delta_.data() + s0;
         alignas(64) double q[12][kLanes];   // the four corners, coordinate-major, the vertex at xi
         gather_hinges(hs, X, xi.data(), s0, q, lanes);
-        // each hinge's δ at x, read before the lanes: the lanes then hold no 32-bit index, which would
-        // set their vectors' width by its own and give the half block 2-wide vectors
         alignas(64) double deltas[kLanes];
-        for (int l = 0; l < lanes; ++l) deltas[l] = delta_[static_cast<size_t>(hs.hinge[static_cast<size_t>(s0 + l)])];
+        gather_deltas(hs, delta_, s0, lanes, deltas);
         const auto lane = [&](int l) __attribute__((always_inline)) {
             const size_t k = static_cast<size_t>(s0 + l);
             const HingeGeometry h = hinge_geometry(q, l);
@@ -664,14 +673,13 @@ double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i,
         const double nan = std::numeric_limits<double>::quiet_NaN();
         const HingeSlots& hs = hinge_slots_;
         alignas(64) double sum[kLanes] = {};
-        const Index real_end = hinge_slot_[static_cast<size_t>(i)].begin +
-                               (hinge_start_[static_cast<size_t>(i) + 1] - hinge_start_[static_cast<size_t>(i)]);
+        const Index real_end = hinge_real_end(i);
         for (Index s0 = hinge_slot_[static_cast<size_t>(i)].begin; s0 < hinge_slot_[static_cast<size_t>(i)].end; s0 += kLanes) {
-            const int lanes = real_end - s0 <= kHalf ? kHalf : kLanes;   // the lanes measured
+            const int lanes = block_lanes(real_end, s0);
             alignas(64) double q[12][kLanes];
             gather_hinges(hs, X, nullptr, s0, q, lanes);
-            alignas(64) double deltas[kLanes];   // as in local_energy
-            for (int l = 0; l < lanes; ++l) deltas[l] = delta_[static_cast<size_t>(hs.hinge[static_cast<size_t>(s0 + l)])];
+            alignas(64) double deltas[kLanes];
+            gather_deltas(hs, delta_, s0, lanes, deltas);
             // the angles go to lane arrays first: a store into a member inside the lanes could
             // alias the slots' fields the lanes read, which keeps the loop scalar
             alignas(64) double sines[kLanes], cosines[kLanes];
@@ -1091,9 +1099,8 @@ void BlockDescent::update_vertex(const Frame& f, MatX3d& x, Index i) {
         if (e <= e0) {
             x.row(i) = trial.transpose();
             if (f.material.bending != 0.0) {
-                const Index first = hinge_slot_[static_cast<size_t>(i)].begin;
-                const Index n = hinge_start_[static_cast<size_t>(i) + 1] - hinge_start_[static_cast<size_t>(i)];
-                for (Index k = first; k < first + n; ++k) {
+                const Index end = hinge_real_end(i);
+                for (Index k = hinge_slot_[static_cast<size_t>(i)].begin; k < end; ++k) {
                     delta_[static_cast<size_t>(hinge_slots_.hinge[static_cast<size_t>(k)])] = trial_delta_[static_cast<size_t>(k)];
                 }
             }

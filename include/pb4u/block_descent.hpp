@@ -180,6 +180,11 @@ private:
         Index begin = 0, end = 0;
     };
     std::vector<SlotRange> face_slot_, hinge_slot_;   ///< (V) each vertex's slots
+    /// The end of vertex i's real hinge slots (the rest of its slots, up to hinge_slot_[i].end, pad).
+    Index hinge_real_end(Index i) const {
+        return hinge_slot_[static_cast<size_t>(i)].begin +
+               (hinge_start_[static_cast<size_t>(i) + 1] - hinge_start_[static_cast<size_t>(i)]);
+    }
     /// Every face and every hinge once, for the potential: the faces seen from their first corner
     /// and the hinges from corner 0, in index order, padded to whole blocks of lanes (weight 0)
     FaceSlots faces_;

@@ -258,18 +258,15 @@ class Pb4uModel(nn.Module):
                 trace.update({f"mgn.{i}.node": h, f"mgn.{i}.edge": e, f"mgn.{i}.world": w})
         decoded = self.decoder(h)
         scale = self.applied_scale(scale)
-        if p == 2:
-            external = (acceleration.to(x_t.dtype) * (dt * dt)).expand(x_t.shape[0], 3)
-            if self.config.supported_base:
-                external = (1.0 - support_gate(world, graph, x_t)) * external
-            update = external + self.spread(graph, (decoded * self.config.output_scale) * scale.to(x_t.dtype))
-        elif p == 3:
+        if p in (2, 3):
             external = (acceleration.to(x_t.dtype) * (dt * dt)).expand(x_t.shape[0], 3)
             residual = self.spread(graph, (decoded * self.config.output_scale) * scale.to(x_t.dtype))
-            gate = support_gate(world, graph, x_t)
+            gate = support_gate(world, graph, x_t) if p == 3 or self.config.supported_base else None
             if self.config.supported_base:
                 external = (1.0 - gate) * external
-            update = external + residual - (1.0 - gate) * piece_mean(residual, graph)
+            update = external + residual
+            if p == 3:
+                update = update - (1.0 - gate) * piece_mean(residual, graph)
         else:
             update = decoded * (self.config.output_scale * dt * dt) * scale
         if trace is not None:

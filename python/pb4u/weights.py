@@ -84,17 +84,20 @@ def check_seal(path: Path) -> None:
                               "its seal. Copy or export it again.")
 
 
+#: ModelConfig fields that only the training runs (the C++ engine does not): what a model that uses
+#: one does. save_weights refuses such a model, and no weight file carries these fields.
+TRAINING_ONLY = {"spread_length": "spreads its output over the mesh",
+                 "force_feature": "reads the garment's forces as a feature",
+                 "supported_base": "takes its base from the body's support"}
+
+
 def save_weights(model: Pb4uModel, path: str | Path, training: dict | None = None) -> None:
     """Writes the model's weights, normalisers and hyper-parameters, whole or not at all."""
-    if model.config.spread_length > 0:
-        raise WeightFileError(f"This model spreads its output over the mesh (spread_length {model.config.spread_length} m), "
-                              "which the C++ engine does not run; it cannot be exported as a weight file.")
-    if model.config.supported_base:
-        raise WeightFileError("This model takes its base from the body's support, which the C++ engine does not do; "
-                              "it cannot be exported as a weight file.")
-    if model.config.force_feature:
-        raise WeightFileError("This model reads the garment's forces as a feature, which the C++ engine does not compute; "
-                              "it cannot be exported as a weight file.")
+    for key, what in TRAINING_ONLY.items():
+        value = getattr(model.config, key)
+        if value:   # 0 / False: not used
+            raise WeightFileError(f"This model {what} ({key} {value}), which the C++ engine does not run; "
+                                  "it cannot be exported as a weight file.")
     target = Path(path)
     tmp = target.with_name(target.name + ".tmp")
     with h5py.File(tmp, "w", userblock_size=SEAL_SIZE) as h5:
@@ -102,8 +105,8 @@ def save_weights(model: Pb4uModel, path: str | Path, training: dict | None = Non
         h5.attrs["format_version"] = model.config.parametrisation
         h5.attrs["architecture"] = ARCHITECTURE
         config = json.loads(model.config.to_json())
-        for key in ("spread_length", "force_feature", "supported_base"):
-            config.pop(key)   # training only (refused above): the engine's files never carry them
+        for key in TRAINING_ONLY:
+            config.pop(key)   # refused above: the engine's files never carry them
         h5.attrs["config"] = json.dumps(config, sort_keys=True)
         for key, value in config.items():
             h5.attrs["config." + key] = value
