@@ -86,8 +86,9 @@ inline bool solve_spd3(const Eigen::Matrix3d& a, const Vec3d& b, Vec3d& x) {
 /// measured without branches); each lane sums
 /// its elements, and the lanes are added up in a fixed order at the end, the same in the
 /// derivatives and in the energy checks, so that the two agree to the last bit at the vertex's
-/// own position. A vertex's elements fill whole blocks of kLanes slots; the slots past them are
-/// padding whose corners are the vertex itself, with weight 0.
+/// own position. A vertex's elements fill whole blocks of kLanes slots (its hinges' last block may
+/// be a half one, hinge_slot_count); the slots past them are padding whose corners are the vertex
+/// itself, with weight 0.
 constexpr int kLanes = 8;
 /// A vertex's last block of hinges with at most this many real ones is measured in its first
 /// kHalf lanes only (an inner vertex's 12 hinges as 8 + 4 lanes, not 8 + 8): the lanes skipped
@@ -115,6 +116,14 @@ inline int block_lanes(Index real_end, Index s0) { return real_end - s0 <= kHalf
 
 /// Rounds up to whole blocks of lanes.
 inline Index whole_blocks(Index n) { return (n + kLanes - 1) / kLanes * kLanes; }
+
+/// A vertex's hinge slots for n hinges: whole blocks, but a last block of at most kHalf hinges
+/// (measured in kHalf lanes, see block_lanes) takes only kHalf slots, so that the sweeps read no
+/// padding they would not use (an inner vertex's 12 hinges take 12 slots, not 16).
+inline Index hinge_slot_count(Index n) {
+    const Index whole = n / kLanes * kLanes, rest = n - whole;
+    return whole + (rest == 0 ? 0 : rest <= kHalf ? kHalf : kLanes);
+}
 
 /// The StVK membrane energy A·h·(μ‖G‖² + ½λ tr(G)²) of a face seen from a corner, with
 /// F = (x_a − x_i)·d_aᵀ + (x_b − x_i)·d_bᵀ: its columns (f0, f1) and G = ½(FᵀF − I).
@@ -370,7 +379,7 @@ BlockDescent::BlockDescent(ConstRef<MatX3> rest, ConstRef<MatX3i> faces) : energ
     for (const Index i : colour_vertices_) {   // in the sweeps' order, so that they read the slots in turn
         const size_t u = static_cast<size_t>(i);
         face_slot_[u] = {face_end, face_end + whole_blocks(face_start[u + 1] - face_start[u])};
-        hinge_slot_[u] = {hinge_end, hinge_end + whole_blocks(hinge_start_[u + 1] - hinge_start_[u])};
+        hinge_slot_[u] = {hinge_end, hinge_end + hinge_slot_count(hinge_start_[u + 1] - hinge_start_[u])};
         face_end = face_slot_[u].end;
         hinge_end = hinge_slot_[u].end;
     }
@@ -454,9 +463,8 @@ BlockDescent::BlockDescent(ConstRef<MatX3> rest, ConstRef<MatX3i> faces) : energ
     }
     shift_parts_.assign(32, ShiftSums{});
     touching_.reserve(static_cast<size_t>(V));
-    trial_delta_.assign(nhs, 0.0);
-    angle_sine_.assign(nhs, 0.0);
-    angle_cosine_.assign(nhs, 0.0);
+    for (Index i = 0; i < V; ++i)
+        max_hinge_slots_ = std::max(max_hinge_slots_, hinge_slot_[static_cast<size_t>(i)].end - hinge_slot_[static_cast<size_t>(i)].begin);
 }
 
 void BlockDescent::add_contact_terms(const Frame& f, Index i, const Vec3d& xi, double& e, Vec3d* g,
@@ -524,7 +532,7 @@ inline void mirror_upper(Eigen::Matrix3d& h) {
 
 }  // namespace
 
-double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, const Vec3d& xi) {
+double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, const Vec3d& xi, VertexScratch& scratch) {
     const Material& m = f.material;
     double e = vertex_terms(f, i, xi, nullptr, nullptr);
     const double* X = x.data();
@@ -564,7 +572,9 @@ double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, cons
     alignas(64) std::int64_t route[kLanes];
     for (Index s0 = first; s0 < last; s0 += kLanes) {
         const int lanes = block_lanes(real_end, s0);
-        double* trial = trial_delta_.data() + s0;
+        double* trial = scratch.trial.data() + (s0 - first);
+        const double* sines = scratch.sine.data() + (s0 - first);
+        const double* cosines = scratch.cosine.data() + (s0 - first);
         alignas(64) double q[12][kLanes];   // the four corners, coordinate-major, the vertex at xi
         gather_hinges(hs, X, xi.data(), s0, q, lanes);
         alignas(64) double deltas[kLanes];
@@ -573,7 +583,7 @@ double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, cons
             const size_t k = static_cast<size_t>(s0 + l);
             const HingeGeometry h = hinge_geometry(q, l);
             const double sine = h.sine, cosine = h.cosine, len = h.clamped;
-            const double s0v = angle_sine_[k], c0v = angle_cosine_[k];
+            const double s0v = sines[l], c0v = cosines[l];
             const bool fresh = !(s0v == s0v) | !(sine * sine + cosine * cosine > 1e-40 * len * len);
             const double yy = sine * c0v - cosine * s0v, xv = cosine * c0v + sine * s0v;
             const bool series = (xv > 0.0) & (std::abs(yy) <= 0.125 * xv);
@@ -619,7 +629,8 @@ double BlockDescent::local_energy(const Frame& f, const MatX3d& x, Index i, cons
     return e + lane_sum(sum);
 }
 
-double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i, Vec3d& g, Eigen::Matrix3d& hess) {
+double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i, Vec3d& g, Eigen::Matrix3d& hess,
+                                       VertexScratch& scratch) {
     const Material& m = f.material;
     const Vec3d xi = row_of(x, i);
     // the energy is summed in local_energy's order, so that the two agree to the last bit
@@ -746,8 +757,9 @@ double BlockDescent::local_derivatives(const Frame& f, const MatX3d& x, Index i,
                     acc[3][l] += u[2];
                 }
             }
-            std::copy(sines, sines + lanes, angle_sine_.begin() + s0);
-            std::copy(cosines, cosines + lanes, angle_cosine_.begin() + s0);
+            const Index at = s0 - hinge_slot_[static_cast<size_t>(i)].begin;
+            std::copy(sines, sines + lanes, scratch.sine.begin() + at);
+            std::copy(cosines, cosines + lanes, scratch.cosine.begin() + at);
         }
         e += lane_sum(sum);
     }
@@ -1059,10 +1071,10 @@ void BlockDescent::measure_hinges(const MatX3d& x) {
     });
 }
 
-void BlockDescent::update_vertex(const Frame& f, MatX3d& x, Index i) {
+void BlockDescent::update_vertex(const Frame& f, MatX3d& x, Index i, VertexScratch& scratch) {
     Vec3d g;
     Eigen::Matrix3d h;
-    const double e0 = local_derivatives(f, x, i, g, h);
+    const double e0 = local_derivatives(f, x, i, g, h, scratch);
     if (!(g.squaredNorm() > 0.0) || !g.allFinite()) return;
     const double mass = f.material.density * energy_.vertex_area()[i];
     const double inertia = mass * f.inv_dt2;
@@ -1095,13 +1107,14 @@ void BlockDescent::update_vertex(const Frame& f, MatX3d& x, Index i) {
     }
     for (int ls = 0; ls < f.options.line_search_steps; ++ls, alpha *= 0.5) {
         const Vec3d trial = xi + alpha * dx;
-        const double e = local_energy(f, x, i, trial);
+        const double e = local_energy(f, x, i, trial, scratch);
         if (e <= e0) {
             x.row(i) = trial.transpose();
             if (f.material.bending != 0.0) {
-                const Index end = hinge_real_end(i);
-                for (Index k = hinge_slot_[static_cast<size_t>(i)].begin; k < end; ++k) {
-                    delta_[static_cast<size_t>(hinge_slots_.hinge[static_cast<size_t>(k)])] = trial_delta_[static_cast<size_t>(k)];
+                const Index begin = hinge_slot_[static_cast<size_t>(i)].begin, end = hinge_real_end(i);
+                for (Index k = begin; k < end; ++k) {
+                    delta_[static_cast<size_t>(hinge_slots_.hinge[static_cast<size_t>(k)])] =
+                        scratch.trial[static_cast<size_t>(k - begin)];
                 }
             }
             gain_[static_cast<size_t>(i)] = e - e0;
@@ -1119,9 +1132,9 @@ void BlockDescent::sweep(const Frame& f, MatX3d& x, BlockDescentReport& report) 
     for (int c = 0; c < num_colours(); ++c) {
         const Index first = colour_start_[static_cast<size_t>(c)];
         const Index count = colour_start_[static_cast<size_t>(c) + 1] - first;
-        detail::parallel_for(count, [&](Index k, int) {
+        detail::parallel_for(count, [&](Index k, int thread) {
             const Index i = colour_vertices_[static_cast<size_t>(first + k)];
-            if (f.pinned->empty() || !(*f.pinned)[static_cast<size_t>(i)]) update_vertex(f, x, i);
+            if (f.pinned->empty() || !(*f.pinned)[static_cast<size_t>(i)]) update_vertex(f, x, i, scratch_[static_cast<size_t>(thread)]);
         });
     }
     report.rejected = 0;
@@ -1186,6 +1199,15 @@ BlockDescentReport BlockDescent::refine(const MatX3d& x_t, const MatX3d& v_t, co
     const bool has_pins = !pinned.empty();
     BlockDescentReport report;
     if (options.iterations == 0) return report;
+    // one vertex scratch per thread, made when the thread count first grows (not in later steps);
+    // a block of lanes more than a vertex needs, so that two threads' scratch share no cache line
+    if (scratch_.size() < static_cast<size_t>(num_threads())) {
+        scratch_.resize(static_cast<size_t>(num_threads()));
+        for (VertexScratch& s : scratch_) {
+            for (std::vector<double>* v : {&s.sine, &s.cosine, &s.trial})
+                v->assign(static_cast<size_t>(max_hinge_slots_ + kLanes), 0.0);
+        }
+    }
     Frame f;
     f.x_t = &x_t;
     f.v_t = &v_t;

@@ -113,8 +113,15 @@ public:
     struct Frame;   ///< one frame's inputs, shared by the per-vertex solves
 
 private:
+    /// One thread's scratch for the vertex it solves, one entry per hinge slot of that vertex: the
+    /// dihedral angle's unnormalised sine and cosine at x (NaN: none), written by local_derivatives
+    /// for local_energy, and δ at the trial position, written by local_energy. Per thread rather
+    /// than per slot of every vertex, so that a sweep does not stream them through memory.
+    struct VertexScratch {
+        std::vector<double> sine, cosine, trial;
+    };
     void sweep(const Frame& frame, MatX3d& x, BlockDescentReport& report);
-    void update_vertex(const Frame& frame, MatX3d& x, Index i);
+    void update_vertex(const Frame& frame, MatX3d& x, Index i, VertexScratch& scratch);
     /// Vertex i's own terms at xi (inertia, gravity and wind, collision, friction): their energy
     /// and, with `gradient`, their gradient and Hessian (all but the inertia's m/dt² I), the
     /// contact terms measured once for both.
@@ -125,11 +132,12 @@ private:
                            Eigen::Matrix3d* hessian) const;
     /// touching_: the vertices with contact terms under this frame's contacts.
     void collect_touching(const Frame& frame);
-    /// Vertex i's energy with it at xi; writes its hinges' δ at xi into trial_delta_.
-    double local_energy(const Frame& frame, const MatX3d& x, Index i, const Vec3d& xi);
+    /// Vertex i's energy with it at xi; writes its hinges' δ at xi into scratch.trial.
+    double local_energy(const Frame& frame, const MatX3d& x, Index i, const Vec3d& xi, VertexScratch& scratch);
     /// Vertex i's energy, gradient and Hessian (all but the inertia's) at x; keeps its hinges'
-    /// angles in angle_sine_ and angle_cosine_ for local_energy.
-    double local_derivatives(const Frame& frame, const MatX3d& x, Index i, Vec3d& gradient, Eigen::Matrix3d& hessian);
+    /// angles in scratch.sine and scratch.cosine for local_energy.
+    double local_derivatives(const Frame& frame, const MatX3d& x, Index i, Vec3d& gradient, Eigen::Matrix3d& hessian,
+                             VertexScratch& scratch);
     /// BlockDescentOptions::rigid_shift: moves x by the best translation; returns it.
     Vec3d shift(const Frame& frame, MatX3d& x, double& energy_change);
     /// The body contacts of x; `near`: from this step's earlier ones (BodyQuery::closest_near).
@@ -143,8 +151,9 @@ private:
 
     /// Each vertex's faces and hinges again, one array per field over slots: a vertex's slots
     /// face_slot_[i] hold its faces in the order of the faces' indices, then padding up to whole blocks of the
-    /// solve's vector lanes (corners at the vertex itself, weight 0); vertices follow each other in
-    /// the sweeps' order (colour by colour).
+    /// solve's vector lanes (corners at the vertex itself, weight 0), and its hinge slots likewise but
+    /// for a last block of at most half the lanes, which takes only those; vertices follow each other
+    /// in the sweeps' order (colour by colour).
     struct FaceSlots {
         std::vector<Index> a, b;
         std::vector<double> da0, da1, db0, db1, di0, di1, area_thickness;
@@ -193,9 +202,8 @@ private:
     std::vector<double> hinge_rest_;                  ///< (hinges_) each hinge's rest angle
     FaceSlots face_slots_;
     HingeSlots hinge_slots_;
-    std::vector<double> trial_delta_;                 ///< per hinge slot: δ at a vertex's trial position
-    /// per hinge slot: the dihedral angle's unnormalised sine and cosine at x (NaN: none)
-    std::vector<double> angle_sine_, angle_cosine_;
+    std::vector<VertexScratch> scratch_;              ///< one per thread (see VertexScratch)
+    Index max_hinge_slots_ = 0;                       ///< the most hinge slots of any vertex
     MatX3d previous_, before_previous_, extrapolated_;   ///< (V×3) Chebyshev's iterates
     MatX3d guess_, coast_;                            ///< (V×3) the start search's ends
     /// the rigid shift's sums over one chunk of vertices: the contact terms' energy, gradient and
