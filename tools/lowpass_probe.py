@@ -21,7 +21,10 @@ alone and after 5 and 20 block descent sweeps that start exactly there:
   NAME              the network's step (torch, its features as trained);
   NAME, lowpass     x₀ + S_ℓ(x_net − x₀);
   NAME, search      whichever of the inertial prediction and NAME, lowpass has the lower potential,
-                    as pb4u_sim's start search picks, with the share of frames it picks the network's.
+                    as pb4u_sim's start search picks, with the share of frames it picks the network's;
+  NAME, by sweeps   whichever of the inertial prediction and NAME has the lower potential after 5
+                    sweeps from each (a start search that pays 5 sweeps a candidate to judge starts
+                    by what the sweeps make of them, not by their potential, which is mostly contact).
 
 A network earns its place in the refined loop where its rows after the sweeps are below the
 inertial row's; the optimum row says how far that can go.
@@ -47,6 +50,13 @@ def network_step(model, graph, frame, dt: float) -> np.ndarray:
     from pb4u.study.probe_cli import network_update
     x, prev, update = network_update(model, graph, frame, dt)
     return integrate(x, prev, update).numpy()
+
+
+def takes_network(inertial: list[float], network: list[float], after: int) -> bool:
+    """A start search's choice between two starts priced by `priced` (their gaps after SWEEPS): the
+    network's when its gap after `after` sweeps (0: the start itself) is below the inertial one's."""
+    column = SWEEPS.index(after)
+    return network[column] < inertial[column]
 
 
 def projected(frame, x: np.ndarray) -> np.ndarray:
@@ -123,12 +133,13 @@ def probe(args) -> list[dict]:
                 gaps.setdefault(name, []).append(priced(x))
                 error = long_range(x)
                 errors.setdefault(name, []).append((error / max(reference, 1e-300), np.sqrt(error) * 1e3))
-            for name in models:   # the start search between the inertial prediction and the low-passed step
-                net = gaps[name + ", lowpass"][-1]
-                took = net[0] < gaps["inertial"][-1][0]
-                picks.setdefault(name, []).append(took)
-                gaps.setdefault(name + ", search", []).append(net if took else gaps["inertial"][-1])
-                errors.setdefault(name + ", search", []).append(errors[name + ", lowpass"][-1] if took
+            for name in models:   # the start searches between the inertial prediction and the network
+                for search, start, after in ((", search", ", lowpass", 0), (", by sweeps", "", 5)):
+                    net = gaps[name + start][-1]
+                    took = takes_network(gaps["inertial"][-1], net, after)
+                    picks.setdefault(name + search, []).append(took)
+                    gaps.setdefault(name + search, []).append(net if took else gaps["inertial"][-1])
+                    errors.setdefault(name + search, []).append(errors[name + start][-1] if took
                                                                 else errors["inertial"][-1])
         for name, g in gaps.items():
             g = np.asarray(g)
@@ -136,8 +147,8 @@ def probe(args) -> list[dict]:
                    **{f"gap_{n}": float(np.mean(g[:, j])) for j, n in enumerate(SWEEPS)},
                    "long_range": float(np.mean([e[0] for e in errors[name]])),
                    "long_range_mm": float(np.mean([e[1] for e in errors[name]]))}
-            if name.endswith(", search"):
-                row["network_share"] = float(np.mean(picks[name[:-len(", search")]]))
+            if name in picks:
+                row["network_share"] = float(np.mean(picks[name]))
             rows.append(row)
             print(f"lowpass_probe: {set_name} Lv{level} {name:<24} " +
                   "  ".join(f"+{n} {row[f'gap_{n}']:.3g}" for n in SWEEPS) +
@@ -161,7 +172,10 @@ def write_markdown(meta: dict, path: Path) -> None:
              "*projected*: every vertex within the collision's ε of the body moved out to ε along its normal; "
              "*optimum* is the frame's converged Newton result, *teacher* 3 Newton iterations (the training's target); "
              "*search*: the lower potential of the inertial prediction and the network's low-passed step, with the "
-             "share of frames that take the network's.", ""]
+             "share of frames that take the network's"
+             + ("; *by sweeps*: the lower potential after 5 sweeps from the inertial prediction and from the "
+                "network's step (its +20 column: the 20 sweeps from the one it takes)"
+                if any(r["start"].endswith(", by sweeps") for r in rows) else "") + ".", ""]
     measured = all("long_range" in r for r in rows)
     if measured:
         lines += ["*Long-range error*: ‖S_ℓ(x − x*)‖²_M of the start against the frame's optimum x* (M the vertex "

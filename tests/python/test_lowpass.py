@@ -115,6 +115,22 @@ def test_the_probe_prices_every_start_and_writes_its_document(tmp_path):
     text = (tmp_path / "P.md").read_text()
     assert "| project | Lv1 | full, search | 0.9 | 9e-05 | 2e-05 | 67% | 2.46 | 0.903 |" in text
     assert "| network start | long-range error | RMS mm |" in text
+    assert "by sweeps" not in text   # rows measured before that search existed
+    rows.append({"set": "project", "level": 1, "vertices": 10, "start": "full, by sweeps", "frames": 3, "gap_0": 1.0,
+                 "gap_5": 8e-5, "gap_20": 1e-5, "network_share": 1 / 3, "long_range": 0.9, "long_range_mm": 0.5})
+    (tmp_path / "p.json").write_text(json.dumps(meta))
+    assert tool.main(["--render", "--json", str(tmp_path / "p.json"), "--out", str(tmp_path / "P.md")]) == 0
+    text = (tmp_path / "P.md").read_text()
+    assert "| project | Lv1 | full, by sweeps | 1 | 8e-05 | 1e-05 | 33% | 0.9 | 0.5 |" in text
+    assert "*by sweeps*: the lower potential after 5 sweeps" in text
+
+
+def test_the_start_searches_judge_by_the_start_or_by_what_the_sweeps_make_of_it():
+    tool = load_tool("lowpass_probe")
+    inertial, network = [1.0, 2e-4, 3e-5], [0.5, 4e-4, 6e-5]   # a lower potential, but further after the sweeps
+    assert tool.takes_network(inertial, network, 0)
+    assert not tool.takes_network(inertial, network, 5)
+    assert tool.takes_network(network, inertial, 5) and not tool.takes_network(inertial, inertial, 5)   # ties: inertial
 
 
 def test_the_projected_start_moves_only_the_vertices_within_epsilon_of_the_body_out_to_epsilon():
