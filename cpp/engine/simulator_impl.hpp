@@ -65,6 +65,10 @@ struct Simulator::Impl {
     VecX scale;                              // (V) update scale S_i
     int parametrisation = 1;                 // of the weights (ModelConfig::parametrisation)
     VecX log_scale, log_area;                // (V) log S_i and log of the vertex area (parametrisation 2)
+    // ModelConfig::supported_base: each vertex's connected piece, each vertex's rest area, each
+    // piece's area and, per step, the area of it near the body (world edges)
+    VecXi piece;
+    std::vector<double> vertex_area, piece_area, piece_touching;
     VecXi vertex_face_offsets, vertex_faces; // faces of each vertex, increasing
     MatX3 rest_direction;                    // (2E×3) X_sr / |X_sr|
     VecX rest_length;                        // (2E) max(|X_sr|, 1e-12)

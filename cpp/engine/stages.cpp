@@ -337,8 +337,24 @@ void Simulator::Impl::decode(const FrameParams& p) {
         const Scalar out_scale = static_cast<Scalar>(net.config.output_scale);
         const Scalar dt2 = static_cast<Scalar>(p.dt * p.dt);
         const Vec3 external = p.acceleration.cast<Scalar>() * dt2;
-        for (Index i = 0; i < V; ++i) {
-            for (int c = 0; c < 3; ++c) update(i, c) = external[c] + (decoded(i, c) * out_scale) * scale[i];
+        if (net.config.supported_base) {
+            // the external acceleration times 1 − g, g = min(1, the share of the vertex's piece near
+            // the body / 0.5) (model.py's support_gate and piece_mean: area-weighted, in double)
+            std::fill(piece_touching.begin(), piece_touching.end(), 0.0);
+            for (Index q = 0; q < W; ++q) {
+                const Index i = world_vertex[q];
+                piece_touching[static_cast<size_t>(piece[i])] += vertex_area[static_cast<size_t>(i)];
+            }
+            for (Index i = 0; i < V; ++i) {
+                const size_t pk = static_cast<size_t>(piece[i]);
+                const Scalar share = piece_area[pk] > 0.0 ? static_cast<Scalar>(piece_touching[pk] / piece_area[pk]) : Scalar(0);
+                const Scalar held = Scalar(1) - std::min(share / Scalar(0.5), Scalar(1));
+                for (int c = 0; c < 3; ++c) update(i, c) = held * external[c] + (decoded(i, c) * out_scale) * scale[i];
+            }
+        } else {
+            for (Index i = 0; i < V; ++i) {
+                for (int c = 0; c < 3; ++c) update(i, c) = external[c] + (decoded(i, c) * out_scale) * scale[i];
+            }
         }
     } else {
         const Scalar factor = static_cast<Scalar>(net.config.output_scale * p.dt * p.dt);

@@ -321,6 +321,11 @@ Weights load_weights(const std::filesystem::path& path) {
     PB4U_CHECK(c.parametrisation == w.format_version, "'", file, "' is inconsistent: weight format version ",
                w.format_version, " holds a model of parametrisation ", c.parametrisation, ".");
     PB4U_CHECK(std::isfinite(c.output_scale), "'", file, "' has a non-finite output scale.");
+    // written before the supported base existed: the whole external acceleration
+    c.supported_base = has_attribute(root, "config.supported_base") &&
+                       read_number_attribute<int>(root, "config.supported_base", file) != 0;
+    PB4U_CHECK(!c.supported_base || c.parametrisation == 2, "'", file,
+               "' takes its base from the body's support, which only parametrisation 2 does.");
     // written before networks were trained for refinement: the network alone
     c.refine = has_attribute(root, "config.refine") ? read_number_attribute<int>(root, "config.refine", file) : 0;
     PB4U_CHECK(c.refine >= 0 && c.refine <= 100000, "'", file, "' asks for ", c.refine,

@@ -45,6 +45,11 @@ struct ModelConfig {
     /// 2: the update is the residual to the external acceleration, the inputs are invariant to a
     /// uniform velocity and carry log S_i and log m_i; 1: the original (docs/WEIGHTS.md).
     int parametrisation = 2;
+    /// Parametrisation 2: the external acceleration scaled by 1 − g_i, g_i = min(1, the share of
+    /// vertex i's connected piece (by rest area) with a body point within the contact radius / 0.5),
+    /// so that a zero output is x_t + v_t on a garment resting on the body and the exact free fall
+    /// off it (the torch reference's supported_base).
+    bool supported_base = false;
     /// Block descent sweeps that follow the network by default (pb4u_sim --refine, the Python
     /// Simulator's refine): those of its training loop, unless the export set others
     /// (python -m pb4u.export --refine; the training record keeps the trained number). 0: the network alone.

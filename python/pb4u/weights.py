@@ -87,8 +87,7 @@ def check_seal(path: Path) -> None:
 #: ModelConfig fields that only the training runs (the C++ engine does not): what a model that uses
 #: one does. save_weights refuses such a model, and no weight file carries these fields.
 TRAINING_ONLY = {"spread_length": "spreads its output over the mesh",
-                 "force_feature": "reads the garment's forces as a feature",
-                 "supported_base": "takes its base from the body's support"}
+                 "force_feature": "reads the garment's forces as a feature"}
 
 
 def save_weights(model: Pb4uModel, path: str | Path, training: dict | None = None) -> None:
@@ -108,8 +107,8 @@ def save_weights(model: Pb4uModel, path: str | Path, training: dict | None = Non
         for key in TRAINING_ONLY:
             config.pop(key)   # refused above: the engine's files never carry them
         h5.attrs["config"] = json.dumps(config, sort_keys=True)
-        for key, value in config.items():
-            h5.attrs["config." + key] = value
+        for key, value in config.items():   # flags as 0 / 1: HDF5 keeps a bool as an enum, not a number
+            h5.attrs["config." + key] = int(value) if isinstance(value, bool) else value
         h5.attrs["training"] = json.dumps(training or {})
         for short, attr in NORMALIZERS.items():
             norm = getattr(model, attr)

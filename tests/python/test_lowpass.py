@@ -293,10 +293,11 @@ def test_the_bank_fit_fits_one_frame_of_a_moving_scene(tmp_path):
 def test_a_supported_base_is_the_inertial_prediction_on_the_body_and_the_free_fall_off_it(tmp_path, parametrisation):
     """ModelConfig.supported_base: an untrained model leaves a garment that rests on the body (world
     edges on more than SUPPORT_SHARE of it) at x_t + v_t, and lets one in free space fall exactly;
-    the weight file refuses it."""
+    parametrisation 2's weight file keeps it and the C++ engine follows it, a body under part of
+    the sheet included."""
     from pb4u.features import WorldEdges
     from pb4u.model import SUPPORT_SHARE, ModelConfig, Pb4uModel
-    from pb4u.weights import WeightFileError, save_weights
+    from pb4u.weights import save_weights
     v, f = grid(8, 0.2)
     graph = GarmentGraph.build(v, f)
     x = graph.rest.clone()
@@ -321,5 +322,28 @@ def test_a_supported_base_is_the_inertial_prediction_on_the_body_and_the_free_fa
     share = float(graph.vertex_area[few].sum() / graph.vertex_area.sum())
     torch.testing.assert_close(partly[:, 1], torch.full((n,), -9.81 / 900 * (1 - share / SUPPORT_SHARE)),
                                rtol=1e-5, atol=1e-9)
-    with pytest.raises(WeightFileError, match="support"):
-        save_weights(model, tmp_path / "never.h5")
+    if parametrisation != 2:
+        return   # the engine runs parametrisations 1 and 2
+    save_weights(model, tmp_path / "supported.h5")
+    import pb4u_cpp
+    from pb4u.simulate import GUARD_OFF, world_edges
+    rest = np.ascontiguousarray(v, np.float32)
+    sim = pb4u_cpp.Simulator(str(tmp_path / "supported.h5"), rest, f, refine=0, **GUARD_OFF)
+    coast = sim.step(rest, rest, dt=1 / 30, acceleration=(0.0, -9.81, 0.0), material=pb4u_cpp.Material(), friction=0.5)
+    np.testing.assert_allclose(coast, rest + np.float32(-9.81 / 900) * np.array([0, 1, 0], np.float32), rtol=0, atol=1e-7)
+    # a floor 1 cm under the sheet's first 2 of 8 rows of vertices: those vertices have world edges
+    floor = np.array([[-0.1, -0.01, -0.1], [0.03, -0.01, -0.1], [0.03, -0.01, 0.3], [-0.1, -0.01, 0.3]], np.float32)
+    floor_faces = np.array([[0, 2, 1], [0, 3, 2]], np.int32)
+    query = pb4u_cpp.BodyQuery(floor, floor_faces)
+    held = sim.step(rest, rest, dt=1 / 30, acceleration=(0.0, -9.81, 0.0), material=pb4u_cpp.Material(), friction=0.5,
+                    body=query, body_next=floor)
+    xt = torch.as_tensor(rest)
+    world, _ = world_edges(query, floor_faces, floor, floor, xt, model.config.contact_radius)
+    near = set(world.vertex.tolist())
+    assert 0 < len(near) < n and sim.world_edges == len(near)
+    share = float(graph.vertex_area[list(near)].sum() / graph.vertex_area.sum())
+    assert 0.0 < share < SUPPORT_SHARE   # a gate strictly between 0 and 1
+    with torch.no_grad():
+        expected = xt + model(graph, xt, xt, 1 / 30, g, Material(), 0.5, pinned, world)
+    np.testing.assert_allclose(held, expected.numpy(), rtol=0, atol=1e-7)
+    np.testing.assert_allclose(held[:, 1], np.float32(-9.81 / 900 * (1 - share / SUPPORT_SHARE)), rtol=1e-5)

@@ -1,7 +1,8 @@
 """The C++ engine against the torch reference, same weights and inputs: every stage of a step within
 1e-5 relative, positions after one step within 1e-5 m at Lv1–Lv4, after 50 frames within 1e-3 m;
 both propagation variants, K from the formula and forced, per-vertex / global / no scaling, with
-and without a body, with pins; both parametrisations (model.py)."""
+and without a body, with pins; both parametrisations (model.py), and the external acceleration
+held by the body's support."""
 from __future__ import annotations
 
 import dataclasses
@@ -74,6 +75,9 @@ VARIANTS = {
     "fixed_k_body": ({"fixed_k": 15}, 0, True, False),
     "gated_observed_body": ({"scaling": "observed"}, 0, True, False),
     "mgn_body": ({"propagation": "none", "scaling": "off"}, 0, True, False),
+    # the external acceleration held by the body's support (ModelConfig.supported_base)
+    "supported_base_body": ({"supported_base": True}, 0, True, False),
+    "supported_base_free_pins": ({"supported_base": True}, 0, False, True),
     # the original parametrisation (absolute velocities in, acceleration units out), still read
     "p1_gated_vertex_body_pins": ({"parametrisation": 1, "output_scale": 9.81}, 0, True, True),
     "p1_edge_mlp_global": ({"parametrisation": 1, "output_scale": 9.81, "propagation": "edge_mlp",
