@@ -55,7 +55,7 @@ void bind_block_descent(py::module_& m) {
                 double collision_epsilon, double friction, const BodyQuery* body_next, const py::object& contact_t,
                 const py::object& pinned, const py::object& pin_targets, int iterations, double chebyshev_rho,
                 int requery_iterations, double contact_radius, bool record_energy, bool start_search, bool rigid_shift,
-                bool record_time) {
+                bool record_time, int start_sweeps) {
                  const Index V = b.energy().num_vertices();
                  const MatX3d xt = points_of(x_t, "x_t", V), vt = points_of(v_t, "v_t", V);
                  const EnergyConfig config = energy_config(collision_weight, collision_epsilon, friction);
@@ -71,6 +71,7 @@ void bind_block_descent(py::module_& m) {
                  o.record_energy = record_energy;
                  o.record_time = record_time;
                  o.start_search = start_search;
+                 o.start_sweeps = start_sweeps;
                  o.rigid_shift = rigid_shift;
                  MatX3d x;
                  const bool from_guess = !x0.is_none();
@@ -97,7 +98,7 @@ void bind_block_descent(py::module_& m) {
              py::arg("requery_iterations") = BlockDescentOptions{}.requery_iterations,
              py::arg("contact_radius") = BlockDescentOptions{}.contact_radius, py::arg("record_energy") = false,
              py::arg("start_search") = false, py::arg("rigid_shift") = BlockDescentOptions{}.rigid_shift,
-             py::arg("record_time") = false,
+             py::arg("record_time") = false, py::arg("start_sweeps") = 0,
              "One frame from x_t with per-frame velocity v_t (V, 3 float32): returns (x_next, report). Starts from\n"
              "x0 when given (refinement of a guess), else from x_t + v_t. body_next is the body's BodyQuery at t+1;\n"
              "contact_t the friction contacts at t (dict of point, normal, active, body_motion as for Energy.terms);\n"
@@ -109,7 +110,8 @@ void bind_block_descent(py::module_& m) {
              "garment by the translation that lowers the potential most; report['shift'] is the length of their sum.\n"
              "start_search (with x0): start from the lowest potential of x0, x_t + v_t\n"
              "and, clear of the body, x_t + v_t + dt²·acceleration; report['start'] names it ('guess', 'inertial',\n"
-             "'accelerated').");
+             "'accelerated'); with start_sweeps N > 0 each of those is judged by the potential after N iterations\n"
+             "from it instead of its own (N more iterations for each).");
 }
 
 }  // namespace pb4u::py_bind

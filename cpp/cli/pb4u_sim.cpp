@@ -45,7 +45,7 @@ struct Options {
     std::string solver;
     std::optional<int> newton_iterations, vbd_iterations, refine, substeps, max_substeps;
     std::optional<double> substep_motion, step_filter_graze, extra_sweeps_above;
-    std::optional<int> extra_sweeps;
+    std::optional<int> extra_sweeps, start_sweeps;
     std::string step_filter, start_search, rigid_shift, extra_after_filter;
     std::optional<double> fps, friction, scale, max_stretch, max_speed, drift_stretch;
     std::optional<int> drift_frames;
@@ -193,6 +193,7 @@ pb4u::RunSettings settings_of(const Options& o) {
     if (!o.step_filter.empty()) scene.step_filter = o.step_filter == "on";
     if (o.step_filter_graze) scene.step_filter_graze = *o.step_filter_graze;
     if (!o.start_search.empty()) scene.start_search = o.start_search == "on";
+    if (o.start_sweeps) scene.start_sweeps = *o.start_sweeps;
     if (!o.rigid_shift.empty()) scene.rigid_shift = o.rigid_shift == "on";
     if (o.extra_sweeps_above) scene.extra_sweeps_above = *o.extra_sweeps_above;
     if (o.extra_sweeps) scene.extra_sweeps = *o.extra_sweeps;
@@ -391,6 +392,10 @@ int main(int argc, char** argv) {
                    "on (default) or off: with --refine, start the sweeps from whichever of the network's step and the "
                    "inertial prediction (with gravity too, clear of the body) has the lowest potential")
         ->check(CLI::IsMember({"on", "off"}));
+    app.add_option("--start-sweeps", o.start_sweeps,
+                   "N: with --refine and the start search, judge each start by the potential after N sweeps from it "
+                   "rather than by its own (N more sweeps a start; default 0: by their own potentials)")
+        ->check(CLI::Range(0, 1000));
     app.add_option("--rigid-shift", o.rigid_shift,
                    "on (default) or off: with --solver vbd or --refine, before each sweep move the whole garment by "
                    "the translation that lowers the potential most (not with pins)")

@@ -849,7 +849,21 @@ BlockDescentStart BlockDescent::search_start(const Frame& f, const MatX3d* inert
                                               [](const SurfacePoint& c) { return c.found(); });
             }
         }
-        const double e = potential(f, x, delta_);
+        double e = potential(f, x, delta_);
+        if (f.options.start_sweeps > 0 && std::isfinite(e)) {
+            // what the sweeps make of it: the same iterations, start_sweeps of them, from here (their
+            // own contacts and hinges; refine measures both again for the start it takes)
+            BlockDescentOptions trial = f.options;
+            trial.start_search = false;
+            trial.start_sweeps = 0;
+            trial.iterations = f.options.start_sweeps;
+            trial.record_energy = false;
+            trial.record_time = false;
+            trial_ = x;
+            refine(*f.x_t, *f.v_t, f.material, f.dt, f.acceleration, f.config, f.body, f.now, pinned, &guess_, trial,
+                   trial_);
+            e = potential(f, trial_, delta_);
+        }
         if (e < best) {   // a non-finite guess never wins
             best = e;
             best_start = which;
@@ -1175,6 +1189,8 @@ void check_inputs(Index V, const MatX3d& x, const MatX3d& x_t, const MatX3d& v_t
     PB4U_CHECK(options.requery_iterations >= 0, "Block descent's requery_iterations must not be negative.");
     PB4U_CHECK(options.line_search_steps >= 1, "Block descent needs at least one line search step.");
     PB4U_CHECK(options.contact_radius > 0, "Block descent's contact radius must be positive.");
+    PB4U_CHECK(options.start_sweeps >= 0, "Block descent's start_sweeps must not be negative, not ",
+               options.start_sweeps, ".");
     PB4U_CHECK(options.chebyshev_rho >= 0 && options.chebyshev_rho < 1,
                "Block descent's Chebyshev spectral radius must lie in [0, 1), not ", options.chebyshev_rho, ".");
     PB4U_CHECK(pinned.empty() || (static_cast<Index>(pinned.size()) == V && pin_targets != nullptr && pin_targets->rows() == V),

@@ -302,6 +302,9 @@ RunSettings read_scene(const toml::table& root, const fs::path& path) {
         if (!(graze >= 0.0 && graze <= 0.1)) sim->fail_at("step_filter_graze", "must be between 0 and 0.1 metres.");
         scene.step_filter_graze = graze;
         scene.start_search = sim->boolean("start_search", scene.start_search);
+        const std::int64_t start_sweeps = sim->integer("start_sweeps", scene.start_sweeps);
+        if (start_sweeps < 0 || start_sweeps > 1000) sim->fail_at("start_sweeps", "must be between 0 and 1000.");
+        scene.start_sweeps = static_cast<int>(start_sweeps);
         scene.rigid_shift = sim->boolean("rigid_shift", scene.rigid_shift);
         const double above = sim->number("extra_sweeps_above", scene.extra_sweeps_above);
         if (!(above == 0.0 || (above > 1.0 && above <= 100.0))) {

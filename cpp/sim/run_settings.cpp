@@ -105,6 +105,8 @@ void check_settings(const RunSettings& s) {
     PB4U_CHECK(s.extra_sweeps_above == 0 || (s.extra_sweeps_above > 1 && std::isfinite(s.extra_sweeps_above)),
                "The stretch past which a solve gets extra sweeps must be 0 (off) or more than 1, not ",
                s.extra_sweeps_above, ".");
+    PB4U_CHECK(s.start_sweeps >= 0 && s.start_sweeps <= 1000, "The start search's sweeps must be between 0 and 1000, "
+               "not ", s.start_sweeps, ".");
     PB4U_CHECK(s.extra_sweeps >= -1 && s.extra_sweeps <= 10000, "The extra sweeps must be -1 (as many as the solve's "
                "own) or between 0 and 10000, not ", s.extra_sweeps, ".");
     PB4U_CHECK(s.options.k >= 0, "K must be 0 (from the mesh) or more, not ", s.options.k, ".");

@@ -370,6 +370,7 @@ public:
             vbd_ = std::make_unique<BlockDescent>(s.garment.vertices, s.garment.faces);
             options_ = vbd_options(refine_, contact_radius, s.rigid_shift);
             options_.start_search = s.start_search;
+            options_.start_sweeps = s.start_sweeps;
             extra_ = std::make_unique<ExtraSweeps>(s, options_);
         }
     }

@@ -48,6 +48,13 @@ struct BlockDescentOptions {
     /// body contacts. The sweeps start from the lowest, so that a guess worse than coasting costs no
     /// more than block descent from the inertial start, and free fall is exact.
     bool start_search = false;
+    /// With start_search: judge each candidate start by the potential after this many iterations
+    /// from it (these options' own, each with its contacts), not by its own potential, and run the
+    /// iterations from the one that ends lowest. A start's potential is mostly its contact, which
+    /// the sweeps remove first, so the lower start is not always the better one for the sweeps
+    /// (docs/TRAINING.md, the probe's search by sweeps). Costs this many iterations for each
+    /// candidate; 0: by the starts' own potentials.
+    int start_sweeps = 0;
     /// Before each sweep, move the whole garment by one Newton step on the translation that lowers
     /// the potential most (its three components, halved until the potential falls; no vertex
     /// crosses its contact bound). A translation changes only the vertices' own terms (inertia, gravity and
@@ -206,6 +213,7 @@ private:
     Index max_hinge_slots_ = 0;                       ///< the most hinge slots of any vertex
     MatX3d previous_, before_previous_, extrapolated_;   ///< (V×3) Chebyshev's iterates
     MatX3d guess_, coast_;                            ///< (V×3) the start search's ends
+    MatX3d trial_;                                    ///< (V×3) BlockDescentOptions::start_sweeps' swept candidate
     /// the rigid shift's sums over one chunk of vertices: the contact terms' energy, gradient and
     /// Hessian with respect to the translation, Σ area·(x − x̃) and Σ area (the inertia's and
     /// gravity's part, up to the density), and whether every vertex kept its contact bound

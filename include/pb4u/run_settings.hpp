@@ -122,6 +122,9 @@ struct RunSettings {
     /// so that a network step worse than coasting is not kept. With refinement the divergence guard
     /// checks the refined result, not the network's own step.
     bool start_search = true;
+    /// With start_search: judge the starts by the potential after this many sweeps from each
+    /// (BlockDescentOptions::start_sweeps); 0: by their own potentials.
+    int start_sweeps = 0;
     /// Block descent, alone or refining the network: before each sweep, move the whole garment by
     /// the translation that lowers the potential most (BlockDescentOptions::rigid_shift), so that
     /// the garment's mean motion is the one its forces ask for. Not with pins.

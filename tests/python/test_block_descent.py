@@ -263,6 +263,32 @@ def test_start_search_keeps_the_lowest_start(hanging):
         vbd.step(v, rest, iterations=2, start_search=True)
 
 
+def test_start_sweeps_judge_the_starts_by_what_the_sweeps_make_of_them(hanging):
+    """start_sweeps N: each start is judged by the potential after N iterations from it. A guess near
+    the optimum with 0.3 mm of noise has a higher potential than the inertial prediction moved by
+    gravity, so the search by potential drops it, but two sweeps remove the noise and leave it the
+    lowest: the search by sweeps keeps it, and ends lower."""
+    v, f, pinned = hanging
+    vbd = pb4u_cpp.BlockDescent(v, f)
+    rest = np.zeros_like(v)
+    good, _ = vbd.step(v, rest, iterations=200, pinned=pinned, pin_targets=v)
+    noisy = (good + 3e-4 * np.random.default_rng(3).standard_normal(v.shape)).astype(np.float32)
+    noisy[pinned] = v[pinned]
+    common = dict(iterations=10, pinned=pinned, pin_targets=v, start_search=True)
+    by_potential, r0 = vbd.step(v, rest, x0=noisy, **common)
+    by_sweeps, r2 = vbd.step(v, rest, x0=noisy, start_sweeps=2, **common)
+    assert r0["start"] == "accelerated" and r2["start"] == "guess"
+    assert potential(v, f, by_sweeps, v, rest) < potential(v, f, by_potential, v, rest)
+    # the rule itself: the start whose 2 iterations end lowest
+    fall = (v + np.float32([0.0, -9.81 / 900, 0.0])).astype(np.float32)
+    fall[pinned] = v[pinned]
+    after = {name: potential(v, f, vbd.step(v, rest, x0=x, iterations=2, pinned=pinned, pin_targets=v)[0], v, rest)
+             for name, x in (("guess", noisy), ("inertial", v), ("accelerated", fall))}
+    assert min(after, key=after.get) == "guess"
+    with pytest.raises(pb4u_cpp.Error, match="start_sweeps"):
+        vbd.step(v, rest, x0=noisy, start_sweeps=-1, **common)
+
+
 def test_rigid_shift_moves_a_free_garment_back_in_one_sweep():
     """rigid_shift (on by default, off with pins): a free sheet carried 4 cm off its frame's optimum
     comes back in one sweep with the shift, not without it; report['shift'] is how far it moved."""

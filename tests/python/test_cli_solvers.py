@@ -95,6 +95,23 @@ def test_rigid_shift_can_be_turned_off(sim_binary, root, small_garment, tmp_path
         assert np.array_equal(f["garment/positions"][...], off)
 
 
+def test_start_sweeps_from_the_flag_and_the_scene_file(sim_binary, root, small_garment, tmp_path):
+    """--start-sweeps N (scene: start_sweeps = N): the refinement's start search judges the network's
+    step and the inertial prediction by the potential after N sweeps from each; the flag and the
+    file give the same frames, and a negative count is refused with one line naming it."""
+    for d in ("flag", "scene"):
+        (tmp_path / d).mkdir()
+    stats, flag = simulate(sim_binary, root, small_garment, tmp_path / "flag", "--refine", 3, "--start-sweeps", 2)
+    assert stats["refine"] == 3 and np.isfinite(flag).all()
+    scene = write_scene(tmp_path / "scene", small_garment, "refine = 3\nstart_sweeps = 2", root / "assets" / "body.obj")
+    h5 = tmp_path / "scene" / "run.h5"
+    assert run(sim_binary, "--scene", scene, "--threads", 1, "--frames", 3, "--out", h5).returncode == 0
+    with h5py.File(h5, "r") as f:
+        assert np.array_equal(f["garment/positions"][...], flag)
+    bad = run(sim_binary, "--scene", write_scene(tmp_path, small_garment, "refine = 3\nstart_sweeps = -1"))
+    assert bad.returncode == 1 and "start_sweeps" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+
+
 def test_scene_file_chooses_the_solver(sim_binary, root, small_garment, tmp_path):
     body = root / "assets" / "body.obj"
     stats = run_scene(sim_binary, write_scene(tmp_path, small_garment, 'solver = "vbd"\nvbd_iterations = 4', body), tmp_path)
