@@ -67,6 +67,8 @@ void bind_run(py::module_& m) {
         .def_readwrite("step_filter", &RunSettings::step_filter)
         .def_readwrite("step_filter_graze", &RunSettings::step_filter_graze)
         .def_readwrite("start_search", &RunSettings::start_search)
+        .def_readwrite("start_sweeps", &RunSettings::start_sweeps,
+                       "with start_search: judge the starts by the potential after this many sweeps from each (0: by their own)")
         .def_readwrite("rigid_shift", &RunSettings::rigid_shift)
         .def_readwrite("extra_sweeps_above", &RunSettings::extra_sweeps_above,
                        "a solve stretched past this gets extra_sweeps more sweeps (0: off)")

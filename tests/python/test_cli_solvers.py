@@ -110,6 +110,9 @@ def test_start_sweeps_from_the_flag_and_the_scene_file(sim_binary, root, small_g
         assert np.array_equal(f["garment/positions"][...], flag)
     bad = run(sim_binary, "--scene", write_scene(tmp_path, small_garment, "refine = 3\nstart_sweeps = -1"))
     assert bad.returncode == 1 and "start_sweeps" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+    settings = pb4u_cpp.load_scene_text(f'[garment]\nmesh = "{small_garment}"\n[simulation]\nrefine = 3\n'
+                                        'start_sweeps = 2\n', tmp_path / "sweeps.toml")
+    assert settings.start_sweeps == 2 and pb4u_cpp.RunSettings().start_sweeps == 0
 
 
 def test_scene_file_chooses_the_solver(sim_binary, root, small_garment, tmp_path):
