@@ -62,28 +62,8 @@ Simulator::Simulator(const Weights& weights, ConstRef<MatX3> rest, ConstRef<MatX
         s.log_area[i] = static_cast<Scalar>(std::log(std::max(static_cast<double>(s.geo.vertex_masses[i]), 1e-30)));
     }
     if (cfg.supported_base) {
-        // connected pieces over the mesh edges (union–find), numbered in order of first vertex
-        std::vector<Index> root(static_cast<size_t>(s.V));
-        for (Index i = 0; i < s.V; ++i) root[static_cast<size_t>(i)] = i;
-        const auto find = [&root](Index i) {
-            while (root[static_cast<size_t>(i)] != i) {
-                root[static_cast<size_t>(i)] = root[static_cast<size_t>(root[static_cast<size_t>(i)])];
-                i = root[static_cast<size_t>(i)];
-            }
-            return i;
-        };
-        for (Index e = 0; e < s.topo.edges.rows(); ++e) {
-            const Index a = find(s.topo.edges(e, 0)), b = find(s.topo.edges(e, 1));
-            if (a != b) root[static_cast<size_t>(std::max(a, b))] = std::min(a, b);
-        }
-        s.piece.resize(s.V);
-        std::vector<Index> label(static_cast<size_t>(s.V), -1);
         Index pieces = 0;
-        for (Index i = 0; i < s.V; ++i) {
-            Index& l = label[static_cast<size_t>(find(i))];
-            if (l < 0) l = pieces++;
-            s.piece[i] = l;
-        }
+        s.piece = connected_pieces(s.V, s.topo.edges, pieces);
         s.vertex_area.resize(static_cast<size_t>(s.V));
         s.piece_area.assign(static_cast<size_t>(pieces), 0.0);
         s.piece_touching.assign(static_cast<size_t>(pieces), 0.0);

@@ -337,24 +337,25 @@ void Simulator::Impl::decode(const FrameParams& p) {
         const Scalar out_scale = static_cast<Scalar>(net.config.output_scale);
         const Scalar dt2 = static_cast<Scalar>(p.dt * p.dt);
         const Vec3 external = p.acceleration.cast<Scalar>() * dt2;
-        if (net.config.supported_base) {
-            // the external acceleration times 1 − g, g = min(1, the share of the vertex's piece near
-            // the body / 0.5) (model.py's support_gate and piece_mean: area-weighted, in double)
+        // with the supported base the external acceleration times 1 − g, g = min(1, the share of the
+        // vertex's piece near the body / 0.5) (model.py's support_gate and piece_mean: area-weighted,
+        // in double); without it the factor is 1, which changes no bit
+        const bool supported = net.config.supported_base;
+        if (supported) {
             std::fill(piece_touching.begin(), piece_touching.end(), 0.0);
             for (Index q = 0; q < W; ++q) {
                 const Index i = world_vertex[q];
                 piece_touching[static_cast<size_t>(piece[i])] += vertex_area[static_cast<size_t>(i)];
             }
-            for (Index i = 0; i < V; ++i) {
+        }
+        for (Index i = 0; i < V; ++i) {
+            Scalar held = Scalar(1);
+            if (supported) {
                 const size_t pk = static_cast<size_t>(piece[i]);
                 const Scalar share = piece_area[pk] > 0.0 ? static_cast<Scalar>(piece_touching[pk] / piece_area[pk]) : Scalar(0);
-                const Scalar held = Scalar(1) - std::min(share / Scalar(0.5), Scalar(1));
-                for (int c = 0; c < 3; ++c) update(i, c) = held * external[c] + (decoded(i, c) * out_scale) * scale[i];
+                held = Scalar(1) - std::min(share / Scalar(0.5), Scalar(1));
             }
-        } else {
-            for (Index i = 0; i < V; ++i) {
-                for (int c = 0; c < 3; ++c) update(i, c) = external[c] + (decoded(i, c) * out_scale) * scale[i];
-            }
+            for (int c = 0; c < 3; ++c) update(i, c) = held * external[c] + (decoded(i, c) * out_scale) * scale[i];
         }
     } else {
         const Scalar factor = static_cast<Scalar>(net.config.output_scale * p.dt * p.dt);

@@ -382,6 +382,7 @@ BlockDescent::BlockDescent(ConstRef<MatX3> rest, ConstRef<MatX3i> faces) : energ
         hinge_slot_[u] = {hinge_end, hinge_end + hinge_slot_count(hinge_start_[u + 1] - hinge_start_[u])};
         face_end = face_slot_[u].end;
         hinge_end = hinge_slot_[u].end;
+        max_hinge_slots_ = std::max(max_hinge_slots_, hinge_slot_[u].end - hinge_slot_[u].begin);
     }
     const size_t nfs = static_cast<size_t>(face_end), nhs = static_cast<size_t>(hinge_end);
     FaceSlots& fs = face_slots_;
@@ -463,8 +464,6 @@ BlockDescent::BlockDescent(ConstRef<MatX3> rest, ConstRef<MatX3i> faces) : energ
     }
     shift_parts_.assign(32, ShiftSums{});
     touching_.reserve(static_cast<size_t>(V));
-    for (Index i = 0; i < V; ++i)
-        max_hinge_slots_ = std::max(max_hinge_slots_, hinge_slot_[static_cast<size_t>(i)].end - hinge_slot_[static_cast<size_t>(i)].begin);
 }
 
 void BlockDescent::add_contact_terms(const Frame& f, Index i, const Vec3d& xi, double& e, Vec3d* g,
@@ -849,8 +848,10 @@ BlockDescentStart BlockDescent::search_start(const Frame& f, const MatX3d* inert
                                               [](const SurfacePoint& c) { return c.found(); });
             }
         }
-        double e = potential(f, x, delta_);
-        if (f.options.start_sweeps > 0 && std::isfinite(e)) {
+        double e = std::numeric_limits<double>::infinity();
+        if (f.options.start_sweeps == 0) {
+            e = potential(f, x, delta_);
+        } else if (x.allFinite()) {
             // what the sweeps make of it: the same iterations, start_sweeps of them, from here (their
             // own contacts and hinges; refine measures both again for the start it takes)
             BlockDescentOptions trial = f.options;

@@ -105,6 +105,32 @@ std::vector<std::vector<Index>> chain_boundary(const std::vector<std::array<Inde
 
 }  // namespace
 
+VecXi connected_pieces(Index num_vertices, ConstRef<MatX2i> edges, Index& pieces) {
+    // union–find with path halving, each root the lowest vertex of its piece
+    std::vector<Index> root(static_cast<size_t>(num_vertices));
+    for (Index i = 0; i < num_vertices; ++i) root[static_cast<size_t>(i)] = i;
+    const auto find = [&root](Index i) {
+        while (root[static_cast<size_t>(i)] != i) {
+            root[static_cast<size_t>(i)] = root[static_cast<size_t>(root[static_cast<size_t>(i)])];
+            i = root[static_cast<size_t>(i)];
+        }
+        return i;
+    };
+    for (Eigen::Index e = 0; e < edges.rows(); ++e) {
+        const Index a = find(edges(e, 0)), b = find(edges(e, 1));
+        if (a != b) root[static_cast<size_t>(std::max(a, b))] = std::min(a, b);
+    }
+    VecXi piece(num_vertices);
+    std::vector<Index> label(static_cast<size_t>(num_vertices), -1);
+    pieces = 0;
+    for (Index i = 0; i < num_vertices; ++i) {
+        Index& l = label[static_cast<size_t>(find(i))];
+        if (l < 0) l = pieces++;
+        piece[i] = l;
+    }
+    return piece;
+}
+
 Topology build_topology(Index num_vertices, ConstRef<MatX3i> faces) {
     PB4U_CHECK(num_vertices > 0, "A mesh needs at least one vertex.");
     PB4U_CHECK(faces.rows() > 0, "A mesh needs at least one triangle.");

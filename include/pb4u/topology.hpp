@@ -35,6 +35,11 @@ struct Topology {
     Index num_hinges() const { return static_cast<Index>(hinges.rows()); }
 };
 
+/// (V) the connected piece of each vertex over the mesh edges, numbered from 0 in order of each
+/// piece's lowest vertex (an isolated vertex is a piece of its own); `pieces` gets their number.
+/// The torch reference's graph.connected_pieces.
+VecXi connected_pieces(Index num_vertices, ConstRef<MatX2i> edges, Index& pieces);
+
 /// Builds the connectivity of a mesh of `num_vertices` vertices. Non-manifold edges are reported,
 /// not fatal; a triangle with a repeated corner throws pb4u::Error.
 Topology build_topology(Index num_vertices, ConstRef<MatX3i> faces);

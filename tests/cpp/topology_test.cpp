@@ -126,3 +126,14 @@ TEST_CASE("rest geometry rejects a wrong density or vertex count", "[topology][r
     CHECK_THROWS_AS(rest_geometry(v, t, -1.0), Error);
     CHECK_THROWS_AS(rest_geometry(v.topRows(4), t, 0.2), Error);
 }
+
+TEST_CASE("connected pieces are numbered by their lowest vertex", "[topology][pieces]") {
+    // a triangle (3, 5, 6), a quad (0, 1, 2, 4) and the isolated vertex 7, listed out of order
+    MatX3i f(3, 3);
+    f << 3, 5, 6, 4, 1, 0, 4, 2, 1;
+    const Topology t = build_topology(8, f);
+    Index pieces = -1;
+    const VecXi piece = connected_pieces(8, t.edges, pieces);
+    REQUIRE(pieces == 3);
+    CHECK(piece.transpose() == (Eigen::Matrix<Index, 1, 8>() << 0, 0, 0, 1, 0, 1, 1, 2).finished());
+}
